@@ -1,0 +1,100 @@
+"""The ``retain`` command line: ``retain rollout`` (more subcommands as the library grows).
+
+Every subcommand is a function whose typed, documented arguments tyro turns into flags.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Callable
+from typing import Any, Literal
+
+import numpy as np
+import tyro
+from tqdm.auto import tqdm
+
+from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """Roll out simple open-loop controllers on the Gymnasium Magman env and report rewards."""
+
+    episodes: int = 20
+    """Episodes per controller and start state."""
+    n_coils: int = 3
+    """Number of coils (1..4)."""
+    substeps: int = 2
+    """RK4 sub-steps per control period."""
+    controllers: tuple[Literal["zero", "random", "hold"], ...] = ("zero", "random", "hold")
+    """zero: no current; random: uniform currents each step; hold: one random current vector
+    per episode."""
+    seed: int = 0
+    """Seed of the controllers' random currents."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if not self.controllers:
+            raise ValueError("controllers must name at least one controller")
+
+
+def rollout(config: RolloutConfig) -> dict[str, tuple[float, float]]:
+    """Mean reward per step (task start, generalization starts) for each controller."""
+    env = MagmanEnv(n_coils=config.n_coils, substeps=config.substeps)
+    rng = np.random.default_rng(config.seed)
+    starts = [TASK_START, *GENERALIZATION_STARTS]
+    results: dict[str, tuple[float, float]] = {}
+    total = len(config.controllers) * config.episodes * len(starts)
+    began = time.perf_counter()
+    with tqdm(total=total, desc="rollout", unit="episode") as bar:
+        for name in config.controllers:
+            per_start = np.zeros(len(starts))
+            for _ in range(config.episodes):
+                held = rng.uniform(0.0, 0.6, config.n_coils)
+                for k, start in enumerate(starts):
+                    env.reset(options={"state": start})
+                    rewards, truncated = [], False
+                    while not truncated:
+                        if name == "zero":
+                            action = np.zeros(config.n_coils)
+                        elif name == "random":
+                            action = rng.uniform(0.0, 0.6, config.n_coils)
+                        else:
+                            action = held
+                        _, reward, _, truncated, _ = env.step(action)
+                        rewards.append(reward)
+                    per_start[k] += np.mean(rewards) / config.episodes
+                    bar.update()
+            results[name] = (float(per_start[0]), float(per_start[1:].mean()))
+    elapsed = time.perf_counter() - began
+    print(f"\n{'controller':<12}{'task reward/step':>18}{'generalization':>16}")
+    for name, (task, general) in results.items():
+        print(f"{name:<12}{task:>18.3f}{general:>16.3f}")
+    steps = total * 200
+    print(f"{steps} env steps in {elapsed:.1f} s ({steps / elapsed:,.0f} steps/s)")
+    return results
+
+
+#: Subcommand name -> (config dataclass, function that runs it).
+COMMANDS: dict[str, tuple[type, Callable[[Any], object]]] = {
+    "rollout": (RolloutConfig, rollout),
+}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``retain`` command."""
+    config = tyro.extras.subcommand_cli_from_dict(
+        {name: config_type for name, (config_type, _) in COMMANDS.items()},
+        args=sys.argv[1:] if argv is None else argv,
+        prog="retain",
+        description="retain: experience retention for deep RL (de Bruin et al., IROS 2016).",
+    )
+    run = next(run for config_type, run in COMMANDS.values() if isinstance(config, config_type))
+    run(config)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,436 @@
+"""The magnetic manipulator ("Magman") of de Bruin et al. (IROS 2016), SPEC §1.
+
+A steel ball rolls on a rail above ``n_coils`` electromagnets; the learner sets the coil currents.
+
+    ÿ = -(b/m) ẏ + (1/m) Σ_i g(y, i) u_i,    g(y, i) = -c1 (y - 0.025 i) / ((y - 0.025 i)² + c2)³
+
+Two layers, following Gymnasium's own split:
+
+* pure, dtype-polymorphic JAX functions (:func:`derivative`, :func:`step`, :func:`reward`,
+  :func:`transition`) over a frozen :class:`MagmanParams`. They broadcast over any leading batch
+  axes, work under ``jit``/``vmap``/``grad``, and compute in the dtype of the state they are given
+  (float32 by default in JAX; float64 inside ``jax.enable_x64(True)``);
+* :class:`MagmanEnv`, a Gymnasium environment over those functions, which always computes in
+  float64 and returns float64 observations.
+
+Precision: the Gymnasium environment computes in float64 and matches an independent float64
+RK4 to rounding (~1e-12 m over 200 steps). The pure functions compute in the dtype they are
+given. float32 is exact to rounding per step (<= 1e-8 m, 2e-7 m/s) but the dynamics amplify
+small differences exponentially when the ball passes the coils, so over a 200-step episode of
+random currents a float32 trajectory can drift from the float64 one by anything from 1e-7 m to
+centimetres, depending on the sequence; the same sensitivity makes 2 and 10 sub-steps differ by
+up to ~1 cm. A float32 simulator is an equally valid sample of the same physics for learning,
+but not a bit-for-bit replica of the float64 one.
+
+Integration is classical RK4 with ``substeps`` sub-steps per control period. The default of 2
+reproduces the authors' simulator but is not converged (one-step error up to ~3e-6 m, versus
+~4e-9 m with ``substeps=10``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+from gymnasium import spaces
+
+Array = jax.Array
+
+#: Training / task start state (y [m], ẏ [m/s]).
+TASK_START: tuple[float, float] = (0.0, 0.0)
+#: Generalization start states (after the authors' code), SPEC §1.
+GENERALIZATION_STARTS: tuple[tuple[float, float], ...] = (
+    (0.07, 0.0),
+    (0.035, -0.1),
+    (0.035, 0.1),
+    (0.0, 0.3),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class MagmanParams:
+    """Physical and task constants of the magnetic manipulator (paper Table I, SPEC §1).
+
+    Frozen and hashable, so it can be a static argument of ``jax.jit`` or closed over.
+    """
+
+    n_coils: int = 3
+    """Number of coils (1..4); coil i (1-based) sits at ``coil_spacing * i`` m."""
+    substeps: int = 2
+    """RK4 sub-steps per control period. 2 matches the paper's simulator; 10 is ~converged."""
+    mass: float = 3.200e-2
+    """Ball mass m [kg]."""
+    damping: float = 1.613e-2
+    """Viscous friction b [N s/m]."""
+    c1: float = 5.520e-10
+    """Empirical magnetic force parameter c1 [N m^5 / A]."""
+    c2: float = 1.750e-4
+    """Empirical magnetic force parameter c2 [m^2]."""
+    coil_spacing: float = 0.025
+    """Distance between coils [m]."""
+    dt: float = 0.02
+    """Sampling (control) period Ts [s]."""
+    y_min: float = -0.035
+    """Left rail end stop [m]."""
+    y_max: float = 0.105
+    """Right rail end stop [m]."""
+    u_max: float = 0.6
+    """Maximum coil current [A]; currents lie in [0, u_max]."""
+    y_ref: float = 0.035
+    """Reference position y_r of the reward [m]."""
+    position_weight: float = 100.0
+    """Reward weight on |y - y_ref| [1/m]."""
+    velocity_weight: float = 5.0
+    """Reward weight on |ẏ| [s/m]."""
+    v_max: float = 0.4
+    """Velocity bound used only for normalization ([-v_max, v_max] maps to [-1, 1]) [m/s]."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.n_coils, int) or isinstance(self.n_coils, bool):
+            raise ValueError(f"n_coils must be an int in 1..4, got {self.n_coils!r}")
+        if not 1 <= self.n_coils <= 4:
+            raise ValueError(f"n_coils must be in 1..4, got {self.n_coils}")
+        if not isinstance(self.substeps, int) or isinstance(self.substeps, bool):
+            raise ValueError(f"substeps must be a positive int, got {self.substeps!r}")
+        if self.substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+        for name in ("mass", "c2", "dt", "u_max", "v_max", "coil_spacing"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        for name in ("damping", "c1", "y_ref", "position_weight", "velocity_weight"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value)):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+        if not self.y_min < self.y_max:
+            raise ValueError(f"need y_min < y_max, got y_min={self.y_min}, y_max={self.y_max}")
+
+    @property
+    def coil_positions(self) -> tuple[float, ...]:
+        """Coil positions [m], shape (n_coils,)."""
+        return tuple(self.coil_spacing * (i + 1) for i in range(self.n_coils))
+
+    @property
+    def state_low(self) -> tuple[float, float]:
+        """Lower corner of the state box used for normalization: (y_min, -v_max)."""
+        return (self.y_min, -self.v_max)
+
+    @property
+    def state_high(self) -> tuple[float, float]:
+        """Upper corner of the state box used for normalization: (y_max, v_max)."""
+        return (self.y_max, self.v_max)
+
+    @property
+    def action_low(self) -> tuple[float, ...]:
+        """Lowest current per coil [A], shape (n_coils,)."""
+        return (0.0,) * self.n_coils
+
+    @property
+    def action_high(self) -> tuple[float, ...]:
+        """Highest current per coil [A], shape (n_coils,)."""
+        return (self.u_max,) * self.n_coils
+
+
+# --------------------------------------------------------------------------- pure dynamics
+
+
+def coil_forces(params: MagmanParams, y: Array) -> Array:
+    """Magnetic force per unit current g(y, i) of every coil.
+
+    Args:
+        y: ball positions [m], shape (...,).
+    Returns:
+        shape (..., n_coils).
+    """
+    y = jnp.asarray(y)
+    coils = jnp.asarray(params.coil_positions, dtype=y.dtype)
+    offset = y[..., None] - coils
+    return -params.c1 * offset / (offset**2 + params.c2) ** 3
+
+
+def derivative(params: MagmanParams, state: Array, action: Array) -> Array:
+    """Time derivative (ẏ, ÿ) of the state under constant currents.
+
+    Args:
+        state: (y, ẏ), shape (..., 2).
+        action: coil currents [A], shape (..., n_coils).
+    Returns:
+        shape (..., 2).
+    """
+    state = jnp.asarray(state)
+    action = jnp.asarray(action, dtype=state.dtype)
+    y, velocity = state[..., 0], state[..., 1]
+    force = jnp.sum(coil_forces(params, y) * action, axis=-1)
+    acceleration = (force - params.damping * velocity) / params.mass
+    return jnp.stack([velocity, acceleration], axis=-1)
+
+
+def integrate(params: MagmanParams, state: Array, action: Array) -> Array:
+    """One control period of classical RK4 with ``params.substeps`` sub-steps, no rail stops.
+
+    Args:
+        state: shape (..., 2). action: shape (..., n_coils), held constant over the period.
+    Returns:
+        shape (..., 2).
+    """
+    state = jnp.asarray(state)
+    h = params.dt / params.substeps
+    f = functools.partial(derivative, params, action=action)
+    for _ in range(params.substeps):  # static and small: unrolled on purpose
+        k1 = f(state)
+        k2 = f(state + 0.5 * h * k1)
+        k3 = f(state + 0.5 * h * k2)
+        k4 = f(state + h * k3)
+        state = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return state
+
+
+def apply_rail_stops(params: MagmanParams, state: Array) -> Array:
+    """Clip y to the rail; a ball that left it stops at the end (ẏ = 0). Shape (..., 2)."""
+    state = jnp.asarray(state)
+    y, velocity = state[..., 0], state[..., 1]
+    off_rail = (y < params.y_min) | (y > params.y_max)
+    y = jnp.clip(y, params.y_min, params.y_max)
+    velocity = jnp.where(off_rail, jnp.zeros_like(velocity), velocity)
+    return jnp.stack([y, velocity], axis=-1)
+
+
+def step(params: MagmanParams, state: Array, action: Array) -> Array:
+    """Next state after one control period (RK4, then rail stops).
+
+    Args:
+        state: shape (..., 2). action: shape (..., n_coils), currents in [0, u_max] [A].
+    Returns:
+        shape (..., 2).
+    """
+    return apply_rail_stops(params, integrate(params, state, action))
+
+
+def reward(params: MagmanParams, state: Array) -> Array:
+    """Eq. 10 on the given (next) state: -(100 |y - y_r| + 5 |ẏ|). Shape (..., 2) -> (...)."""
+    state = jnp.asarray(state)
+    return -(
+        params.position_weight * jnp.abs(state[..., 0] - params.y_ref)
+        + params.velocity_weight * jnp.abs(state[..., 1])
+    )
+
+
+def transition(params: MagmanParams, state: Array, action: Array) -> tuple[Array, Array]:
+    """(next_state, reward): the step and the reward on the state it reaches.
+
+    Args:
+        state: shape (..., 2). action: shape (..., n_coils).
+    Returns:
+        next_state of shape (..., 2), reward of shape (...).
+    """
+    next_state = step(params, state, action)
+    return next_state, reward(params, next_state)
+
+
+def normalize_state(params: MagmanParams, state: Array) -> Array:
+    """Map (y, ẏ) from the normalization box to [-1, 1]. Shape (..., 2)."""
+    low = jnp.asarray(params.state_low, dtype=jnp.result_type(state))
+    high = jnp.asarray(params.state_high, dtype=low.dtype)
+    return 2.0 * (state - low) / (high - low) - 1.0
+
+
+def normalize_action(params: MagmanParams, action: Array) -> Array:
+    """Map currents from [0, u_max] to [-1, 1]. Shape (..., n_coils)."""
+    return 2.0 * action / params.u_max - 1.0
+
+
+def denormalize_action(params: MagmanParams, action: Array) -> Array:
+    """Map normalized actions from [-1, 1] to currents in [0, u_max]. Shape (..., n_coils)."""
+    return (action + 1.0) * (0.5 * params.u_max)
+
+
+# ----------------------------------------------------------------------- Gymnasium env
+
+
+@functools.lru_cache(maxsize=32)
+def _float64_transition(params: MagmanParams):
+    """A jitted transition for one params value; called inside ``jax.enable_x64(True)``."""
+    return jax.jit(functools.partial(transition, params))
+
+
+def _as_state(value: Any, what: str) -> np.ndarray:
+    try:
+        state = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{what} must be a pair of numbers (y, ydot), got {value!r}") from error
+    if state.shape != (2,):
+        raise ValueError(f"{what} must have shape (2,) = (y, ydot), got shape {state.shape}")
+    if not np.all(np.isfinite(state)):
+        raise ValueError(f"{what} must be finite, got {state.tolist()}")
+    return state
+
+
+class MagmanEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Gymnasium environment of the magnetic manipulator (float64 physics).
+
+    Observation: ``np.array([y, ydot])`` in m and m/s (float64). Action: coil currents in A,
+    ``Box(0, u_max, (n_coils,))``. Reward: eq. 10 on the state reached. ``terminated`` is always
+    False; ``truncated`` becomes True after ``max_steps`` steps (the env owns its time limit).
+
+    ``reset(options={"state": (y, ydot)})`` starts from a given state, otherwise from (0, 0).
+    Bad actions (wrong shape, NaN/inf, outside the box) and bad options raise ``ValueError``; they
+    are never clipped silently.
+
+    Args:
+        n_coils: number of coils, 1..4.
+        substeps: RK4 sub-steps per control period.
+        max_steps: episode length before truncation (200 steps = 4 s), or None for no limit.
+        render_mode: None or "rgb_array".
+        **physics: any other :class:`MagmanParams` field (``mass=``, ``damping=``, ...).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        n_coils: int = 3,
+        substeps: int = 2,
+        max_steps: int | None = 200,
+        render_mode: str | None = None,
+        **physics: float,
+    ) -> None:
+        unknown = set(physics) - {f.name for f in dataclasses.fields(MagmanParams)}
+        if unknown:
+            raise ValueError(f"unknown MagmanEnv parameter(s): {sorted(unknown)}")
+        if max_steps is not None and (
+            not isinstance(max_steps, int) or isinstance(max_steps, bool) or max_steps < 1
+        ):
+            raise ValueError(f"max_steps must be a positive int or None, got {max_steps!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        self.params = MagmanParams(n_coils=n_coils, substeps=substeps, **physics)
+        self.max_steps = max_steps
+        self.render_mode = render_mode
+        p = self.params
+        self.observation_space = spaces.Box(
+            low=np.array([p.y_min, -np.inf]),
+            high=np.array([p.y_max, np.inf]),
+            dtype=np.float64,
+        )
+        self.action_space = spaces.Box(low=0.0, high=p.u_max, shape=(n_coils,), dtype=np.float32)
+        # Valid currents are those the action space holds (its float32 bounds, widened to float64).
+        self._action_low = self.action_space.low.astype(np.float64)
+        self._action_high = self.action_space.high.astype(np.float64)
+        self._transition = _float64_transition(self.params)
+        self._state: np.ndarray | None = None
+        self._last_action = np.zeros(n_coils)
+        self._steps = 0
+
+    @property
+    def state(self) -> np.ndarray:
+        """Current state (y, ydot), float64, shape (2,)."""
+        if self._state is None:
+            raise RuntimeError("MagmanEnv: call reset() before reading the state")
+        return self._state.copy()
+
+    def reset(
+        self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode at ``options["state"]`` or at (0, 0). Returns (observation, info)."""
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"options must be a mapping or None, got {type(options).__name__}")
+        options = dict(options or {})
+        unknown = set(options) - {"state"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; supported: ['state']")
+        start = TASK_START if options.get("state") is None else options["state"]
+        state = _as_state(start, 'options["state"]')
+        if not self.params.y_min <= state[0] <= self.params.y_max:
+            raise ValueError(
+                f'options["state"] position {state[0]} m is off the rail '
+                f"[{self.params.y_min}, {self.params.y_max}]"
+            )
+        super().reset(seed=seed)  # the dynamics are deterministic; this seeds the action space
+        self._state = state
+        self._last_action = np.zeros(self.params.n_coils)
+        self._steps = 0
+        return self._state.copy(), {}
+
+    def _check_action(self, action: Any) -> np.ndarray:
+        array = np.asarray(action)
+        if array.dtype == object or not (
+            np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)
+        ):
+            raise ValueError(
+                f"action must be real numbers (currents in A), got dtype {array.dtype}"
+            )
+        array = array.astype(np.float64)
+        if array.shape != (self.params.n_coils,):
+            raise ValueError(
+                f"action must have shape ({self.params.n_coils},) (one current per coil), "
+                f"got shape {array.shape}"
+            )
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"action must be finite, got {array.tolist()}")
+        if np.any(array < self._action_low) or np.any(array > self._action_high):
+            raise ValueError(
+                f"action currents must lie in [0, {self.params.u_max}] A, got {array.tolist()}"
+            )
+        return array
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Apply currents for one period. Returns (obs, reward, terminated, truncated, info)."""
+        if self._state is None:
+            raise RuntimeError("MagmanEnv: call reset() before step()")
+        if self.max_steps is not None and self._steps >= self.max_steps:
+            raise RuntimeError(
+                f"MagmanEnv: the episode was truncated after {self.max_steps} steps; call reset()"
+            )
+        currents = self._check_action(action)
+        with jax.enable_x64(True):
+            next_state, step_reward = self._transition(self._state, currents)
+            next_state = np.asarray(next_state, dtype=np.float64)
+            step_reward = float(step_reward)
+        self._state = next_state
+        self._last_action = currents
+        self._steps += 1
+        truncated = self.max_steps is not None and self._steps >= self.max_steps
+        return next_state.copy(), step_reward, False, truncated, {}
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame (H, W, 3) uint8: rail, coils shaded by current, ball, reference."""
+        if self.render_mode is None:
+            gym.logger.warn("MagmanEnv.render() called without render_mode; returning None")
+            return None
+        return _draw(
+            self.params, self.state if self._state is not None else None, self._last_action
+        )
+
+
+def _draw(params: MagmanParams, state: np.ndarray | None, action: np.ndarray) -> np.ndarray:
+    """Draw the setup seen from the side, 120 x 480 pixels."""
+    height, width = 120, 480
+    frame = np.full((height, width, 3), 255, dtype=np.uint8)
+
+    def column(y: float) -> int:
+        return round((y - params.y_min) / (params.y_max - params.y_min) * (width - 1))
+
+    rail_row = 70
+    frame[rail_row : rail_row + 3, :] = (90, 90, 90)
+    ref = column(params.y_ref)
+    frame[10:rail_row, max(ref - 1, 0) : ref + 1] = (40, 160, 40)
+    for position, current in zip(params.coil_positions, action, strict=True):
+        c = column(position)
+        shade = int(220 - 200 * float(current) / params.u_max)
+        frame[rail_row + 8 : height - 10, max(c - 12, 0) : c + 12] = (shade, shade, 255)
+    if state is not None:
+        rows, cols = np.mgrid[0:height, 0:width]
+        center = column(float(state[0]))
+        ball = (rows - (rail_row - 9)) ** 2 + (cols - center) ** 2 <= 9**2
+        frame[ball] = (200, 30, 30)
+    return frame
