@@ -1,0 +1,113 @@
+"""The functional memory API: pure functions over :class:`MemoryState`, usable under jit/vmap.
+
+    mem = init(KDE(low=..., high=...), capacity=2000, state_dim=2, action_dim=3)
+    mem, slots = add(retention, mem, batch_of_experiences, key)    # processed in order
+    batch = sample(mem, Uniform(), key, 16)
+    mem = update_td_errors(mem, batch.indices, td_errors)
+
+``retention`` and ``sampler`` are static (hashable) configuration: close over them or mark them
+static in ``jax.jit``. Values are not validated here (that cannot raise inside ``jit``); the
+imperative :class:`~retain.memory.replay.ReplayMemory` validates everything before it calls these.
+Run KDE memories in x64 mode (``with jax.enable_x64(True)``) for exact float64 densities.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from retain.memory.retention import Retention
+from retain.memory.sampling import Batch, sample, sample_mixture
+from retain.memory.storage import (
+    INDEX_DTYPE,
+    STORAGE_DTYPE,
+    Experience,
+    MemoryState,
+    as_experience,
+    empty_storage,
+    write_slot,
+)
+
+Array = jax.Array
+
+__all__ = [
+    "Batch",
+    "Experience",
+    "MemoryState",
+    "add",
+    "add_one",
+    "as_experience",
+    "init",
+    "sample",
+    "sample_mixture",
+    "update_td_errors",
+]
+
+
+def init(retention: Retention, capacity: int, state_dim: int, action_dim: int) -> MemoryState:
+    """An empty memory. Raises ValueError for sizes < 1 or a retention that does not fit."""
+    for name, value, least in (
+        ("capacity", capacity, 1),
+        ("state_dim", state_dim, 1),
+        ("action_dim", action_dim, 0),
+    ):
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
+    return MemoryState(
+        storage=empty_storage(capacity, state_dim, action_dim),
+        size=jnp.asarray(0, INDEX_DTYPE),
+        count=jnp.asarray(0, INDEX_DTYPE),
+        td_error=jnp.zeros((capacity,), STORAGE_DTYPE),
+        aux=retention.init_aux(capacity, state_dim, action_dim),
+    )
+
+
+def add_one(
+    retention: Retention, mem: MemoryState, item: Experience, key: Array
+) -> tuple[MemoryState, Array]:
+    """Offer one experience (fields without a batch axis). Returns (memory, slot written or -1)."""
+    full = mem.size >= mem.capacity
+    chosen, chosen_write = retention.select(mem, item, key)
+    slot = jnp.where(full, chosen, mem.size).astype(INDEX_DTYPE)
+    write = jnp.where(full, chosen_write, True)
+    aux = retention.update_aux(mem, slot, write, item)
+    storage = write_slot(mem.storage, slot, item, write)
+    td_error = mem.td_error.at[slot].set(jnp.where(write, jnp.inf, mem.td_error[slot]))
+    new = MemoryState(
+        storage=storage,
+        size=mem.size + (write & ~full).astype(INDEX_DTYPE),
+        count=mem.count + 1,
+        td_error=td_error,
+        aux=aux,
+    )
+    return new, jnp.where(write, slot, -1).astype(INDEX_DTYPE)
+
+
+def add(
+    retention: Retention, mem: MemoryState, item: Experience, key: Array
+) -> tuple[MemoryState, Array]:
+    """Offer one experience or a batch (leading axis B on every field), in order.
+
+    Returns the memory and the slot each experience was written to (-1 where it was dropped):
+    shape () for one experience, (B,) for a batch. Each experience's randomness is
+    ``fold_in(key, i)``, so the same key and items always give the same memory.
+    """
+    item = as_experience(*item)
+    if item.reward.ndim == 0:
+        return add_one(retention, mem, item, key)
+
+    def body(state: MemoryState, inputs: tuple[Array, Experience]) -> tuple[MemoryState, Array]:
+        index, one = inputs
+        return add_one(retention, state, one, jax.random.fold_in(key, index))
+
+    indices = jnp.arange(item.reward.shape[0], dtype=INDEX_DTYPE)
+    return jax.lax.scan(body, mem, (indices, item))
+
+
+def update_td_errors(mem: MemoryState, indices: Array, td_errors: Array) -> MemoryState:
+    """Record |TD error| for replayed slots. Shapes: indices (B,), td_errors (B,).
+
+    With duplicate indices, one of their values is kept.
+    """
+    values = jnp.abs(jnp.asarray(td_errors, STORAGE_DTYPE))
+    return mem._replace(td_error=mem.td_error.at[indices].set(values))

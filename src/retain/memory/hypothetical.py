@@ -1,0 +1,89 @@
+"""Hypothetical experiences (paper Sec. IV-A): replace real experiences by uniform synthetic ones.
+
+With probability α each incoming experience is replaced, before it is written, by one whose
+state and action are drawn uniformly from the state and action boxes and whose next state and
+reward come from a simulator. α = 0 leaves the stream untouched (plain FIFO in the paper).
+The simulator is any pure function ``simulate(state, action) -> (next_state, reward)``; for the
+magnetic manipulator pass ``functools.partial(retain.envs.magman.transition, params)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from retain.memory.storage import Experience, as_experience
+
+Array = jax.Array
+Simulator = Callable[[Array, Array], tuple[Array, Array]]
+
+
+@dataclasses.dataclass(frozen=True)
+class Hypothetical:
+    """A writer that swaps experiences for uniform synthetic ones with probability ``alpha``.
+
+    Args:
+        alpha: replacement probability in [0, 1].
+        state_low, state_high: the state box to draw from, length S each.
+        action_low, action_high: the action box to draw from, length A each.
+        simulate: pure ``(state (..., S), action (..., A)) -> (next_state (..., S), reward (...))``.
+    """
+
+    alpha: float
+    state_low: tuple[float, ...]
+    state_high: tuple[float, ...]
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    simulate: Simulator
+
+    def __post_init__(self) -> None:
+        if isinstance(self.alpha, bool) or not isinstance(self.alpha, int | float):
+            raise ValueError(f"Hypothetical alpha must be a number in [0, 1], got {self.alpha!r}")
+        if not (math.isfinite(self.alpha) and 0.0 <= self.alpha <= 1.0):
+            raise ValueError(f"Hypothetical alpha must lie in [0, 1], got {self.alpha}")
+        for what in ("state", "action"):
+            low = tuple(float(v) for v in getattr(self, f"{what}_low"))
+            high = tuple(float(v) for v in getattr(self, f"{what}_high"))
+            if len(low) != len(high) or not all(
+                math.isfinite(lo) and math.isfinite(hi) and lo < hi
+                for lo, hi in zip(low, high, strict=True)
+            ):
+                raise ValueError(
+                    f"Hypothetical needs finite {what}_low < {what}_high of equal length, "
+                    f"got {low} and {high}"
+                )
+            object.__setattr__(self, f"{what}_low", low)
+            object.__setattr__(self, f"{what}_high", high)
+        if not callable(self.simulate):
+            raise ValueError("Hypothetical simulate must be a callable (state, action) -> ...")
+
+    def __call__(self, key: Array, item: Experience) -> tuple[Experience, Array]:
+        """(item with some experiences replaced, replaced mask of shape item.reward.shape)."""
+        item = as_experience(*item)
+        batch = item.reward.shape
+        k_replace, k_state, k_action = jax.random.split(key, 3)
+        replaced = jax.random.uniform(k_replace, batch) < self.alpha
+        state = jax.random.uniform(
+            k_state,
+            (*batch, len(self.state_low)),
+            minval=jnp.asarray(self.state_low),
+            maxval=jnp.asarray(self.state_high),
+        )
+        action = jax.random.uniform(
+            k_action,
+            (*batch, len(self.action_low)),
+            minval=jnp.asarray(self.action_low),
+            maxval=jnp.asarray(self.action_high),
+        )
+        next_state, reward = self.simulate(state, action)
+        synthetic = as_experience(state, action, reward, next_state, False)
+
+        def choose(real: Array, fake: Array) -> Array:
+            mask = replaced.reshape(batch + (1,) * (real.ndim - len(batch)))
+            return jnp.where(mask, fake, real)
+
+        return jax.tree_util.tree_map(choose, item, synthetic), replaced

@@ -1,0 +1,524 @@
+"""The imperative facade over the functional memory core, for numpy users and integrations.
+
+    from retain import ReplayMemory, KDE
+    mem = ReplayMemory(capacity=2000, state_dim=2, action_dim=3,
+                       retention=KDE(low=..., high=...), seed=0)
+    slot = mem.add(state, action, reward, next_state)     # int: slot written (-1: dropped)
+    batch = mem.sample(16)                                 # numpy arrays, batch.indices, .weights
+    mem.update_td_errors(batch.indices, td_errors)
+    mem.save("memory.npz"); mem = ReplayMemory.load("memory.npz")
+
+Everything is validated before anything changes: a rejected call raises ``ValueError`` naming
+the problem and leaves the memory exactly as it was. Computation runs in JAX's x64 mode, so KDE
+densities are float64 and exact; stored experiences are float32.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import io
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from retain.memory import core
+from retain.memory.retention import (
+    FIFO,
+    KDE,
+    Retention,
+    retention_from_dict,
+    retention_to_dict,
+)
+from retain.memory.sampling import (
+    Batch,
+    Constant,
+    Linear,
+    Sampler,
+    Uniform,
+    sample,
+    sample_mixture,
+    sampler_from_dict,
+    sampler_to_dict,
+)
+from retain.memory.storage import Experience, MemoryState
+
+FILE_FORMAT = "retain.ReplayMemory"
+FILE_VERSION = 1
+
+# Domains of the per-call keys derived from the seed: fold_in(fold_in(seed_key, domain), n).
+_ADD, _SAMPLE = 0, 1
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _real(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a finite float32 array of ``shape``, or ValueError naming the problem."""
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be an array of real numbers: {error}") from error
+    if array.dtype == object or array.dtype.kind not in "fiu":
+        raise ValueError(f"{name} must hold real numbers, got dtype {array.dtype}")
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        as32 = array.astype(np.float32)
+    if not np.all(np.isfinite(as32)):
+        raise ValueError(f"{name} must be finite float32 values (no NaN/inf), got {array!r}")
+    return as32
+
+
+def _flags(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    array = np.asarray(value)
+    if array.dtype == object or array.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be booleans, got dtype {array.dtype}")
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
+    if array.dtype.kind != "b" and not np.all((array == 0) | (array == 1)):
+        raise ValueError(f"{name} must be booleans (0/1), got {array!r}")
+    return array.astype(bool)
+
+
+def _positive_int(value: Any, name: str, least: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
+        raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
+    return int(value)
+
+
+# ------------------------------------------------------------------------ jitted kernels
+
+
+@functools.partial(jax.jit, static_argnums=0, donate_argnums=1)
+def _add(retention: Retention, mem: MemoryState, item: Experience, key: jax.Array):
+    return core.add(retention, mem, item, key)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 3))
+def _sample(mem: MemoryState, sampler: Sampler, key: jax.Array, batch_size: int) -> Batch:
+    return sample(mem, sampler, key, batch_size)
+
+
+@functools.partial(jax.jit, donate_argnums=0)
+def _update(mem: MemoryState, indices: jax.Array, td_errors: jax.Array) -> MemoryState:
+    return core.update_td_errors(mem, indices, td_errors)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 4))
+def _sample_mixture(mems, samplers, probabilities, key, batch_size) -> Batch:
+    return sample_mixture(mems, samplers, probabilities, key, batch_size)
+
+
+def _key(seed: int, domain: int, counter: int) -> jax.Array:
+    return jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), domain), counter)
+
+
+def _to_numpy(batch: Batch) -> Batch:
+    return Batch(*(np.asarray(field) for field in batch))
+
+
+# ------------------------------------------------------------------------------- facade
+
+
+class ReplayMemory:
+    """A fixed-capacity replay memory with a retention policy and a sampling policy.
+
+    Args:
+        capacity: number of slots (>= 1).
+        state_dim: S, length of a state vector.
+        action_dim: A, length of an action vector.
+        retention: who gets overwritten when full: ``FIFO()`` (default), ``KDE(low, high, C)``,
+            ``TDE()``, ``Reservoir()`` or ``Full()``.
+        sampling: who gets read: ``Uniform()`` (default) or ``Prioritized(alpha, beta)``.
+        seed: the one seed all of this memory's randomness derives from.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        state_dim: int,
+        action_dim: int,
+        retention: Retention | None = None,
+        sampling: Sampler | None = None,
+        seed: int = 0,
+    ) -> None:
+        self._capacity = _positive_int(capacity, "capacity")
+        self._state_dim = _positive_int(state_dim, "state_dim")
+        self._action_dim = _positive_int(action_dim, "action_dim", least=0)
+        self._retention = FIFO() if retention is None else retention
+        self._sampling = Uniform() if sampling is None else sampling
+        if not hasattr(self._retention, "select"):
+            raise ValueError(f"retention must be a retention policy, got {retention!r}")
+        if not hasattr(self._sampling, "draw"):
+            raise ValueError(f"sampling must be a sampling policy, got {sampling!r}")
+        self._seed = _positive_int(seed, "seed", least=0)
+        with jax.enable_x64(True):
+            self._mem = core.init(
+                self._retention, self._capacity, self._state_dim, self._action_dim
+            )
+        self._size = 0
+        self._count = 0
+        self._samples_drawn = 0
+
+    # -- description ---------------------------------------------------------------------
+    capacity = property(lambda self: self._capacity, doc="Number of slots.")
+    state_dim = property(lambda self: self._state_dim, doc="Length S of a state vector.")
+    action_dim = property(lambda self: self._action_dim, doc="Length A of an action vector.")
+    retention = property(lambda self: self._retention, doc="The retention policy.")
+    sampling = property(lambda self: self._sampling, doc="The sampling policy.")
+    seed = property(lambda self: self._seed, doc="The seed all randomness derives from.")
+    offered = property(lambda self: self._count, doc="Experiences offered so far (kept or not).")
+
+    def __len__(self) -> int:
+        return self._size
+
+    def __repr__(self) -> str:
+        return (
+            f"ReplayMemory(capacity={self._capacity}, state_dim={self._state_dim}, "
+            f"action_dim={self._action_dim}, retention={self._retention!r}, "
+            f"sampling={self._sampling!r}, seed={self._seed}, size={self._size})"
+        )
+
+    @property
+    def memory_state(self) -> MemoryState:
+        """A copy of the functional state, for use with :mod:`retain.memory.core`."""
+        return jax.tree_util.tree_map(jnp.copy, self._mem)
+
+    # -- contents ------------------------------------------------------------------------
+    def _filled(self, array: jax.Array) -> np.ndarray:
+        return np.array(array[: self._size])
+
+    @property
+    def states(self) -> np.ndarray:
+        """Stored states in slot order, float32 (len, S)."""
+        return self._filled(self._mem.storage.state)
+
+    @property
+    def actions(self) -> np.ndarray:
+        """Stored actions in slot order, float32 (len, A)."""
+        return self._filled(self._mem.storage.action)
+
+    @property
+    def rewards(self) -> np.ndarray:
+        """Stored rewards in slot order, float32 (len,)."""
+        return self._filled(self._mem.storage.reward)
+
+    @property
+    def next_states(self) -> np.ndarray:
+        """Stored next states in slot order, float32 (len, S)."""
+        return self._filled(self._mem.storage.next_state)
+
+    @property
+    def terminated(self) -> np.ndarray:
+        """Stored terminal flags in slot order, bool (len,)."""
+        return self._filled(self._mem.storage.terminated)
+
+    @property
+    def td_errors(self) -> np.ndarray:
+        """Last |TD error| per slot (``inf``: never replayed), float32 (len,)."""
+        return self._filled(self._mem.td_error)
+
+    @property
+    def densities(self) -> np.ndarray:
+        """KDE retention only: eq. 7's density of each stored experience, float64 (len,)."""
+        if not isinstance(self._retention, KDE):
+            raise ValueError(f"densities exist only for KDE retention, not {self._retention!r}")
+        with jax.enable_x64(True):
+            return self._filled(self._retention.densities(self._mem))
+
+    # -- writing -------------------------------------------------------------------------
+    def add(
+        self,
+        state: Any,
+        action: Any,
+        reward: Any,
+        next_state: Any,
+        terminated: Any = False,
+    ) -> int:
+        """Offer one experience. Returns the slot written, or -1 if the policy dropped it.
+
+        Shapes: state (S,), action (A,), reward (), next_state (S,), terminated ().
+        """
+        item = Experience(
+            _real(state, "state", (self._state_dim,)),
+            _real(action, "action", (self._action_dim,)),
+            _real(reward, "reward", ()),
+            _real(next_state, "next_state", (self._state_dim,)),
+            _flags(terminated, "terminated", ()),
+        )
+        return int(self._write(item))
+
+    def add_batch(
+        self,
+        states: Any,
+        actions: Any,
+        rewards: Any,
+        next_states: Any,
+        terminated: Any = None,
+    ) -> np.ndarray:
+        """Offer B experiences in order. Returns the slot of each (-1: dropped), int32 (B,).
+
+        Shapes: states (B, S), actions (B, A), rewards (B,), next_states (B, S),
+        terminated (B,) or None (all False).
+        """
+        rewards_array = np.asarray(rewards)
+        if rewards_array.ndim != 1 or rewards_array.shape[0] < 1:
+            raise ValueError(f"rewards must have shape (B,) with B >= 1, got {rewards_array.shape}")
+        b = rewards_array.shape[0]
+        flags = np.zeros(b, bool) if terminated is None else _flags(terminated, "terminated", (b,))
+        item = Experience(
+            _real(states, "states", (b, self._state_dim)),
+            _real(actions, "actions", (b, self._action_dim)),
+            _real(rewards, "rewards", (b,)),
+            _real(next_states, "next_states", (b, self._state_dim)),
+            flags,
+        )
+        return np.asarray(self._write(item))
+
+    def _write(self, item: Experience) -> jax.Array:
+        with jax.enable_x64(True):
+            key = _key(self._seed, _ADD, self._count)
+            self._mem, slots = _add(self._retention, self._mem, item, key)
+            slots = np.asarray(slots)
+        self._count += int(slots.size)
+        self._size = int(self._mem.size)
+        return slots
+
+    # -- reading -------------------------------------------------------------------------
+    def sample(self, batch_size: int) -> Batch:
+        """A mini-batch drawn by the sampling policy, as numpy arrays (see :class:`Batch`)."""
+        batch_size = _positive_int(batch_size, "batch_size")
+        if self._size == 0:
+            raise ValueError("cannot sample from an empty memory; add experiences first")
+        with jax.enable_x64(True):
+            key = _key(self._seed, _SAMPLE, self._samples_drawn)
+            batch = _to_numpy(_sample(self._mem, self._sampling, key, batch_size))
+        self._samples_drawn += 1
+        return batch
+
+    def update_td_errors(self, indices: Any, td_errors: Any) -> None:
+        """Record the |TD error| of replayed slots. Shapes: indices (B,), td_errors (B,)."""
+        indices_array = np.asarray(indices)
+        if indices_array.dtype.kind not in "iu" or indices_array.ndim != 1:
+            raise ValueError(
+                f"indices must be a 1-D integer array, got dtype {indices_array.dtype} "
+                f"and shape {indices_array.shape}"
+            )
+        if indices_array.size and (indices_array.min() < 0 or indices_array.max() >= self._size):
+            raise ValueError(f"indices must lie in [0, {self._size}), got {indices_array.tolist()}")
+        errors = _real(td_errors, "td_errors", indices_array.shape)
+        with jax.enable_x64(True):
+            self._mem = _update(self._mem, indices_array.astype(np.int32), errors)
+
+    # -- persistence ---------------------------------------------------------------------
+    def _arrays(self) -> dict[str, np.ndarray]:
+        mem = self._mem
+        arrays = {f"storage.{name}": np.asarray(v) for name, v in mem.storage._asdict().items()}
+        arrays["size"] = np.asarray(mem.size)
+        arrays["count"] = np.asarray(mem.count)
+        arrays["td_error"] = np.asarray(mem.td_error)
+        for i, leaf in enumerate(jax.tree_util.tree_leaves(mem.aux)):
+            arrays[f"aux.{i}"] = np.asarray(leaf)
+        return arrays
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the whole memory to ``path`` (npz) atomically; returns the path."""
+        path = Path(path)
+        arrays = self._arrays()
+        meta = {
+            "format": FILE_FORMAT,
+            "version": FILE_VERSION,
+            "capacity": self._capacity,
+            "state_dim": self._state_dim,
+            "action_dim": self._action_dim,
+            "retention": retention_to_dict(self._retention),
+            "sampling": sampler_to_dict(self._sampling),
+            "seed": self._seed,
+            "samples_drawn": self._samples_drawn,
+            "sha256": _digest(arrays),
+        }
+        buffer = io.BytesIO()
+        np.savez(buffer, meta=np.array(json.dumps(meta)), **arrays)
+        _atomic_write(path, buffer.getvalue())
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> ReplayMemory:
+        """Read a memory written by :meth:`save`; ValueError if the file is not one or corrupt."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                arrays = {name: data[name] for name in data.files if name != "meta"}
+        except (OSError, ValueError, KeyError, EOFError) as error:
+            raise ValueError(f"{path} is not a readable retain memory file: {error}") from error
+        except Exception as error:  # zipfile.BadZipFile and friends: a damaged file
+            raise ValueError(f"{path} is damaged: {error}") from error
+        if meta.get("format") != FILE_FORMAT:
+            raise ValueError(f"{path} is not a retain memory file (format {meta.get('format')!r})")
+        if meta.get("version") != FILE_VERSION:
+            raise ValueError(
+                f"{path} has format version {meta.get('version')}; this retain reads {FILE_VERSION}"
+            )
+        if meta.get("sha256") != _digest(arrays):
+            raise ValueError(f"{path} is corrupted: its checksum does not match its contents")
+        memory = cls(
+            meta["capacity"],
+            meta["state_dim"],
+            meta["action_dim"],
+            retention=retention_from_dict(meta["retention"]),
+            sampling=sampler_from_dict(meta["sampling"]),
+            seed=meta["seed"],
+        )
+        template = memory._arrays()
+        if set(template) != set(arrays) or any(
+            template[k].shape != arrays[k].shape or template[k].dtype != arrays[k].dtype
+            for k in template
+        ):
+            raise ValueError(f"{path} does not match the memory its header describes")
+        with jax.enable_x64(True):
+            aux_leaves, aux_tree = jax.tree_util.tree_flatten(memory._mem.aux)
+            memory._mem = MemoryState(
+                storage=Experience(
+                    **{name: jnp.asarray(arrays[f"storage.{name}"]) for name in Experience._fields}
+                ),
+                size=jnp.asarray(arrays["size"]),
+                count=jnp.asarray(arrays["count"]),
+                td_error=jnp.asarray(arrays["td_error"]),
+                aux=jax.tree_util.tree_unflatten(
+                    aux_tree, [jnp.asarray(arrays[f"aux.{i}"]) for i in range(len(aux_leaves))]
+                ),
+            )
+        memory._size = int(arrays["size"])
+        memory._count = int(arrays["count"])
+        memory._samples_drawn = int(meta["samples_drawn"])
+        return memory
+
+
+def _digest(arrays: dict[str, np.ndarray]) -> str:
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        array = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}|{array.dtype.str}|{array.shape}|".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def _atomic_write(path: Path, payload: bytes) -> None:
+    """Write ``payload`` to a temporary file beside ``path``, fsync it, then rename over."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(temporary, "wb") as handle:
+            handle.write(payload)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    finally:
+        if temporary.exists():
+            temporary.unlink()
+
+
+# --------------------------------------------------------------------------- mixture
+
+
+class MixtureMemory:
+    """Several memories fed the same stream, sampled as a mixture (the paper's D_π + D_U).
+
+    Each element of a batch comes from memory k with probability ``probabilities[k]``; a
+    schedule (``Linear``/``Constant``) gives the probability of the *last* memory as a function
+    of a step the caller passes (e.g. the episode), the rest going to the first.
+
+    Args:
+        memories: the memories, e.g. ``[ReplayMemory(..., FIFO()), ReplayMemory(..., KDE(...))]``.
+        probabilities: K probabilities summing to 1, or a schedule for two memories.
+        seed: the seed of the mixture's own draws.
+    """
+
+    def __init__(
+        self,
+        memories: Sequence[ReplayMemory],
+        probabilities: Sequence[float] | Constant | Linear,
+        seed: int = 0,
+    ) -> None:
+        memories = list(memories)
+        if not memories or not all(isinstance(m, ReplayMemory) for m in memories):
+            raise ValueError("memories must be a non-empty sequence of ReplayMemory")
+        dims = {(m.state_dim, m.action_dim) for m in memories}
+        if len(dims) != 1:
+            raise ValueError(f"memories of a mixture must share state/action dims, got {dims}")
+        if isinstance(probabilities, Constant | Linear):
+            if len(memories) != 2:
+                raise ValueError("a schedule sets the second of exactly two memories")
+            self._schedule = probabilities
+            self._probabilities = None
+        else:
+            p = _real(probabilities, "probabilities", (len(memories),)).astype(np.float64)
+            if np.any(p < 0) or abs(p.sum() - 1.0) > 1e-6:
+                raise ValueError(f"probabilities must be >= 0 and sum to 1, got {p.tolist()}")
+            self._schedule = None
+            self._probabilities = p
+        self._memories = memories
+        self._seed = _positive_int(seed, "seed", least=0)
+        self._samples_drawn = 0
+
+    memories = property(lambda self: tuple(self._memories), doc="The mixed memories.")
+
+    def probabilities(self, step: int = 0) -> np.ndarray:
+        """The mixture probabilities at ``step``, shape (K,)."""
+        if self._schedule is None:
+            return self._probabilities.copy()
+        last = float(np.clip(self._schedule(step), 0.0, 1.0))
+        return np.array([1.0 - last, last])
+
+    def add(self, state: Any, action: Any, reward: Any, next_state: Any, terminated: Any = False):
+        """Offer one experience to every memory; returns the slot in each."""
+        # Validate once against the first memory so a rejection changes no memory.
+        first = self._memories[0]
+        _real(state, "state", (first.state_dim,))
+        _real(action, "action", (first.action_dim,))
+        _real(reward, "reward", ())
+        _real(next_state, "next_state", (first.state_dim,))
+        _flags(terminated, "terminated", ())
+        return tuple(m.add(state, action, reward, next_state, terminated) for m in self._memories)
+
+    def sample(self, batch_size: int, step: int = 0) -> Batch:
+        """A mixed batch; ``batch.source[b]`` is the memory element b came from."""
+        batch_size = _positive_int(batch_size, "batch_size")
+        if all(len(m) == 0 for m in self._memories):
+            raise ValueError("cannot sample from empty memories; add experiences first")
+        with jax.enable_x64(True):
+            key = _key(self._seed, _SAMPLE, self._samples_drawn)
+            batch = _sample_mixture(
+                tuple(m._mem for m in self._memories),
+                tuple(m.sampling for m in self._memories),
+                jnp.asarray(self.probabilities(step), jnp.float32),
+                key,
+                batch_size,
+            )
+        self._samples_drawn += 1
+        return _to_numpy(batch)
+
+    def update_td_errors(self, batch: Batch, td_errors: Any) -> None:
+        """Route each element's |TD error| back to the memory it came from."""
+        errors = _real(td_errors, "td_errors", batch.indices.shape)
+        source = np.asarray(batch.source)
+        if source.shape != batch.indices.shape or np.any(
+            (source < 0) | (source >= len(self._memories))
+        ):
+            raise ValueError("batch.source must name one of this mixture's memories per element")
+        for k, memory in enumerate(self._memories):  # check all first: reject without change
+            mine = batch.indices[source == k]
+            if mine.size and (mine.min() < 0 or mine.max() >= len(memory)):
+                raise ValueError(f"batch.indices for memory {k} must lie in [0, {len(memory)})")
+        for k, memory in enumerate(self._memories):
+            mine = source == k
+            if np.any(mine):
+                memory.update_td_errors(batch.indices[mine], errors[mine])

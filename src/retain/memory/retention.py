@@ -1,0 +1,289 @@
+"""Retention policies: which stored experience a new one overwrites once the memory is full.
+
+Each policy is a small frozen (hashable) dataclass, so it can be a static argument of ``jit``.
+All of them share one protocol, used by :func:`retain.memory.core.add`:
+
+* ``init_aux(capacity, state_dim, action_dim)``: the policy's own state (``()`` if none);
+* ``select(mem, item, key) -> (slot, write)``: the slot to overwrite when the memory is full, and
+  whether to write at all (reservoir and ``Full`` may drop the experience);
+* ``update_aux(mem, slot, write, item) -> aux``: the policy's state after ``item`` is written at
+  ``slot`` (``mem`` is the state before the write).
+
+While the memory is filling, every policy writes the next free slot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from retain.memory.storage import (
+    INDEX_DTYPE,
+    Experience,
+    MemoryState,
+    first_index_of_max,
+    first_index_of_min,
+)
+
+Array = jax.Array
+
+
+def _no_aux(capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
+    return ()
+
+
+@dataclasses.dataclass(frozen=True)
+class FIFO:
+    """First in, first out: overwrite the oldest experience (the standard replay memory)."""
+
+    name: ClassVar[str] = "fifo"
+
+    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
+        return _no_aux(capacity, state_dim, action_dim)
+
+    def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
+        return (mem.count % mem.capacity).astype(INDEX_DTYPE), jnp.bool_(True)
+
+    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
+        return mem.aux
+
+
+@dataclasses.dataclass(frozen=True)
+class Full:
+    """Never overwrite: once full, new experiences are dropped (slot -1)."""
+
+    name: ClassVar[str] = "full"
+
+    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
+        return _no_aux(capacity, state_dim, action_dim)
+
+    def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
+        return jnp.asarray(0, INDEX_DTYPE), jnp.bool_(False)
+
+    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
+        return mem.aux
+
+
+@dataclasses.dataclass(frozen=True)
+class Reservoir:
+    """Reservoir sampling (Vitter's algorithm R): after t offers each is kept with prob. N/t.
+
+    The t-th experience (t > N) is written with probability N/t into a uniformly chosen slot.
+    """
+
+    name: ClassVar[str] = "reservoir"
+
+    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
+        return _no_aux(capacity, state_dim, action_dim)
+
+    def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
+        offers = mem.count + 1  # this experience is the offers-th one
+        draw = jax.random.randint(key, (), 0, offers, dtype=INDEX_DTYPE)
+        write = draw < mem.capacity
+        return jnp.where(write, draw, 0).astype(INDEX_DTYPE), write
+
+    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
+        return mem.aux
+
+
+@dataclasses.dataclass(frozen=True)
+class TDE:
+    """TD-error retention (after Schaul et al.): overwrite the lowest |TD error|.
+
+    A new experience has |TD error| = +inf until a replay reports one
+    (:func:`retain.memory.core.update_td_errors`); ties go to the lowest slot.
+    """
+
+    name: ClassVar[str] = "tde"
+
+    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
+        return _no_aux(capacity, state_dim, action_dim)
+
+    def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
+        return first_index_of_min(mem.td_error), jnp.bool_(True)
+
+    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
+        return mem.aux
+
+
+class KDEAux(NamedTuple):
+    """KDE retention state.
+
+    Attributes:
+        features: normalized state-action vectors, feature-major, shape (D, capacity). The
+            feature-major layout keeps each kernel row a sweep over contiguous arrays.
+        kernel_sums: Σ_j k(x_i, x_j) over the filled slots j (j = i included), shape
+            (capacity,); eq. 7's density is this divided by the memory size.
+    """
+
+    features: Array
+    kernel_sums: Array
+
+
+def density_dtype() -> jnp.dtype:
+    """float64 when JAX's x64 mode is on (where the library runs memories), else float32."""
+    return jax.dtypes.canonicalize_dtype(jnp.float64)
+
+
+def kernel_row(features: Array, x: Array, C: float) -> Array:
+    """k(x_j, x) = exp(-Σ_d (x_jd - x_d)² / C_d) with C_d = 2 / C, for all stored x_j.
+
+    Args:
+        features: normalized vectors, feature-major, shape (D, N).
+        x: one normalized vector, shape (D,).
+    Returns:
+        shape (N,).
+    """
+    squared = jnp.zeros(features.shape[1:], features.dtype)
+    for d in range(features.shape[0]):  # D is small and static; 1-D sweeps vectorize best
+        squared = squared + (features[d] - x[d]) ** 2
+    return jnp.exp(-0.5 * C * squared)
+
+
+def _as_bounds(value: Any, name: str) -> tuple[float, ...]:
+    try:
+        bounds = tuple(float(v) for v in value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"KDE {name} must be a sequence of numbers, got {value!r}") from error
+    if not bounds:
+        raise ValueError(f"KDE {name} must give one bound per state and action dimension")
+    if not all(math.isfinite(v) for v in bounds):
+        raise ValueError(f"KDE {name} must be finite, got {bounds}")
+    return bounds
+
+
+@dataclasses.dataclass(frozen=True)
+class KDE:
+    """Distribution-based retention (paper eq. 7): overwrite the most densely surrounded one.
+
+    i* = argmax_i (1/|D|) Σ_j exp(-Σ_d (x_id - x_jd)² / C_d), over the state-action vectors x,
+    each dimension's range [low_d, high_d] mapped to [-1, 1], so |d| = 2 and C_d = 2 / C.
+
+    The densities are maintained incrementally, O(N·D) per insert: when x_new replaces x_old,
+    every stored density loses k(·, x_old) and gains k(·, x_new). With float64 densities (x64
+    mode, which :class:`~retain.memory.replay.ReplayMemory` and the engine use) they stay exact
+    to ~1e-13 relative, so the chosen slots equal a naive evaluation of eq. 7. In float32 code,
+    call :func:`resync` now and then (e.g. once per episode) to recompute them exactly.
+
+    Args:
+        C: kernel constant; the kernel's standard deviation is 1/sqrt(C) in normalized units.
+            Default 10 (σ ≈ 0.32, about a sixth of each range): near the nearest-neighbour
+            spacing of a few thousand points in 5 dimensions.
+        low: lower bound of each dimension, state dimensions first, then action dimensions.
+        high: upper bound of each dimension, same order.
+    """
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    C: float = 10.0
+
+    name: ClassVar[str] = "kde"
+
+    def __post_init__(self) -> None:
+        low, high = _as_bounds(self.low, "low"), _as_bounds(self.high, "high")
+        if len(low) != len(high):
+            raise ValueError(f"KDE low and high differ in length: {len(low)} vs {len(high)}")
+        bad = [d for d, (lo, hi) in enumerate(zip(low, high, strict=True)) if not lo < hi]
+        if bad:
+            raise ValueError(
+                f"KDE needs low < high in every dimension; not so in dimension(s) {bad}"
+            )
+        if isinstance(self.C, bool) or not isinstance(self.C, int | float):
+            raise ValueError(f"KDE C must be a number > 0, got {self.C!r}")
+        if not (math.isfinite(self.C) and self.C > 0):
+            raise ValueError(f"KDE C must be finite and > 0, got {self.C}")
+        object.__setattr__(self, "low", low)
+        object.__setattr__(self, "high", high)
+        object.__setattr__(self, "C", float(self.C))
+
+    @property
+    def dim(self) -> int:
+        """Dimension D of the state-action space."""
+        return len(self.low)
+
+    def features(self, state: Array, action: Array) -> Array:
+        """Normalized state-action vectors in [-1, 1]: shapes (..., S), (..., A) -> (..., D)."""
+        dtype = density_dtype()
+        x = jnp.concatenate([jnp.asarray(state, dtype), jnp.asarray(action, dtype)], axis=-1)
+        low = jnp.asarray(self.low, dtype)
+        high = jnp.asarray(self.high, dtype)
+        return 2.0 * (x - low) / (high - low) - 1.0
+
+    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> KDEAux:
+        if state_dim + action_dim != self.dim:
+            raise ValueError(
+                f"KDE has {self.dim} bounds but the memory has state_dim + action_dim = "
+                f"{state_dim} + {action_dim} = {state_dim + action_dim}"
+            )
+        dtype = density_dtype()
+        return KDEAux(jnp.zeros((self.dim, capacity), dtype), jnp.zeros((capacity,), dtype))
+
+    def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
+        valid = jnp.arange(mem.capacity) < mem.size
+        sums = jnp.where(valid, mem.aux.kernel_sums, -jnp.inf)
+        return first_index_of_max(sums), jnp.bool_(True)
+
+    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> KDEAux:
+        features, sums = mem.aux
+        x_new = self.features(item.state, item.action).astype(features.dtype)
+        slots = jnp.arange(mem.capacity)
+        valid = slots < mem.size
+        overwrites = slot < mem.size  # false while filling: slot is the next free one
+        k_old = jnp.where(valid & overwrites, kernel_row(features, features[:, slot], self.C), 0.0)
+        valid_after = valid | (slots == slot)
+        # k(x_j, x_new) over the contents after the write: only column `slot` changes, to 1.
+        k_new = kernel_row(features, x_new, self.C).at[slot].set(1.0)
+        k_new = jnp.where(valid_after, k_new, 0.0)
+        sums = (sums - k_old + k_new).at[slot].set(jnp.sum(k_new))
+        # KDE always writes (``write`` is always true), so no O(N) select on it is needed.
+        return KDEAux(features.at[:, slot].set(x_new), sums)
+
+    def exact_kernel_sums(self, mem: MemoryState) -> Array:
+        """Σ_j k(x_i, x_j) recomputed from scratch, O(N²·D), shape (capacity,)."""
+        features = mem.aux.features
+        valid = jnp.arange(mem.capacity) < mem.size
+
+        def one(i: Array) -> Array:
+            return jnp.sum(jnp.where(valid, kernel_row(features, features[:, i], self.C), 0.0))
+
+        sums = jax.lax.map(one, jnp.arange(mem.capacity))
+        return jnp.where(valid, sums, 0.0)
+
+    def densities(self, mem: MemoryState) -> Array:
+        """Eq. 7's density of each slot, (1/|D|) Σ_j k(x_i, x_j); 0 for empty slots. (capacity,)."""
+        return mem.aux.kernel_sums / jnp.maximum(mem.size, 1)
+
+
+def resync(retention: KDE, mem: MemoryState) -> MemoryState:
+    """The memory with its KDE densities recomputed exactly (O(N²·D)); for float32 code."""
+    sums = retention.exact_kernel_sums(mem)
+    return mem._replace(aux=mem.aux._replace(kernel_sums=sums))
+
+
+#: Every retention policy, by its ``name`` (used by save/load and configs).
+RETENTION_POLICIES: dict[str, type] = {
+    policy.name: policy for policy in (FIFO, Full, Reservoir, TDE, KDE)
+}
+
+Retention = FIFO | Full | Reservoir | TDE | KDE
+
+
+def retention_to_dict(retention: Retention) -> dict[str, Any]:
+    """A JSON-able description: ``{"name": ..., **fields}``."""
+    return {"name": retention.name, **dataclasses.asdict(retention)}
+
+
+def retention_from_dict(spec: dict[str, Any]) -> Retention:
+    """Inverse of :func:`retention_to_dict`; raises ValueError on an unknown name or field."""
+    spec = dict(spec)
+    name = spec.pop("name", None)
+    if name not in RETENTION_POLICIES:
+        raise ValueError(f"unknown retention policy {name!r}; known: {sorted(RETENTION_POLICIES)}")
+    try:
+        return RETENTION_POLICIES[name](**spec)
+    except TypeError as error:
+        raise ValueError(f"bad fields for retention policy {name!r}: {error}") from error

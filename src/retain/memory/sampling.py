@@ -1,0 +1,229 @@
+"""Sampling policies: which stored experiences a mini-batch contains.
+
+* :class:`Uniform`: every filled slot equally likely.
+* :class:`Prioritized`: proportional prioritized replay (Schaul et al. 2016),
+  P(i) = p_i^α / Σ_k p_k^α with p_i = |δ_i| + ε, importance weights w_i = (n P(i))^-β / max_k w_k.
+  Experiences never replayed (|δ| = +inf) get the largest finite priority in the memory.
+* :func:`sample_mixture`: each element of a batch comes from memory k with probability p_k (the
+  paper's β for the two-memory method); :class:`Linear` and :class:`Constant` schedule it.
+
+Sampling from an empty memory inside ``jit`` cannot raise; it returns slot 0 (zeros). The
+imperative :class:`~retain.memory.replay.ReplayMemory` checks and raises instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Any, ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from retain.memory.storage import INDEX_DTYPE, STORAGE_DTYPE, MemoryState, gather
+
+Array = jax.Array
+
+
+class Batch(NamedTuple):
+    """A mini-batch. Shapes: state (B, S), action (B, A), reward (B,), next_state (B, S),
+    terminated (B,), indices (B,) slots in their memory, weights (B,) importance weights
+    (1 for uniform sampling), source (B,) which memory of a mixture each came from."""
+
+    state: Array
+    action: Array
+    reward: Array
+    next_state: Array
+    terminated: Array
+    indices: Array
+    weights: Array
+    source: Array
+
+
+def _check_number(owner: str, name: str, value: Any, low: float, high: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{owner} {name} must be a number, got {value!r}")
+    if not (math.isfinite(value) and low <= value <= high):
+        raise ValueError(f"{owner} {name} must lie in [{low}, {high}], got {value}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Uniform:
+    """Uniform sampling over the filled slots, with replacement."""
+
+    name: ClassVar[str] = "uniform"
+
+    def draw(self, mem: MemoryState, key: Array, batch_size: int) -> tuple[Array, Array]:
+        """(indices (B,), weights (B,)) for one batch."""
+        indices = jax.random.randint(
+            key, (batch_size,), 0, jnp.maximum(mem.size, 1), dtype=INDEX_DTYPE
+        )
+        return indices, jnp.ones((batch_size,), STORAGE_DTYPE)
+
+
+@dataclasses.dataclass(frozen=True)
+class Prioritized:
+    """Proportional prioritized replay with importance-sampling weights (Schaul et al.).
+
+    Args:
+        alpha: priority exponent α (0 = uniform).
+        beta: importance-sampling exponent β (1 = full correction).
+        eps: added to |δ| so no experience has zero probability.
+    """
+
+    alpha: float = 0.6
+    beta: float = 0.4
+    eps: float = 1e-6
+
+    name: ClassVar[str] = "prioritized"
+
+    def __post_init__(self) -> None:
+        _check_number("Prioritized", "alpha", self.alpha, 0.0, math.inf)
+        _check_number("Prioritized", "beta", self.beta, 0.0, math.inf)
+        _check_number("Prioritized", "eps", self.eps, 0.0, math.inf)
+        if self.eps <= 0:
+            raise ValueError(f"Prioritized eps must be > 0, got {self.eps}")
+
+    def priorities(self, mem: MemoryState) -> Array:
+        """p_i^α per slot (0 for empty slots), shape (capacity,)."""
+        valid = jnp.arange(mem.capacity) < mem.size
+        td = mem.td_error
+        known = valid & jnp.isfinite(td)
+        largest = jnp.max(jnp.where(known, td, 0.0))
+        fresh = jnp.where(jnp.any(known), largest, 1.0)
+        priority = jnp.where(jnp.isfinite(td), td, fresh) + self.eps
+        return jnp.where(valid, priority**self.alpha, 0.0)
+
+    def draw(self, mem: MemoryState, key: Array, batch_size: int) -> tuple[Array, Array]:
+        """(indices (B,), weights (B,)) for one batch."""
+        priority = self.priorities(mem)
+        cumulative = jnp.cumsum(priority)
+        total = cumulative[-1]
+        targets = jax.random.uniform(key, (batch_size,), cumulative.dtype) * total
+        last = jnp.maximum(mem.size - 1, 0)
+        indices = jnp.clip(jnp.searchsorted(cumulative, targets, side="right"), 0, last)
+        indices = indices.astype(INDEX_DTYPE)
+        size = jnp.maximum(mem.size, 1).astype(cumulative.dtype)
+        probability = priority[indices] / total
+        smallest = jnp.min(jnp.where(priority > 0, priority, jnp.inf)) / total
+        weights = (size * probability) ** (-self.beta) / (size * smallest) ** (-self.beta)
+        return indices, weights.astype(STORAGE_DTYPE)
+
+
+Sampler = Uniform | Prioritized
+
+
+def sample(mem: MemoryState, sampler: Sampler, key: Array, batch_size: int) -> Batch:
+    """One mini-batch of ``batch_size`` experiences from one memory."""
+    indices, weights = sampler.draw(mem, key, batch_size)
+    return Batch(
+        *gather(mem.storage, indices),
+        indices=indices,
+        weights=weights,
+        source=jnp.zeros((batch_size,), INDEX_DTYPE),
+    )
+
+
+def sample_mixture(
+    mems: Sequence[MemoryState],
+    samplers: Sequence[Sampler],
+    probabilities: Array,
+    key: Array,
+    batch_size: int,
+) -> Batch:
+    """A batch whose each element comes from memory k with probability ``probabilities[k]``.
+
+    Empty memories get probability 0 (the rest is renormalized), so a mixture works from the
+    first experience on. For the paper's method pass (D_π, D_U) and (1 - β, β).
+
+    Args:
+        mems: K memory states (capacities may differ).
+        samplers: K sampling policies, one per memory.
+        probabilities: shape (K,), non-negative, summing to 1.
+    Returns:
+        a :class:`Batch` with ``source`` (B,) the memory index of each element.
+    """
+    if len(mems) != len(samplers) or not mems:
+        raise ValueError(f"need one sampler per memory, got {len(mems)} and {len(samplers)}")
+    probabilities = jnp.asarray(probabilities, jnp.float32)
+    if probabilities.shape != (len(mems),):
+        raise ValueError(f"probabilities must have shape ({len(mems)},), got {probabilities.shape}")
+    keys = jax.random.split(key, len(mems) + 1)
+    nonempty = jnp.stack([mem.size > 0 for mem in mems])
+    weights = jnp.where(nonempty, probabilities, 0.0)
+    weights = weights / jnp.maximum(jnp.sum(weights), jnp.finfo(jnp.float32).tiny)
+    source = jax.random.categorical(keys[0], jnp.log(weights), shape=(batch_size,)).astype(
+        INDEX_DTYPE
+    )
+    parts = [
+        sample(mem, s, k, batch_size) for mem, s, k in zip(mems, samplers, keys[1:], strict=True)
+    ]
+
+    def pick(*fields: Array) -> Array:
+        stacked = jnp.stack(fields)  # (K, B, ...)
+        return jnp.take_along_axis(
+            stacked, source.reshape((1, batch_size) + (1,) * (stacked.ndim - 2)), axis=0
+        )[0]
+
+    mixed = jax.tree_util.tree_map(pick, *parts)
+    return mixed._replace(source=source)
+
+
+@dataclasses.dataclass(frozen=True)
+class Constant:
+    """A constant schedule: ``value`` at every step."""
+
+    value: float
+
+    def __post_init__(self) -> None:
+        _check_number("Constant schedule", "value", self.value, -math.inf, math.inf)
+
+    def __call__(self, step: Array) -> Array:
+        return jnp.full(jnp.shape(step), self.value, jnp.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class Linear:
+    """Linear from ``start`` (at step ``begin``) to ``end`` (at step ``begin + steps``), then flat.
+
+    E.g. the paper's suggested extension, a mixture β that rises as exploration decays:
+    ``Linear(start=0.1, end=0.5, steps=1500)`` over episodes.
+    """
+
+    start: float
+    end: float
+    steps: int
+    begin: int = 0
+
+    def __post_init__(self) -> None:
+        _check_number("Linear schedule", "start", self.start, -math.inf, math.inf)
+        _check_number("Linear schedule", "end", self.end, -math.inf, math.inf)
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
+            raise ValueError(f"Linear schedule steps must be an int >= 1, got {self.steps!r}")
+        if isinstance(self.begin, bool) or not isinstance(self.begin, int) or self.begin < 0:
+            raise ValueError(f"Linear schedule begin must be an int >= 0, got {self.begin!r}")
+
+    def __call__(self, step: Array) -> Array:
+        fraction = jnp.clip((jnp.asarray(step, jnp.float32) - self.begin) / self.steps, 0.0, 1.0)
+        return (self.start + fraction * (self.end - self.start)).astype(jnp.float32)
+
+
+SAMPLERS: dict[str, type] = {s.name: s for s in (Uniform, Prioritized)}
+
+
+def sampler_to_dict(sampler: Sampler) -> dict[str, Any]:
+    """A JSON-able description: ``{"name": ..., **fields}``."""
+    return {"name": sampler.name, **dataclasses.asdict(sampler)}
+
+
+def sampler_from_dict(spec: dict[str, Any]) -> Sampler:
+    """Inverse of :func:`sampler_to_dict`; raises ValueError on an unknown name or field."""
+    spec = dict(spec)
+    name = spec.pop("name", None)
+    if name not in SAMPLERS:
+        raise ValueError(f"unknown sampler {name!r}; known: {sorted(SAMPLERS)}")
+    try:
+        return SAMPLERS[name](**spec)
+    except TypeError as error:
+        raise ValueError(f"bad fields for sampler {name!r}: {error}") from error

@@ -1,0 +1,120 @@
+"""Fixed-capacity experience storage as a pytree of arrays (the state every memory shares).
+
+Storage knows nothing of who gets overwritten (retention) or who gets read (sampling): it holds
+the experiences, how many slots are filled, how many experiences were offered, and the last
+known |TD error| of each slot (``+inf`` until the slot is replayed), which TD-error retention and
+prioritized sampling read.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+#: dtype of stored experiences; float32 like the networks that read them.
+STORAGE_DTYPE = jnp.float32
+#: dtype of counters (slots, sizes, counts).
+INDEX_DTYPE = jnp.int32
+
+
+class Experience(NamedTuple):
+    """One experience ⟨s, a, r, s'⟩ and whether s' is terminal, or a batch of them.
+
+    Shapes: state (..., S), action (..., A), reward (...), next_state (..., S), terminated (...).
+    """
+
+    state: Array
+    action: Array
+    reward: Array
+    next_state: Array
+    terminated: Array
+
+
+class MemoryState(NamedTuple):
+    """The whole state of one memory; a pytree, so it can be a ``lax.scan`` carry or vmapped.
+
+    Attributes:
+        storage: experiences, leading axis ``capacity``; slots ``>= size`` hold zeros.
+        size: number of filled slots, int32 ().
+        count: number of experiences offered so far (written or not), int32 ().
+        td_error: last |TD error| per slot, float32 (capacity,); ``+inf`` = never replayed.
+        aux: the retention policy's own state (e.g. KDE densities); ``()`` when it has none.
+    """
+
+    storage: Experience
+    size: Array
+    count: Array
+    td_error: Array
+    aux: Any
+
+    @property
+    def capacity(self) -> int:
+        """Number of slots (static)."""
+        return self.td_error.shape[-1]
+
+
+def empty_storage(capacity: int, state_dim: int, action_dim: int) -> Experience:
+    """Zero-filled storage with ``capacity`` slots."""
+    zeros = jnp.zeros
+    return Experience(
+        state=zeros((capacity, state_dim), STORAGE_DTYPE),
+        action=zeros((capacity, action_dim), STORAGE_DTYPE),
+        reward=zeros((capacity,), STORAGE_DTYPE),
+        next_state=zeros((capacity, state_dim), STORAGE_DTYPE),
+        terminated=zeros((capacity,), jnp.bool_),
+    )
+
+
+def as_experience(
+    state: Array,
+    action: Array,
+    reward: Array,
+    next_state: Array,
+    terminated: Array | bool = False,
+) -> Experience:
+    """Pack arrays into an :class:`Experience` with storage dtypes (no validation).
+
+    Shapes: state (..., S), action (..., A), reward (...), next_state (..., S), terminated (...).
+    """
+    reward = jnp.asarray(reward, STORAGE_DTYPE)
+    return Experience(
+        state=jnp.asarray(state, STORAGE_DTYPE),
+        action=jnp.asarray(action, STORAGE_DTYPE),
+        reward=reward,
+        next_state=jnp.asarray(next_state, STORAGE_DTYPE),
+        terminated=jnp.broadcast_to(jnp.asarray(terminated, jnp.bool_), reward.shape),
+    )
+
+
+def gather(storage: Experience, indices: Array) -> Experience:
+    """Experiences at ``indices`` (shape (B,)); each field gains a leading B axis."""
+    return jax.tree_util.tree_map(lambda buffer: buffer[indices], storage)
+
+
+def write_slot(storage: Experience, slot: Array, item: Experience, write: Array) -> Experience:
+    """Storage with ``item`` written at ``slot`` when ``write`` is true (O(dim), not O(N))."""
+    return jax.tree_util.tree_map(
+        lambda buffer, value: buffer.at[slot].set(jnp.where(write, value, buffer[slot])),
+        storage,
+        item,
+    )
+
+
+def first_index_of_max(values: Array) -> Array:
+    """argmax over the last axis, ties to the lowest index.
+
+    Written as max + min-of-matching-indices because XLA's CPU argmax (a variadic reduction) is
+    several times slower than two plain reductions on long arrays. Shape (..., N) -> (...).
+    """
+    best = jnp.max(values, axis=-1, keepdims=True)
+    indices = jnp.arange(values.shape[-1], dtype=INDEX_DTYPE)
+    return jnp.min(jnp.where(values == best, indices, values.shape[-1]), axis=-1)
+
+
+def first_index_of_min(values: Array) -> Array:
+    """argmin over the last axis, ties to the lowest index. Shape (..., N) -> (...)."""
+    return first_index_of_max(-values)

@@ -1,0 +1,474 @@
+"""Functional memory core: retention policies, sampling, mixture, hypothetical experiences."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from retain.envs import magman
+from retain.memory import core
+from retain.memory.hypothetical import Hypothetical
+from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir, resync
+from retain.memory.sampling import Constant, Linear, Prioritized, Uniform, sample, sample_mixture
+from retain.memory.storage import Experience, first_index_of_max, first_index_of_min
+
+S, A = 2, 1
+LOW, HIGH = (-1.0, -2.0, 0.0), (1.0, 2.0, 1.0)
+POLICIES = {
+    "fifo": FIFO(),
+    "full": Full(),
+    "reservoir": Reservoir(),
+    "tde": TDE(),
+    "kde": KDE(low=LOW, high=HIGH, C=10.0),
+}
+
+
+@functools.cache
+def add_one_jit(retention):
+    return jax.jit(functools.partial(core.add_one, retention))
+
+
+def experience(value: float) -> Experience:
+    """A recognizable experience: every field derived from ``value``."""
+    return core.as_experience(
+        jnp.array([value, -value]) / 100.0,
+        jnp.array([abs(value) % 1.0]),
+        value,
+        jnp.array([value, value]) / 100.0,
+        False,
+    )
+
+
+def run_stream(retention, capacity: int, values, seed: int = 0):
+    with jax.enable_x64(True):
+        mem = core.init(retention, capacity, S, A)
+        slots = []
+        for t, v in enumerate(values):
+            mem, slot = add_one_jit(retention)(mem, experience(v), jax.random.key(seed * 7919 + t))
+            slots.append(int(slot))
+    return mem, slots
+
+
+# ------------------------------------------------------------------------- all policies
+
+CAPACITIES = st.sampled_from([1, 3, 8])
+STREAMS = st.lists(st.integers(-99, 99).map(float), min_size=0, max_size=30)
+
+
+@settings(max_examples=25, deadline=None)
+@given(name=st.sampled_from(sorted(POLICIES)), capacity=CAPACITIES, values=STREAMS)
+def test_size_never_exceeds_capacity(name, capacity, values):
+    mem, slots = run_stream(POLICIES[name], capacity, values)
+    assert int(mem.size) == min(len(values), capacity)  # every policy fills first
+    assert int(mem.count) == len(values)
+    assert all(-1 <= s < capacity for s in slots)
+    # slots beyond size hold nothing; stored rewards are values that were offered
+    rewards = np.asarray(mem.storage.reward)
+    assert set(rewards[: int(mem.size)].tolist()) <= set(values)
+    assert np.all(rewards[int(mem.size) :] == 0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(capacity=CAPACITIES, values=STREAMS)
+def test_fifo_keeps_the_last_capacity_in_order(capacity, values):
+    mem, slots = run_stream(FIFO(), capacity, values)
+    assert slots == [t % capacity for t in range(len(values))]
+    kept = values[-capacity:] if values else []
+    oldest = len(values) % capacity if len(values) >= capacity else 0
+    rewards = np.asarray(mem.storage.reward)[: int(mem.size)]
+    in_age_order = np.roll(rewards, -oldest).tolist()
+    assert in_age_order == kept
+
+
+@settings(max_examples=25, deadline=None)
+@given(capacity=CAPACITIES, values=STREAMS)
+def test_full_never_overwrites(capacity, values):
+    mem, slots = run_stream(Full(), capacity, values)
+    assert np.asarray(mem.storage.reward)[: int(mem.size)].tolist() == values[:capacity]
+    assert slots[capacity:] == [-1] * max(0, len(values) - capacity)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    capacity=CAPACITIES,
+    values=st.lists(st.integers(-99, 99).map(float), min_size=1, max_size=20),
+    errors=st.lists(st.floats(0, 10, allow_nan=False), min_size=8, max_size=8),
+    newcomer=st.integers(-99, 99).map(float),
+)
+def test_tde_overwrites_the_minimum(capacity, values, errors, newcomer):
+    retention = TDE()
+    mem, _ = run_stream(retention, capacity, values)
+    size = int(mem.size)
+    replayed = np.arange(size)[: max(size - 1, 0)]  # the last slot stays un-replayed (+inf)
+    with jax.enable_x64(True):
+        mem = core.update_td_errors(mem, replayed, jnp.asarray(errors[: len(replayed)]))
+        td = np.asarray(mem.td_error)
+        mem2, slot = add_one_jit(retention)(mem, experience(newcomer), jax.random.key(0))
+    if size < capacity:
+        assert int(slot) == size
+    else:
+        assert int(slot) == int(np.argmin(td))  # numpy's argmin: first of the minima
+        assert np.isinf(np.asarray(mem2.td_error)[int(slot)])  # new: +inf until replayed
+
+
+def test_tde_prefers_replayed_over_new():
+    mem, _ = run_stream(TDE(), 4, [1.0, 2.0, 3.0, 4.0])
+    with jax.enable_x64(True):
+        mem = core.update_td_errors(mem, jnp.array([2]), jnp.array([-0.5]))  # |δ| is stored
+        assert float(mem.td_error[2]) == 0.5
+        mem, slot = add_one_jit(TDE())(mem, experience(9.0), jax.random.key(0))
+    assert int(slot) == 2
+
+
+def test_reservoir_keeps_each_item_with_probability_n_over_t():
+    """Over many independent runs each of t items is kept in ~N/t of them."""
+    capacity, items, runs = 10, 50, 4000
+    retention = Reservoir()
+    stream = core.as_experience(
+        jnp.zeros((items, S)),
+        jnp.zeros((items, A)),
+        jnp.arange(items, dtype=jnp.float32),
+        jnp.zeros((items, S)),
+        False,
+    )
+
+    @jax.jit
+    def kept(key):
+        mem = core.init(retention, capacity, S, A)
+        mem, _ = core.add(retention, mem, stream, key)
+        return jnp.zeros(items, jnp.int32).at[mem.storage.reward.astype(jnp.int32)].set(1)
+
+    counts = np.asarray(jax.vmap(kept)(jax.random.split(jax.random.key(42), runs))).sum(0)
+    p = capacity / items
+    z = (counts - runs * p) / np.sqrt(runs * p * (1 - p))
+    assert np.all(np.abs(z) < 4.5), z
+    assert abs(np.mean(z**2) - 1.0) < 0.5  # the spread matches a binomial's
+    # and the first ``capacity`` items are not favoured over the last ones
+    assert abs(counts[:10].mean() - counts[-10:].mean()) < 0.1 * runs * p
+
+
+def test_first_index_helpers_match_numpy():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        values = rng.integers(0, 5, size=17).astype(np.float32)
+        assert int(first_index_of_max(jnp.asarray(values))) == int(np.argmax(values))
+        assert int(first_index_of_min(jnp.asarray(values))) == int(np.argmin(values))
+    assert int(first_index_of_min(jnp.array([jnp.inf, 1.0, jnp.inf]))) == 1
+
+
+# ---------------------------------------------------------------------------------- KDE
+
+
+def naive_eq7_densities(stored: np.ndarray, retention: KDE) -> np.ndarray:
+    """(1/|D|) Σ_j exp(-Σ_d (x_id - x_jd)² / C_d) for every i, from scratch, float64."""
+    low, high = np.array(retention.low), np.array(retention.high)
+    x = 2.0 * (stored.astype(np.float64) - low) / (high - low) - 1.0
+    c_d = 2.0 / retention.C
+    return np.exp(-(((x[:, None, :] - x[None, :, :]) ** 2) / c_d).sum(-1)).mean(1)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    capacity=st.sampled_from([2, 5, 12]),
+    points=st.lists(
+        st.tuples(st.floats(-1, 1), st.floats(-2, 2), st.floats(0, 1)), min_size=1, max_size=40
+    ),
+)
+def test_kde_slots_equal_naive_eq7_small(capacity, points):
+    retention = POLICIES["kde"]
+    with jax.enable_x64(True):
+        mem = core.init(retention, capacity, S, A)
+        stored: list[np.ndarray] = []
+        for p in points:
+            item = core.as_experience(jnp.array(p[:2]), jnp.array(p[2:]), 0.0, jnp.zeros(2))
+            x = np.concatenate([np.asarray(item.state), np.asarray(item.action)])
+            mem, slot = add_one_jit(retention)(mem, item, jax.random.key(0))
+            if len(stored) < capacity:
+                assert int(slot) == len(stored)
+                stored.append(x)
+            else:
+                density = naive_eq7_densities(np.array(stored), retention)
+                # Hypothesis builds exact ties (symmetric points); there any maximizer is eq. 7's
+                # argmax, and the tie is broken by rounding. Otherwise the slot is the argmax.
+                assert density[int(slot)] >= density.max() * (1 - 1e-12)
+                stored[int(slot)] = x
+
+
+def drifting_stream(count: int, seed: int = 0) -> Experience:
+    """A non-stationary stream: a cloud whose centre wanders and narrows, like a learner whose
+    exploration decays, plus 5% uniform outliers. Shapes (count, 2) and (count, 3)."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 1.0, count)[:, None]
+    centre = np.concatenate(
+        [np.sin(6 * t), 0.5 * np.cos(4 * t), np.sin(3 * t) ** 2, 0.5 + 0 * t, 0.3 + 0.2 * t], axis=1
+    )
+    spread = 0.4 * (1.0 - 0.9 * t)
+    x = centre + spread * rng.standard_normal((count, 5))
+    outliers = rng.random(count) < 0.05
+    x[outliers] = rng.uniform(-1, 1, (outliers.sum(), 5))
+    return core.as_experience(x[:, :2], x[:, 2:], np.zeros(count), x[:, :2], False)
+
+
+KDE5 = KDE(low=(-1.0,) * 5, high=(1.0,) * 5, C=10.0)
+
+
+def test_kde_slots_equal_naive_eq7_on_20000_inserts_at_n_1000():
+    capacity, inserts = 1000, 20_000
+    stream = drifting_stream(inserts)
+    with jax.enable_x64(True):
+        mem = core.init(KDE5, capacity, 2, 3)
+        mem, slots = jax.jit(functools.partial(core.add, KDE5))(mem, stream, jax.random.key(0))
+    slots = np.asarray(slots)
+    # Reference: eq. 7's sums evaluated in full (all N² terms) before every insert. The kernel
+    # matrix is cached, each entry computed once in float64 from the stored float32 values.
+    x = np.concatenate([np.asarray(stream.state), np.asarray(stream.action)], 1).astype(np.float64)
+    c_d = 2.0 / KDE5.C
+    stored = x[:capacity].copy()
+    gram = np.exp(-(((stored[:, None] - stored[None]) ** 2) / c_d).sum(-1))
+    np.testing.assert_array_equal(slots[:capacity], np.arange(capacity))
+    mismatches = 0
+    for t in range(capacity, inserts):
+        expected = int(np.argmax(gram.sum(axis=1)))
+        mismatches += expected != slots[t]
+        stored[expected] = x[t]
+        row = np.exp(-(((stored - x[t]) ** 2) / c_d).sum(-1))
+        gram[expected, :] = row
+        gram[:, expected] = row
+    assert mismatches == 0
+    # The slots really moved around (not a degenerate always-the-same choice).
+    assert len(np.unique(slots[capacity:])) > 500
+
+
+def test_kde_densities_stay_exact_after_250000_inserts():
+    capacity, inserts = 1000, 250_000
+    stream = drifting_stream(inserts, seed=1)
+    with jax.enable_x64(True):
+        mem = core.init(KDE5, capacity, 2, 3)
+        mem, _ = jax.jit(functools.partial(core.add, KDE5))(mem, stream, jax.random.key(0))
+        incremental = np.asarray(mem.aux.kernel_sums)
+        exact = np.asarray(KDE5.exact_kernel_sums(mem))
+        resynced = np.asarray(resync(KDE5, mem).aux.kernel_sums)
+    assert incremental.dtype == np.float64
+    relative = np.max(np.abs(incremental - exact) / exact)
+    assert relative < 1e-6, relative
+    np.testing.assert_array_equal(resynced, exact)
+
+
+def test_kde_spreads_contents_more_than_fifo():
+    stream = drifting_stream(6000, seed=2)
+    with jax.enable_x64(True):
+        kept = {}
+        for name, retention in (("fifo", FIFO()), ("kde", KDE5)):
+            mem = core.init(retention, 300, 2, 3)
+            mem, _ = core.add(retention, mem, stream, jax.random.key(0))
+            kept[name] = np.asarray(mem.storage.state)
+    from retain.memory.diagnostics import coverage
+
+    fifo, kde = (coverage(kept[n], (-1, -1), (1, 1), bins=10) for n in ("fifo", "kde"))
+    assert kde > 1.5 * fifo
+
+
+def test_kde_float32_mode_with_resync():
+    """Outside x64 the densities are float32; resync() restores them exactly."""
+    stream = drifting_stream(3000, seed=3)
+    mem = core.init(KDE5, 200, 2, 3)
+    assert mem.aux.kernel_sums.dtype == jnp.float32
+    mem, _ = core.add(KDE5, mem, stream, jax.random.key(0))
+    synced = resync(KDE5, mem)
+    np.testing.assert_allclose(mem.aux.kernel_sums, synced.aux.kernel_sums, rtol=1e-4)
+
+
+def test_kde_rejects_bad_configuration():
+    with pytest.raises(ValueError, match="C must be finite and > 0"):
+        KDE(low=(0.0,), high=(1.0,), C=0.0)
+    with pytest.raises(ValueError, match="C must be finite and > 0"):
+        KDE(low=(0.0,), high=(1.0,), C=float("nan"))
+    with pytest.raises(ValueError, match="low < high"):
+        KDE(low=(0.0, 1.0), high=(1.0, 1.0))
+    with pytest.raises(ValueError, match="differ in length"):
+        KDE(low=(0.0, 0.0), high=(1.0,))
+    with pytest.raises(ValueError, match="finite"):
+        KDE(low=(0.0, -np.inf), high=(1.0, 1.0))
+    with pytest.raises(ValueError, match="state_dim \\+ action_dim"):
+        core.init(KDE(low=(0.0,), high=(1.0,)), 10, 2, 3)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"capacity": 0}, "capacity"),
+        ({"state_dim": 0}, "state_dim"),
+        ({"capacity": 2.5}, "capacity"),
+    ],
+)
+def test_init_rejects_bad_sizes(kwargs, match):
+    args = {"capacity": 4, "state_dim": 2, "action_dim": 1, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        core.init(FIFO(), **args)
+
+
+# ----------------------------------------------------------------------------- vmap/jit
+
+
+def test_vmapped_memories_equal_separate_runs():
+    retention = KDE5
+    streams = [drifting_stream(300, seed=s) for s in range(3)]
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *streams)
+    keys = jax.random.split(jax.random.key(0), 3)
+    with jax.enable_x64(True):
+        empty = core.init(retention, 50, 2, 3)
+        batched = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 3), empty)
+        run = jax.jit(jax.vmap(functools.partial(core.add, retention)))
+        together, slots = run(batched, stacked, keys)
+        for i in range(3):
+            alone, alone_slots = core.add(retention, empty, streams[i], keys[i])
+            np.testing.assert_array_equal(slots[i], alone_slots)
+            np.testing.assert_array_equal(together.aux.kernel_sums[i], alone.aux.kernel_sums)
+
+
+# ------------------------------------------------------------------------------ sampling
+
+
+def filled(capacity: int, size: int, retention=FIFO()):
+    values = [float(v) for v in range(size)]
+    mem, _ = run_stream(retention, capacity, values)
+    return mem
+
+
+def test_uniform_sampling_covers_filled_slots_only():
+    mem = filled(10, 6)
+    batch = sample(mem, Uniform(), jax.random.key(0), 6000)
+    counts = np.bincount(np.asarray(batch.indices), minlength=10)
+    assert counts[6:].sum() == 0
+    assert np.all(np.abs(counts[:6] - 1000) < 150)
+    np.testing.assert_array_equal(batch.reward, np.asarray(batch.indices, np.float32))
+    np.testing.assert_array_equal(batch.weights, 1.0)
+
+
+def test_prioritized_sampling_frequencies_and_weights():
+    mem = filled(8, 5)
+    td = jnp.array([0.1, 1.0, 2.0, 4.0], jnp.float32)  # slot 4 stays +inf: gets the max, 4.0
+    mem = core.update_td_errors(mem, jnp.arange(4), td)
+    sampler = Prioritized(alpha=0.7, beta=0.5, eps=1e-6)
+    priority = (np.array([0.1, 1.0, 2.0, 4.0, 4.0]) + 1e-6) ** 0.7
+    probability = priority / priority.sum()
+    batch = sample(mem, sampler, jax.random.key(1), 40_000)
+    frequency = np.bincount(np.asarray(batch.indices), minlength=8) / 40_000
+    np.testing.assert_allclose(frequency[:5], probability, atol=0.01)
+    assert frequency[5:].sum() == 0
+    expected = (5 * probability) ** -0.5 / (5 * probability.min()) ** -0.5
+    np.testing.assert_allclose(
+        np.asarray(batch.weights), expected[np.asarray(batch.indices)], rtol=1e-4
+    )
+
+
+def test_prioritized_without_known_errors_is_uniform():
+    mem = filled(8, 8)
+    batch = sample(mem, Prioritized(), jax.random.key(2), 8000)
+    counts = np.bincount(np.asarray(batch.indices), minlength=8)
+    assert np.all(np.abs(counts - 1000) < 150)
+    np.testing.assert_allclose(batch.weights, 1.0, rtol=1e-5)
+
+
+def test_bad_sampler_configuration():
+    with pytest.raises(ValueError, match="alpha"):
+        Prioritized(alpha=-1.0)
+    with pytest.raises(ValueError, match="eps"):
+        Prioritized(eps=0.0)
+    with pytest.raises(ValueError, match="steps"):
+        Linear(0.0, 1.0, steps=0)
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.25, 0.75, 1.0])
+def test_mixture_draws_each_memory_with_its_probability(beta):
+    first, second = filled(10, 10), filled(20, 20)
+    second = second._replace(storage=second.storage._replace(reward=second.storage.reward + 100))
+    batch = sample_mixture(
+        (first, second),
+        (Uniform(), Uniform()),
+        jnp.array([1 - beta, beta]),
+        jax.random.key(3),
+        20_000,
+    )
+    source = np.asarray(batch.source)
+    assert abs(source.mean() - beta) < 0.015
+    rewards = np.asarray(batch.reward)
+    np.testing.assert_array_equal(rewards >= 100, source == 1)  # fields come from their memory
+    np.testing.assert_array_equal(rewards - 100 * source, np.asarray(batch.indices))
+
+
+def test_mixture_skips_empty_memories():
+    with jax.enable_x64(True):
+        empty = core.init(FIFO(), 5, S, A)
+    batch = sample_mixture(
+        (filled(5, 5), empty), (Uniform(), Uniform()), jnp.array([0.5, 0.5]), jax.random.key(4), 500
+    )
+    assert np.all(np.asarray(batch.source) == 0)
+
+
+def test_schedules():
+    schedule = Linear(start=0.1, end=0.5, steps=100, begin=50)
+    np.testing.assert_allclose(
+        schedule(jnp.array([0, 50, 100, 150, 1000])), [0.1, 0.1, 0.3, 0.5, 0.5], rtol=1e-6
+    )
+    assert float(Constant(0.25)(jnp.asarray(7))) == 0.25
+
+
+# -------------------------------------------------------------------------- hypothetical
+
+
+def magman_writer(alpha: float) -> Hypothetical:
+    params = magman.MagmanParams()
+    return Hypothetical(
+        alpha=alpha,
+        state_low=params.state_low,
+        state_high=params.state_high,
+        action_low=params.action_low,
+        action_high=params.action_high,
+        simulate=functools.partial(magman.transition, params),
+    )
+
+
+def real_batch(count: int) -> Experience:
+    return core.as_experience(
+        jnp.full((count, 2), 0.01),
+        jnp.full((count, 3), 0.3),
+        jnp.full((count,), -3.0),
+        jnp.full((count, 2), 0.02),
+        False,
+    )
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.5, 1.0])
+def test_hypothetical_replacement(alpha):
+    params = magman.MagmanParams()
+    writer = magman_writer(alpha)
+    item, replaced = jax.jit(writer)(jax.random.key(5), real_batch(4000))
+    replaced = np.asarray(replaced)
+    assert abs(replaced.mean() - alpha) < 0.03
+    real = real_batch(4000)
+    np.testing.assert_array_equal(
+        np.asarray(item.state)[~replaced], np.asarray(real.state)[~replaced]
+    )
+    fake_states = np.asarray(item.state)[replaced]
+    fake_actions = np.asarray(item.action)[replaced]
+    if replaced.any():
+        assert np.all((fake_states >= params.state_low) & (fake_states <= params.state_high))
+        assert np.all((fake_actions >= 0.0) & (fake_actions <= 0.6))
+        next_state, reward = magman.transition(params, fake_states, fake_actions)
+        # float32 physics on both sides; compared to float32 rounding
+        np.testing.assert_allclose(
+            np.asarray(item.next_state)[replaced], next_state, rtol=1e-5, atol=1e-7
+        )
+        np.testing.assert_allclose(np.asarray(item.reward)[replaced], reward, rtol=1e-5, atol=1e-6)
+
+
+def test_hypothetical_rejects_bad_alpha():
+    with pytest.raises(ValueError, match="alpha"):
+        magman_writer(1.5)
