@@ -149,7 +149,6 @@ def test_bad_experience_is_rejected_and_changes_nothing(position, value, match):
         ({"states": np.zeros((4, 2)), "rewards": []}, r"rewards must have shape \(B,\)"),
         ({"terminated": np.zeros(5)}, r"terminated must have shape \(4,\)"),
         ({"terminated": np.full(4, 0.5)}, r"terminated must be booleans \(0/1\)"),
-        ({"terminated": np.full(4, 0.5)}, r"terminated must be booleans \(0/1\)"),
         ({"actions": np.full((4, 3), np.nan)}, "actions must be finite"),
     ],
 )

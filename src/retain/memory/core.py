@@ -25,6 +25,7 @@ from retain.memory.storage import (
     MemoryState,
     as_experience,
     empty_storage,
+    set_index,
     write_slot,
 )
 
@@ -72,7 +73,7 @@ def add_one(
     write = jnp.where(full, chosen_write, True)
     aux = retention.update_aux(mem, slot, write, item)
     storage = write_slot(mem.storage, slot, item, write)
-    td_error = mem.td_error.at[slot].set(jnp.where(write, jnp.inf, mem.td_error[slot]))
+    td_error = set_index(mem.td_error, slot, jnp.where(write, jnp.inf, mem.td_error[slot]))
     new = MemoryState(
         storage=storage,
         size=mem.size + (write & ~full).astype(INDEX_DTYPE),

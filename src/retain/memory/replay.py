@@ -96,14 +96,19 @@ def _positive_int(value: Any, name: str, least: int = 1) -> int:
 # ------------------------------------------------------------------------ jitted kernels
 
 
+def _key(seed: int | jax.Array, domain: int, counter: int | jax.Array) -> jax.Array:
+    return jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), domain), counter)
+
+
+# Keys are derived inside the compiled calls, so one add or sample is one dispatch.
 @functools.partial(jax.jit, static_argnums=0, donate_argnums=1)
-def _add(retention: Retention, mem: MemoryState, item: Experience, key: jax.Array):
-    return core.add(retention, mem, item, key)
+def _add(retention: Retention, mem: MemoryState, item: Experience, seed, counter):
+    return core.add(retention, mem, item, _key(seed, _ADD, counter))
 
 
-@functools.partial(jax.jit, static_argnums=(1, 3))
-def _sample(mem: MemoryState, sampler: Sampler, key: jax.Array, batch_size: int) -> Batch:
-    return sample(mem, sampler, key, batch_size)
+@functools.partial(jax.jit, static_argnums=(1, 4))
+def _sample(mem: MemoryState, sampler: Sampler, seed, counter, batch_size: int) -> Batch:
+    return sample(mem, sampler, _key(seed, _SAMPLE, counter), batch_size)
 
 
 @functools.partial(jax.jit, donate_argnums=0)
@@ -111,13 +116,10 @@ def _update(mem: MemoryState, indices: jax.Array, td_errors: jax.Array) -> Memor
     return core.update_td_errors(mem, indices, td_errors)
 
 
-@functools.partial(jax.jit, static_argnums=(1, 4))
-def _sample_mixture(mems, samplers, probabilities, key, batch_size) -> Batch:
+@functools.partial(jax.jit, static_argnums=(1, 5))
+def _sample_mixture(mems, samplers, probabilities, seed, counter, batch_size) -> Batch:
+    key = _key(seed, _SAMPLE, counter)
     return sample_mixture(mems, samplers, probabilities, key, batch_size)
-
-
-def _key(seed: int, domain: int, counter: int) -> jax.Array:
-    return jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), domain), counter)
 
 
 def _to_numpy(batch: Batch) -> Batch:
@@ -284,11 +286,11 @@ class ReplayMemory:
 
     def _write(self, item: Experience) -> jax.Array:
         with jax.enable_x64(True):
-            key = _key(self._seed, _ADD, self._count)
-            self._mem, slots = _add(self._retention, self._mem, item, key)
+            self._mem, slots = _add(self._retention, self._mem, item, self._seed, self._count)
             slots = np.asarray(slots)
         self._count += int(slots.size)
-        self._size = int(self._mem.size)
+        # While filling, every policy writes the next free slot; once full, size stays.
+        self._size = min(self._capacity, self._size + int(slots.size))
         return slots
 
     # -- reading -------------------------------------------------------------------------
@@ -298,8 +300,8 @@ class ReplayMemory:
         if self._size == 0:
             raise ValueError("cannot sample from an empty memory; add experiences first")
         with jax.enable_x64(True):
-            key = _key(self._seed, _SAMPLE, self._samples_drawn)
-            batch = _to_numpy(_sample(self._mem, self._sampling, key, batch_size))
+            batch = _sample(self._mem, self._sampling, self._seed, self._samples_drawn, batch_size)
+            batch = _to_numpy(batch)
         self._samples_drawn += 1
         return batch
 
@@ -495,12 +497,12 @@ class MixtureMemory:
         if all(len(m) == 0 for m in self._memories):
             raise ValueError("cannot sample from empty memories; add experiences first")
         with jax.enable_x64(True):
-            key = _key(self._seed, _SAMPLE, self._samples_drawn)
             batch = _sample_mixture(
                 tuple(m._mem for m in self._memories),
                 tuple(m.sampling for m in self._memories),
                 jnp.asarray(self.probabilities(step), jnp.float32),
-                key,
+                self._seed,
+                self._samples_drawn,
                 batch_size,
             )
         self._samples_drawn += 1

@@ -27,6 +27,7 @@ from retain.memory.storage import (
     MemoryState,
     first_index_of_max,
     first_index_of_min,
+    set_index,
 )
 
 Array = jax.Array
@@ -206,12 +207,20 @@ class KDE:
         return len(self.low)
 
     def features(self, state: Array, action: Array) -> Array:
-        """Normalized state-action vectors in [-1, 1]: shapes (..., S), (..., A) -> (..., D)."""
+        """Normalized state-action vectors in [-1, 1]: shapes (..., S), (..., A) -> (..., D).
+
+        Computed as (x - centre) * scale with both constants precomputed: no division and no
+        multiply-add that a compiler could contract, so every compiled path gives the same bits.
+        """
         dtype = density_dtype()
         x = jnp.concatenate([jnp.asarray(state, dtype), jnp.asarray(action, dtype)], axis=-1)
-        low = jnp.asarray(self.low, dtype)
-        high = jnp.asarray(self.high, dtype)
-        return 2.0 * (x - low) / (high - low) - 1.0
+        centre = jnp.asarray(
+            [(lo + hi) / 2 for lo, hi in zip(self.low, self.high, strict=True)], dtype
+        )
+        scale = jnp.asarray(
+            [2 / (hi - lo) for lo, hi in zip(self.low, self.high, strict=True)], dtype
+        )
+        return (x - centre) * scale
 
     def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> KDEAux:
         if state_dim + action_dim != self.dim:
@@ -236,11 +245,17 @@ class KDE:
         k_old = jnp.where(valid & overwrites, kernel_row(features, features[:, slot], self.C), 0.0)
         valid_after = valid | (slots == slot)
         # k(x_j, x_new) over the contents after the write: only column `slot` changes, to 1.
-        k_new = kernel_row(features, x_new, self.C).at[slot].set(1.0)
+        k_new = jnp.where(slots == slot, 1.0, kernel_row(features, x_new, self.C))
         k_new = jnp.where(valid_after, k_new, 0.0)
-        sums = (sums - k_old + k_new).at[slot].set(jnp.sum(k_new))
+        # A select, not a dynamic-update-slice: XLA's CPU backend runs a DUS whose operand is
+        # computed as a scalar loop, the select vectorizes (2x faster inserts at N = 1e4).
+        sums = jnp.where(slots == slot, jnp.sum(k_new), sums - k_old + k_new)
+        # The column write must follow every read of the old features. Making the written value
+        # depend on the new sums (x + 0 * s, exact for finite s) tells XLA so; otherwise it
+        # copies the whole (D, N) feature array each insert to be safe.
+        x_new = x_new + 0.0 * sums[0]
         # KDE always writes (``write`` is always true), so no O(N) select on it is needed.
-        return KDEAux(features.at[:, slot].set(x_new), sums)
+        return KDEAux(set_index(features, slot, x_new, axis=1), sums)
 
     def exact_kernel_sums(self, mem: MemoryState) -> Array:
         """Σ_j k(x_i, x_j) recomputed from scratch, O(N²·D), shape (capacity,)."""

@@ -95,10 +95,24 @@ def gather(storage: Experience, indices: Array) -> Experience:
     return jax.tree_util.tree_map(lambda buffer: buffer[indices], storage)
 
 
+def set_index(buffer: Array, index: Array, value: Array, axis: int = 0) -> Array:
+    """``buffer`` with ``value`` at ``index`` along ``axis``, as an in-place dynamic update.
+
+    ``buffer.at[i].set(v)`` with a traced ``i`` lowers to a scatter, which XLA's CPU backend
+    runs as a loop over the whole buffer (O(N) per write); a dynamic-update-slice is O(1).
+    """
+    value = jnp.asarray(value, buffer.dtype)
+    return jax.lax.dynamic_update_index_in_dim(buffer, value, index, axis)
+
+
 def write_slot(storage: Experience, slot: Array, item: Experience, write: Array) -> Experience:
     """Storage with ``item`` written at ``slot`` when ``write`` is true (O(dim), not O(N))."""
     return jax.tree_util.tree_map(
-        lambda buffer, value: buffer.at[slot].set(jnp.where(write, value, buffer[slot])),
+        lambda buffer, value: set_index(
+            buffer,
+            slot,
+            jnp.where(write, value, jax.lax.dynamic_index_in_dim(buffer, slot, 0, False)),
+        ),
         storage,
         item,
     )

@@ -1,0 +1,148 @@
+"""KDE retention throughput: incremental eq. 7 versus a naive O(N²) evaluation, same run.
+
+Prints inserts per second into a *full* KDE memory (the regime where retention works) at
+N = 1e3, 1e4, 1e5 for:
+  * the imperative facade, ReplayMemory.add, one experience per call;
+  * one memory inside jit (lax.scan over a batch of inserts);
+  * 30 memories inside jit + vmap (as the training engine runs its trials), both per memory
+    and summed over the 30;
+  * a naive insert that re-evaluates eq. 7 from scratch (all N² kernel terms) each time,
+    and the speed-up of the incremental one over it.
+
+    .venv/bin/python benchmarks/memory.py [--sizes 1000 10000 100000] [--memories 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from retain.memory import core
+from retain.memory.replay import ReplayMemory
+from retain.memory.retention import KDE
+
+RETENTION = KDE(low=(-1.0,) * 5, high=(1.0,) * 5, C=10.0)
+STATE_DIM, ACTION_DIM = 2, 3
+
+
+def random_experiences(key: jax.Array, count: int) -> core.Experience:
+    x = jax.random.uniform(key, (count, 5), jnp.float32, -1.0, 1.0)
+    return core.as_experience(x[:, :2], x[:, 2:], jnp.zeros(count), x[:, :2], False)
+
+
+def full_memory(capacity: int, key: jax.Array) -> core.MemoryState:
+    """A full KDE memory of uniform points, densities computed exactly (float64)."""
+    items = random_experiences(key, capacity)
+    mem = core.init(RETENTION, capacity, STATE_DIM, ACTION_DIM)
+    features = RETENTION.features(items.state, items.action).T
+    mem = mem._replace(
+        storage=items,
+        size=jnp.asarray(capacity, jnp.int32),
+        count=jnp.asarray(capacity, jnp.int32),
+        td_error=jnp.full((capacity,), jnp.inf, jnp.float32),
+        aux=mem.aux._replace(features=features),
+    )
+    return mem._replace(aux=mem.aux._replace(kernel_sums=exact_sums(mem)))
+
+
+@jax.jit
+def exact_sums(mem: core.MemoryState) -> jax.Array:
+    return RETENTION.exact_kernel_sums(mem)
+
+
+@functools.partial(jax.jit, donate_argnums=0)
+def naive_insert(mem: core.MemoryState, item: core.Experience) -> core.MemoryState:
+    """Eq. 7 evaluated from scratch over all N² pairs, then the write."""
+    sums = RETENTION.exact_kernel_sums(mem)
+    slot = jnp.argmax(sums).astype(jnp.int32)
+    x = RETENTION.features(item.state, item.action)
+    storage = jax.tree_util.tree_map(lambda b, v: b.at[slot].set(v), mem.storage, item)
+    features = mem.aux.features.at[:, slot].set(x)
+    return mem._replace(storage=storage, aux=mem.aux._replace(features=features, kernel_sums=sums))
+
+
+def timed(fn, *args, repeats: int = 1) -> float:
+    """Best wall time of ``repeats`` calls after one warm-up call (compilation)."""
+    jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        began = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - began)
+    return best
+
+
+def bench_size(capacity: int, memories: int, seed: int = 0) -> dict[str, float]:
+    key = jax.random.key(seed)
+    k_fill, k_stream = jax.random.split(key)
+    mem = full_memory(capacity, k_fill)
+    inserts = int(np.clip(2e6 / capacity, 20, 2000))  # keep each measurement ~1-3 s
+    stream = random_experiences(k_stream, inserts)
+    add = jax.jit(functools.partial(core.add, RETENTION))
+
+    results = {}
+    # one memory in jit: lax.scan over `inserts` experiences (the memory is not donated, so
+    # every call starts from the same full memory)
+    results["jit, 1 memory"] = inserts / timed(add, mem, stream, k_stream, repeats=3)
+
+    # `memories` memories, vmapped, each fed its own stream
+    batched = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (memories, *x.shape)), mem)
+    streams = jax.vmap(random_experiences, in_axes=(0, None))(
+        jax.random.split(k_stream, memories), inserts
+    )
+    keys = jax.random.split(key, memories)
+    vmapped = jax.jit(jax.vmap(functools.partial(core.add, RETENTION)))
+    seconds = timed(vmapped, batched, streams, keys, repeats=2)
+    results[f"jit+vmap, per memory (x{memories})"] = inserts / seconds
+    results[f"jit+vmap, all {memories} memories"] = memories * inserts / seconds
+    del batched, streams
+
+    # the imperative facade, one add per call
+    facade = ReplayMemory(capacity, STATE_DIM, ACTION_DIM, retention=RETENTION, seed=seed)
+    facade._mem = jax.tree_util.tree_map(jnp.copy, mem)
+    facade._size = facade._count = capacity
+    rows = [np.asarray(field) for field in stream]
+    facade.add(*(field[0] for field in rows))  # compile
+    began = time.perf_counter()
+    for i in range(1, inserts):
+        facade.add(*(field[i] for field in rows))
+    results["facade ReplayMemory.add"] = (inserts - 1) / (time.perf_counter() - began)
+
+    # naive eq. 7: a few inserts (each O(N² D))
+    naive_count = 20 if capacity <= 1000 else (3 if capacity <= 10_000 else 1)
+    state = jax.tree_util.tree_map(jnp.copy, mem)
+    one = jax.tree_util.tree_map(lambda x: x[0], stream)
+    state = jax.block_until_ready(naive_insert(state, one))  # compile
+    began = time.perf_counter()
+    for i in range(naive_count):
+        state = naive_insert(state, jax.tree_util.tree_map(lambda x, i=i: x[i], stream))
+    jax.block_until_ready(state)
+    results["naive eq. 7 (jit)"] = naive_count / (time.perf_counter() - began)
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1_000, 10_000, 100_000])
+    parser.add_argument("--memories", type=int, default=30)
+    args = parser.parse_args()
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, float64 densities (x64 mode)")
+    with jax.enable_x64(True):
+        for capacity in args.sizes:
+            began = time.perf_counter()
+            results = bench_size(capacity, args.memories)
+            print(f"\nN = {capacity:,}  (measured in {time.perf_counter() - began:.0f} s)")
+            for name, rate in results.items():
+                print(f"  {name:<36}{rate:>14,.0f} inserts/s")
+            naive = results["naive eq. 7 (jit)"]
+            for name in ("jit, 1 memory", "facade ReplayMemory.add"):
+                print(f"  speed-up of {name} over naive: {results[name] / naive:,.0f}x")
+
+
+if __name__ == "__main__":
+    main()
