@@ -138,7 +138,7 @@ def main() -> None:
             results = bench_size(capacity, args.memories)
             print(f"\nN = {capacity:,}  (measured in {time.perf_counter() - began:.0f} s)")
             for name, rate in results.items():
-                print(f"  {name:<36}{rate:>14,.0f} inserts/s")
+                print(f"  {name:<36}{rate:>14,.1f} inserts/s")
             naive = results["naive eq. 7 (jit)"]
             for name in ("jit, 1 memory", "facade ReplayMemory.add"):
                 print(f"  speed-up of {name} over naive: {results[name] / naive:,.0f}x")

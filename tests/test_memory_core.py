@@ -335,7 +335,8 @@ def test_vmapped_memories_equal_separate_runs():
 # ------------------------------------------------------------------------------ sampling
 
 
-def filled(capacity: int, size: int, retention=FIFO()):
+def filled(capacity: int, size: int, retention=None):
+    retention = FIFO() if retention is None else retention
     values = [float(v) for v in range(size)]
     mem, _ = run_stream(retention, capacity, values)
     return mem

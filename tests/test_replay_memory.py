@@ -234,7 +234,7 @@ def test_corrupted_or_foreign_files_are_refused(tmp_path):
 
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(payload[: len(payload) // 2])
-    with pytest.raises(ValueError, match="damaged|not a readable"):
+    with pytest.raises(ValueError, match=r"damaged|not a readable"):
         ReplayMemory.load(truncated)
 
     # Flip one byte inside the stored arrays (npz members are stored uncompressed).
@@ -243,7 +243,7 @@ def test_corrupted_or_foreign_files_are_refused(tmp_path):
     damaged = bytearray(payload)
     damaged[marker + 400] ^= 0xFF
     flipped.write_bytes(bytes(damaged))
-    with pytest.raises(ValueError, match="corrupted|damaged|not a readable"):
+    with pytest.raises(ValueError, match=r"corrupted|damaged|not a readable"):
         ReplayMemory.load(flipped)
 
     foreign = tmp_path / "foreign.npz"
