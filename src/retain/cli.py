@@ -1,6 +1,9 @@
-"""The ``retain`` command line: ``retain rollout`` (more subcommands as the library grows).
+"""The ``retain`` command line.
 
-Every subcommand is a function whose typed, documented arguments tyro turns into flags.
+    retain train --memory dual --beta 0.25 --trials 30 --episodes 2000 --seed 0 --out runs/dual
+    retain rollout --episodes 5
+
+Each subcommand is a documented config dataclass that tyro turns into flags.
 """
 
 from __future__ import annotations
@@ -9,12 +12,14 @@ import dataclasses
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import tyro
 from tqdm.auto import tqdm
 
+from retain.engine.config import TrainConfig
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
 
 
@@ -78,8 +83,32 @@ def rollout(config: RolloutConfig) -> dict[str, tuple[float, float]]:
     return results
 
 
+@dataclasses.dataclass(frozen=True)
+class TrainCommand(TrainConfig):
+    """Train DDPG on the magnetic manipulator: all trials of one configuration, vmapped."""
+
+    out: Path | None = None
+    """Results directory (config.json, metrics.npz, manifest.json); written atomically."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+def train(command: TrainCommand) -> None:
+    """Run ``retain train``: train, print a one-line summary, write the results directory."""
+    config = TrainConfig(
+        **{f.name: getattr(command, f.name) for f in dataclasses.fields(TrainConfig)}
+    )
+    from retain.engine.run import run, write_result
+
+    result = run(config, progress=command.progress)
+    print(result.summary())
+    if command.out is not None:
+        print(f"results written to {write_result(result, command.out)}")
+
+
 #: Subcommand name -> (config dataclass, function that runs it).
 COMMANDS: dict[str, tuple[type, Callable[[Any], object]]] = {
+    "train": (TrainCommand, train),
     "rollout": (RolloutConfig, rollout),
 }
 

@@ -70,12 +70,14 @@ class Hypothetical:
         state = jax.random.uniform(
             k_state,
             (*batch, len(self.state_low)),
+            jnp.float32,
             minval=jnp.asarray(self.state_low),
             maxval=jnp.asarray(self.state_high),
         )
         action = jax.random.uniform(
             k_action,
             (*batch, len(self.action_low)),
+            jnp.float32,
             minval=jnp.asarray(self.action_low),
             maxval=jnp.asarray(self.action_high),
         )

@@ -1,0 +1,269 @@
+"""DDPG (Lillicrap et al.; paper Sec. II-A, SPEC §2) as pure JAX functions over plain pytrees.
+
+Networks work on normalized inputs: states and actions in [-1, 1]. The actor ends in tanh, so
+its output is a normalized action; the environment's action is its affine image.
+
+    actor:  s -> 50 ReLU -> 50 ReLU -> A tanh
+    critic: s -> 50 ReLU, concat a -> 50 ReLU -> 20 ReLU -> 1
+
+One update (:func:`update`) is a critic step on the squared TD error (eq. 2), an actor step along
+∇_a Q(s, a)|_{a=π(s)} ∇_ζ π(s) (eq. 5), and a soft target update ξ⁻ ← τ ξ + (1 - τ) ξ⁻ (eq. 3-4).
+All arrays are float32, also when the caller runs in JAX's x64 mode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+Array = jax.Array
+Params = list[tuple[Array, Array]]  # [(weights (in, out), bias (out,)), ...]
+F32 = jnp.float32
+
+
+@dataclasses.dataclass(frozen=True)
+class DDPGConfig:
+    """DDPG hyper-parameters (SPEC §2; the paper gives none, these follow the authors' code)."""
+
+    actor_hidden: tuple[int, ...] = (50, 50)
+    """Hidden layer sizes of the actor (ReLU)."""
+    critic_state_hidden: int = 50
+    """Size of the critic's state-only first layer (ReLU), before the action joins."""
+    critic_hidden: tuple[int, ...] = (50, 20)
+    """Hidden layer sizes of the critic after the action joins (ReLU)."""
+    actor_lr: float = 1e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critic."""
+    gamma: float = 0.95
+    """Discount factor γ."""
+    tau: float = 0.01
+    """Target network tracking rate τ (eq. 3-4), applied after every gradient step."""
+    batch_size: int = 16
+    """Mini-batch size."""
+    updates_per_episode: int = 100
+    """Gradient steps (critic, actor, targets) after every episode."""
+
+    def __post_init__(self) -> None:
+        for name in ("actor_hidden", "critic_hidden"):
+            sizes = getattr(self, name)
+            if not sizes or any(
+                isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in sizes
+            ):
+                raise ValueError(f"{name} must be a non-empty tuple of ints >= 1, got {sizes!r}")
+        for name in ("critic_state_hidden", "batch_size", "updates_per_episode"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        checks = (
+            ("actor_lr", lambda v: v > 0, "> 0"),
+            ("critic_lr", lambda v: v > 0, "> 0"),
+            ("gamma", lambda v: 0 <= v < 1, "in [0, 1)"),
+            ("tau", lambda v: 0 < v <= 1, "in (0, 1]"),
+        )
+        for name, ok, expected in checks:
+            value = getattr(self, name)
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if not (number and math.isfinite(value) and ok(value)):
+                raise ValueError(f"{name} must be a finite number {expected}, got {value!r}")
+
+
+class AgentState(NamedTuple):
+    """Networks, their targets and their optimizer states."""
+
+    actor: Params
+    critic: Params
+    actor_target: Params
+    critic_target: Params
+    actor_opt: Any
+    critic_opt: Any
+
+
+class UpdateInfo(NamedTuple):
+    """Per-update diagnostics: critic loss (), actor objective (), |TD error| (B,)."""
+
+    critic_loss: Array
+    actor_objective: Array
+    td_error: Array
+
+
+def _dense(key: Array, n_in: int, n_out: int, final: bool) -> tuple[Array, Array]:
+    """Fan-in uniform initialization; the last layer small (±3e-3), as in the DDPG paper."""
+    bound = 3e-3 if final else 1.0 / math.sqrt(n_in)
+    k_w, k_b = jax.random.split(key)
+    w = jax.random.uniform(k_w, (n_in, n_out), F32, -bound, bound)
+    b = jax.random.uniform(k_b, (n_out,), F32, -bound, bound)
+    return w, b
+
+
+def init_actor(key: Array, config: DDPGConfig, state_dim: int, action_dim: int) -> Params:
+    """Actor parameters for states (S,) -> normalized actions (A,)."""
+    sizes = (state_dim, *config.actor_hidden, action_dim)
+    keys = jax.random.split(key, len(sizes) - 1)
+    return [
+        _dense(k, n_in, n_out, i == len(sizes) - 2)
+        for i, (k, n_in, n_out) in enumerate(zip(keys, sizes[:-1], sizes[1:], strict=True))
+    ]
+
+
+def init_critic(key: Array, config: DDPGConfig, state_dim: int, action_dim: int) -> Params:
+    """Critic parameters for (state (S,), action (A,)) -> Q ()."""
+    keys = jax.random.split(key, len(config.critic_hidden) + 2)
+    layers = [_dense(keys[0], state_dim, config.critic_state_hidden, False)]
+    sizes = (config.critic_state_hidden + action_dim, *config.critic_hidden, 1)
+    for i, (n_in, n_out) in enumerate(itertools.pairwise(sizes)):
+        layers.append(_dense(keys[i + 1], n_in, n_out, i == len(sizes) - 2))
+    return layers
+
+
+def actor_apply(params: Params, state: Array) -> Array:
+    """Normalized action in [-1, 1]. Shape (..., S) -> (..., A)."""
+    h = state.astype(F32)
+    for w, b in params[:-1]:
+        h = jax.nn.relu(h @ w + b)
+    w, b = params[-1]
+    return jnp.tanh(h @ w + b)
+
+
+def critic_apply(params: Params, state: Array, action: Array) -> Array:
+    """Q(s, a). Shapes (..., S), (..., A) -> (...)."""
+    w, b = params[0]
+    h = jax.nn.relu(state.astype(F32) @ w + b)
+    h = jnp.concatenate([h, action.astype(F32)], axis=-1)
+    for w, b in params[1:-1]:
+        h = jax.nn.relu(h @ w + b)
+    w, b = params[-1]
+    return (h @ w + b)[..., 0]
+
+
+def optimizers(config: DDPGConfig) -> tuple[optax.GradientTransformation, ...]:
+    """(actor optimizer, critic optimizer): Adam with the configured learning rates."""
+    return optax.adam(config.actor_lr), optax.adam(config.critic_lr)
+
+
+def init(key: Array, config: DDPGConfig, state_dim: int, action_dim: int) -> AgentState:
+    """Fresh networks (targets equal to them) and optimizer states."""
+    k_actor, k_critic = jax.random.split(key)
+    actor = init_actor(k_actor, config, state_dim, action_dim)
+    critic = init_critic(k_critic, config, state_dim, action_dim)
+    actor_opt, critic_opt = optimizers(config)
+    return AgentState(
+        actor=actor,
+        critic=critic,
+        actor_target=actor,
+        critic_target=critic,
+        actor_opt=actor_opt.init(actor),
+        critic_opt=critic_opt.init(critic),
+    )
+
+
+def td_errors(
+    agent: AgentState,
+    config: DDPGConfig,
+    state: Array,
+    action: Array,
+    reward: Array,
+    next_state: Array,
+    terminated: Array,
+) -> Array:
+    """TD errors r + γ Q⁻(s', π⁻(s')) - Q(s, a) of normalized experiences. Shapes (B, ...) -> (B,).
+
+    A terminated experience does not bootstrap; a truncated one does (Magman only truncates).
+    """
+    next_q = critic_apply(
+        agent.critic_target, next_state, actor_apply(agent.actor_target, next_state)
+    )
+    target = reward.astype(F32) + config.gamma * (1.0 - terminated.astype(F32)) * next_q
+    return jax.lax.stop_gradient(target) - critic_apply(agent.critic, state, action)
+
+
+def update(
+    agent: AgentState,
+    config: DDPGConfig,
+    state: Array,
+    action: Array,
+    reward: Array,
+    next_state: Array,
+    terminated: Array,
+    weights: Array,
+) -> tuple[AgentState, UpdateInfo]:
+    """One critic step, one actor step, one soft target update, on a normalized batch.
+
+    Shapes: state (B, S), action (B, A), reward (B,), next_state (B, S), terminated (B,),
+    weights (B,) importance weights (ones for uniform sampling).
+    """
+    actor_optimizer, critic_optimizer = optimizers(config)
+    weights = weights.astype(F32)
+
+    def critic_loss(critic: Params) -> tuple[Array, Array]:
+        errors = td_errors(
+            agent._replace(critic=critic), config, state, action, reward, next_state, terminated
+        )
+        return jnp.mean(weights * errors**2), errors
+
+    (loss, errors), grads = jax.value_and_grad(critic_loss, has_aux=True)(agent.critic)
+    updates, critic_opt = critic_optimizer.update(grads, agent.critic_opt, agent.critic)
+    critic = optax.apply_updates(agent.critic, updates)
+
+    def actor_objective(actor: Params) -> Array:
+        return jnp.mean(critic_apply(critic, state, actor_apply(actor, state)))
+
+    objective, grads = jax.value_and_grad(actor_objective)(agent.actor)
+    grads = jax.tree_util.tree_map(jnp.negative, grads)  # ascend Q
+    updates, actor_opt = actor_optimizer.update(grads, agent.actor_opt, agent.actor)
+    actor = optax.apply_updates(agent.actor, updates)
+
+    track = lambda online, target: jax.tree_util.tree_map(  # noqa: E731
+        lambda o, t: config.tau * o + (1.0 - config.tau) * t, online, target
+    )
+    new = AgentState(
+        actor=actor,
+        critic=critic,
+        actor_target=track(actor, agent.actor_target),
+        critic_target=track(critic, agent.critic_target),
+        actor_opt=actor_opt,
+        critic_opt=critic_opt,
+    )
+    return new, UpdateInfo(loss, objective, jnp.abs(errors))
+
+
+# ----------------------------------------------------------------------------- exploration
+
+
+@dataclasses.dataclass(frozen=True)
+class ExplorationConfig:
+    """Ornstein-Uhlenbeck exploration in normalized action units, decayed per episode (SPEC §2)."""
+
+    theta: float = 0.15
+    """OU mean reversion rate θ."""
+    sigma: float = 0.2
+    """OU noise scale σ."""
+    dt: float = 1.0
+    """OU time step."""
+    epsilon0: float = 1.0
+    """Noise scale ε_0 at episode 0."""
+    decay: float = 0.998
+    """Per-episode decay λ: ε_k = ε_0 λ^k (ε ≈ 0.05 by episode 1500)."""
+
+    def __post_init__(self) -> None:
+        for name in ("theta", "sigma", "dt", "epsilon0"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"exploration {name} must be a finite number >= 0, got {value!r}")
+        if not (isinstance(self.decay, int | float) and 0.0 < self.decay <= 1.0):
+            raise ValueError(f"exploration decay must lie in (0, 1], got {self.decay!r}")
+
+    def scale(self, episode: Array) -> Array:
+        """ε_k at episode k (float32)."""
+        return (self.epsilon0 * jnp.power(F32(self.decay), jnp.asarray(episode, F32))).astype(F32)
+
+    def step(self, noise: Array, key: Array) -> Array:
+        """Next OU noise: n + θ(0 - n) dt + σ √dt ξ. Shape (A,) -> (A,)."""
+        xi = jax.random.normal(key, noise.shape, F32)
+        return noise - self.theta * noise * self.dt + self.sigma * math.sqrt(self.dt) * xi

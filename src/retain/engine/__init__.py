@@ -1,0 +1,1 @@
+"""Training engine: train(config, key), vmapped over trials, and its driver."""

@@ -1,0 +1,142 @@
+"""Training configuration: one frozen dataclass per concern, every field documented.
+
+``retain train --help`` shows these docstrings; ``TrainConfig`` is also what a results
+directory's ``config.json`` holds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Literal
+
+from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+
+MemoryKind = Literal["fifo", "kde", "tde", "reservoir", "full", "dual", "hypothetical"]
+SamplingKind = Literal["uniform", "prioritized"]
+MEMORY_KINDS: tuple[str, ...] = MemoryKind.__args__
+SAMPLING_KINDS: tuple[str, ...] = SamplingKind.__args__
+
+
+def _check_int(name: str, value: Any, least: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < least:
+        raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
+
+
+def _check_unit(name: str, value: Any) -> None:
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if not (number and math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """DDPG on the magnetic manipulator, all trials of one configuration in one program."""
+
+    memory: MemoryKind = "fifo"
+    """fifo, kde, tde, reservoir, full: one memory of `capacity`. dual: the paper's method, FIFO
+    D_π of `capacity` + KDE D_U of `uniform_capacity` mixed with probability `beta`.
+    hypothetical: FIFO fed uniform synthetic experiences with probability `alpha`."""
+    capacity: int = 2000
+    """Experiences in the (first) memory; 2000 = 10 episodes."""
+    uniform_capacity: int = 2000
+    """dual only: experiences in the KDE memory D_U."""
+    beta: float = 0.25
+    """dual only: probability that a batch element comes from D_U (the paper's β)."""
+    beta_final: float | None = None
+    """dual only: if set, β rises linearly from `beta` to this over `beta_ramp_episodes`."""
+    beta_ramp_episodes: int = 1500
+    """dual only: episodes over which β rises to `beta_final`."""
+    alpha: float = 0.5
+    """hypothetical only: probability that an experience is replaced by a uniform synthetic one."""
+    kde_c: float = 10.0
+    """KDE kernel constant C (C_d = 2 / C on normalized coordinates)."""
+    sampling: SamplingKind = "uniform"
+    """How batches are drawn from each memory: uniform or prioritized (proportional, by |TD|)."""
+    per_alpha: float = 0.6
+    """prioritized only: priority exponent α."""
+    per_beta: float = 0.4
+    """prioritized only: importance-sampling exponent β."""
+    trials: int = 30
+    """Independent trials (vmapped: all run in one compiled program)."""
+    episodes: int = 2000
+    """Training episodes per trial; a multiple of `eval_every`."""
+    steps: int = 200
+    """Steps per episode (200 = 4 s)."""
+    eval_every: int = 20
+    """Episodes between evaluations (task and generalization performance)."""
+    seed: int = 0
+    """The one seed every trial's randomness derives from."""
+    n_coils: int = 3
+    """Coils of the magnetic manipulator (1..4)."""
+    substeps: int = 2
+    """RK4 sub-steps per control period of the simulator."""
+    ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
+    """DDPG hyper-parameters."""
+    exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
+    """Exploration noise and its decay."""
+
+    def __post_init__(self) -> None:
+        if self.memory not in MEMORY_KINDS:
+            raise ValueError(f"unknown memory kind {self.memory!r}; choose one of {MEMORY_KINDS}")
+        if self.sampling not in SAMPLING_KINDS:
+            raise ValueError(f"unknown sampling {self.sampling!r}; choose one of {SAMPLING_KINDS}")
+        for name, least in (
+            ("capacity", 1),
+            ("uniform_capacity", 1),
+            ("beta_ramp_episodes", 1),
+            ("trials", 1),
+            ("episodes", 1),
+            ("steps", 1),
+            ("eval_every", 1),
+            ("seed", 0),
+            ("n_coils", 1),
+            ("substeps", 1),
+        ):
+            _check_int(name, getattr(self, name), least)
+        if self.n_coils > 4:
+            raise ValueError(f"n_coils must be in 1..4, got {self.n_coils}")
+        if self.episodes % self.eval_every:
+            raise ValueError(
+                f"episodes ({self.episodes}) must be a multiple of eval_every ({self.eval_every})"
+            )
+        _check_unit("beta", self.beta)
+        if self.beta_final is not None:
+            _check_unit("beta_final", self.beta_final)
+        _check_unit("alpha", self.alpha)
+        number = isinstance(self.kde_c, int | float) and not isinstance(self.kde_c, bool)
+        if not (number and math.isfinite(self.kde_c) and self.kde_c > 0):
+            raise ValueError(f"kde_c must be a finite number > 0, got {self.kde_c!r}")
+        for name in ("per_alpha", "per_beta"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not isinstance(self.ddpg, DDPGConfig):
+            raise ValueError("ddpg must be a DDPGConfig")
+        if not isinstance(self.exploration, ExplorationConfig):
+            raise ValueError("exploration must be an ExplorationConfig")
+
+    @property
+    def evaluations(self) -> int:
+        """Number of evaluations per trial: before training and after every `eval_every`."""
+        return self.episodes // self.eval_every + 1
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able dict (nested configs as dicts)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict`; ValueError on unknown fields."""
+        data = dict(data)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown TrainConfig field(s): {sorted(unknown)}")
+        if isinstance(data.get("ddpg"), dict):
+            data["ddpg"] = DDPGConfig(
+                **{k: tuple(v) if isinstance(v, list) else v for k, v in data["ddpg"].items()}
+            )
+        if isinstance(data.get("exploration"), dict):
+            data["exploration"] = ExplorationConfig(**data["exploration"])
+        return cls(**data)

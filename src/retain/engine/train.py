@@ -1,0 +1,267 @@
+"""The training engine: ``train(config, key)`` runs one whole trial as a pure function.
+
+Read top to bottom, one trial is:
+
+    init:     networks, empty memories
+    evaluate  (noise-free, task start and generalization starts)
+    repeat episodes // eval_every times:                       <- one "block"
+        repeat eval_every times:                               <- one episode
+            rollout 200 steps with OU noise scaled by ε_k      (lax.scan)
+            [hypothetical: replace experiences with prob. α]
+            write the episode into every memory, in order      (lax.scan inside core.add)
+            100 updates: sample, DDPG step, TD errors back     (lax.scan)
+        evaluate
+
+``train`` is ``vmap``ped over trials, so all trials of a configuration are one compiled
+program. :func:`run` drives the same block function from Python, one block per call, to show
+progress; both give bit-identical results. Everything runs in JAX's x64 mode so that KDE
+densities are float64; networks, physics and stored experiences are float32.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from retain.agents import ddpg
+from retain.engine.config import TrainConfig
+from retain.envs import magman
+from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanParams
+from retain.memory import core
+from retain.memory.hypothetical import Hypothetical
+from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir
+from retain.memory.sampling import Linear, Prioritized, Uniform, sample_mixture
+from retain.memory.storage import MemoryState
+
+Array = jax.Array
+F32 = jnp.float32
+
+
+class TrialState(NamedTuple):
+    """Everything one trial carries from one episode to the next."""
+
+    agent: ddpg.AgentState
+    memories: tuple[MemoryState, ...]
+    episode: Array  # int32 (), episodes done
+    key: Array
+
+
+class Metrics(NamedTuple):
+    """Per-trial results. task, generalization: (evaluations,) mean reward per step of
+    noise-free episodes; train_reward: (episodes,) mean reward per step of training episodes."""
+
+    task: Array
+    generalization: Array
+    train_reward: Array
+
+
+# --------------------------------------------------------------------------- set-up
+
+
+class Setup(NamedTuple):
+    """Static pieces derived from a config (hashable: closed over by the compiled functions)."""
+
+    params: MagmanParams
+    retentions: tuple
+    capacities: tuple[int, ...]
+    sampler: Uniform | Prioritized
+    hypothetical: Hypothetical | None
+    needs_td: bool
+
+
+@functools.cache
+def setup(config: TrainConfig) -> Setup:
+    """The environment, memories and writer that ``config`` describes."""
+    params = MagmanParams(n_coils=config.n_coils, substeps=config.substeps)
+    low = params.state_low + params.action_low
+    high = params.state_high + params.action_high
+    kde = KDE(low=low, high=high, C=config.kde_c)
+    single = {"fifo": FIFO(), "kde": kde, "tde": TDE(), "reservoir": Reservoir(), "full": Full()}
+    if config.memory == "dual":
+        retentions, capacities = (FIFO(), kde), (config.capacity, config.uniform_capacity)
+    elif config.memory == "hypothetical":
+        retentions, capacities = (FIFO(),), (config.capacity,)
+    else:
+        retentions, capacities = (single[config.memory],), (config.capacity,)
+    sampler = (
+        Prioritized(alpha=config.per_alpha, beta=config.per_beta)
+        if config.sampling == "prioritized"
+        else Uniform()
+    )
+    hypothetical = None
+    if config.memory == "hypothetical":
+        hypothetical = Hypothetical(
+            alpha=config.alpha,
+            state_low=params.state_low,
+            state_high=params.state_high,
+            action_low=params.action_low,
+            action_high=params.action_high,
+            simulate=functools.partial(magman.transition, params),
+        )
+    needs_td = config.sampling == "prioritized" or any(isinstance(r, TDE) for r in retentions)
+    return Setup(params, retentions, capacities, sampler, hypothetical, needs_td)
+
+
+def mixture_probabilities(config: TrainConfig, episode: Array) -> Array:
+    """Probability of each memory at ``episode``: (1,) = [1], or (2,) = [1 - β, β] for dual."""
+    if config.memory != "dual":
+        return jnp.ones((1,), F32)
+    if config.beta_final is None:
+        beta = jnp.asarray(config.beta, F32)
+    else:
+        beta = Linear(config.beta, config.beta_final, config.beta_ramp_episodes)(episode)
+    return jnp.stack([1.0 - beta, beta]).astype(F32)
+
+
+def init_trial(config: TrainConfig, key: Array) -> TrialState:
+    """A fresh trial: new networks, empty memories."""
+    s = setup(config)
+    k_agent, k_run = jax.random.split(key)
+    agent = ddpg.init(k_agent, config.ddpg, 2, config.n_coils)
+    memories = tuple(
+        core.init(r, c, 2, config.n_coils) for r, c in zip(s.retentions, s.capacities, strict=True)
+    )
+    return TrialState(agent, memories, jnp.asarray(0, jnp.int32), k_run)
+
+
+# ------------------------------------------------------------------------ episodes
+
+
+def policy(params: MagmanParams, actor: ddpg.Params, state: Array) -> Array:
+    """Noise-free currents [A] for physical states. Shape (..., 2) -> (..., n_coils)."""
+    return magman.denormalize_action(
+        params, ddpg.actor_apply(actor, magman.normalize_state(params, state))
+    )
+
+
+def evaluate(config: TrainConfig, actor: ddpg.Params) -> tuple[Array, Array]:
+    """(task, generalization) performance: mean reward per step of noise-free episodes from the
+    task start and averaged over the generalization starts. Scalars."""
+    params = setup(config).params
+    starts = jnp.asarray((TASK_START, *GENERALIZATION_STARTS), F32)
+
+    def step(states: Array, _: None) -> tuple[Array, Array]:
+        states, rewards = magman.transition(params, states, policy(params, actor, states))
+        return states, rewards
+
+    _, rewards = jax.lax.scan(step, starts, None, length=config.steps)  # (steps, starts)
+    per_start = jnp.mean(rewards, axis=0)
+    return per_start[0], jnp.mean(per_start[1:])
+
+
+def rollout(config: TrainConfig, trial: TrialState, key: Array) -> tuple[core.Experience, Array]:
+    """One training episode from the task start with decayed OU noise.
+
+    Returns the episode's experiences in physical units (fields with a leading axis of
+    ``steps``) and the mean reward per step.
+    """
+    params = setup(config).params
+    epsilon = config.exploration.scale(trial.episode)
+    keys = jax.random.split(key, config.steps)
+
+    def step(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], tuple]:
+        state, noise = carry
+        noise = config.exploration.step(noise, k)
+        action = ddpg.actor_apply(trial.agent.actor, magman.normalize_state(params, state))
+        action = jnp.clip(action + epsilon * noise, -1.0, 1.0)
+        current = magman.denormalize_action(params, action)
+        next_state, reward = magman.transition(params, state, current)
+        return (next_state, noise), (state, current, reward, next_state)
+
+    start = (jnp.asarray(TASK_START, F32), jnp.zeros((config.n_coils,), F32))
+    _, (states, currents, rewards, next_states) = jax.lax.scan(step, start, keys)
+    episode = core.as_experience(states, currents, rewards, next_states, False)
+    return episode, jnp.mean(rewards)
+
+
+def write_td_errors(mem: MemoryState, mine: Array, indices: Array, td_error: Array) -> MemoryState:
+    """Record |TD| for the batch elements drawn from this memory (``mine``: bool (B,))."""
+    current = mem.td_error[indices]
+    return core.update_td_errors(mem, indices, jnp.where(mine, td_error, current))
+
+
+def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
+    """The updates after an episode: sample, normalize, DDPG step, TD errors back."""
+    s = setup(config)
+    probabilities = mixture_probabilities(config, trial.episode)
+    samplers = (s.sampler,) * len(s.retentions)
+
+    def one(carry: tuple[ddpg.AgentState, tuple], k: Array) -> tuple[tuple, Array]:
+        agent, memories = carry
+        batch = sample_mixture(memories, samplers, probabilities, k, config.ddpg.batch_size)
+        agent, info = ddpg.update(
+            agent,
+            config.ddpg,
+            magman.normalize_state(s.params, batch.state),
+            magman.normalize_action(s.params, batch.action),
+            batch.reward,
+            magman.normalize_state(s.params, batch.next_state),
+            batch.terminated,
+            batch.weights,
+        )
+        if s.needs_td:
+            memories = tuple(
+                write_td_errors(m, batch.source == i, batch.indices, info.td_error)
+                for i, m in enumerate(memories)
+            )
+        return (agent, memories), info.critic_loss
+
+    keys = jax.random.split(key, config.ddpg.updates_per_episode)
+    (agent, memories), _ = jax.lax.scan(one, (trial.agent, trial.memories), keys)
+    return trial._replace(agent=agent, memories=memories)
+
+
+def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
+    """One whole episode: rollout, memory writes, updates. Returns (trial, mean reward/step)."""
+    s = setup(config)
+    key, k_roll, k_hyp, k_mem, k_learn = jax.random.split(trial.key, 5)
+    experiences, train_reward = rollout(config, trial, k_roll)
+    if s.hypothetical is not None:
+        experiences, _ = s.hypothetical(k_hyp, experiences)
+    memories = tuple(
+        core.add(r, m, experiences, jax.random.fold_in(k_mem, i))[0]
+        for i, (r, m) in enumerate(zip(s.retentions, trial.memories, strict=True))
+    )
+    trial = trial._replace(memories=memories, key=key)
+    trial = learn(config, trial, k_learn)
+    return trial._replace(episode=trial.episode + 1), train_reward
+
+
+def block(config: TrainConfig, trial: TrialState) -> tuple[TrialState, tuple[Array, Array, Array]]:
+    """``eval_every`` episodes, then an evaluation. Returns (trial, (task, general, rewards))."""
+    trial, rewards = jax.lax.scan(
+        lambda t, _: episode(config, t), trial, None, length=config.eval_every
+    )
+    task, general = evaluate(config, trial.agent.actor)
+    return trial, (task, general, rewards)
+
+
+# ------------------------------------------------------------------------ pure API
+
+
+def train(config: TrainConfig, key: Array) -> Metrics:
+    """One whole trial as a pure function of (config, key). Call inside ``jax.enable_x64``."""
+    trial = init_trial(config, key)
+    task0, general0 = evaluate(config, trial.agent.actor)
+    _, (task, general, rewards) = jax.lax.scan(
+        lambda t, _: block(config, t), trial, None, length=config.episodes // config.eval_every
+    )
+    return Metrics(
+        task=jnp.concatenate([task0[None], task]),
+        generalization=jnp.concatenate([general0[None], general]),
+        train_reward=rewards.reshape(-1),
+    )
+
+
+def trial_keys(config: TrainConfig) -> Array:
+    """One key per trial, derived from ``config.seed``: shape (trials,)."""
+    return jax.random.split(jax.random.key(config.seed), config.trials)
+
+
+def train_trials(config: TrainConfig) -> Metrics:
+    """All trials of ``config``, vmapped, as one compiled program. Fields gain a trials axis."""
+    with jax.enable_x64(True):
+        return jax.jit(jax.vmap(functools.partial(train, config)))(trial_keys(config))

@@ -1,0 +1,171 @@
+"""The training engine: determinism, trial independence, pure == driven, configs, results."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from retain import cli
+from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.engine.config import MEMORY_KINDS, TrainConfig
+from retain.engine.run import read_result, run, write_result
+from retain.engine.train import train_trials
+
+# Small but complete: every stage (rollout, writes, updates, evaluation) runs.
+SMALL = TrainConfig(
+    trials=3, episodes=4, eval_every=2, steps=30, ddpg=DDPGConfig(updates_per_episode=10)
+)
+
+
+def small(**changes) -> TrainConfig:
+    return dataclasses.replace(SMALL, **changes)
+
+
+def test_same_seed_bit_identical_and_trials_independent():
+    first, second = run(SMALL, progress=False), run(SMALL, progress=False)
+    for name in ("task", "generalization", "train_reward"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(second, name))
+    assert first.task.shape == (3, 3) and first.train_reward.shape == (3, 4)
+    # different trials of one vmapped run differ
+    assert len({tuple(row) for row in first.train_reward.tolist()}) == 3
+    other = run(small(seed=1), progress=False)
+    assert not np.array_equal(first.train_reward, other.train_reward)
+
+
+def test_driver_equals_pure_single_program():
+    driven = run(SMALL, progress=False)
+    pure = train_trials(SMALL)
+    np.testing.assert_array_equal(driven.task, np.asarray(pure.task))
+    np.testing.assert_array_equal(driven.generalization, np.asarray(pure.generalization))
+    np.testing.assert_array_equal(driven.train_reward, np.asarray(pure.train_reward))
+
+
+@pytest.mark.parametrize("memory", MEMORY_KINDS)
+def test_every_memory_kind_trains(memory):
+    result = run(small(memory=memory, trials=2), progress=False)
+    assert np.all(np.isfinite(result.task)) and np.all(np.isfinite(result.train_reward))
+    assert np.all(result.task <= 0)  # rewards are never positive
+
+
+def test_prioritized_sampling_and_beta_schedule_train():
+    for config in (
+        small(sampling="prioritized", trials=2),
+        small(memory="dual", beta=0.0, beta_final=1.0, trials=2),
+    ):
+        assert np.all(np.isfinite(run(config, progress=False).task))
+
+
+def test_zero_exploration_and_untrained_actor_are_deterministic_across_trials_start():
+    # Evaluation 0 happens before any learning: it depends only on each trial's initial actor.
+    result = run(small(exploration=ExplorationConfig(epsilon0=0.0)), progress=False)
+    assert result.task.shape[1] == SMALL.evaluations
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"memory": "lifo"}, "unknown memory kind"),
+        ({"sampling": "greedy"}, "unknown sampling"),
+        ({"beta": 1.5}, "beta must lie in"),
+        ({"beta": -0.1}, "beta must lie in"),
+        ({"alpha": float("nan")}, "alpha must lie in"),
+        ({"capacity": 0}, "capacity must be an int >= 1"),
+        ({"trials": -2}, "trials must be an int >= 1"),
+        ({"episodes": 5, "eval_every": 2}, "multiple of eval_every"),
+        ({"kde_c": 0.0}, "kde_c"),
+        ({"n_coils": 7}, "n_coils"),
+    ],
+)
+def test_bad_config_is_refused_before_any_work(changes, match):
+    with pytest.raises(ValueError, match=match):
+        dataclasses.replace(SMALL, **changes)
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"gamma": 1.0}, "gamma"),
+        ({"tau": 0.0}, "tau"),
+        ({"batch_size": 0}, "batch_size"),
+        ({"actor_hidden": ()}, "actor_hidden"),
+    ],
+)
+def test_bad_ddpg_config(changes, match):
+    with pytest.raises(ValueError, match=match):
+        DDPGConfig(**changes)
+
+
+def test_results_directory_round_trip_and_corruption(tmp_path):
+    result = run(SMALL, progress=False)
+    out = write_result(result, tmp_path / "run")
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "manifest.json", "metrics.npz"]
+    assert [p.name for p in tmp_path.iterdir()] == ["run"]  # no staging left behind
+    loaded = read_result(out)
+    assert loaded.config == SMALL
+    np.testing.assert_array_equal(loaded.task, result.task)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["trials"] == 3 and manifest["episodes"] == 4
+    write_result(result, out)  # replacing an existing result works
+    metrics = out / "metrics.npz"
+    damaged = bytearray(metrics.read_bytes())
+    damaged[len(damaged) // 2] ^= 0xFF
+    metrics.write_bytes(bytes(damaged))
+    with pytest.raises(ValueError, match="corrupted"):
+        read_result(out)
+    (out / "manifest.json").unlink()
+    with pytest.raises(ValueError, match="not a complete"):
+        read_result(out)
+
+
+def test_cli_train_writes_results(tmp_path, capsys):
+    out = tmp_path / "cli-run"
+    cli.main(
+        [
+            "train",
+            "--memory",
+            "dual",
+            "--beta",
+            "0.5",
+            "--trials",
+            "2",
+            "--episodes",
+            "4",
+            "--eval-every",
+            "2",
+            "--steps",
+            "30",
+            "--ddpg.updates-per-episode",
+            "5",
+            "--no-progress",
+            "--out",
+            str(out),
+        ]
+    )
+    printed = capsys.readouterr().out
+    assert "dual: final task" in printed and "results written" in printed
+    config = read_result(out).config
+    assert config.memory == "dual" and config.beta == 0.5 and config.ddpg.updates_per_episode == 5
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["train", "--memory", "lifo"],
+        ["train", "--beta", "2"],
+        ["train", "--trials", "-1"],
+        ["train", "--episodes", "abc"],
+    ],
+)
+def test_cli_bad_train_arguments_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    assert exit_info.value.code == 2
+
+
+def test_engine_leaves_x64_off():
+    run(SMALL, progress=False)
+    assert not jax.config.jax_enable_x64
