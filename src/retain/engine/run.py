@@ -59,7 +59,8 @@ class RunResult:
         return (
             f"{self.config.memory}: final task {task.mean():.3f} ± {task.std():.3f}, "
             f"generalization {general.mean():.3f} ± {general.std():.3f} "
-            f"(mean ± sd over {self.task.shape[0]} trials, last {last} evaluations); "
+            f"(mean ± sd over {self.task.shape[0]} trials, last {last} evaluation"
+            f"{'s' if last > 1 else ''}); "
             f"{self.config.trials} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
         )
 
