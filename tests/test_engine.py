@@ -70,9 +70,9 @@ def test_zero_exploration_and_untrained_actor_are_deterministic_across_trials_st
     [
         ({"memory": "lifo"}, "unknown memory kind"),
         ({"sampling": "greedy"}, "unknown sampling"),
-        ({"beta": 1.5}, "beta must lie in"),
-        ({"beta": -0.1}, "beta must lie in"),
-        ({"alpha": float("nan")}, "alpha must lie in"),
+        ({"beta": 1.5}, "beta must be a finite number in"),
+        ({"beta": -0.1}, "beta must be a finite number in"),
+        ({"alpha": float("nan")}, "alpha must be a finite number in"),
         ({"capacity": 0}, "capacity must be an int >= 1"),
         ({"trials": -2}, "trials must be an int >= 1"),
         ({"episodes": 5, "eval_every": 2}, "multiple of eval_every"),

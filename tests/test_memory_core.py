@@ -285,9 +285,9 @@ def test_kde_float32_mode_with_resync():
 
 
 def test_kde_rejects_bad_configuration():
-    with pytest.raises(ValueError, match="C must be finite and > 0"):
+    with pytest.raises(ValueError, match=r"C must be a finite number in \(0, inf\)"):
         KDE(low=(0.0,), high=(1.0,), C=0.0)
-    with pytest.raises(ValueError, match="C must be finite and > 0"):
+    with pytest.raises(ValueError, match=r"C must be a finite number in \(0, inf\)"):
         KDE(low=(0.0,), high=(1.0,), C=float("nan"))
     with pytest.raises(ValueError, match="low < high"):
         KDE(low=(0.0, 1.0), high=(1.0, 1.0))

@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from retain._checks import require_int, require_number, require_positive
+
 Array = jax.Array
 Params = list[tuple[Array, Array]]  # [(weights (in, out), bias (out,)), ...]
 F32 = jnp.float32
@@ -53,25 +55,16 @@ class DDPGConfig:
     def __post_init__(self) -> None:
         for name in ("actor_hidden", "critic_hidden"):
             sizes = getattr(self, name)
-            if not sizes or any(
-                isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in sizes
-            ):
+            if not isinstance(sizes, tuple) or not sizes:
                 raise ValueError(f"{name} must be a non-empty tuple of ints >= 1, got {sizes!r}")
+            for size in sizes:
+                require_int(f"each of {name}", size, 1)
         for name in ("critic_state_hidden", "batch_size", "updates_per_episode"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
-        checks = (
-            ("actor_lr", lambda v: v > 0, "> 0"),
-            ("critic_lr", lambda v: v > 0, "> 0"),
-            ("gamma", lambda v: 0 <= v < 1, "in [0, 1)"),
-            ("tau", lambda v: 0 < v <= 1, "in (0, 1]"),
-        )
-        for name, ok, expected in checks:
-            value = getattr(self, name)
-            number = isinstance(value, int | float) and not isinstance(value, bool)
-            if not (number and math.isfinite(value) and ok(value)):
-                raise ValueError(f"{name} must be a finite number {expected}, got {value!r}")
+            require_int(name, getattr(self, name), 1)
+        require_positive("actor_lr", self.actor_lr)
+        require_positive("critic_lr", self.critic_lr)
+        require_number("gamma", self.gamma, 0.0, 1.0, open_high=True)
+        require_number("tau", self.tau, 0.0, 1.0, open_low=True)
 
 
 class AgentState(NamedTuple):
@@ -253,11 +246,8 @@ class ExplorationConfig:
 
     def __post_init__(self) -> None:
         for name in ("theta", "sigma", "dt", "epsilon0"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"exploration {name} must be a finite number >= 0, got {value!r}")
-        if not (isinstance(self.decay, int | float) and 0.0 < self.decay <= 1.0):
-            raise ValueError(f"exploration decay must lie in (0, 1], got {self.decay!r}")
+            require_number(f"exploration {name}", getattr(self, name), 0.0)
+        require_number("exploration decay", self.decay, 0.0, 1.0, open_low=True)
 
     def scale(self, episode: Array) -> Array:
         """ε_k at episode k (float32)."""

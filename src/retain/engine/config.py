@@ -7,26 +7,15 @@ directory's ``config.json`` holds.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, Literal
 
+from retain._checks import require_int, require_number, require_positive
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
 
 MemoryKind = Literal["fifo", "kde", "tde", "reservoir", "full", "dual", "hypothetical"]
 SamplingKind = Literal["uniform", "prioritized"]
 MEMORY_KINDS: tuple[str, ...] = MemoryKind.__args__
 SAMPLING_KINDS: tuple[str, ...] = SamplingKind.__args__
-
-
-def _check_int(name: str, value: Any, least: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < least:
-        raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
-
-
-def _check_unit(name: str, value: Any) -> None:
-    number = isinstance(value, int | float) and not isinstance(value, bool)
-    if not (number and math.isfinite(value) and 0.0 <= value <= 1.0):
-        raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,36 +70,23 @@ class TrainConfig:
             raise ValueError(f"unknown memory kind {self.memory!r}; choose one of {MEMORY_KINDS}")
         if self.sampling not in SAMPLING_KINDS:
             raise ValueError(f"unknown sampling {self.sampling!r}; choose one of {SAMPLING_KINDS}")
-        for name, least in (
-            ("capacity", 1),
-            ("uniform_capacity", 1),
-            ("beta_ramp_episodes", 1),
-            ("trials", 1),
-            ("episodes", 1),
-            ("steps", 1),
-            ("eval_every", 1),
-            ("seed", 0),
-            ("n_coils", 1),
-            ("substeps", 1),
-        ):
-            _check_int(name, getattr(self, name), least)
-        if self.n_coils > 4:
-            raise ValueError(f"n_coils must be in 1..4, got {self.n_coils}")
+        for name in ("capacity", "uniform_capacity", "beta_ramp_episodes", "trials", "episodes"):
+            require_int(name, getattr(self, name), 1)
+        for name in ("steps", "eval_every", "substeps"):
+            require_int(name, getattr(self, name), 1)
+        require_int("seed", self.seed, 0)
+        require_int("n_coils", self.n_coils, 1, 4)
         if self.episodes % self.eval_every:
             raise ValueError(
                 f"episodes ({self.episodes}) must be a multiple of eval_every ({self.eval_every})"
             )
-        _check_unit("beta", self.beta)
+        for name in ("beta", "alpha"):
+            require_number(name, getattr(self, name), 0.0, 1.0)
         if self.beta_final is not None:
-            _check_unit("beta_final", self.beta_final)
-        _check_unit("alpha", self.alpha)
-        number = isinstance(self.kde_c, int | float) and not isinstance(self.kde_c, bool)
-        if not (number and math.isfinite(self.kde_c) and self.kde_c > 0):
-            raise ValueError(f"kde_c must be a finite number > 0, got {self.kde_c!r}")
-        for name in ("per_alpha", "per_beta"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+            require_number("beta_final", self.beta_final, 0.0, 1.0)
+        require_positive("kde_c", self.kde_c)
+        require_number("per_alpha", self.per_alpha, 0.0)
+        require_number("per_beta", self.per_beta, 0.0)
         if not isinstance(self.ddpg, DDPGConfig):
             raise ValueError("ddpg must be a DDPGConfig")
         if not isinstance(self.exploration, ExplorationConfig):

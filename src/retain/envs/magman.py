@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -40,6 +39,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
+
+from retain._checks import require_int, require_number, require_positive
 
 Array = jax.Array
 
@@ -93,22 +94,13 @@ class MagmanParams:
     """Velocity bound used only for normalization ([-v_max, v_max] maps to [-1, 1]) [m/s]."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.n_coils, int) or isinstance(self.n_coils, bool):
-            raise ValueError(f"n_coils must be an int in 1..4, got {self.n_coils!r}")
-        if not 1 <= self.n_coils <= 4:
-            raise ValueError(f"n_coils must be in 1..4, got {self.n_coils}")
-        if not isinstance(self.substeps, int) or isinstance(self.substeps, bool):
-            raise ValueError(f"substeps must be a positive int, got {self.substeps!r}")
-        if self.substeps < 1:
-            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+        require_int("n_coils", self.n_coils, 1, 4)
+        require_int("substeps", self.substeps, 1)
         for name in ("mass", "c2", "dt", "u_max", "v_max", "coil_spacing"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        for name in ("damping", "c1", "y_ref", "position_weight", "velocity_weight"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value)):
-                raise ValueError(f"{name} must be a finite number, got {value!r}")
+            require_positive(name, getattr(self, name))
+        for name in ("damping", "c1", "y_ref", "position_weight", "velocity_weight", "y_min"):
+            require_number(name, getattr(self, name))
+        require_number("y_max", self.y_max)
         if not self.y_min < self.y_max:
             raise ValueError(f"need y_min < y_max, got y_min={self.y_min}, y_max={self.y_max}")
 
@@ -304,10 +296,8 @@ class MagmanEnv(gym.Env[np.ndarray, np.ndarray]):
         unknown = set(physics) - {f.name for f in dataclasses.fields(MagmanParams)}
         if unknown:
             raise ValueError(f"unknown MagmanEnv parameter(s): {sorted(unknown)}")
-        if max_steps is not None and (
-            not isinstance(max_steps, int) or isinstance(max_steps, bool) or max_steps < 1
-        ):
-            raise ValueError(f"max_steps must be a positive int or None, got {max_steps!r}")
+        if max_steps is not None:
+            require_int("max_steps", max_steps, 1)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "

@@ -16,6 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from retain._checks import require_int
 from retain.memory.retention import Retention
 from retain.memory.sampling import Batch, sample, sample_mixture
 from retain.memory.storage import (
@@ -47,13 +48,9 @@ __all__ = [
 
 def init(retention: Retention, capacity: int, state_dim: int, action_dim: int) -> MemoryState:
     """An empty memory. Raises ValueError for sizes < 1 or a retention that does not fit."""
-    for name, value, least in (
-        ("capacity", capacity, 1),
-        ("state_dim", state_dim, 1),
-        ("action_dim", action_dim, 0),
-    ):
-        if isinstance(value, bool) or not isinstance(value, int) or value < least:
-            raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
+    require_int("capacity", capacity, 1)
+    require_int("state_dim", state_dim, 1)
+    require_int("action_dim", action_dim, 0)
     return MemoryState(
         storage=empty_storage(capacity, state_dim, action_dim),
         size=jnp.asarray(0, INDEX_DTYPE),

@@ -6,6 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from retain._checks import require_int, require_positive
+
 
 def _normalized(points: np.ndarray, low: Sequence[float], high: Sequence[float]) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
@@ -35,8 +37,7 @@ def coverage(
     Returns:
         a number in [0, 1].
     """
-    if isinstance(bins, bool) or not isinstance(bins, int) or bins < 1:
-        raise ValueError(f"bins must be an int >= 1, got {bins!r}")
+    require_int("bins", bins, 1)
     unit = (_normalized(points, low, high) + 1.0) / 2.0
     cells = np.clip(np.floor(unit * bins).astype(np.int64), 0, bins - 1)
     occupied = (
@@ -63,10 +64,8 @@ def density_map(
         (xs (resolution,), ys (resolution,), density (resolution, resolution)) with
         density[r, c] the mean kernel value at (xs[c], ys[r]); it is 1 where every point sits.
     """
-    if isinstance(resolution, bool) or not isinstance(resolution, int) or resolution < 2:
-        raise ValueError(f"resolution must be an int >= 2, got {resolution!r}")
-    if not (np.isfinite(C) and C > 0):
-        raise ValueError(f"C must be finite and > 0, got {C}")
+    require_int("resolution", resolution, 2)
+    require_positive("C", C)
     normalized = _normalized(points, low, high)
     if normalized.shape[1] != 2:
         raise ValueError(f"density_map needs 2-D points, got {normalized.shape[1]}-D")

@@ -16,6 +16,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from retain._checks import require_number
 from retain.memory.storage import Experience, as_experience
 
 Array = jax.Array
@@ -41,10 +42,7 @@ class Hypothetical:
     simulate: Simulator
 
     def __post_init__(self) -> None:
-        if isinstance(self.alpha, bool) or not isinstance(self.alpha, int | float):
-            raise ValueError(f"Hypothetical alpha must be a number in [0, 1], got {self.alpha!r}")
-        if not (math.isfinite(self.alpha) and 0.0 <= self.alpha <= 1.0):
-            raise ValueError(f"Hypothetical alpha must lie in [0, 1], got {self.alpha}")
+        require_number("Hypothetical alpha", self.alpha, 0.0, 1.0)
         for what in ("state", "action"):
             low = tuple(float(v) for v in getattr(self, f"{what}_low"))
             high = tuple(float(v) for v in getattr(self, f"{what}_high"))

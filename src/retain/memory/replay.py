@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from retain._checks import require_int
 from retain.memory import core
 from retain.memory.retention import (
     FIFO,
@@ -88,9 +89,8 @@ def _flags(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _positive_int(value: Any, name: str, least: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
-        raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
-    return int(value)
+    """Like :func:`require_int`, also accepting numpy integers (e.g. from np.arange)."""
+    return require_int(name, int(value) if isinstance(value, np.integer) else value, least)
 
 
 # ------------------------------------------------------------------------ jitted kernels

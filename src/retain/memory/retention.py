@@ -21,6 +21,8 @@ from typing import Any, ClassVar, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from retain._checks import require_positive
+from retain.memory._spec import from_spec, to_spec
 from retain.memory.storage import (
     INDEX_DTYPE,
     Experience,
@@ -193,10 +195,7 @@ class KDE:
             raise ValueError(
                 f"KDE needs low < high in every dimension; not so in dimension(s) {bad}"
             )
-        if isinstance(self.C, bool) or not isinstance(self.C, int | float):
-            raise ValueError(f"KDE C must be a number > 0, got {self.C!r}")
-        if not (math.isfinite(self.C) and self.C > 0):
-            raise ValueError(f"KDE C must be finite and > 0, got {self.C}")
+        require_positive("KDE C", self.C)
         object.__setattr__(self, "low", low)
         object.__setattr__(self, "high", high)
         object.__setattr__(self, "C", float(self.C))
@@ -289,16 +288,9 @@ Retention = FIFO | Full | Reservoir | TDE | KDE
 
 def retention_to_dict(retention: Retention) -> dict[str, Any]:
     """A JSON-able description: ``{"name": ..., **fields}``."""
-    return {"name": retention.name, **dataclasses.asdict(retention)}
+    return to_spec(retention)
 
 
 def retention_from_dict(spec: dict[str, Any]) -> Retention:
     """Inverse of :func:`retention_to_dict`; raises ValueError on an unknown name or field."""
-    spec = dict(spec)
-    name = spec.pop("name", None)
-    if name not in RETENTION_POLICIES:
-        raise ValueError(f"unknown retention policy {name!r}; known: {sorted(RETENTION_POLICIES)}")
-    try:
-        return RETENTION_POLICIES[name](**spec)
-    except TypeError as error:
-        raise ValueError(f"bad fields for retention policy {name!r}: {error}") from error
+    return from_spec(spec, RETENTION_POLICIES, "retention policy")

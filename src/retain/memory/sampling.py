@@ -14,13 +14,14 @@ imperative :class:`~retain.memory.replay.ReplayMemory` checks and raises instead
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Sequence
 from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from retain._checks import require_int, require_number, require_positive
+from retain.memory._spec import from_spec, to_spec
 from retain.memory.storage import INDEX_DTYPE, STORAGE_DTYPE, MemoryState, gather
 
 Array = jax.Array
@@ -39,13 +40,6 @@ class Batch(NamedTuple):
     indices: Array
     weights: Array
     source: Array
-
-
-def _check_number(owner: str, name: str, value: Any, low: float, high: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ValueError(f"{owner} {name} must be a number, got {value!r}")
-    if not (math.isfinite(value) and low <= value <= high):
-        raise ValueError(f"{owner} {name} must lie in [{low}, {high}], got {value}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,11 +73,9 @@ class Prioritized:
     name: ClassVar[str] = "prioritized"
 
     def __post_init__(self) -> None:
-        _check_number("Prioritized", "alpha", self.alpha, 0.0, math.inf)
-        _check_number("Prioritized", "beta", self.beta, 0.0, math.inf)
-        _check_number("Prioritized", "eps", self.eps, 0.0, math.inf)
-        if self.eps <= 0:
-            raise ValueError(f"Prioritized eps must be > 0, got {self.eps}")
+        require_number("Prioritized alpha", self.alpha, 0.0)
+        require_number("Prioritized beta", self.beta, 0.0)
+        require_positive("Prioritized eps", self.eps)
 
     def priorities(self, mem: MemoryState) -> Array:
         """p_i^α per slot (0 for empty slots), shape (capacity,)."""
@@ -177,7 +169,7 @@ class Constant:
     value: float
 
     def __post_init__(self) -> None:
-        _check_number("Constant schedule", "value", self.value, -math.inf, math.inf)
+        require_number("Constant schedule value", self.value)
 
     def __call__(self, step: Array) -> Array:
         return jnp.full(jnp.shape(step), self.value, jnp.float32)
@@ -197,12 +189,10 @@ class Linear:
     begin: int = 0
 
     def __post_init__(self) -> None:
-        _check_number("Linear schedule", "start", self.start, -math.inf, math.inf)
-        _check_number("Linear schedule", "end", self.end, -math.inf, math.inf)
-        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
-            raise ValueError(f"Linear schedule steps must be an int >= 1, got {self.steps!r}")
-        if isinstance(self.begin, bool) or not isinstance(self.begin, int) or self.begin < 0:
-            raise ValueError(f"Linear schedule begin must be an int >= 0, got {self.begin!r}")
+        require_number("Linear schedule start", self.start)
+        require_number("Linear schedule end", self.end)
+        require_int("Linear schedule steps", self.steps, 1)
+        require_int("Linear schedule begin", self.begin, 0)
 
     def __call__(self, step: Array) -> Array:
         fraction = jnp.clip((jnp.asarray(step, jnp.float32) - self.begin) / self.steps, 0.0, 1.0)
@@ -214,16 +204,9 @@ SAMPLERS: dict[str, type] = {s.name: s for s in (Uniform, Prioritized)}
 
 def sampler_to_dict(sampler: Sampler) -> dict[str, Any]:
     """A JSON-able description: ``{"name": ..., **fields}``."""
-    return {"name": sampler.name, **dataclasses.asdict(sampler)}
+    return to_spec(sampler)
 
 
 def sampler_from_dict(spec: dict[str, Any]) -> Sampler:
     """Inverse of :func:`sampler_to_dict`; raises ValueError on an unknown name or field."""
-    spec = dict(spec)
-    name = spec.pop("name", None)
-    if name not in SAMPLERS:
-        raise ValueError(f"unknown sampler {name!r}; known: {sorted(SAMPLERS)}")
-    try:
-        return SAMPLERS[name](**spec)
-    except TypeError as error:
-        raise ValueError(f"bad fields for sampler {name!r}: {error}") from error
+    return from_spec(spec, SAMPLERS, "sampler")
