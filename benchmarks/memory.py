@@ -140,7 +140,11 @@ def main() -> None:
             for name, rate in results.items():
                 print(f"  {name:<36}{rate:>14,.1f} inserts/s")
             naive = results["naive eq. 7 (jit)"]
-            for name in ("jit, 1 memory", "facade ReplayMemory.add"):
+            for name in (
+                "jit, 1 memory",
+                f"jit+vmap, all {args.memories} memories",
+                "facade ReplayMemory.add",
+            ):
                 print(f"  speed-up of {name} over naive: {results[name] / naive:,.0f}x")
 
 

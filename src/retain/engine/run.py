@@ -89,7 +89,7 @@ def run(config: TrainConfig, progress: bool = True, vmapped: bool = True) -> Run
         init, ev, step = compiled(config, vmapped)
         bar = tqdm(
             total=config.episodes * config.trials,
-            desc=f"train {config.memory}",
+            desc=f"train {config.memory} ({config.trials} trials)",
             unit="ep",
             disable=not progress,
             unit_scale=True,
