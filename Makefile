@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 demo: $(STAMP)
-	$(BIN)/retain train --memory dual --trials 4 --episodes 100 --out runs/demo
+	$(BIN)/retain reproduce all --scale quick --out runs/quick
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -108,7 +108,7 @@ def test_results_directory_round_trip_and_corruption(tmp_path):
     assert loaded.config == SMALL
     np.testing.assert_array_equal(loaded.task, result.task)
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["trials"] == 3 and manifest["episodes"] == 4
+    assert manifest["trials"] == [0, 3] and manifest["episodes"] == 4
     write_result(result, out)  # replacing an existing result works
     metrics = out / "metrics.npz"
     damaged = bytearray(metrics.read_bytes())

@@ -106,9 +106,79 @@ def train(command: TrainCommand) -> None:
         print(f"results written to {write_result(result, command.out)}")
 
 
+@dataclasses.dataclass(frozen=True)
+class ReproduceCommand:
+    """Reproduce the paper's figures: train every configuration, plot, write DIR/report.md.
+
+    Rerun the same command after an interruption: finished jobs are kept, the rest is done."""
+
+    figure: tyro.conf.Positional[Literal["fig3", "fig4", "fig5", "all"]] = "all"
+    """Which figure(s) to reproduce."""
+    scale: Literal["smoke", "quick", "paper"] = "quick"
+    """paper: 30 trials x 2000 episodes (~1 h); quick: 10 x 300 (<= 15 min); smoke: tests."""
+    out: Path = Path("runs/reproduce")
+    """Directory for the results of every job, the figures and report.md."""
+    seed: int = 0
+    """The one seed of every configuration."""
+    backend: Literal["local", "ray"] = "local"
+    """Where jobs run: local (this process), or ray (Ray tasks; needs `pip install retain[ray]`)."""
+    address: str | None = None
+    """ray only: the cluster to join (e.g. ray://head:10001); a local Ray instance when unset."""
+    band: Literal["t", "iqm"] = "t"
+    """Confidence bands: mean and 90% t-interval, or IQM and a 90% bootstrap interval."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+def reproduce(command: ReproduceCommand) -> None:
+    """Run ``retain reproduce``: the sweep (resuming), then the report and a summary table."""
+    from retain.experiments.report import render
+    from retain.experiments.sweep import execute
+
+    done = execute(
+        command.figure,
+        command.scale,
+        command.out,
+        seed=command.seed,
+        backend=command.backend,
+        progress=command.progress,
+        address=command.address,
+    )
+    print(
+        f"{done['ran']} job(s) run, {done['done']} already done, in {done['seconds'] / 60:.1f} min"
+    )
+    _print_report(*render(command.out, band=command.band))
+
+
+@dataclasses.dataclass(frozen=True)
+class ReportCommand:
+    """Re-render the figures and report.md of a reproduction directory from stored results."""
+
+    out: Path
+    """The directory a `retain reproduce` wrote."""
+    band: Literal["t", "iqm"] = "t"
+    """Confidence bands: mean and 90% t-interval, or IQM and a 90% bootstrap interval."""
+
+
+def report(command: ReportCommand) -> None:
+    """Run ``retain report``."""
+    from retain.experiments.report import render
+
+    _print_report(*render(command.out, band=command.band))
+
+
+def _print_report(path: Path, claims: list) -> None:
+    print(f"\n{'claim':<100} verdict")
+    for claim in claims:
+        print(f"{claim.statement[:99]:<100} {'supported' if claim.supported else 'not supported'}")
+    print(f"\nreport: {path}")
+
+
 #: Subcommand name -> (config dataclass, function that runs it).
 COMMANDS: dict[str, tuple[type, Callable[[Any], object]]] = {
     "train": (TrainCommand, train),
+    "reproduce": (ReproduceCommand, reproduce),
+    "report": (ReportCommand, report),
     "rollout": (RolloutConfig, rollout),
 }
 
@@ -122,7 +192,11 @@ def main(argv: list[str] | None = None) -> None:
         description="retain: experience retention for deep RL (de Bruin et al., IROS 2016).",
     )
     run = next(run for config_type, run in COMMANDS.values() if isinstance(config, config_type))
-    run(config)
+    try:
+        run(config)
+    except ValueError as error:  # bad input found past parsing (e.g. a directory's contents)
+        print(f"retain: error: {error}", file=sys.stderr)
+        raise SystemExit(2) from error
 
 
 if __name__ == "__main__":

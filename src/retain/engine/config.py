@@ -46,6 +46,9 @@ class TrainConfig:
     """prioritized only: priority exponent α."""
     per_beta: float = 0.4
     """prioritized only: importance-sampling exponent β."""
+    passive: bool = False
+    """Also feed the stream to passive FIFO, TDE and KDE memories of `capacity` that the agent
+    never learns from (Fig. 4); the passive TDE's errors are recomputed once per episode."""
     trials: int = 30
     """Independent trials (vmapped: all run in one compiled program)."""
     episodes: int = 2000

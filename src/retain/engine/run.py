@@ -30,7 +30,16 @@ from tqdm.auto import tqdm
 
 import retain
 from retain.engine.config import TrainConfig
-from retain.engine.train import Metrics, block, evaluate, init_trial, trial_keys
+from retain.engine.train import (
+    PASSIVE,
+    Metrics,
+    block,
+    evaluate,
+    init_trial,
+    knobs,
+    structural,
+    trial_keys,
+)
 
 RESULT_FORMAT = "retain.train-result"
 RESULT_VERSION = 1
@@ -45,6 +54,11 @@ class RunResult:
     generalization: np.ndarray  # (trials, evaluations)
     train_reward: np.ndarray  # (trials, episodes)
     seconds: float
+    first_trial: int = 0
+    """Index of the first trial held (a sweep job holds trials first_trial.. of the config)."""
+    passive: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """With ``config.passive``: the final states held by each passive memory (Fig. 4), by name
+    ("fifo", "tde", "kde"), shape (trials, filled slots, 2)."""
 
     @property
     def eval_episodes(self) -> np.ndarray:
@@ -61,43 +75,62 @@ class RunResult:
             f"generalization {general.mean():.3f} ± {general.std():.3f} "
             f"(mean ± sd over {self.task.shape[0]} trials, last {last} evaluation"
             f"{'s' if last > 1 else ''}); "
-            f"{self.config.trials} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
+            f"{self.task.shape[0]} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
         )
 
 
-@functools.cache
 def compiled(config: TrainConfig, vmapped: bool = True):
-    """(init, evaluate, block) functions for ``config``, jitted, over trials if ``vmapped``."""
+    """(init(keys, knobs), evaluate, block) for ``config``, jitted, over trials if ``vmapped``.
+
+    Configs that differ only in traced values (α, β) share one compiled program.
+    """
+    return _compiled(structural(config), vmapped)
+
+
+@functools.cache
+def _compiled(config: TrainConfig, vmapped: bool):
     init = functools.partial(init_trial, config)
     ev = lambda trial: evaluate(config, trial.agent.actor)  # noqa: E731
     step = functools.partial(block, config)
     if vmapped:
-        init, ev, step = jax.vmap(init), jax.vmap(ev), jax.vmap(step)
+        init, ev, step = jax.vmap(init, in_axes=(0, None)), jax.vmap(ev), jax.vmap(step)
     return jax.jit(init), jax.jit(ev), jax.jit(step, donate_argnums=0)
 
 
-def run(config: TrainConfig, progress: bool = True, vmapped: bool = True) -> RunResult:
-    """Train every trial of ``config`` with a progress bar; returns numpy metrics.
+def run(
+    config: TrainConfig,
+    progress: bool = True,
+    vmapped: bool = True,
+    trials: tuple[int, int] | None = None,
+) -> RunResult:
+    """Train the trials of ``config`` with a progress bar; returns numpy metrics.
 
-    ``vmapped=False`` runs the trials one after the other (the straightforward loop the
-    benchmark compares against); the results are the same.
+    ``trials=(i0, i1)`` trains only trials i0..i1-1 (with the keys they have in the full run),
+    so a sweep can split a configuration into jobs. ``vmapped=False`` runs the trials one after
+    the other (the per-trial loop the benchmark compares against).
     """
+    i0, i1 = (0, config.trials) if trials is None else trials
+    if not 0 <= i0 < i1 <= config.trials:
+        raise ValueError(f"trials must be a range within [0, {config.trials}], got {trials}")
     began = time.perf_counter()
     blocks = config.episodes // config.eval_every
     with jax.enable_x64(True):
-        keys = trial_keys(config)
+        keys = trial_keys(config)[i0:i1]
         init, ev, step = compiled(config, vmapped)
         bar = tqdm(
-            total=config.episodes * config.trials,
-            desc=f"train {config.memory} ({config.trials} trials)",
+            total=config.episodes * (i1 - i0),
+            desc=f"train {config.memory} ({i1 - i0} trials)",
             unit="ep",
             disable=not progress,
             unit_scale=True,
         )
-        batches = [keys] if vmapped else [keys[i : i + 1] for i in range(config.trials)]
+        batches = [keys] if vmapped else [keys[i : i + 1] for i in range(i1 - i0)]
         parts: list[Metrics] = []
+        passive: list[list[np.ndarray]] = [[] for _ in (PASSIVE if config.passive else ())]
         for batch_keys in batches:
-            trial = init(batch_keys) if vmapped else init(batch_keys[0])
+            trial = (
+                init(batch_keys, knobs(config)) if vmapped else init(batch_keys[0], knobs(config))
+            )
             task0, general0 = ev(trial)
             task, general, rewards = [task0], [general0], []
             for _ in range(blocks):
@@ -107,6 +140,11 @@ def run(config: TrainConfig, progress: bool = True, vmapped: bool = True) -> Run
                 rewards.append(r)
                 bar.update(config.eval_every * len(batch_keys))
                 bar.set_postfix(task=f"{float(jnp.mean(t)):.2f}", gen=f"{float(jnp.mean(g)):.2f}")
+            for i, mem in enumerate(trial.passive):
+                states = np.asarray(mem.storage.state)
+                sizes = np.atleast_1d(np.asarray(mem.size))
+                states = states.reshape(-1, *states.shape[-2:])[:, : int(sizes.min())]
+                passive[i].append(states)
             stack = lambda xs: np.atleast_2d(np.stack([np.asarray(x) for x in xs], axis=-1))  # noqa: E731
             parts.append(
                 Metrics(
@@ -125,6 +163,11 @@ def run(config: TrainConfig, progress: bool = True, vmapped: bool = True) -> Run
         generalization=merged.generalization,
         train_reward=merged.train_reward,
         seconds=time.perf_counter() - began,
+        first_trial=i0,
+        passive={
+            name: np.concatenate(parts_i, axis=0)
+            for name, parts_i in zip(PASSIVE, passive, strict=False)
+        },
     )
 
 
@@ -151,6 +194,7 @@ def write_result(result: RunResult, out: str | os.PathLike) -> Path:
             generalization=result.generalization,
             train_reward=result.train_reward,
             eval_episodes=result.eval_episodes,
+            **{f"passive_{name}": states for name, states in result.passive.items()},
         )
         files = {
             "config.json": json.dumps(result.config.to_dict(), indent=2).encode(),
@@ -165,7 +209,7 @@ def write_result(result: RunResult, out: str | os.PathLike) -> Path:
             "machine": platform.machine(),
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "seconds": result.seconds,
-            "trials": result.config.trials,
+            "trials": [result.first_trial, result.first_trial + result.task.shape[0]],
             "episodes": result.config.episodes,
             "files": {name: _sha256(data) for name, data in files.items()},
         }
@@ -210,4 +254,6 @@ def read_result(path: str | os.PathLike) -> RunResult:
         generalization=arrays["generalization"],
         train_reward=arrays["train_reward"],
         seconds=float(manifest["seconds"]),
+        first_trial=int(manifest["trials"][0]),
+        passive={k[len("passive_") :]: v for k, v in arrays.items() if k.startswith("passive_")},
     )

@@ -20,6 +20,7 @@ densities are float64; networks, physics and stored experiences are float32.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -40,6 +41,28 @@ Array = jax.Array
 F32 = jnp.float32
 
 
+class Knobs(NamedTuple):
+    """Config values that are traced, not compiled in, so runs differing only in them share one
+    compiled program: α (hypothetical), β and β_final (dual), float32 scalars."""
+
+    alpha: Array
+    beta: Array
+    beta_final: Array
+
+
+def knobs(config: TrainConfig) -> Knobs:
+    """The traced values of ``config``."""
+    final = config.beta if config.beta_final is None else config.beta_final
+    return Knobs(*(jnp.asarray(v, F32) for v in (config.alpha, config.beta, final)))
+
+
+def structural(config: TrainConfig) -> TrainConfig:
+    """``config`` with its traced values (see :class:`Knobs`) set to fixed placeholders: the key
+    under which its compiled program is cached."""
+    final = None if config.beta_final is None else 0.0
+    return dataclasses.replace(config, alpha=0.0, beta=0.0, beta_final=final)
+
+
 class TrialState(NamedTuple):
     """Everything one trial carries from one episode to the next."""
 
@@ -47,6 +70,8 @@ class TrialState(NamedTuple):
     memories: tuple[MemoryState, ...]
     episode: Array  # int32 (), episodes done
     key: Array
+    knobs: Knobs
+    passive: tuple[MemoryState, ...] = ()  # Fig. 4's observers, see PASSIVE
 
 
 class Metrics(NamedTuple):
@@ -61,6 +86,10 @@ class Metrics(NamedTuple):
 # --------------------------------------------------------------------------- set-up
 
 
+#: The passive memories of Fig. 4, in the order of ``TrialState.passive``.
+PASSIVE: tuple[str, ...] = ("fifo", "tde", "kde")
+
+
 class Setup(NamedTuple):
     """Static pieces derived from a config (hashable: closed over by the compiled functions)."""
 
@@ -70,6 +99,7 @@ class Setup(NamedTuple):
     sampler: Uniform | Prioritized
     hypothetical: Hypothetical | None
     needs_td: bool
+    passive: tuple  # retention policies of the passive memories, () when off
 
 
 @functools.cache
@@ -102,29 +132,33 @@ def setup(config: TrainConfig) -> Setup:
             simulate=functools.partial(magman.transition, params),
         )
     needs_td = config.sampling == "prioritized" or any(isinstance(r, TDE) for r in retentions)
-    return Setup(params, retentions, capacities, sampler, hypothetical, needs_td)
+    passive = tuple(single[name] for name in PASSIVE) if config.passive else ()
+    return Setup(params, retentions, capacities, sampler, hypothetical, needs_td, passive)
 
 
-def mixture_probabilities(config: TrainConfig, episode: Array) -> Array:
+def mixture_probabilities(config: TrainConfig, episode: Array, knob: Knobs) -> Array:
     """Probability of each memory at ``episode``: (1,) = [1], or (2,) = [1 - β, β] for dual."""
     if config.memory != "dual":
         return jnp.ones((1,), F32)
     if config.beta_final is None:
-        beta = jnp.asarray(config.beta, F32)
+        beta = knob.beta
     else:
-        beta = Linear(config.beta, config.beta_final, config.beta_ramp_episodes)(episode)
+        ramp = Linear(0.0, 1.0, config.beta_ramp_episodes)(episode)
+        beta = knob.beta + ramp * (knob.beta_final - knob.beta)
     return jnp.stack([1.0 - beta, beta]).astype(F32)
 
 
-def init_trial(config: TrainConfig, key: Array) -> TrialState:
-    """A fresh trial: new networks, empty memories."""
+def init_trial(config: TrainConfig, key: Array, knob: Knobs | None = None) -> TrialState:
+    """A fresh trial: new networks, empty memories; ``knob`` defaults to ``knobs(config)``."""
     s = setup(config)
     k_agent, k_run = jax.random.split(key)
     agent = ddpg.init(k_agent, config.ddpg, 2, config.n_coils)
     memories = tuple(
         core.init(r, c, 2, config.n_coils) for r, c in zip(s.retentions, s.capacities, strict=True)
     )
-    return TrialState(agent, memories, jnp.asarray(0, jnp.int32), k_run)
+    passive = tuple(core.init(r, config.capacity, 2, config.n_coils) for r in s.passive)
+    knob = knobs(config) if knob is None else knob
+    return TrialState(agent, memories, jnp.asarray(0, jnp.int32), k_run, knob, passive)
 
 
 # ------------------------------------------------------------------------ episodes
@@ -186,7 +220,7 @@ def write_td_errors(mem: MemoryState, mine: Array, indices: Array, td_error: Arr
 def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
     """The updates after an episode: sample, normalize, DDPG step, TD errors back."""
     s = setup(config)
-    probabilities = mixture_probabilities(config, trial.episode)
+    probabilities = mixture_probabilities(config, trial.episode, trial.knobs)
     samplers = (s.sampler,) * len(s.retentions)
 
     def one(carry: tuple[ddpg.AgentState, tuple], k: Array) -> tuple[tuple, Array]:
@@ -214,18 +248,46 @@ def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
     return trial._replace(agent=agent, memories=memories)
 
 
+def refresh_td_errors(config: TrainConfig, trial: TrialState) -> tuple[MemoryState, ...]:
+    """The passive memories, the TDE one with |TD error| recomputed for all its contents by the
+    current networks (it is never replayed, so nothing else would update them)."""
+    s = setup(config)
+    refreshed = []
+    for retention, mem in zip(s.passive, trial.passive, strict=True):
+        if isinstance(retention, TDE):
+            e = mem.storage
+            errors = ddpg.td_errors(
+                trial.agent,
+                config.ddpg,
+                magman.normalize_state(s.params, e.state),
+                magman.normalize_action(s.params, e.action),
+                e.reward,
+                magman.normalize_state(s.params, e.next_state),
+                e.terminated,
+            )
+            filled = jnp.arange(mem.capacity) < mem.size
+            # empty slots keep 0; the fill phase never consults the errors anyway
+            mem = mem._replace(td_error=jnp.where(filled, jnp.abs(errors), 0.0).astype(F32))
+        refreshed.append(mem)
+    return tuple(refreshed)
+
+
 def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
     """One whole episode: rollout, memory writes, updates. Returns (trial, mean reward/step)."""
     s = setup(config)
     key, k_roll, k_hyp, k_mem, k_learn = jax.random.split(trial.key, 5)
     experiences, train_reward = rollout(config, trial, k_roll)
     if s.hypothetical is not None:
-        experiences, _ = s.hypothetical(k_hyp, experiences)
+        experiences, _ = s.hypothetical(k_hyp, experiences, alpha=trial.knobs.alpha)
     memories = tuple(
         core.add(r, m, experiences, jax.random.fold_in(k_mem, i))[0]
         for i, (r, m) in enumerate(zip(s.retentions, trial.memories, strict=True))
     )
-    trial = trial._replace(memories=memories, key=key)
+    passive = tuple(
+        core.add(r, m, experiences, jax.random.fold_in(k_mem, 100 + i))[0]
+        for i, (r, m) in enumerate(zip(s.passive, refresh_td_errors(config, trial), strict=True))
+    )
+    trial = trial._replace(memories=memories, key=key, passive=passive)
     trial = learn(config, trial, k_learn)
     return trial._replace(episode=trial.episode + 1), train_reward
 

@@ -59,12 +59,19 @@ class Hypothetical:
         if not callable(self.simulate):
             raise ValueError("Hypothetical simulate must be a callable (state, action) -> ...")
 
-    def __call__(self, key: Array, item: Experience) -> tuple[Experience, Array]:
-        """(item with some experiences replaced, replaced mask of shape item.reward.shape)."""
+    def __call__(
+        self, key: Array, item: Experience, alpha: Array | None = None
+    ) -> tuple[Experience, Array]:
+        """(item with some experiences replaced, replaced mask of shape item.reward.shape).
+
+        ``alpha`` (a traced scalar) overrides ``self.alpha``, so one compiled program serves
+        several replacement probabilities.
+        """
         item = as_experience(*item)
         batch = item.reward.shape
         k_replace, k_state, k_action = jax.random.split(key, 3)
-        replaced = jax.random.uniform(k_replace, batch) < self.alpha
+        alpha = self.alpha if alpha is None else alpha
+        replaced = jax.random.uniform(k_replace, batch, jnp.float32) < alpha
         state = jax.random.uniform(
             k_state,
             (*batch, len(self.state_low)),

@@ -1,0 +1,1 @@
+"""The paper's experiments: figure specs, sweeps that resume, statistics, plots, report."""

@@ -1,0 +1,124 @@
+"""Figures 3-5 as PNG and PDF: learning curves with confidence bands, state-space density maps."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never needs a display
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.ticker import MaxNLocator
+
+from retain.engine.run import RunResult
+from retain.envs.magman import MagmanParams
+from retain.experiments.figures import Run
+from retain.experiments.stats import iqm_band, t_band
+from retain.memory.diagnostics import coverage, density_map
+
+#: One colour per method, the same in every figure.
+COLORS: dict[str, str] = {
+    "fifo": "#1f77b4",
+    "hypothetical-a0.5": "#2ca02c",
+    "hypothetical-a1": "#9467bd",
+    "tde": "#d62728",
+    "dual-b0.25": "#ff7f0e",
+    "dual-b0.5": "#8c564b",
+    "dual-b0.75": "#e377c2",
+    "fifo-4000": "#7f7f7f",
+    "passive-fifo": "#1f77b4",
+    "passive-tde": "#d62728",
+    "passive-kde": "#ff7f0e",
+}
+STATE_LOW = MagmanParams().state_low
+STATE_HIGH = MagmanParams().state_high
+
+
+def _save(fig: plt.Figure, stem: Path) -> list[Path]:
+    paths = []
+    for suffix in (".png", ".pdf"):
+        path = stem.with_suffix(suffix)
+        temporary = path.with_name(f".{path.name}.tmp{suffix}")
+        fig.savefig(temporary, dpi=150, bbox_inches="tight")
+        temporary.replace(path)
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
+def learning_curves(
+    results: Sequence[tuple[Run, RunResult]],
+    title: str,
+    stem: Path,
+    band: str = "t",
+    level: float = 0.9,
+) -> list[Path]:
+    """Task and generalization performance against episodes, mean (or IQM) and a band.
+
+    ``band="t"``: mean and ``level`` t-interval over trials; ``band="iqm"``: interquartile mean
+    and a bootstrap interval. Writes ``stem``.png and ``stem``.pdf; returns their paths.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharex=True, layout="constrained")
+    for ax, measure, heading in (
+        (axes[0], "task", "(a) task performance"),
+        (axes[1], "generalization", "(b) generalization performance"),
+    ):
+        for run, result in results:
+            curves = getattr(result, measure)
+            centre, low, high = (iqm_band if band == "iqm" else t_band)(curves, level)
+            x = result.eval_episodes
+            style = "--" if run.name == "fifo-4000" else "-"
+            color = COLORS.get(run.name)
+            ax.plot(x, centre, style, color=color, label=run.label, linewidth=1.6)
+            ax.fill_between(x, low, high, color=color, alpha=0.18, linewidth=0)
+        ax.set_title(heading)
+        ax.set_xlabel("episode")
+        ax.set_ylabel("mean reward per step")
+        ax.grid(alpha=0.3)
+    n = results[0][1].task.shape[0]
+    what = "mean and" if band == "t" else "IQM and bootstrap"
+    fig.suptitle(f"{title} ({what} {level:.0%} confidence band, {n} trials)")
+    axes[1].legend(loc="lower right", fontsize=8)
+    return _save(fig, stem)
+
+
+def coverages(states: np.ndarray, bins: int = 20) -> np.ndarray:
+    """Grid coverage of each trial's memory over the state domain. (trials, n, 2) -> (trials,)."""
+    return np.array([coverage(s, STATE_LOW, STATE_HIGH, bins=bins) for s in states])
+
+
+def density_maps(result: RunResult, stem: Path, C: float = 40.0, trial: int = 0) -> list[Path]:
+    """Fig. 4: density of FIFO, TDE and KDE memories' states after training, one trial shown.
+
+    The density is eq. 7's kernel over (y, ẏ) normalized to [-1, 1]; C = 40 (σ = 0.16 of the
+    half-range) resolves more detail in 2-D than the retention's C does in 5-D. Titles give each
+    memory's 20x20-grid coverage, mean ± sd over all trials.
+    """
+    names = (("fifo", "(a) FIFO"), ("tde", "(b) TDE"), ("kde", "(c) KDE (distribution-based)"))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.6), sharey=True, layout="constrained")
+    extent = (STATE_LOW[0], STATE_HIGH[0], STATE_LOW[1], STATE_HIGH[1])
+    image = None
+    for ax, (name, heading) in zip(axes, names, strict=True):
+        states = result.passive[name]
+        _, _, density = density_map(states[trial], STATE_LOW, STATE_HIGH, C=C, resolution=120)
+        image = ax.imshow(
+            density, origin="lower", extent=extent, aspect="auto", cmap="viridis", vmin=0.0
+        )
+        cover = coverages(states)
+        ax.set_title(f"{heading}\ncoverage {cover.mean():.2f} ± {cover.std():.2f}")
+        ax.set_xlabel("position y [m]")
+        ax.xaxis.set_major_locator(MaxNLocator(5))
+        ax.axvline(0.035, color="white", linewidth=0.8, linestyle=":")
+    axes[0].set_ylabel("velocity ẏ [m/s]")
+    fig.colorbar(
+        image, ax=axes, label=f"kernel density (eq. 7 kernel, C = {C:g})", shrink=0.9, pad=0.01
+    )
+    episodes = result.config.episodes
+    fig.suptitle(
+        f"Experience distributions over the state space after {episodes} episodes "
+        f"(trial {trial}; coverage over {result.task.shape[0]} trials, dotted: y_ref)"
+    )
+    return _save(fig, stem)

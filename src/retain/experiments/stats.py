@@ -1,0 +1,119 @@
+"""Statistics of learning curves over trials: confidence bands, final performance, tests."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy import stats
+
+
+def t_band(curves: np.ndarray, level: float = 0.9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and two-sided ``level`` t-interval over trials, per point.
+
+    Args:
+        curves: shape (trials, points).
+    Returns:
+        (mean, low, high), each shape (points,). With one trial the band is the mean itself.
+    """
+    curves = np.asarray(curves, dtype=np.float64)
+    n = curves.shape[0]
+    mean = curves.mean(axis=0)
+    if n < 2:
+        return mean, mean.copy(), mean.copy()
+    half = stats.t.ppf(0.5 + level / 2, n - 1) * curves.std(axis=0, ddof=1) / np.sqrt(n)
+    return mean, mean - half, mean + half
+
+
+def iqm(values: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Interquartile mean: the mean of the middle 50% along ``axis``."""
+    return stats.trim_mean(np.asarray(values, dtype=np.float64), 0.25, axis=axis)
+
+
+def iqm_band(
+    curves: np.ndarray, level: float = 0.9, resamples: int = 2000, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IQM over trials and a percentile bootstrap ``level`` interval (trials resampled).
+
+    Args:
+        curves: shape (trials, points).
+    Returns:
+        (iqm, low, high), each shape (points,).
+    """
+    curves = np.asarray(curves, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, curves.shape[0], size=(resamples, curves.shape[0]))
+    boot = np.stack([iqm(curves[p], axis=0) for p in picks])
+    tail = (1 - level) / 2
+    return iqm(curves, axis=0), np.quantile(boot, tail, axis=0), np.quantile(boot, 1 - tail, axis=0)
+
+
+def final(curves: np.ndarray, fraction: float = 0.1) -> np.ndarray:
+    """Per-trial mean over the last ``fraction`` of the points. (trials, points) -> (trials,)."""
+    curves = np.asarray(curves, dtype=np.float64)
+    last = max(1, round(fraction * curves.shape[1]))
+    return curves[:, -last:].mean(axis=1)
+
+
+def window(curves: np.ndarray, start: float, stop: float) -> np.ndarray:
+    """Per-trial mean over the points in [start, stop) of the run (fractions of its length)."""
+    curves = np.asarray(curves, dtype=np.float64)
+    n = curves.shape[1]
+    a, b = int(start * n), max(int(start * n) + 1, int(stop * n))
+    return curves[:, a:b].mean(axis=1)
+
+
+def mean_ci(values: np.ndarray, level: float = 0.9) -> tuple[float, float]:
+    """(mean, half-width of the two-sided ``level`` t-interval) of a sample."""
+    values = np.asarray(values, dtype=np.float64)
+    if len(values) < 2:
+        return float(values.mean()), float("nan")
+    half = stats.t.ppf(0.5 + level / 2, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
+    return float(values.mean()), float(half)
+
+
+@dataclasses.dataclass(frozen=True)
+class Comparison:
+    """A one-sided test that sample ``a`` is greater than sample ``b``."""
+
+    a: str
+    b: str
+    what: str
+    test: str
+    statistic: float
+    p_value: float
+    mean_a: float
+    mean_b: float
+
+    def supported(self, alpha: float = 0.05) -> bool:
+        """Whether the test rejects "a <= b" at level ``alpha``."""
+        return bool(np.isfinite(self.p_value) and self.p_value < alpha)
+
+    def describe(self) -> str:
+        return (
+            f"{self.what}: {self.a} ({self.mean_a:.3f}) > {self.b} ({self.mean_b:.3f}), "
+            f"{self.test}, t = {self.statistic:.2f}, p = {self.p_value:.3g}"
+        )
+
+
+def greater(
+    a: np.ndarray, b: np.ndarray, names: tuple[str, str], what: str, paired: bool = False
+) -> Comparison:
+    """One-sided test of mean(a) > mean(b): Welch's t-test, or a paired t-test."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if paired:
+        result = stats.ttest_rel(a, b, alternative="greater")
+        test = "paired t-test"
+    else:
+        result = stats.ttest_ind(a, b, equal_var=False, alternative="greater")
+        test = "Welch t-test"
+    return Comparison(
+        a=names[0],
+        b=names[1],
+        what=what,
+        test=test,
+        statistic=float(result.statistic),
+        p_value=float(result.pvalue),
+        mean_a=float(a.mean()),
+        mean_b=float(b.mean()),
+    )

@@ -1,0 +1,184 @@
+"""Sweeps that survive: (run, trial batch) jobs, each written atomically, resumed when rerun.
+
+Layout of a reproduction directory::
+
+    DIR/sweep.json                                what was asked (figures, scale, seed)
+    DIR/runs/<run name>/trials-<i0>-<i1>/          one results directory per job
+
+A job is done when its results directory reads back (checksums match) with the expected config;
+an interrupted job leaves only a staging directory, which is ignored and redone. Rerunning the
+same command therefore skips finished jobs and redoes only the unfinished one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from retain.engine.run import RunResult, read_result, run, write_result
+from retain.experiments.figures import SCALE_SPECS, Run, all_runs, figures
+
+Backend = Literal["local", "ray"]
+BACKENDS: tuple[str, ...] = Backend.__args__
+SWEEP_FORMAT = "retain.sweep"
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """Trials [first, last) of one run."""
+
+    run: Run
+    first: int
+    last: int
+
+    def path(self, out: Path) -> Path:
+        """Where this job's results directory lives."""
+        return out / "runs" / self.run.name / f"trials-{self.first:03d}-{self.last:03d}"
+
+
+def plan(which: str, scale: str, seed: int = 0) -> list[Job]:
+    """Every job of the named figures at ``scale``: each run split into trial batches."""
+    batch = SCALE_SPECS[scale].trial_batch
+    jobs = []
+    for r in all_runs(which, scale, seed):
+        for first in range(0, r.config.trials, batch):
+            jobs.append(Job(r, first, min(first + batch, r.config.trials)))
+    return jobs
+
+
+def is_done(job: Job, out: Path) -> bool:
+    """Whether the job's results exist, are intact and are for this job's config."""
+    path = job.path(out)
+    if not path.exists():
+        return False
+    try:
+        result = read_result(path)
+    except ValueError:
+        return False  # damaged or incomplete: redo
+    return result.config == job.run.config and result.first_trial == job.first
+
+
+def _check_sweep_file(out: Path, which: str, scale: str, seed: int) -> None:
+    """Record what this directory holds; refuse to mix two different sweeps in one directory."""
+    wanted = {"format": SWEEP_FORMAT, "scale": scale, "seed": seed}
+    path = out / "sweep.json"
+    if path.exists():
+        held = json.loads(path.read_text())
+        if {k: held.get(k) for k in wanted} != wanted:
+            raise ValueError(
+                f"{out} holds a sweep with scale={held.get('scale')!r}, seed={held.get('seed')!r}; "
+                f"use another --out for scale={scale!r}, seed={seed!r}"
+            )
+        figures_held = sorted(set(held.get("figures", [])) | set(figures(which)))
+    else:
+        figures_held = list(figures(which))
+    out.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".sweep.json.tmp-{os.getpid()}")
+    temporary.write_text(json.dumps({**wanted, "figures": figures_held}, indent=2))
+    os.replace(temporary, path)
+
+
+def _train_job(config, trials: tuple[int, int]) -> RunResult:
+    """One job's training, as run by a worker (no files: the driver writes the results)."""
+    return run(config, progress=False, trials=trials)
+
+
+def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> None:
+    """Run jobs as Ray tasks (one CPU each); the driver writes each result as it arrives."""
+    import ray  # optional dependency: only this backend needs it
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1)(_train_job)
+        pending = {task.remote(job.run.config, (job.first, job.last)): job for job in todo}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            job = pending.pop(ready[0])
+            write_result(ray.get(ready[0]), job.path(out))
+            bar.set_postfix_str(f"{job.run.name} trials {job.first}-{job.last - 1} done")
+            bar.update()
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def execute(
+    which: str,
+    scale: str,
+    out: str | os.PathLike,
+    seed: int = 0,
+    backend: Backend = "local",
+    progress: bool = True,
+    address: str | None = None,
+) -> dict[str, float]:
+    """Run every unfinished job; returns {"done": already done, "ran": run now, "seconds": ...}.
+
+    ``backend="ray"`` runs the jobs as Ray tasks on the cluster at ``address`` (a local Ray
+    instance when None); results are the same as with the local backend for the same seed.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; available: {BACKENDS}")
+    if address is not None and backend != "ray":
+        raise ValueError("--address is for --backend ray")
+    out = Path(out)
+    _check_sweep_file(out, which, scale, seed)
+    jobs = plan(which, scale, seed)
+    todo = [job for job in jobs if not is_done(job, out)]
+    began = time.perf_counter()
+    bar = tqdm(
+        total=len(jobs),
+        initial=len(jobs) - len(todo),
+        desc="jobs",
+        unit="job",
+        disable=not progress,
+        position=0,
+    )
+    if backend == "ray" and todo:
+        _execute_ray(todo, out, address, bar)
+    for job in todo if backend == "local" else ():
+        bar.set_postfix_str(f"{job.run.name} trials {job.first}-{job.last - 1}")
+        result = run(job.run.config, progress=progress, trials=(job.first, job.last))
+        write_result(result, job.path(out))
+        bar.update()
+    bar.close()
+    return {"done": len(jobs) - len(todo), "ran": len(todo), "seconds": time.perf_counter() - began}
+
+
+def collect(r: Run, out: str | os.PathLike) -> RunResult:
+    """All trials of run ``r`` from its jobs' results directories, merged in trial order."""
+    out = Path(out)
+    folder = out / "runs" / r.name
+    parts = sorted(
+        (read_result(path) for path in folder.glob("trials-*") if path.is_dir()),
+        key=lambda result: result.first_trial,
+    )
+    parts = [p for p in parts if p.config == r.config]
+    covered = sum(p.task.shape[0] for p in parts)
+    if covered != r.config.trials:
+        raise ValueError(
+            f"{folder} holds {covered} of {r.config.trials} trials; rerun `retain reproduce` "
+            "with the same arguments to finish it"
+        )
+    merged = {
+        name: np.concatenate([getattr(p, name) for p in parts], axis=0)
+        for name in ("task", "generalization", "train_reward")
+    }
+    passive = {
+        name: np.concatenate([p.passive[name] for p in parts], axis=0)
+        for name in (parts[0].passive if parts else {})
+    }
+    return RunResult(
+        config=r.config,
+        seconds=sum(p.seconds for p in parts),
+        passive=passive,
+        **merged,
+    )

@@ -1,0 +1,199 @@
+"""`retain reproduce` / `retain report`: files, report content, resume after damage and SIGKILL."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from retain import cli
+from retain.engine.run import read_result
+from retain.experiments import stats
+from retain.experiments.figures import all_runs, runs
+from retain.experiments.sweep import collect, plan
+
+FIGURE_FILES = [f"fig{n}.{ext}" for n in (3, 4, 5) for ext in ("png", "pdf")]
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("reproduce") / "smoke"
+    cli.main(["reproduce", "all", "--scale", "smoke", "--out", str(out), "--no-progress"])
+    return out
+
+
+def metrics(out: Path) -> dict[str, np.ndarray]:
+    return {r.name: collect(r, out).train_reward for r in all_runs("all", "smoke")}
+
+
+def test_files_and_report_content(smoke):
+    for name in FIGURE_FILES:
+        assert (smoke / name).stat().st_size > 10_000, name
+    report = (smoke / "report.md").read_text()
+    for heading in ("## Final performance", "## Coverage (Fig. 4)", "## The paper's claims"):
+        assert heading in report
+    for image in ("fig3.png", "fig4.png", "fig5.png"):
+        assert f"]({image})" in report
+    rows = [line for line in report.splitlines() if line.startswith("| ") and " ± " in line]
+    assert len(rows) == 9 + 3  # nine configurations, three memories' coverage
+    verdicts = re.findall(r"\| (\*\*supported\*\*|not supported) \|", report)
+    assert len(verdicts) == 6  # every claim of SPEC §4 is decided
+    assert report.count("t-test") >= 12
+
+
+def test_rerun_skips_finished_jobs(smoke, capsys):
+    stamps = {p: p.stat().st_mtime_ns for p in smoke.glob("runs/*/*/metrics.npz")}
+    cli.main(["reproduce", "all", "--scale", "smoke", "--out", str(smoke), "--no-progress"])
+    assert "0 job(s) run, 9 already done" in capsys.readouterr().out
+    assert stamps == {p: p.stat().st_mtime_ns for p in smoke.glob("runs/*/*/metrics.npz")}
+
+
+def test_resume_redoes_missing_and_damaged_jobs_identically(smoke, tmp_path, capsys):
+    copy = tmp_path / "copy"
+    shutil.copytree(smoke, copy)
+    before = metrics(smoke)
+    jobs = plan("all", "smoke")
+    shutil.rmtree(jobs[0].path(copy))  # as if killed before it finished
+    damaged = jobs[3].path(copy) / "metrics.npz"
+    payload = bytearray(damaged.read_bytes())
+    payload[len(payload) // 2] ^= 0xFF
+    damaged.write_bytes(bytes(payload))
+    cli.main(["reproduce", "all", "--scale", "smoke", "--out", str(copy), "--no-progress"])
+    assert "2 job(s) run, 7 already done" in capsys.readouterr().out
+    after = metrics(copy)
+    for name in before:
+        np.testing.assert_array_equal(before[name], after[name], err_msg=name)
+
+
+def test_sigkill_then_resume_matches_uninterrupted(smoke, tmp_path):
+    out = tmp_path / "killed"
+    command = [
+        sys.executable,
+        "-m",
+        "retain.cli",
+        "reproduce",
+        "all",
+        "--scale",
+        "smoke",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(out.glob("runs/*/*/manifest.json"))) < 2:
+        time.sleep(0.2)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    finished = len(list(out.glob("runs/*/*/manifest.json")))
+    assert 2 <= finished < 9, "the kill should land mid-sweep"
+    cli.main(["reproduce", "all", "--scale", "smoke", "--out", str(out), "--no-progress"])
+    expected, got = metrics(smoke), metrics(out)
+    for name in expected:
+        np.testing.assert_array_equal(expected[name], got[name], err_msg=name)
+
+
+def test_report_rerenders_and_refuses_foreign_dirs(smoke, tmp_path, capsys):
+    (smoke / "report.md").unlink()
+    cli.main(["report", "--out", str(smoke), "--band", "iqm"])
+    assert (smoke / "report.md").exists() and "report:" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["report", "--out", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "holds no retain reproduction" in capsys.readouterr().err
+
+
+def test_mixing_scales_in_one_directory_is_refused(smoke, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["reproduce", "fig3", "--scale", "quick", "--out", str(smoke)])
+    assert exit_info.value.code == 2
+    assert "use another --out" in capsys.readouterr().err
+
+
+def test_jobs_results_are_self_describing(smoke):
+    for job in plan("all", "smoke"):
+        result = read_result(job.path(smoke))
+        assert result.config == job.run.config and result.first_trial == job.first
+
+
+def test_figure_definitions():
+    assert [r.name for r in runs("fig3", "paper")] == [
+        "fifo",
+        "hypothetical-a0.5",
+        "hypothetical-a1",
+    ]
+    fig5 = {r.name: r.config for r in runs("fig5", "paper")}
+    assert fig5["dual-b0.25"].beta == 0.25 and fig5["fifo-4000"].capacity == 4000
+    assert all(c.trials == 30 and c.episodes == 2000 for c in fig5.values())
+    assert fig5["fifo"].exploration.decay == 0.998
+    quick = runs("fig5", "quick")[0].config
+    assert quick.exploration.decay ** (0.75 * quick.episodes) == pytest.approx(0.05)
+    assert len(all_runs("all", "paper")) == 9  # FIFO shared by Fig. 3 and Fig. 5
+    with pytest.raises(ValueError, match="unknown figure"):
+        runs("fig6", "paper")
+
+
+def test_statistics():
+    rng = np.random.default_rng(0)
+    curves = rng.normal(0.0, 1.0, (30, 5))
+    mean, low, high = stats.t_band(curves, 0.9)
+    from scipy import stats as scipy_stats
+
+    half = scipy_stats.t.ppf(0.95, 29) * curves.std(0, ddof=1) / np.sqrt(30)
+    np.testing.assert_allclose(high - mean, half)
+    np.testing.assert_allclose(mean - low, half)
+    centre, lo, hi = stats.iqm_band(curves, resamples=500)
+    assert np.all(lo <= centre) and np.all(centre <= hi)
+    better = stats.greater(rng.normal(1, 0.1, 20), rng.normal(0, 0.1, 20), ("a", "b"), "x")
+    assert better.supported() and better.p_value < 1e-6
+    worse = stats.greater(rng.normal(0, 0.1, 20), rng.normal(1, 0.1, 20), ("a", "b"), "x")
+    assert not worse.supported()
+    np.testing.assert_allclose(stats.final(np.arange(20.0)[None], 0.1), [18.5])
+
+
+def test_ray_backend_matches_local(smoke, tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "ray"
+    cli.main(
+        [
+            "reproduce",
+            "fig3",
+            "--scale",
+            "smoke",
+            "--backend",
+            "ray",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
+    for r in runs("fig3", "smoke"):
+        np.testing.assert_array_equal(collect(r, out).train_reward, collect(r, smoke).train_reward)
+        np.testing.assert_array_equal(collect(r, out).task, collect(r, smoke).task)
+    assert (out / "fig3.png").exists() and (out / "report.md").exists()
+
+
+def test_address_needs_the_ray_backend(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(
+            [
+                "reproduce",
+                "fig3",
+                "--scale",
+                "smoke",
+                "--address",
+                "ray://nowhere:1",
+                "--out",
+                str(tmp_path / "x"),
+            ]
+        )
+    assert exit_info.value.code == 2
+    assert "--address is for --backend ray" in capsys.readouterr().err
