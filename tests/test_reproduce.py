@@ -103,10 +103,10 @@ def test_sigkill_then_resume_matches_uninterrupted(smoke, tmp_path):
 
 def test_report_rerenders_and_refuses_foreign_dirs(smoke, tmp_path, capsys):
     (smoke / "report.md").unlink()
-    cli.main(["report", "--out", str(smoke), "--band", "iqm"])
+    cli.main(["report", str(smoke), "--band", "iqm"])
     assert (smoke / "report.md").exists() and "report:" in capsys.readouterr().out
     with pytest.raises(SystemExit) as exit_info:
-        cli.main(["report", "--out", str(tmp_path)])
+        cli.main(["report", str(tmp_path)])
     assert exit_info.value.code == 2
     assert "holds no retain reproduction" in capsys.readouterr().err
 

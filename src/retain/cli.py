@@ -154,7 +154,7 @@ def reproduce(command: ReproduceCommand) -> None:
 class ReportCommand:
     """Re-render the figures and report.md of a reproduction directory from stored results."""
 
-    out: Path
+    out: tyro.conf.Positional[Path]
     """The directory a `retain reproduce` wrote."""
     band: Literal["t", "iqm"] = "t"
     """Confidence bands: mean and 90% t-interval, or IQM and a 90% bootstrap interval."""
@@ -167,7 +167,10 @@ def report(command: ReportCommand) -> None:
     _print_report(*render(command.out, band=command.band))
 
 
-def _print_report(path: Path, claims: list) -> None:
+def _print_report(path: Path, claims: list, table: list[tuple[str, str, str]]) -> None:
+    print(f"\n{'configuration':<34}{'final task':>18}{'final generalization':>24}")
+    for label, task, general in table:
+        print(f"{label:<34}{task:>18}{general:>24}")
     print(f"\n{'claim':<100} verdict")
     for claim in claims:
         print(f"{claim.statement[:99]:<100} {'supported' if claim.supported else 'not supported'}")

@@ -143,8 +143,13 @@ def _pm(values: np.ndarray) -> str:
     return f"{mean:.3f} ± {half:.3f}"
 
 
-def render(out: str | os.PathLike, band: str = "t") -> tuple[Path, list[Claim]]:
-    """Figures and report.md for the sweep stored in ``out``. Returns (report path, claims)."""
+def render(
+    out: str | os.PathLike, band: str = "t"
+) -> tuple[Path, list[Claim], list[tuple[str, str, str]]]:
+    """Figures and report.md for the sweep stored in ``out``.
+
+    Returns (report path, claims, [(configuration, final task, final generalization)]).
+    """
     out = Path(out)
     try:
         sweep = json.loads((out / "sweep.json").read_text())
@@ -201,11 +206,12 @@ def render(out: str | os.PathLike, band: str = "t") -> tuple[Path, list[Claim]]:
         "| configuration | task | generalization | wall time |",
         "| --- | --- | --- | --- |",
     ]
-    for name, result in results.items():
-        lines.append(
-            f"| {labels[name]} | {_pm(_final(result, 'task'))} | "
-            f"{_pm(_final(result, 'generalization'))} | {_duration(result.seconds)} |"
-        )
+    table = [
+        (labels[name], _pm(_final(result, "task")), _pm(_final(result, "generalization")))
+        for name, result in results.items()
+    ]
+    for (label, task, general), result in zip(table, results.values(), strict=True):
+        lines.append(f"| {label} | {task} | {general} | {_duration(result.seconds)} |")
     if "fig4-passive" in results:
         lines += [
             "",
@@ -237,4 +243,4 @@ def render(out: str | os.PathLike, band: str = "t") -> tuple[Path, list[Claim]]:
     temporary = path.with_name(f".report.md.tmp-{os.getpid()}")
     temporary.write_text("\n".join(lines) + "\n")
     temporary.replace(path)
-    return path, found
+    return path, found, table
