@@ -1,1 +1,16 @@
-"""Training engine: train(config, key), vmapped over trials, and its driver."""
+"""Training engine: ``train(config, key)`` for one trial, vmapped over trials, and its driver."""
+
+from retain.engine.config import TrainConfig
+from retain.engine.run import RunResult, read_result, run, write_result
+from retain.engine.train import Metrics, train, train_trials
+
+__all__ = [
+    "Metrics",
+    "RunResult",
+    "TrainConfig",
+    "read_result",
+    "run",
+    "train",
+    "train_trials",
+    "write_result",
+]
