@@ -34,7 +34,7 @@ from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanParams
 from retain.memory import core
 from retain.memory.hypothetical import Hypothetical
 from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir
-from retain.memory.sampling import Linear, Prioritized, Uniform, sample_mixture
+from retain.memory.sampling import Batch, Linear, Prioritized, Uniform, sample_mixture
 from retain.memory.storage import MemoryState
 
 Array = jax.Array
@@ -211,6 +211,20 @@ def rollout(config: TrainConfig, trial: TrialState, key: Array) -> tuple[core.Ex
     return episode, jnp.mean(rewards)
 
 
+def normalized(
+    params: MagmanParams, e: core.Experience | Batch
+) -> tuple[Array, Array, Array, Array, Array]:
+    """(state, action, reward, next_state, terminated) as the networks see them: states and
+    actions mapped to [-1, 1]. Shapes as in ``e``."""
+    return (
+        magman.normalize_state(params, e.state),
+        magman.normalize_action(params, e.action),
+        e.reward,
+        magman.normalize_state(params, e.next_state),
+        e.terminated,
+    )
+
+
 def write_td_errors(mem: MemoryState, mine: Array, indices: Array, td_error: Array) -> MemoryState:
     """Record |TD| for the batch elements drawn from this memory (``mine``: bool (B,))."""
     current = mem.td_error[indices]
@@ -226,16 +240,7 @@ def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
     def one(carry: tuple[ddpg.AgentState, tuple], k: Array) -> tuple[tuple, Array]:
         agent, memories = carry
         batch = sample_mixture(memories, samplers, probabilities, k, config.ddpg.batch_size)
-        agent, info = ddpg.update(
-            agent,
-            config.ddpg,
-            magman.normalize_state(s.params, batch.state),
-            magman.normalize_action(s.params, batch.action),
-            batch.reward,
-            magman.normalize_state(s.params, batch.next_state),
-            batch.terminated,
-            batch.weights,
-        )
+        agent, info = ddpg.update(agent, config.ddpg, *normalized(s.params, batch), batch.weights)
         if s.needs_td:
             memories = tuple(
                 write_td_errors(m, batch.source == i, batch.indices, info.td_error)
@@ -255,16 +260,7 @@ def refresh_td_errors(config: TrainConfig, trial: TrialState) -> tuple[MemorySta
     refreshed = []
     for retention, mem in zip(s.passive, trial.passive, strict=True):
         if isinstance(retention, TDE):
-            e = mem.storage
-            errors = ddpg.td_errors(
-                trial.agent,
-                config.ddpg,
-                magman.normalize_state(s.params, e.state),
-                magman.normalize_action(s.params, e.action),
-                e.reward,
-                magman.normalize_state(s.params, e.next_state),
-                e.terminated,
-            )
+            errors = ddpg.td_errors(trial.agent, config.ddpg, *normalized(s.params, mem.storage))
             filled = jnp.arange(mem.capacity) < mem.size
             # empty slots keep 0; the fill phase never consults the errors anyway
             mem = mem._replace(td_error=jnp.where(filled, jnp.abs(errors), 0.0).astype(F32))
