@@ -169,3 +169,16 @@ def test_cli_bad_train_arguments_exit_2(argv, capsys):
 def test_engine_leaves_x64_off():
     run(SMALL, progress=False)
     assert not jax.config.jax_enable_x64
+
+
+def test_passive_memories_observe_without_changing_learning():
+    """Fig. 4's passive memories see the stream but the learner's results stay bit-identical."""
+    config = small(capacity=50)
+    watched = run(dataclasses.replace(config, passive=True), progress=False)
+    plain = run(config, progress=False)
+    np.testing.assert_array_equal(watched.train_reward, plain.train_reward)
+    np.testing.assert_array_equal(watched.task, plain.task)
+    assert set(watched.passive) == {"fifo", "tde", "kde"}
+    for states in watched.passive.values():
+        assert states.shape == (3, 50, 2) and np.all(np.isfinite(states))
+    assert not plain.passive
