@@ -35,6 +35,11 @@ def _final(result: RunResult, measure: str) -> np.ndarray:
     return stats.final(getattr(result, measure))
 
 
+def _beats(a: RunResult, b: RunResult, names: tuple[str, str], measure: str) -> stats.Comparison:
+    """Welch test that ``a``'s final ``measure`` is greater than ``b``'s."""
+    return stats.greater(_final(a, measure), _final(b, measure), names, measure)
+
+
 def claims(results: dict[str, RunResult]) -> list[Claim]:
     """The claims whose runs are present in ``results`` (by run name)."""
     out: list[Claim] = []
@@ -64,7 +69,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
             "α = 1": results["hypothetical-a1"],
         }
         tests = tuple(
-            stats.greater(_final(r["α = 0.5"], m), _final(r[other], m), ("α = 0.5", other), m)
+            _beats(r["α = 0.5"], r[other], ("α = 0.5", other), m)
             for m in ("task", "generalization")
             for other in ("α = 0", "α = 1")
         )
@@ -73,18 +78,8 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
             Claim(
                 "α = 1 generalizes better than α = 0 but is worse on the task than α = 0",
                 (
-                    stats.greater(
-                        _final(r["α = 1"], "generalization"),
-                        _final(r["α = 0"], "generalization"),
-                        ("α = 1", "α = 0"),
-                        "generalization",
-                    ),
-                    stats.greater(
-                        _final(r["α = 0"], "task"),
-                        _final(r["α = 1"], "task"),
-                        ("α = 0", "α = 1"),
-                        "task",
-                    ),
+                    _beats(r["α = 1"], r["α = 0"], ("α = 1", "α = 0"), "generalization"),
+                    _beats(r["α = 0"], r["α = 1"], ("α = 0", "α = 1"), "task"),
                 ),
             )
         )
@@ -107,12 +102,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
             Claim(
                 "the two-memory method with β = 0.25 beats FIFO on both measures",
                 tuple(
-                    stats.greater(
-                        _final(results["dual-b0.25"], m),
-                        _final(results["fifo"], m),
-                        ("β = 0.25", "FIFO"),
-                        m,
-                    )
+                    _beats(results["dual-b0.25"], results["fifo"], ("β = 0.25", "FIFO"), m)
                     for m in ("task", "generalization")
                 ),
             )
@@ -121,14 +111,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
         out.append(
             Claim(
                 "TDE retention with a small memory is worse than FIFO (task)",
-                (
-                    stats.greater(
-                        _final(results["fifo"], "task"),
-                        _final(results["tde"], "task"),
-                        ("FIFO", "TDE"),
-                        "task",
-                    ),
-                ),
+                (_beats(results["fifo"], results["tde"], ("FIFO", "TDE"), "task"),),
             )
         )
     return out
