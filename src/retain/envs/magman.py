@@ -252,6 +252,29 @@ def _float64_transition(params: MagmanParams):
     return jax.jit(functools.partial(transition, params))
 
 
+def check_currents(params: MagmanParams, action: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``action`` as float64 currents of ``shape`` (last axis n_coils), or ValueError.
+
+    The valid currents are those the action space holds: [0, u_max] A, widened from float32.
+    """
+    array = np.asarray(action)
+    if array.dtype == object or not (
+        np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)
+    ):
+        raise ValueError(f"action must be real numbers (currents in A), got dtype {array.dtype}")
+    array = array.astype(np.float64)
+    if array.shape != shape:
+        raise ValueError(
+            f"action must have shape {shape} (one current per coil), got shape {array.shape}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"action must be finite, got {array.tolist()}")
+    high = float(np.float32(params.u_max))
+    if np.any(array < 0.0) or np.any(array > high):
+        raise ValueError(f"action currents must lie in [0, {params.u_max}] A, got {array.tolist()}")
+    return array
+
+
 def _as_state(value: Any, what: str) -> np.ndarray:
     try:
         state = np.asarray(value, dtype=np.float64)
@@ -313,9 +336,6 @@ class MagmanEnv(gym.Env[np.ndarray, np.ndarray]):
             dtype=np.float64,
         )
         self.action_space = spaces.Box(low=0.0, high=p.u_max, shape=(n_coils,), dtype=np.float32)
-        # Valid currents are those the action space holds (its float32 bounds, widened to float64).
-        self._action_low = self.action_space.low.astype(np.float64)
-        self._action_high = self.action_space.high.astype(np.float64)
         self._transition = _float64_transition(self.params)
         self._state: np.ndarray | None = None
         self._last_action = np.zeros(n_coils)
@@ -352,26 +372,7 @@ class MagmanEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._state.copy(), {}
 
     def _check_action(self, action: Any) -> np.ndarray:
-        array = np.asarray(action)
-        if array.dtype == object or not (
-            np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)
-        ):
-            raise ValueError(
-                f"action must be real numbers (currents in A), got dtype {array.dtype}"
-            )
-        array = array.astype(np.float64)
-        if array.shape != (self.params.n_coils,):
-            raise ValueError(
-                f"action must have shape ({self.params.n_coils},) (one current per coil), "
-                f"got shape {array.shape}"
-            )
-        if not np.all(np.isfinite(array)):
-            raise ValueError(f"action must be finite, got {array.tolist()}")
-        if np.any(array < self._action_low) or np.any(array > self._action_high):
-            raise ValueError(
-                f"action currents must lie in [0, {self.params.u_max}] A, got {array.tolist()}"
-            )
-        return array
+        return check_currents(self.params, action, (self.params.n_coils,))
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply currents for one period. Returns (obs, reward, terminated, truncated, info)."""
