@@ -330,9 +330,8 @@ class ReplayMemory:
             arrays[f"aux.{i}"] = np.asarray(leaf)
         return arrays
 
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the whole memory to ``path`` (npz) atomically; returns the path."""
-        path = Path(path)
+    def to_bytes(self) -> bytes:
+        """The whole memory as the bytes of a checksummed, versioned npz file."""
         arrays = self._arrays()
         meta = {
             "format": FILE_FORMAT,
@@ -348,7 +347,12 @@ class ReplayMemory:
         }
         buffer = io.BytesIO()
         np.savez(buffer, meta=np.array(json.dumps(meta)), **arrays)
-        _atomic_write(path, buffer.getvalue())
+        return buffer.getvalue()
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the whole memory to ``path`` (npz) atomically; returns the path."""
+        path = Path(path)
+        _atomic_write(path, self.to_bytes())
         return path
 
     @classmethod
@@ -356,21 +360,32 @@ class ReplayMemory:
         """Read a memory written by :meth:`save`; ValueError if the file is not one or corrupt."""
         path = Path(path)
         try:
-            with np.load(path, allow_pickle=False) as data:
+            payload = path.read_bytes()
+        except OSError as error:
+            raise ValueError(f"{path} is not a readable retain memory file: {error}") from error
+        return cls.from_bytes(payload, source=str(path))
+
+    @classmethod
+    def from_bytes(cls, payload: bytes, source: str = "the data") -> ReplayMemory:
+        """Rebuild a memory from :meth:`to_bytes` output; ValueError if damaged or foreign."""
+        try:
+            with np.load(io.BytesIO(payload), allow_pickle=False) as data:
                 meta = json.loads(str(data["meta"]))
                 arrays = {name: data[name] for name in data.files if name != "meta"}
         except (OSError, ValueError, KeyError, EOFError) as error:
-            raise ValueError(f"{path} is not a readable retain memory file: {error}") from error
+            raise ValueError(f"{source} is not a readable retain memory file: {error}") from error
         except Exception as error:  # zipfile.BadZipFile and friends: a damaged file
-            raise ValueError(f"{path} is damaged: {error}") from error
-        if meta.get("format") != FILE_FORMAT:
-            raise ValueError(f"{path} is not a retain memory file (format {meta.get('format')!r})")
+            raise ValueError(f"{source} is damaged: {error}") from error
+        if not isinstance(meta, dict) or meta.get("format") != FILE_FORMAT:
+            format_name = meta.get("format") if isinstance(meta, dict) else None
+            raise ValueError(f"{source} is not a retain memory file (format {format_name!r})")
         if meta.get("version") != FILE_VERSION:
             raise ValueError(
-                f"{path} has format version {meta.get('version')}; this retain reads {FILE_VERSION}"
+                f"{source} has format version {meta.get('version')}; "
+                f"this retain reads {FILE_VERSION}"
             )
         if meta.get("sha256") != _digest(arrays):
-            raise ValueError(f"{path} is corrupted: its checksum does not match its contents")
+            raise ValueError(f"{source} is corrupted: its checksum does not match its contents")
         memory = cls(
             meta["capacity"],
             meta["state_dim"],
@@ -384,10 +399,14 @@ class ReplayMemory:
             template[k].shape != arrays[k].shape or template[k].dtype != arrays[k].dtype
             for k in template
         ):
-            raise ValueError(f"{path} does not match the memory its header describes")
+            raise ValueError(f"{source} does not match the memory its header describes")
+        memory._restore(arrays, int(meta["samples_drawn"]))
+        return memory
+
+    def _restore(self, arrays: dict[str, np.ndarray], samples_drawn: int) -> None:
         with jax.enable_x64(True):
-            aux_leaves, aux_tree = jax.tree_util.tree_flatten(memory._mem.aux)
-            memory._mem = MemoryState(
+            aux_leaves, aux_tree = jax.tree_util.tree_flatten(self._mem.aux)
+            self._mem = MemoryState(
                 storage=Experience(
                     **{name: jnp.asarray(arrays[f"storage.{name}"]) for name in Experience._fields}
                 ),
@@ -398,10 +417,16 @@ class ReplayMemory:
                     aux_tree, [jnp.asarray(arrays[f"aux.{i}"]) for i in range(len(aux_leaves))]
                 ),
             )
-        memory._size = int(arrays["size"])
-        memory._count = int(arrays["count"])
-        memory._samples_drawn = int(meta["samples_drawn"])
-        return memory
+        self._size = int(arrays["size"])
+        self._count = int(arrays["count"])
+        self._samples_drawn = samples_drawn
+
+    # Pickling goes through the checksummed file format (SB3 pickles replay buffers).
+    def __getstate__(self) -> dict[str, bytes]:
+        return {"retain.ReplayMemory": self.to_bytes()}
+
+    def __setstate__(self, state: dict[str, bytes]) -> None:
+        self.__dict__.update(ReplayMemory.from_bytes(state["retain.ReplayMemory"]).__dict__)
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:

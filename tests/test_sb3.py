@@ -1,0 +1,314 @@
+"""retain's SB3 buffers: SB3 conventions, retention, mixture, persistence, training."""
+
+from __future__ import annotations
+
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3", reason="the sb3 extra is not installed")
+
+import torch
+from gymnasium import spaces
+from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+
+import retain
+from retain import KDE, MagmanParams, ReplayMemory
+from retain.integrations.sb3 import (
+    DualReplayBuffer,
+    KDEReplayBuffer,
+    kde_bounds,
+    magman_kde_bounds,
+)
+from retain.memory.sampling import Linear
+
+OBS = spaces.Box(-1.0, 1.0, (2,), np.float32)
+ACT = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+
+def transition(t: float, n_envs: int = 1):
+    """A transition whose observation encodes t, shaped as SB3 passes it."""
+    obs = np.full((n_envs, 2), t, np.float32)
+    return (obs, obs + 0.01, np.full((n_envs, 1), -t), np.full(n_envs, t), np.zeros(n_envs, bool))
+
+
+def add(buffer, t: float, infos=None):
+    obs, next_obs, action, reward, done = transition(t, buffer.n_envs)
+    buffer.add(obs, next_obs, action, reward, done, infos or [{}] * buffer.n_envs)
+
+
+# ------------------------------------------------------------------------ SB3 conventions
+
+
+@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+def test_samples_follow_sb3_conventions(cls):
+    buffer = cls(100, OBS, ACT, device="cpu", n_envs=2, seed=0)
+    for t in np.linspace(-0.9, 0.9, 30):
+        add(buffer, t)
+    samples = buffer.sample(16)
+    assert samples.observations.shape == (16, 2) and samples.actions.shape == (16, 1)
+    assert samples.next_observations.shape == (16, 2)
+    assert samples.rewards.shape == (16, 1) and samples.dones.shape == (16, 1)
+    assert samples.discounts is None  # no n-step returns, as SB3's ReplayBuffer
+    for tensor in samples[:5]:
+        assert isinstance(tensor, torch.Tensor) and tensor.device.type == "cpu"
+    # Each sampled transition is one that was added: next_obs = obs + 0.01, action = -obs.
+    obs = samples.observations.numpy()
+    np.testing.assert_allclose(samples.next_observations.numpy(), obs + 0.01, atol=1e-6)
+    np.testing.assert_allclose(samples.actions.numpy()[:, 0], -obs[:, 0], atol=1e-6)
+    np.testing.assert_allclose(samples.rewards.numpy()[:, 0], obs[:, 0], atol=1e-6)
+
+
+@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("handle", [True, False])
+def test_time_limit_truncations_are_not_terminal_when_handled(cls, handle):
+    buffer = cls(50, OBS, ACT, device="cpu", seed=0, handle_timeout_termination=handle)
+    obs, next_obs, action, reward, _ = transition(0.5)
+    buffer.add(obs, next_obs, action, reward, np.array([True]), [{"TimeLimit.truncated": True}])
+    dones = buffer.sample(8).dones.numpy()
+    assert np.all(dones == (0.0 if handle else 1.0))
+    buffer.add(obs, next_obs, action, reward, np.array([True]), [{}])  # a real termination
+    assert set(np.unique(buffer.sample(64).dones.numpy())) == ({0.0, 1.0} if handle else {1.0})
+
+
+def test_kde_buffer_retains_exactly_what_the_retain_memory_retains():
+    buffer = KDEReplayBuffer(40, OBS, ACT, device="cpu", seed=3)
+    low, high = kde_bounds(OBS, ACT)
+    reference = ReplayMemory(40, 2, 1, retention=KDE(low, high), seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        t = float(rng.uniform(-0.9, 0.9)) ** 3  # denser near 0: KDE evicts there
+        add(buffer, t)
+        obs, next_obs, action, reward, _ = transition(t)
+        reference.add(obs[0], action[0], reward[0], next_obs[0])
+    assert buffer.size() == 40 and buffer.full
+    np.testing.assert_array_equal(buffer.memory.states, reference.states)
+    kept = buffer.memory.states[:, 0]
+    assert kept.std() > 0.4  # spread over the range, unlike the last 40 of the stream
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.3, 1.0])
+def test_dual_buffer_mixes_with_probability_beta(beta):
+    buffer = DualReplayBuffer(100, OBS, ACT, device="cpu", kde_size=50, beta=beta, seed=1)
+    stream = np.round(np.random.default_rng(0).uniform(-0.9, 0.9, 1000), 6)
+    for t in stream:
+        add(buffer, float(t))
+    kde = set(np.round(buffer.memory.states[:, 0], 6))
+    fifo = set(np.round(buffer.observations[:, 0, 0], 6))  # D_π: the last 100
+    only_kde, only_fifo = kde - fifo, fifo - kde
+    assert len(only_kde) >= 30 and len(only_fifo) >= 80
+    draws = np.round(
+        np.concatenate([buffer.sample(64).observations.numpy()[:, 0] for _ in range(200)]), 6
+    )
+    assert set(draws) <= kde | fifo
+    # Each draw is from D_U with probability beta, then uniform over D_U (and so for D_π).
+    from_only_kde = np.mean([d in only_kde for d in draws])
+    from_only_fifo = np.mean([d in only_fifo for d in draws])
+    assert from_only_kde == pytest.approx(beta * len(only_kde) / len(kde), abs=0.02)
+    assert from_only_fifo == pytest.approx((1 - beta) * len(only_fifo) / len(fifo), abs=0.02)
+
+
+def test_dual_buffer_beta_schedule_follows_environment_steps():
+    buffer = DualReplayBuffer(
+        100, OBS, ACT, device="cpu", beta=Linear(start=0.0, end=1.0, steps=10), seed=0
+    )
+    betas = []
+    for t in range(12):
+        add(buffer, t / 20)
+        betas.append(buffer.current_beta())
+    np.testing.assert_allclose(betas[:10], np.arange(1, 11) / 10, atol=1e-6)
+    assert betas[-1] == 1.0
+
+
+# ------------------------------------------------------------------------ randomness
+
+
+@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+def test_same_seed_same_samples_and_default_seed_follows_sb3(cls):
+    def draws(seed=None, space_seed=None):
+        act = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        if space_seed is not None:
+            act.seed(space_seed)
+        buffer = cls(30, OBS, act, device="cpu", seed=seed)
+        for t in np.linspace(-0.9, 0.9, 50):
+            add(buffer, float(t))
+        return np.concatenate([buffer.sample(8).observations.numpy() for _ in range(5)])
+
+    np.testing.assert_array_equal(draws(seed=4), draws(seed=4))
+    assert not np.array_equal(draws(seed=4), draws(seed=5))
+    np.testing.assert_array_equal(draws(space_seed=7), draws(space_seed=7))
+    assert not np.array_equal(draws(space_seed=7), draws(space_seed=8))
+
+
+def test_default_seed_leaves_the_action_space_stream_untouched():
+    act = spaces.Box(-1.0, 1.0, (1,), np.float32)
+    act.seed(0)
+    DualReplayBuffer(10, OBS, act, device="cpu")
+    fresh = spaces.Box(-1.0, 1.0, (1,), np.float32)
+    fresh.seed(0)
+    np.testing.assert_array_equal(act.sample(), fresh.sample())
+
+
+# ------------------------------------------------------------------------ bad input
+
+
+@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda a: {**a, "obs": np.full((1, 2), np.nan)}, "finite"),
+        (lambda a: {**a, "obs": np.zeros((1, 3))}, "obs must hold"),
+        (lambda a: {**a, "action": np.zeros((1, 2))}, "action must hold"),
+        (lambda a: {**a, "reward": np.array([np.inf])}, "finite"),
+        (lambda a: {**a, "infos": [{}, {}]}, "one dict per env"),
+    ],
+)
+def test_bad_transitions_are_refused_and_change_nothing(cls, change, message):
+    buffer = cls(20, OBS, ACT, device="cpu", seed=0)
+    for t in np.linspace(-0.5, 0.5, 5):
+        add(buffer, float(t))
+    before = pickle.dumps(buffer)
+    obs, next_obs, action, reward, done = transition(0.1)
+    args = {"obs": obs, "next_obs": next_obs, "action": action, "reward": reward, "done": done}
+    args["infos"] = [{}]
+    with pytest.raises(ValueError, match=message):
+        buffer.add(**change(args))
+    after = pickle.loads(before)
+    assert buffer.size() == after.size() and buffer.pos == after.pos
+    np.testing.assert_array_equal(buffer.memory.states, after.memory.states)
+
+
+def test_bad_options_get_clear_errors():
+    unbounded = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    with pytest.raises(ValueError, match=r"dimension\(s\) \[0, 1\] are unbounded"):
+        KDEReplayBuffer(10, unbounded, ACT, device="cpu")
+    KDEReplayBuffer(10, unbounded, ACT, device="cpu", low=[-5, -5, -1], high=[5, 5, 1])
+    with pytest.raises(ValueError, match="KDE low must have 3 values"):
+        KDEReplayBuffer(10, OBS, ACT, device="cpu", low=[0, 0], high=[1, 1, 1])
+    with pytest.raises(ValueError, match="Box observation space"):
+        KDEReplayBuffer(10, spaces.Discrete(3), ACT, device="cpu")
+    with pytest.raises(ValueError, match="optimize_memory_usage"):
+        DualReplayBuffer(10, OBS, ACT, device="cpu", optimize_memory_usage=True)
+    with pytest.raises(ValueError, match="beta"):
+        DualReplayBuffer(10, OBS, ACT, device="cpu", beta=1.5)
+    with pytest.raises(ValueError, match="kde_size"):
+        DualReplayBuffer(10, OBS, ACT, device="cpu", kde_size=0)
+    with pytest.raises(ValueError, match="TD errors"):
+        KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.TDE())
+    with pytest.raises(ValueError, match="empty"):
+        DualReplayBuffer(10, OBS, ACT, device="cpu").sample(4)
+
+
+# ------------------------------------------------------------------------ with SB3 models
+
+
+def magman(**kwargs):
+    return gym.make(retain.ENV_ID, **kwargs)
+
+
+SMALL = {"net_arch": [32, 32]}
+
+
+@pytest.mark.parametrize("algorithm", [DDPG, TD3, SAC])
+def test_works_as_replay_buffer_class_for_ddpg_td3_sac(algorithm, tmp_path):
+    model = algorithm(
+        "MlpPolicy",
+        magman(max_steps=50),
+        buffer_size=500,
+        learning_starts=50,
+        batch_size=32,
+        policy_kwargs=SMALL,
+        replay_buffer_class=DualReplayBuffer,
+        replay_buffer_kwargs={"kde_size": 100, **magman_kde_bounds()},
+        seed=0,
+        device="cpu",
+    )
+    model.learn(200)
+    assert isinstance(model.replay_buffer, DualReplayBuffer)
+    assert model.replay_buffer.size() == 200 and len(model.replay_buffer.memory) == 100
+    # save_replay_buffer / load_replay_buffer keep both memories and the random streams.
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    expected = model.replay_buffer.sample(32)
+    model.load_replay_buffer(tmp_path / "buffer.pkl")
+    restored = model.replay_buffer.sample(32)
+    for a, b in zip(expected[:5], restored[:5], strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    model.learn(20, reset_num_timesteps=False)
+
+
+class EvaluateEvery(BaseCallback):
+    """Mean reward per step of a deterministic episode from the task start, every n steps."""
+
+    def __init__(self, every: int) -> None:
+        super().__init__()
+        self.every, self.curve = every, []
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps % self.every == 0:
+            env = magman()
+            obs, _ = env.reset()
+            total = 0.0
+            for _ in range(200):
+                action, _ = self.model.predict(obs, deterministic=True)
+                obs, reward, *_ = env.step(action)
+                total += reward
+            self.curve.append(total / 200)
+        return True
+
+
+def learning_curve(buffer_class, kwargs, steps=5000, seed=0):
+    model = TD3(
+        "MlpPolicy",
+        magman(),
+        buffer_size=steps,
+        learning_starts=200,
+        batch_size=64,
+        policy_kwargs={"net_arch": [64, 64]},
+        replay_buffer_class=buffer_class,
+        replay_buffer_kwargs=kwargs,
+        seed=seed,
+        device="cpu",
+    )
+    callback = EvaluateEvery(1000)
+    model.learn(steps, callback=callback)
+    return model, np.array(callback.curve)
+
+
+@pytest.fixture(scope="module")
+def curves():
+    dual = learning_curve(DualReplayBuffer, {"kde_size": 2000, "beta": 0.25, **magman_kde_bounds()})
+    fifo = learning_curve(ReplayBuffer, {})
+    return dual, fifo
+
+
+@pytest.mark.slow
+def test_td3_with_dual_buffer_trains_on_magman_for_5000_steps(curves):
+    (model, curve), _ = curves
+    assert model.num_timesteps == 5000
+    assert model.replay_buffer.size() == 5000 and len(model.replay_buffer.memory) == 2000
+    print(f"TD3 + DualReplayBuffer, reward/step every 1000 steps: {np.round(curve, 3)}")
+    assert curve.shape == (5,) and np.all(np.isfinite(curve))
+    assert curve[-1] > -3.0, curve  # a still-untrained policy scores about -3.5 per step
+    # D_U spreads over the state space more than the last 2000 experiences (D_π's window) do.
+    buffer, params = model.replay_buffer, MagmanParams()
+    recent = buffer.observations[buffer.pos - 2000 : buffer.pos, 0] if buffer.pos >= 2000 else None
+    recent = buffer.observations[-2000:, 0] if recent is None else recent
+    box = (params.state_low, params.state_high)
+    kde_coverage = retain.memory.coverage(buffer.memory.states, *box)
+    fifo_coverage = retain.memory.coverage(recent, *box)
+    print(f"coverage of the (y, ydot) grid: D_U {kde_coverage:.3f}, last 2000 {fifo_coverage:.3f}")
+    assert kde_coverage > fifo_coverage
+
+
+@pytest.mark.slow
+def test_dual_buffer_learning_curve_against_sb3_replay_buffer(curves):
+    (_, dual), (_, fifo) = curves
+    print(f"reward/step every 1000 steps  Dual: {np.round(dual, 3)}  SB3: {np.round(fifo, 3)}")
+    # Same algorithm, seed and steps: the mixture must not break learning. Both improve on
+    # their first evaluation, and Dual ends within 0.5 reward/step of SB3's own buffer.
+    assert dual[-1] > dual[0] - 0.1 and fifo[-1] > fifo[0] - 0.1
+    assert abs(dual[-1] - fifo[-1]) < 0.5
