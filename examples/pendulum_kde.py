@@ -1,0 +1,71 @@
+"""Gymnasium ``Pendulum-v1`` with SB3's SAC and a distribution-based memory (``KDEReplayBuffer``).
+
+The whole replay memory keeps its experiences spread over the state-action space: once full,
+a new experience overwrites the stored one with the highest kernel density (paper eq. 7).
+Pendulum's observation space is bounded, so the KDE bounds come from the spaces themselves.
+The same run with SB3's own buffer is one flag away (``--buffer sb3``).
+
+    python examples/pendulum_kde.py [--steps 8000] [--buffer-size 3000] [--buffer kde|sb3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+
+from _progress import Progress  # examples/_progress.py
+from retain.integrations.sb3 import KDEReplayBuffer
+
+
+def evaluate(model: SAC, episodes: int = 5, seed: int = 100) -> float:
+    """Mean return of greedy episodes (Pendulum: about -1400 untrained, -150 solved)."""
+    env = gym.make("Pendulum-v1")
+    returns = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        done, total = False, 0.0
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total, done = total + reward, terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+def main(steps: int = 8000, buffer_size: int = 3000, buffer: str = "kde", seed: int = 0) -> float:
+    """Train SAC on Pendulum-v1; returns the mean greedy return."""
+    if buffer not in ("kde", "sb3"):
+        raise ValueError(f"buffer must be 'kde' or 'sb3', got {buffer!r}")
+    model = SAC(
+        "MlpPolicy",
+        gym.make("Pendulum-v1"),
+        buffer_size=buffer_size,
+        learning_starts=min(500, steps // 2),
+        policy_kwargs={"net_arch": [64, 64]},
+        replay_buffer_class=KDEReplayBuffer if buffer == "kde" else ReplayBuffer,
+        seed=seed,
+        device="cpu",
+    )
+    start = time.perf_counter()
+    model.learn(steps, callback=Progress(steps))
+    score = evaluate(model)
+    print(
+        f"SAC + {type(model.replay_buffer).__name__} ({buffer_size} slots), {steps} steps in "
+        f"{time.perf_counter() - start:.0f} s: mean greedy return {score:.1f}"
+    )
+    return score
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=8000)
+    parser.add_argument("--buffer-size", type=int, default=3000)
+    parser.add_argument("--buffer", choices=("kde", "sb3"), default="kde")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    main(args.steps, args.buffer_size, args.buffer, args.seed)
