@@ -16,16 +16,16 @@ demo: $(STAMP)
 	$(BIN)/retain reproduce all --scale quick --out runs/quick
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks examples
-	$(BIN)/ruff format --check src tests benchmarks examples
+	$(BIN)/ruff check src tests benchmarks examples docs/make_api.py
+	$(BIN)/ruff format --check src tests benchmarks examples docs/make_api.py
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks examples
+	$(BIN)/ruff check src tests benchmarks examples docs/make_api.py
 
 format: $(STAMP)
-	$(BIN)/ruff format src tests benchmarks examples
-	$(BIN)/ruff check --fix src tests benchmarks examples
+	$(BIN)/ruff format src tests benchmarks examples docs/make_api.py
+	$(BIN)/ruff check --fix src tests benchmarks examples docs/make_api.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/env.py

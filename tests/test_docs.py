@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -18,3 +21,49 @@ def test_python_blocks_run(page, tmp_path, monkeypatch):
     namespace: dict = {}
     for block in blocks:
         exec(compile(block, f"{page.name}", "exec"), namespace)
+
+
+def test_api_reference_is_current():
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "docs" / "make_api.py"), "--check"],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+
+
+def test_every_public_name_has_a_docstring():
+    import importlib
+
+    sys.path.insert(0, str(ROOT / "docs"))
+    try:
+        make_api = importlib.import_module("make_api")
+    finally:
+        sys.path.pop(0)
+    missing = []
+    for module_name, _ in make_api.SECTIONS:
+        module = importlib.import_module(module_name)
+        for name in module.__all__:
+            obj = getattr(module, name)
+            if callable(obj) and not (obj.__doc__ or "").strip():
+                missing.append(f"{module_name}.{name}")
+    assert not missing, missing
+
+
+def test_cli_page_uses_only_real_subcommands_and_options():
+    """Every `retain <subcommand> --option` in docs/cli.md appears in that subcommand's help."""
+    retain_bin = Path(sys.executable).with_name("retain")
+    lines = re.findall(r"^retain (\w+)(.*)$", (ROOT / "docs" / "cli.md").read_text(), flags=re.M)
+    assert {sub for sub, _ in lines} == {"train", "reproduce", "report", "rollout"}
+    helps: dict[str, str] = {}
+    for sub, rest in lines:
+        if sub not in helps:
+            helps[sub] = subprocess.run(
+                [str(retain_bin), sub, "--help"],
+                capture_output=True,
+                text=True,
+                env={**os.environ, "COLUMNS": "200"},
+                check=True,
+            ).stdout
+        for option in re.findall(r"--[\w.-]+", rest.split("#")[0]):
+            assert option in helps[sub], f"retain {sub} has no option {option}"

@@ -28,6 +28,21 @@ Array = jax.Array
 Params = list[tuple[Array, Array]]  # [(weights (in, out), bias (out,)), ...]
 F32 = jnp.float32
 
+__all__ = [
+    "AgentState",
+    "DDPGConfig",
+    "ExplorationConfig",
+    "UpdateInfo",
+    "actor_apply",
+    "critic_apply",
+    "init",
+    "init_actor",
+    "init_critic",
+    "optimizers",
+    "td_errors",
+    "update",
+]
+
 
 @dataclasses.dataclass(frozen=True)
 class DDPGConfig:

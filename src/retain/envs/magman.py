@@ -44,6 +44,24 @@ from retain._checks import require_int, require_number, require_positive
 
 Array = jax.Array
 
+__all__ = [
+    "GENERALIZATION_STARTS",
+    "TASK_START",
+    "MagmanEnv",
+    "MagmanParams",
+    "apply_rail_stops",
+    "check_currents",
+    "coil_forces",
+    "denormalize_action",
+    "derivative",
+    "integrate",
+    "normalize_action",
+    "normalize_state",
+    "reward",
+    "step",
+    "transition",
+]
+
 #: Training / task start state (y [m], ẏ [m/s]).
 TASK_START: tuple[float, float] = (0.0, 0.0)
 #: Generalization start states (after the authors' code), SPEC §1.

@@ -1,0 +1,93 @@
+"""Write docs/api.md, the API reference, from the public names' signatures and docstrings.
+
+    .venv/bin/python docs/make_api.py          # rewrite docs/api.md
+    .venv/bin/python docs/make_api.py --check  # exit 1 if docs/api.md is out of date (tests)
+
+Public names are those in the ``__all__`` of the modules below, each documented once, under the
+module that defines it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import inspect
+import re
+import sys
+from pathlib import Path
+
+OUTPUT = Path(__file__).with_name("api.md")
+
+# (module whose __all__ lists public names, what the section is for)
+SECTIONS = [
+    ("retain", "Top level: the names most code needs."),
+    ("retain.envs", "The magnetic manipulator: Gymnasium env, vector env, functional interface."),
+    ("retain.envs.magman", "Pure, dtype-polymorphic JAX dynamics (jit/vmap/grad)."),
+    ("retain.memory", "Replay memories: retention, sampling, the imperative facade."),
+    ("retain.memory.core", "The functional memory API (pure; jit/vmap-able)."),
+    ("retain.agents.ddpg", "DDPG as pure JAX functions over plain pytrees."),
+    ("retain.engine", "Training engine: train(config, key), vmapped trials, results."),
+    ("retain.integrations.sb3", "Stable-Baselines3 replay buffers (extra: retain[sb3])."),
+]
+
+
+def _signature(obj: object) -> str:
+    try:
+        text = str(inspect.signature(obj))
+    except (TypeError, ValueError):
+        return ""
+    # Postponed annotations print as strings or ForwardRefs; show them as written in the code.
+    text = re.sub(r"ForwardRef\('([^']*)'\)", r"\1", text)
+    return re.sub(r"(: |-> )'([^']*)'", r"\1\2", text)
+
+
+def _entry(name: str, obj: object) -> str:
+    kind = "class" if inspect.isclass(obj) else "function" if callable(obj) else "value"
+    if kind == "value":
+        header = f"### `{name}`\n\n```py\n{name} = {obj!r}\n```\n"
+    else:
+        header = f"### `{name}` ({kind})\n\n```py\n{name}{_signature(obj)}\n```\n"
+    doc = inspect.getdoc(obj) if kind != "value" else None
+    return header + (f"\n{doc}\n" if doc else "")
+
+
+def render() -> str:
+    seen: set[int] = set()
+    parts = [
+        "# API reference\n",
+        "Generated from the code by `docs/make_api.py` (a test checks it is current). "
+        "Shapes use B for a batch, N for a memory's capacity, S / A for state / action length.\n",
+    ]
+    for module_name, about in SECTIONS:
+        module = importlib.import_module(module_name)
+        names = sorted(getattr(module, "__all__", ()), key=str.lower)
+        entries = []
+        for name in names:
+            obj = getattr(module, name)
+            if inspect.ismodule(obj) or id(obj) in seen:
+                continue
+            seen.add(id(obj))
+            entries.append(_entry(name, obj))
+        if entries:
+            parts.append(f"## `{module_name}`\n\n{about}\n")
+            parts.extend(entries)
+    return "\n".join(parts)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="compare instead of writing")
+    args = parser.parse_args()
+    text = render()
+    if args.check:
+        if not OUTPUT.exists() or OUTPUT.read_text() != text:
+            print(f"{OUTPUT} is out of date: run python docs/make_api.py", file=sys.stderr)
+            return 1
+        return 0
+    OUTPUT.write_text(text)
+    print(f"wrote {OUTPUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
