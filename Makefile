@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/env.py
 	$(BIN)/python benchmarks/memory.py
 	$(BIN)/python benchmarks/engine.py
+	$(BIN)/python benchmarks/sb3.py
 
 clean:
 	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .ruff_cache .hypothesis
