@@ -73,7 +73,7 @@ def test_zero_exploration_and_untrained_actor_are_deterministic_across_trials_st
         ({"beta": 1.5}, "beta must be a finite number in"),
         ({"beta": -0.1}, "beta must be a finite number in"),
         ({"alpha": float("nan")}, "alpha must be a finite number in"),
-        ({"capacity": 0}, "capacity must be an int >= 1"),
+        ({"capacity": 0}, "capacity must be an int in 1..2147483647"),
         ({"trials": -2}, "trials must be an int >= 1"),
         ({"episodes": 5, "eval_every": 2}, "multiple of eval_every"),
         ({"kde_c": 0.0}, "kde_c"),

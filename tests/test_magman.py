@@ -322,7 +322,7 @@ def test_bad_actions_raise_and_change_nothing(action, match):
         ({"state": (np.nan, 0.0)}, "finite"),
         ({"state": (0.0, np.inf)}, "finite"),
         ({"state": (0.0,)}, "shape"),
-        ({"state": "abc"}, "pair of numbers"),
+        ({"state": "abc"}, "pair of real numbers"),
         ({"start": (0.0, 0.0)}, "unknown reset option"),
         ("state", "mapping"),
     ],

@@ -8,7 +8,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -73,32 +72,38 @@ def test_resume_redoes_missing_and_damaged_jobs_identically(smoke, tmp_path, cap
         np.testing.assert_array_equal(before[name], after[name], err_msg=name)
 
 
-def test_sigkill_then_resume_matches_uninterrupted(smoke, tmp_path):
+KILLS = 5
+
+
+@pytest.mark.slow
+def test_repeated_sigkills_then_resume_match_uninterrupted(smoke, tmp_path):
+    """`retain reproduce` SIGKILLed at seeded random moments, KILLS times, then finished: the
+    results equal an uninterrupted run's bit for bit, and no staging directory is left."""
     out = tmp_path / "killed"
-    command = [
-        sys.executable,
-        "-m",
-        "retain.cli",
-        "reproduce",
-        "all",
-        "--scale",
-        "smoke",
-        "--out",
-        str(out),
-        "--no-progress",
-    ]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list(out.glob("runs/*/*/manifest.json"))) < 2:
-        time.sleep(0.2)
-    os.kill(process.pid, signal.SIGKILL)
-    process.wait()
-    finished = len(list(out.glob("runs/*/*/manifest.json")))
-    assert 2 <= finished < 9, "the kill should land mid-sweep"
+    command = [sys.executable, "-m", "retain.cli", "reproduce", "all", "--scale", "smoke"]
+    command += ["--out", str(out), "--no-progress"]
+    rng = np.random.default_rng(7)
+    finished_before_each_kill, kills = [], 0
+    for _ in range(KILLS):
+        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            process.wait(timeout=float(rng.uniform(3.0, 14.0)))
+        except subprocess.TimeoutExpired:
+            os.kill(process.pid, signal.SIGKILL)
+            process.wait()
+            kills += 1
+        finished_before_each_kill.append(len(list(out.glob("runs/*/*/manifest.json"))))
+        if process.returncode == 0:
+            break  # the sweep completed between kills
+    assert kills >= 3, f"only {kills} kills landed: {finished_before_each_kill}"
+    assert finished_before_each_kill[0] < 9, "the first kill should land mid-sweep"
     cli.main(["reproduce", "all", "--scale", "smoke", "--out", str(out), "--no-progress"])
     expected, got = metrics(smoke), metrics(out)
     for name in expected:
         np.testing.assert_array_equal(expected[name], got[name], err_msg=name)
+    leftovers = [p.name for p in out.glob("runs/*/.*")]
+    assert not leftovers, leftovers
+    print(f"survived {kills} SIGKILLs; jobs finished before each: {finished_before_each_kill}")
 
 
 def test_report_rerenders_and_refuses_foreign_dirs(smoke, tmp_path, capsys):

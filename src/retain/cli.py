@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> None:
     run = next(run for config_type, run in COMMANDS.values() if isinstance(config, config_type))
     try:
         run(config)
-    except ValueError as error:  # bad input found past parsing (e.g. a directory's contents)
+    except (ValueError, MemoryError) as error:  # found past parsing (e.g. a directory's contents)
         print(f"retain: error: {error}", file=sys.stderr)
         raise SystemExit(2) from error
 

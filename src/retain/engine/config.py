@@ -11,6 +11,7 @@ from typing import Any, Literal
 
 from retain._checks import require_int, require_number, require_positive
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.memory.core import MAX_CAPACITY
 
 MemoryKind = Literal["fifo", "kde", "tde", "reservoir", "full", "dual", "hypothetical"]
 SamplingKind = Literal["uniform", "prioritized"]
@@ -73,7 +74,9 @@ class TrainConfig:
             raise ValueError(f"unknown memory kind {self.memory!r}; choose one of {MEMORY_KINDS}")
         if self.sampling not in SAMPLING_KINDS:
             raise ValueError(f"unknown sampling {self.sampling!r}; choose one of {SAMPLING_KINDS}")
-        for name in ("capacity", "uniform_capacity", "beta_ramp_episodes", "trials", "episodes"):
+        for name in ("capacity", "uniform_capacity"):
+            require_int(name, getattr(self, name), 1, MAX_CAPACITY)
+        for name in ("beta_ramp_episodes", "trials", "episodes"):
             require_int(name, getattr(self, name), 1)
         for name in ("steps", "eval_every", "substeps"):
             require_int(name, getattr(self, name), 1)
@@ -90,6 +93,8 @@ class TrainConfig:
         require_positive("kde_c", self.kde_c)
         require_number("per_alpha", self.per_alpha, 0.0)
         require_number("per_beta", self.per_beta, 0.0)
+        if not isinstance(self.passive, bool):
+            raise ValueError(f"passive must be True or False, got {self.passive!r}")
         if not isinstance(self.ddpg, DDPGConfig):
             raise ValueError("ddpg must be a DDPGConfig")
         if not isinstance(self.exploration, ExplorationConfig):
@@ -106,16 +111,25 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """Inverse of :meth:`to_dict`; ValueError on unknown fields."""
+        """Inverse of :meth:`to_dict`; ValueError on unknown fields or bad values."""
+        if not isinstance(data, dict):
+            raise ValueError(f"a TrainConfig must be read from a dict, got {type(data).__name__}")
         data = dict(data)
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown TrainConfig field(s): {sorted(unknown)}")
-        if isinstance(data.get("ddpg"), dict):
-            data["ddpg"] = DDPGConfig(
-                **{k: tuple(v) if isinstance(v, list) else v for k, v in data["ddpg"].items()}
+        for name, kind in (("ddpg", DDPGConfig), ("exploration", ExplorationConfig)):
+            if name not in data:
+                continue
+            if not isinstance(data[name], dict):
+                raise ValueError(f"TrainConfig {name} must be a dict of {kind.__name__} fields")
+            fields = {f.name for f in dataclasses.fields(kind)}
+            if set(data[name]) - fields:
+                raise ValueError(
+                    f"unknown {kind.__name__} field(s): {sorted(set(data[name]) - fields)}"
+                )
+            data[name] = kind(
+                **{k: tuple(v) if isinstance(v, list) else v for k, v in data[name].items()}
             )
-        if isinstance(data.get("exploration"), dict):
-            data["exploration"] = ExplorationConfig(**data["exploration"])
         return cls(**data)

@@ -29,6 +29,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import retain
+from retain._files import fsync_directory, pid_alive
+from retain._resources import require_fits, tree_bytes
 from retain.engine.config import TrainConfig
 from retain.engine.train import (
     PASSIVE,
@@ -40,6 +42,7 @@ from retain.engine.train import (
     structural,
     trial_keys,
 )
+from retain.envs import GENERALIZATION_STARTS
 
 RESULT_FORMAT = "retain.train-result"
 RESULT_VERSION = 1
@@ -97,6 +100,28 @@ def _compiled(config: TrainConfig, vmapped: bool):
     return jax.jit(init), jax.jit(ev), jax.jit(step, donate_argnums=0)
 
 
+def estimate_bytes(config: TrainConfig, trials: int | None = None) -> int:
+    """RAM that training ``trials`` trials of ``config`` at once needs: the trial states (networks,
+    optimizers, every memory) and the metrics, computed from shapes without allocating."""
+    trials = config.trials if trials is None else trials
+    with jax.enable_x64(True):
+        one = jax.eval_shape(
+            functools.partial(init_trial, structural(config)), jax.random.key(0), knobs(config)
+        )
+    evaluations = config.episodes // config.eval_every + 1
+    metrics = 4 * (config.episodes + 2 * evaluations * (1 + len(GENERALIZATION_STARTS)))
+    return trials * (tree_bytes(one) + metrics)
+
+
+def require_fits_in_memory(config: TrainConfig, trials: int | None = None) -> None:
+    """MemoryError with the estimate if training these trials at once would not fit in RAM."""
+    trials = config.trials if trials is None else trials
+    require_fits(
+        f"training {trials} trials of memory={config.memory!r} (capacity {config.capacity})",
+        estimate_bytes(config, trials),
+    )
+
+
 def run(
     config: TrainConfig,
     progress: bool = True,
@@ -112,6 +137,7 @@ def run(
     i0, i1 = (0, config.trials) if trials is None else trials
     if not 0 <= i0 < i1 <= config.trials:
         raise ValueError(f"trials must be a range within [0, {config.trials}], got {trials}")
+    require_fits_in_memory(config, (i1 - i0) if vmapped else 1)
     began = time.perf_counter()
     blocks = config.episodes // config.eval_every
     with jax.enable_x64(True):
@@ -178,6 +204,23 @@ def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def remove_stale_staging(folder: str | os.PathLike) -> list[Path]:
+    """Delete the staging/retired directories that killed writers left in ``folder``.
+
+    :func:`write_result` stages into ``.NAME.tmp-PID`` and retires replaced results to
+    ``.NAME.old-PID``; a SIGKILL can leave either behind. Those of live processes are kept.
+    Returns what was removed.
+    """
+    removed = []
+    for path in Path(folder).glob(".*.*-*"):
+        kind, _, pid = path.name.rpartition("-")
+        stale = kind.endswith((".tmp", ".old")) and pid.isdigit() and not pid_alive(int(pid))
+        if stale and path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+    return removed
+
+
 def write_result(result: RunResult, out: str | os.PathLike) -> Path:
     """Write ``result`` as a results directory at ``out`` (atomically; replaces an old one)."""
     out = Path(out)
@@ -226,6 +269,7 @@ def write_result(result: RunResult, out: str | os.PathLike) -> Path:
             shutil.rmtree(retired)
         else:
             os.replace(staging, out)
+        fsync_directory(out.parent)
     finally:
         if staging.exists():
             shutil.rmtree(staging)
@@ -240,20 +284,37 @@ def read_result(path: str | os.PathLike) -> RunResult:
         raw = {name: (path / name).read_bytes() for name in ("config.json", "metrics.npz")}
     except (OSError, ValueError) as error:
         raise ValueError(f"{path} is not a complete retain result: {error}") from error
-    if manifest.get("format") != RESULT_FORMAT or manifest.get("version") != RESULT_VERSION:
-        raise ValueError(f"{path} is not a retain result of version {RESULT_VERSION}")
+    if not isinstance(manifest, dict) or manifest.get("format") != RESULT_FORMAT:
+        raise ValueError(f"{path} is not a retain result (no retain manifest)")
+    if manifest.get("version") != RESULT_VERSION:
+        raise ValueError(
+            f"{path} has result format version {manifest.get('version')!r}; "
+            f"this retain reads {RESULT_VERSION}"
+        )
+    checksums = manifest.get("files")
+    if not isinstance(checksums, dict):
+        raise ValueError(f"{path}/manifest.json is damaged: it lists no checksums")
     for name, data in raw.items():
-        if manifest["files"].get(name) != _sha256(data):
+        if checksums.get(name) != _sha256(data):
             raise ValueError(f"{path / name} is corrupted: its checksum does not match")
-    config = TrainConfig.from_dict(json.loads(raw["config.json"]))
-    with np.load(io.BytesIO(raw["metrics.npz"]), allow_pickle=False) as data:
-        arrays: dict[str, Any] = {k: data[k] for k in data.files}
+    try:
+        config = TrainConfig.from_dict(json.loads(raw["config.json"]))
+        with np.load(io.BytesIO(raw["metrics.npz"]), allow_pickle=False) as data:
+            arrays: dict[str, Any] = {k: data[k] for k in data.files}
+        seconds, first_trial = float(manifest["seconds"]), int(manifest["trials"][0])
+        expected = (config.trials, config.episodes // config.eval_every + 1)
+        if not all(k in arrays for k in ("task", "generalization", "train_reward")):
+            raise ValueError("metrics.npz lacks task, generalization or train_reward")
+    except (KeyError, IndexError, TypeError, ValueError) as error:
+        raise ValueError(f"{path} is damaged: {error}") from error
+    if not 1 <= arrays["task"].shape[0] <= expected[0] or arrays["task"].shape[1:] != expected[1:]:
+        raise ValueError(f"{path} is damaged: its metrics do not match its config")
     return RunResult(
         config=config,
         task=arrays["task"],
         generalization=arrays["generalization"],
         train_reward=arrays["train_reward"],
-        seconds=float(manifest["seconds"]),
-        first_trial=int(manifest["trials"][0]),
+        seconds=seconds,
+        first_trial=first_trial,
         passive={k[len("passive_") :]: v for k, v in arrays.items() if k.startswith("passive_")},
     )

@@ -295,9 +295,14 @@ def check_currents(params: MagmanParams, action: Any, shape: tuple[int, ...]) ->
 
 def _as_state(value: Any, what: str) -> np.ndarray:
     try:
-        state = np.asarray(value, dtype=np.float64)
+        raw = np.asarray(value)
+        if raw.dtype.kind not in "biuf":  # complex, strings, objects, dates: not a state
+            raise TypeError(f"dtype {raw.dtype}")
+        state = raw.astype(np.float64)
     except (TypeError, ValueError) as error:
-        raise ValueError(f"{what} must be a pair of numbers (y, ydot), got {value!r}") from error
+        raise ValueError(
+            f"{what} must be a pair of real numbers (y, ydot), got {value!r}"
+        ) from error
     if state.shape != (2,):
         raise ValueError(f"{what} must have shape (2,) = (y, ydot), got shape {state.shape}")
     if not np.all(np.isfinite(state)):

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 from pathlib import Path
@@ -14,7 +13,7 @@ import numpy as np
 from retain.engine.run import RunResult
 from retain.experiments import plots, stats
 from retain.experiments.figures import Run, runs
-from retain.experiments.sweep import collect
+from retain.experiments.sweep import collect, read_sweep_file
 
 ALPHA = 0.05
 
@@ -134,10 +133,7 @@ def render(
     Returns (report path, claims, [(configuration, final task, final generalization)]).
     """
     out = Path(out)
-    try:
-        sweep = json.loads((out / "sweep.json").read_text())
-    except (OSError, ValueError) as error:
-        raise ValueError(f"{out} holds no retain reproduction (sweep.json): {error}") from error
+    sweep = read_sweep_file(out)
     scale, seed = sweep["scale"], sweep["seed"]
     figure_runs: dict[str, tuple[Run, ...]] = {f: runs(f, scale, seed) for f in sweep["figures"]}
     results: dict[str, RunResult] = {}

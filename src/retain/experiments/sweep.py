@@ -22,8 +22,17 @@ from typing import Literal
 import numpy as np
 from tqdm.auto import tqdm
 
-from retain.engine.run import RunResult, read_result, run, write_result
-from retain.experiments.figures import SCALE_SPECS, Run, all_runs, figures
+from retain._files import atomic_write
+from retain.engine.config import TrainConfig
+from retain.engine.run import (
+    RunResult,
+    read_result,
+    remove_stale_staging,
+    require_fits_in_memory,
+    run,
+    write_result,
+)
+from retain.experiments.figures import FIGURES, SCALE_SPECS, Run, all_runs, figures
 
 Backend = Literal["local", "ray"]
 BACKENDS: tuple[str, ...] = Backend.__args__
@@ -65,24 +74,49 @@ def is_done(job: Job, out: Path) -> bool:
     return result.config == job.run.config and result.first_trial == job.first
 
 
-def _check_sweep_file(out: Path, which: str, scale: str, seed: int) -> None:
-    """Record what this directory holds; refuse to mix two different sweeps in one directory."""
-    wanted = {"format": SWEEP_FORMAT, "scale": scale, "seed": seed}
-    path = out / "sweep.json"
-    if path.exists():
+def read_sweep_file(out: str | os.PathLike) -> dict:
+    """The record of what a reproduction directory holds: format, scale, seed, figures.
+
+    ValueError if there is none, or it is damaged or not retain's.
+    """
+    path = Path(out) / "sweep.json"
+    try:
         held = json.loads(path.read_text())
-        if {k: held.get(k) for k in wanted} != wanted:
-            raise ValueError(
-                f"{out} holds a sweep with scale={held.get('scale')!r}, seed={held.get('seed')!r}; "
-                f"use another --out for scale={scale!r}, seed={seed!r}"
-            )
-        figures_held = sorted(set(held.get("figures", [])) | set(figures(which)))
-    else:
-        figures_held = list(figures(which))
+    except OSError as error:
+        raise ValueError(f"{out} holds no retain reproduction (no readable sweep.json)") from error
+    except ValueError as error:
+        raise ValueError(f"{path} is damaged ({error}); remove it or use another --out") from error
+    valid = (
+        isinstance(held, dict)
+        and held.get("format") == SWEEP_FORMAT
+        and held.get("scale") in SCALE_SPECS
+        and isinstance(held.get("seed"), int)
+        and isinstance(held.get("figures"), list)
+        and all(f in FIGURES for f in held["figures"])
+    )
+    if not valid:
+        raise ValueError(f"{path} is not a retain sweep record; remove it or use another --out")
+    return held
+
+
+def _check_sweep_file(out: Path, which: str, scale: str, seed: int) -> list[str]:
+    """Refuse to mix two different sweeps in one directory; returns the figures it will hold."""
+    if not (out / "sweep.json").exists():
+        return list(figures(which))
+    held = read_sweep_file(out)
+    if (held["scale"], held["seed"]) != (scale, seed):
+        raise ValueError(
+            f"{out} holds a sweep with scale={held['scale']!r}, seed={held['seed']!r}; "
+            f"use another --out for scale={scale!r}, seed={seed!r}"
+        )
+    return sorted(set(held["figures"]) | set(figures(which)))
+
+
+def _write_sweep_file(out: Path, scale: str, seed: int, figures_held: list[str]) -> None:
+    """Record what this directory holds (atomically)."""
     out.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".sweep.json.tmp-{os.getpid()}")
-    temporary.write_text(json.dumps({**wanted, "figures": figures_held}, indent=2))
-    os.replace(temporary, path)
+    record = {"format": SWEEP_FORMAT, "scale": scale, "seed": seed, "figures": figures_held}
+    atomic_write(out / "sweep.json", json.dumps(record, indent=2).encode())
 
 
 def _train_job(config, trials: tuple[int, int]) -> RunResult:
@@ -130,9 +164,19 @@ def execute(
     if address is not None and backend != "ray":
         raise ValueError("--address is for --backend ray")
     out = Path(out)
-    _check_sweep_file(out, which, scale, seed)
+    figures_held = _check_sweep_file(out, which, scale, seed)
     jobs = plan(which, scale, seed)
     todo = [job for job in jobs if not is_done(job, out)]
+    if backend == "local":  # jobs run one at a time here: the largest must fit (Ray: per worker)
+        largest: dict[TrainConfig, int] = {}
+        for job in todo:
+            largest[job.run.config] = max(largest.get(job.run.config, 0), job.last - job.first)
+        for config, trials in largest.items():
+            require_fits_in_memory(config, trials)
+    _write_sweep_file(out, scale, seed, figures_held)
+    for folder in {job.path(out).parent for job in jobs}:
+        if folder.exists():
+            remove_stale_staging(folder)
     began = time.perf_counter()
     bar = tqdm(
         total=len(jobs),

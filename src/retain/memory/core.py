@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from retain._checks import require_int
+from retain._resources import require_fits, tree_bytes
 from retain.memory.retention import Retention
 from retain.memory.sampling import Batch, sample, sample_mixture
 from retain.memory.storage import (
@@ -32,6 +33,9 @@ from retain.memory.storage import (
 
 Array = jax.Array
 
+#: Slots are int32 indices.
+MAX_CAPACITY = 2**31 - 1
+
 __all__ = [
     "Batch",
     "Experience",
@@ -39,6 +43,7 @@ __all__ = [
     "add",
     "add_one",
     "as_experience",
+    "estimate_bytes",
     "init",
     "sample",
     "sample_mixture",
@@ -47,10 +52,24 @@ __all__ = [
 
 
 def init(retention: Retention, capacity: int, state_dim: int, action_dim: int) -> MemoryState:
-    """An empty memory. Raises ValueError for sizes < 1 or a retention that does not fit."""
-    require_int("capacity", capacity, 1)
+    """An empty memory. Raises ValueError for sizes < 1 or a retention that does not fit, and
+    MemoryError (with the estimated size) for a memory larger than the available RAM."""
+    require_int("capacity", capacity, 1, MAX_CAPACITY)
     require_int("state_dim", state_dim, 1)
     require_int("action_dim", action_dim, 0)
+    require_fits(
+        f"a memory of {capacity} experiences with {retention!r}",
+        estimate_bytes(retention, capacity, state_dim, action_dim),
+    )
+    return _empty(retention, capacity, state_dim, action_dim)
+
+
+def estimate_bytes(retention: Retention, capacity: int, state_dim: int, action_dim: int) -> int:
+    """Bytes an empty memory of these sizes occupies (computed from shapes; nothing allocated)."""
+    return tree_bytes(jax.eval_shape(lambda: _empty(retention, capacity, state_dim, action_dim)))
+
+
+def _empty(retention: Retention, capacity: int, state_dim: int, action_dim: int) -> MemoryState:
     return MemoryState(
         storage=empty_storage(capacity, state_dim, action_dim),
         size=jnp.asarray(0, INDEX_DTYPE),

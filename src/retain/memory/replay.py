@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from retain._checks import require_int
+from retain._files import atomic_write
 from retain.memory import core
 from retain.memory.retention import (
     FIFO,
@@ -88,9 +89,9 @@ def _flags(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
     return array.astype(bool)
 
 
-def _positive_int(value: Any, name: str, least: int = 1) -> int:
+def _positive_int(value: Any, name: str, least: int = 1, most: int | None = None) -> int:
     """Like :func:`require_int`, also accepting numpy integers (e.g. from np.arange)."""
-    return require_int(name, int(value) if isinstance(value, np.integer) else value, least)
+    return require_int(name, int(value) if isinstance(value, np.integer) else value, least, most)
 
 
 # ------------------------------------------------------------------------ jitted kernels
@@ -151,7 +152,7 @@ class ReplayMemory:
         sampling: Sampler | None = None,
         seed: int = 0,
     ) -> None:
-        self._capacity = _positive_int(capacity, "capacity")
+        self._capacity = _positive_int(capacity, "capacity", most=core.MAX_CAPACITY)
         self._state_dim = _positive_int(state_dim, "state_dim")
         self._action_dim = _positive_int(action_dim, "action_dim", least=0)
         self._retention = FIFO() if retention is None else retention
@@ -352,7 +353,7 @@ class ReplayMemory:
     def save(self, path: str | os.PathLike) -> Path:
         """Write the whole memory to ``path`` (npz) atomically; returns the path."""
         path = Path(path)
-        _atomic_write(path, self.to_bytes())
+        atomic_write(path, self.to_bytes())
         return path
 
     @classmethod
@@ -436,21 +437,6 @@ def _digest(arrays: dict[str, np.ndarray]) -> str:
         digest.update(f"{name}|{array.dtype.str}|{array.shape}|".encode())
         digest.update(array.tobytes())
     return digest.hexdigest()
-
-
-def _atomic_write(path: Path, payload: bytes) -> None:
-    """Write ``payload`` to a temporary file beside ``path``, fsync it, then rename over."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(temporary, "wb") as handle:
-            handle.write(payload)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    finally:
-        if temporary.exists():
-            temporary.unlink()
 
 
 # --------------------------------------------------------------------------- mixture
