@@ -312,3 +312,15 @@ def test_dual_buffer_learning_curve_against_sb3_replay_buffer(curves):
     # their first evaluation, and Dual ends within 0.5 reward/step of SB3's own buffer.
     assert dual[-1] > dual[0] - 0.1 and fifo[-1] > fifo[0] - 0.1
     assert abs(dual[-1] - fifo[-1]) < 0.5
+
+
+@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+def test_reset_empties_the_buffer(cls):
+    buffer = cls(20, OBS, ACT, device="cpu", seed=0)
+    for t in np.linspace(-0.5, 0.5, 30):
+        add(buffer, float(t))
+    buffer.reset()
+    assert buffer.size() == 0 and len(buffer.memory) == 0 and not buffer.full
+    add(buffer, 0.25)
+    assert buffer.size() == 1
+    np.testing.assert_allclose(buffer.sample(4).observations.numpy(), 0.25)

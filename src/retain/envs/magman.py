@@ -57,6 +57,7 @@ __all__ = [
     "integrate",
     "normalize_action",
     "normalize_state",
+    "reset_options",
     "reward",
     "step",
     "transition",
@@ -293,6 +294,19 @@ def check_currents(params: MagmanParams, action: Any, shape: tuple[int, ...]) ->
     return array
 
 
+def reset_options(options: Any, supported: tuple[str, ...]) -> dict[str, Any]:
+    """``reset(options=...)`` as a dict, or ValueError if it is not a mapping of known keys."""
+    if options is not None and not isinstance(options, Mapping):
+        raise ValueError(f"options must be a mapping or None, got {type(options).__name__}")
+    options = dict(options or {})
+    unknown = set(options) - set(supported)
+    if unknown:
+        raise ValueError(
+            f"unknown reset option(s) {sorted(unknown)}; supported: {sorted(supported)}"
+        )
+    return options
+
+
 def _as_state(value: Any, what: str) -> np.ndarray:
     try:
         raw = np.asarray(value)
@@ -375,12 +389,7 @@ class MagmanEnv(gym.Env[np.ndarray, np.ndarray]):
         self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode at ``options["state"]`` or at (0, 0). Returns (observation, info)."""
-        if options is not None and not isinstance(options, Mapping):
-            raise ValueError(f"options must be a mapping or None, got {type(options).__name__}")
-        options = dict(options or {})
-        unknown = set(options) - {"state"}
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; supported: ['state']")
+        options = reset_options(options, ("state",))
         start = TASK_START if options.get("state") is None else options["state"]
         state = _as_state(start, 'options["state"]')
         if not self.params.y_min <= state[0] <= self.params.y_max:

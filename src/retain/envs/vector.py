@@ -35,6 +35,7 @@ from retain.envs.magman import (
     MagmanParams,
     _as_state,
     check_currents,
+    reset_options,
     transition,
 )
 
@@ -171,14 +172,7 @@ class MagmanVectorEnv(gym.vector.VectorEnv):
         self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start episodes. Returns observations, float64 (num_envs, 2), and an empty info."""
-        if options is not None and not isinstance(options, Mapping):
-            raise ValueError(f"options must be a mapping or None, got {type(options).__name__}")
-        options = dict(options or {})
-        unknown = set(options) - {"state", "reset_mask"}
-        if unknown:
-            raise ValueError(
-                f"unknown reset option(s) {sorted(unknown)}; supported: ['reset_mask', 'state']"
-            )
+        options = reset_options(options, ("state", "reset_mask"))
         starts = (
             self._starts if options.get("state") is None else self._start_states(options["state"])
         )

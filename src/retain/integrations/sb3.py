@@ -156,6 +156,13 @@ class _Memory:
             capacity, self.obs_dim, self.action_dim, retention=retention, seed=seed
         )
 
+    def clear(self) -> None:
+        """Empty the memory: a fresh one with the same policy and seed."""
+        m = self.memory
+        self.memory = ReplayMemory(
+            m.capacity, m.state_dim, m.action_dim, m.retention, m.sampling, m.seed
+        )
+
     def add(self, obs, next_obs, action, reward, terminated) -> None:
         n = self.n_envs
         self.memory.add_batch(
@@ -189,6 +196,21 @@ def _terminated(
         return done
     timeouts = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos])
     return done & ~timeouts
+
+
+def _as_samples(
+    buffer: ReplayBuffer, arrays: tuple[np.ndarray, ...], env: VecNormalize | None
+) -> ReplayBufferSamples:
+    """SB3's samples from (obs, actions, next_obs, dones, rewards): normalized, as tensors."""
+    obs, actions, next_obs, dones, rewards = arrays
+    data = (
+        buffer._normalize_obs(obs, env),
+        actions,
+        buffer._normalize_obs(next_obs, env),
+        dones,
+        buffer._normalize_reward(rewards, env),
+    )
+    return ReplayBufferSamples(*(buffer.to_torch(a) for a in data))
 
 
 def _check_sb3_options(optimize_memory_usage: bool) -> None:
@@ -266,26 +288,12 @@ class KDEReplayBuffer(ReplayBuffer):
     def reset(self) -> None:
         """Empty the buffer (a fresh memory with the same policy and seed)."""
         super().reset()
-        m = self.memory
-        self.part.memory = ReplayMemory(
-            m.capacity, m.state_dim, m.action_dim, m.retention, m.sampling, m.seed
-        )
+        self.part.clear()
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """A uniform mini-batch of the stored experiences, as torch tensors on ``self.device``."""
         batch_size = require_int("batch_size", batch_size, 1)
-        return self._as_samples(self.part.sample(batch_size), env)
-
-    def _as_samples(self, arrays: tuple[np.ndarray, ...], env: VecNormalize | None):
-        obs, actions, next_obs, dones, rewards = arrays
-        data = (
-            self._normalize_obs(obs, env),
-            actions,
-            self._normalize_obs(next_obs, env),
-            dones,
-            self._normalize_reward(rewards, env),
-        )
-        return ReplayBufferSamples(*(self.to_torch(a) for a in data))
+        return _as_samples(self, self.part.sample(batch_size), env)
 
 
 class DualReplayBuffer(ReplayBuffer):
@@ -367,10 +375,7 @@ class DualReplayBuffer(ReplayBuffer):
     def reset(self) -> None:
         """Empty both memories."""
         super().reset()
-        m = self.memory
-        self.kde.memory = ReplayMemory(
-            m.capacity, m.state_dim, m.action_dim, m.retention, m.sampling, m.seed
-        )
+        self.kde.clear()
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """A mixed mini-batch: Binomial(B, β) elements from D_U, the rest from D_π."""
@@ -385,16 +390,8 @@ class DualReplayBuffer(ReplayBuffer):
             # Always draw a full batch from D_U and keep the first `from_kde` (i.i.d. draws, so
             # still uniform): one compiled shape instead of one per possible count.
             parts.append(tuple(a[:from_kde] for a in self.kde.sample(batch_size)))
-        arrays = [np.concatenate(column) for column in zip(*parts, strict=True)]
-        obs, actions, next_obs, dones, rewards = arrays
-        data = (
-            self._normalize_obs(obs, env),
-            actions,
-            self._normalize_obs(next_obs, env),
-            dones,
-            self._normalize_reward(rewards, env),
-        )
-        return ReplayBufferSamples(*(self.to_torch(a) for a in data))
+        arrays = tuple(np.concatenate(column) for column in zip(*parts, strict=True))
+        return _as_samples(self, arrays, env)
 
     def _fifo_arrays(self, count: int) -> tuple[np.ndarray, ...]:
         """SB3's uniform FIFO draw, from this buffer's own generator instead of numpy's global."""
