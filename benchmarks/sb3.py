@@ -5,7 +5,7 @@ hits all of them alike); each round trains a fresh model for ``--steps`` steps a
 that compiles retain's kernels; before it, every buffer is filled with ``--kde-size`` random
 transitions so the KDE memories are full and every insert pays for the eq. 7 overwrite.
 Prints the median steps/s of each and the ratio to SB3's buffer
-(target: Dual/SB3 >= 0.7).
+(target: Dual/SB3 >= 0.7), per round and as the median of the rounds' ratios.
 
     python benchmarks/sb3.py [--steps 2000] [--rounds 3]
 """
@@ -92,12 +92,15 @@ def main() -> None:
             size = args.kde_size if cls is KDEReplayBuffer else args.buffer_size
             rate = steps_per_second(cls, kwargs, args.steps, size, args.kde_size, round_)
             rates[name].append(rate)
-    base = statistics.median(rates["SB3 ReplayBuffer"])
+    # This machine's speed drifts by +-20% over minutes, so each buffer is compared with the
+    # SB3 run of the same round (seconds apart); the median of those paired ratios is reported.
+    base = rates["SB3 ReplayBuffer"]
     for name, values in rates.items():
-        median = statistics.median(values)
+        ratios = [v / b for v, b in zip(values, base, strict=True)]
         print(
-            f"{name:18s} {median:8.1f} steps/s (rounds: "
-            f"{', '.join(f'{v:.1f}' for v in values)})  ratio to SB3 {median / base:.2f}"
+            f"{name:18s} {statistics.median(values):8.1f} steps/s (rounds: "
+            f"{', '.join(f'{v:.1f}' for v in values)})  ratio to SB3: median "
+            f"{statistics.median(ratios):.2f} (rounds: {', '.join(f'{r:.2f}' for r in ratios)})"
         )
 
 

@@ -294,3 +294,16 @@ def test_mixture_schedule_and_validation():
         mixture.add([np.nan, 0], [0, 0, 0], 0.0, [0, 0])
     assert_same(before_a, snapshot(a))
     assert_same(before_b, snapshot(b))
+
+
+def test_add_batch_without_waiting_gives_the_same_memory():
+    waited = ReplayMemory(20, 2, 3, retention=kde(), seed=4)
+    background = ReplayMemory(20, 2, 3, retention=kde(), seed=4)
+    states, actions, rewards, next_states = stream(50, seed=2)
+    for i in range(50):
+        one = (states[i : i + 1], actions[i : i + 1], rewards[i : i + 1], next_states[i : i + 1])
+        waited.add_batch(*one)
+        assert background.add_batch(*one, wait=False) is None
+    assert len(background) == len(waited) == 20 and background.offered == 50
+    assert_same(snapshot(waited), snapshot(background))
+    np.testing.assert_array_equal(waited.sample(8).indices, background.sample(8).indices)

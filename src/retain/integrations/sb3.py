@@ -171,6 +171,7 @@ class _Memory:
             _rows(reward, "reward", (n,)),
             _rows(next_obs, "next_obs", (n, self.obs_dim)),
             terminated,
+            wait=False,  # the insert overlaps SB3's own work; the next sample waits for it
         )
 
     def sample(self, batch_size: int) -> tuple[np.ndarray, ...]:

@@ -265,11 +265,16 @@ class ReplayMemory:
         rewards: Any,
         next_states: Any,
         terminated: Any = None,
-    ) -> np.ndarray:
+        *,
+        wait: bool = True,
+    ) -> np.ndarray | None:
         """Offer B experiences in order. Returns the slot of each (-1: dropped), int32 (B,).
 
         Shapes: states (B, S), actions (B, A), rewards (B,), next_states (B, S),
-        terminated (B,) or None (all False).
+        terminated (B,) or None (all False). With ``wait=False`` the inputs are validated, the
+        insert is dispatched and the call returns None at once: the insert runs in the
+        background (JAX's asynchronous dispatch) while the caller goes on, and whatever reads
+        the memory next waits for it. Results are the same either way.
         """
         rewards_array = np.asarray(rewards)
         if rewards_array.ndim != 1 or rewards_array.shape[0] < 1:
@@ -283,15 +288,17 @@ class ReplayMemory:
             _real(next_states, "next_states", (b, self._state_dim)),
             flags,
         )
-        return np.asarray(self._write(item))
+        slots = self._write(item)
+        return np.asarray(slots) if wait else None
 
     def _write(self, item: Experience) -> jax.Array:
+        """Dispatch the insert; returns the slots as a (possibly not yet computed) JAX array."""
         with jax.enable_x64(True):
             self._mem, slots = _add(self._retention, self._mem, item, self._seed, self._count)
-            slots = np.asarray(slots)
-        self._count += int(slots.size)
+        count = int(np.prod(item.reward.shape, dtype=np.int64))
+        self._count += count
         # While filling, every policy writes the next free slot; once full, size stays.
-        self._size = min(self._capacity, self._size + int(slots.size))
+        self._size = min(self._capacity, self._size + count)
         return slots
 
     # -- reading -------------------------------------------------------------------------
