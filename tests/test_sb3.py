@@ -161,7 +161,8 @@ def test_default_seed_leaves_the_action_space_stream_untouched():
     ("change", "message"),
     [
         (lambda a: {**a, "obs": np.full((1, 2), np.nan)}, "finite"),
-        (lambda a: {**a, "obs": np.zeros((1, 3))}, "obs must hold"),
+        (lambda a: {**a, "obs": np.zeros((1, 3))}, "obs must have shape"),
+        (lambda a: {**a, "next_obs": np.zeros((2, 1))}, "next_obs must have shape"),
         (lambda a: {**a, "action": np.zeros((1, 2))}, "action must hold"),
         (lambda a: {**a, "reward": np.array([np.inf])}, "finite"),
         (lambda a: {**a, "infos": [{}, {}]}, "one dict per env"),

@@ -165,6 +165,12 @@ class _Memory:
 
     def add(self, obs, next_obs, action, reward, terminated) -> None:
         n = self.n_envs
+        for name, value in (("obs", obs), ("next_obs", next_obs)):
+            if np.shape(value) != (n, *self.obs_shape):  # as SB3's own buffer stores them
+                raise ValueError(
+                    f"{name} must have shape (n_envs, *obs_shape) = {(n, *self.obs_shape)}, "
+                    f"got {np.shape(value)}"
+                )
         self.memory.add_batch(
             _rows(obs, "obs", (n, self.obs_dim)),
             _rows(action, "action", (n, self.action_dim)),
