@@ -88,6 +88,8 @@ def test_bad_actions_are_refused_and_change_nothing(action, message):
         ({"state": np.zeros((3, 2))}, "shape"),
         ({"state": [1.0, 0.0]}, "off the rail"),
         ({"state": [np.inf, 0.0]}, "finite"),
+        ({"state": np.array([0.01 + 1j, 0.0])}, "real numbers"),
+        ({"state": np.array([[0.01 + 1j, 0.0]] * 2)}, "real numbers"),
         ({"reset_mask": [1, 0]}, "reset_mask"),
         ({"speed": 1}, "unknown reset option"),
     ],

@@ -59,6 +59,7 @@ __all__ = [
     "normalize_state",
     "reset_options",
     "reward",
+    "start_states",
     "step",
     "transition",
 ]
@@ -307,21 +308,36 @@ def reset_options(options: Any, supported: tuple[str, ...]) -> dict[str, Any]:
     return options
 
 
-def _as_state(value: Any, what: str) -> np.ndarray:
+def start_states(
+    params: MagmanParams, value: Any, what: str, batch: int | None = None
+) -> np.ndarray:
+    """Start state(s) (y, ẏ) as float64, or ValueError: real, finite, positions on the rail.
+
+    Shapes: (2,); with ``batch``, also (batch, 2). The shape is returned as given.
+    """
     try:
         raw = np.asarray(value)
         if raw.dtype.kind not in "biuf":  # complex, strings, objects, dates: not a state
             raise TypeError(f"dtype {raw.dtype}")
-        state = raw.astype(np.float64)
+        states = raw.astype(np.float64)
     except (TypeError, ValueError) as error:
         raise ValueError(
             f"{what} must be a pair of real numbers (y, ydot), got {value!r}"
         ) from error
-    if state.shape != (2,):
-        raise ValueError(f"{what} must have shape (2,) = (y, ydot), got shape {state.shape}")
-    if not np.all(np.isfinite(state)):
-        raise ValueError(f"{what} must be finite, got {state.tolist()}")
-    return state
+    shapes = [(2,)] if batch is None else [(2,), (batch, 2)]
+    if states.shape not in shapes:
+        expected = " or ".join(f"{shape}" for shape in shapes)
+        raise ValueError(f"{what} must have shape {expected} (y, ydot), got shape {states.shape}")
+    if not np.all(np.isfinite(states)):
+        raise ValueError(f"{what} must be finite, got {states.tolist()}")
+    y = states[..., 0]
+    off = (y < params.y_min) | (y > params.y_max)
+    if np.any(off):
+        raise ValueError(
+            f"{what} position(s) {np.atleast_1d(y[off]).tolist()} m are off the rail "
+            f"[{params.y_min}, {params.y_max}]"
+        )
+    return states
 
 
 class MagmanEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -391,12 +407,7 @@ class MagmanEnv(gym.Env[np.ndarray, np.ndarray]):
         """Start an episode at ``options["state"]`` or at (0, 0). Returns (observation, info)."""
         options = reset_options(options, ("state",))
         start = TASK_START if options.get("state") is None else options["state"]
-        state = _as_state(start, 'options["state"]')
-        if not self.params.y_min <= state[0] <= self.params.y_max:
-            raise ValueError(
-                f'options["state"] position {state[0]} m is off the rail '
-                f"[{self.params.y_min}, {self.params.y_max}]"
-            )
+        state = start_states(self.params, start, 'options["state"]')
         super().reset(seed=seed)  # the dynamics are deterministic; this seeds the action space
         self._state = state
         self._last_action = np.zeros(self.params.n_coils)

@@ -33,9 +33,9 @@ from retain.envs.magman import (
     TASK_START,
     MagmanEnv,
     MagmanParams,
-    _as_state,
     check_currents,
     reset_options,
+    start_states,
     transition,
 )
 
@@ -144,38 +144,15 @@ class MagmanVectorEnv(gym.vector.VectorEnv):
         self._starts = np.tile(np.asarray(TASK_START, np.float64), (num_envs, 1))
         self._ended = np.zeros(num_envs, bool)
 
-    def _start_states(self, value: Any) -> np.ndarray:
-        try:
-            array = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f'options["state"] must be numbers, got {value!r}') from error
-        if array.shape == (2,):
-            states = np.tile(_as_state(array, 'options["state"]'), (self.num_envs, 1))
-        elif array.shape == (self.num_envs, 2):
-            states = np.stack(
-                [_as_state(row, f'options["state"][{i}]') for i, row in enumerate(array)]
-            )
-        else:
-            raise ValueError(
-                f'options["state"] must have shape (2,) or ({self.num_envs}, 2), '
-                f"got shape {array.shape}"
-            )
-        off = (states[:, 0] < self.params.y_min) | (states[:, 0] > self.params.y_max)
-        if np.any(off):
-            raise ValueError(
-                f'options["state"] positions {states[off, 0].tolist()} m are off the rail '
-                f"[{self.params.y_min}, {self.params.y_max}]"
-            )
-        return states
-
     def reset(
         self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start episodes. Returns observations, float64 (num_envs, 2), and an empty info."""
         options = reset_options(options, ("state", "reset_mask"))
-        starts = (
-            self._starts if options.get("state") is None else self._start_states(options["state"])
-        )
+        starts = self._starts
+        if options.get("state") is not None:
+            given = start_states(self.params, options["state"], 'options["state"]', self.num_envs)
+            starts = np.broadcast_to(given, (self.num_envs, 2)).copy()
         mask = np.ones(self.num_envs, bool)
         if options.get("reset_mask") is not None:
             mask = np.asarray(options["reset_mask"])
