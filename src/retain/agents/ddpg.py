@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +34,7 @@ __all__ = [
     "ExplorationConfig",
     "UpdateInfo",
     "actor_apply",
+    "actor_preactivation",
     "critic_apply",
     "init",
     "init_actor",
@@ -66,8 +67,15 @@ class DDPGConfig:
     """Mini-batch size."""
     updates_per_episode: int = 100
     """Gradient steps (critic, actor, targets) after every episode."""
+    last_layer_init: Literal["small", "fan_in"] = "small"
+    """Initialization of each network's output layer: small = U(±3e-3) as in the DDPG paper;
+    fan_in = U(±1/√fan_in) like every other layer (Torch's default, the authors' code)."""
 
     def __post_init__(self) -> None:
+        if self.last_layer_init not in ("small", "fan_in"):
+            raise ValueError(
+                f"last_layer_init must be 'small' or 'fan_in', got {self.last_layer_init!r}"
+            )
         for name in ("actor_hidden", "critic_hidden"):
             sizes = getattr(self, name)
             if not isinstance(sizes, tuple) or not sizes:
@@ -101,9 +109,9 @@ class UpdateInfo(NamedTuple):
     td_error: Array
 
 
-def _dense(key: Array, n_in: int, n_out: int, final: bool) -> tuple[Array, Array]:
-    """Fan-in uniform initialization; the last layer small (±3e-3), as in the DDPG paper."""
-    bound = 3e-3 if final else 1.0 / math.sqrt(n_in)
+def _dense(key: Array, n_in: int, n_out: int, small: bool) -> tuple[Array, Array]:
+    """Fan-in uniform initialization U(±1/√n_in), or U(±3e-3) if ``small``."""
+    bound = 3e-3 if small else 1.0 / math.sqrt(n_in)
     k_w, k_b = jax.random.split(key)
     w = jax.random.uniform(k_w, (n_in, n_out), F32, -bound, bound)
     b = jax.random.uniform(k_b, (n_out,), F32, -bound, bound)
@@ -114,8 +122,9 @@ def init_actor(key: Array, config: DDPGConfig, state_dim: int, action_dim: int) 
     """Actor parameters for states (S,) -> normalized actions (A,)."""
     sizes = (state_dim, *config.actor_hidden, action_dim)
     keys = jax.random.split(key, len(sizes) - 1)
+    small = config.last_layer_init == "small"
     return [
-        _dense(k, n_in, n_out, i == len(sizes) - 2)
+        _dense(k, n_in, n_out, small and i == len(sizes) - 2)
         for i, (k, n_in, n_out) in enumerate(zip(keys, sizes[:-1], sizes[1:], strict=True))
     ]
 
@@ -123,20 +132,26 @@ def init_actor(key: Array, config: DDPGConfig, state_dim: int, action_dim: int) 
 def init_critic(key: Array, config: DDPGConfig, state_dim: int, action_dim: int) -> Params:
     """Critic parameters for (state (S,), action (A,)) -> Q ()."""
     keys = jax.random.split(key, len(config.critic_hidden) + 2)
+    small = config.last_layer_init == "small"
     layers = [_dense(keys[0], state_dim, config.critic_state_hidden, False)]
     sizes = (config.critic_state_hidden + action_dim, *config.critic_hidden, 1)
     for i, (n_in, n_out) in enumerate(itertools.pairwise(sizes)):
-        layers.append(_dense(keys[i + 1], n_in, n_out, i == len(sizes) - 2))
+        layers.append(_dense(keys[i + 1], n_in, n_out, small and i == len(sizes) - 2))
     return layers
 
 
-def actor_apply(params: Params, state: Array) -> Array:
-    """Normalized action in [-1, 1]. Shape (..., S) -> (..., A)."""
+def actor_preactivation(params: Params, state: Array) -> Array:
+    """The actor's output before tanh; |value| > 3 means saturated. Shape (..., S) -> (..., A)."""
     h = state.astype(F32)
     for w, b in params[:-1]:
         h = jax.nn.relu(h @ w + b)
     w, b = params[-1]
-    return jnp.tanh(h @ w + b)
+    return h @ w + b
+
+
+def actor_apply(params: Params, state: Array) -> Array:
+    """Normalized action in [-1, 1]. Shape (..., S) -> (..., A)."""
+    return jnp.tanh(actor_preactivation(params, state))
 
 
 def critic_apply(params: Params, state: Array, action: Array) -> Array:
@@ -246,29 +261,76 @@ def update(
 
 @dataclasses.dataclass(frozen=True)
 class ExplorationConfig:
-    """Ornstein-Uhlenbeck exploration in normalized action units, decayed per episode (SPEC §2)."""
+    """Exploration noise in normalized action units and its per-episode scale ε_k.
 
+    The action taken is clip(π(s) + ε_k n_t, -1, 1). Defaults: the paper text (OU noise reset
+    every episode, ε_k = 0.998^k); ``process="random_walk"`` and ``schedule="linear"`` are the
+    authors' code (docs/protocol.md, open choices).
+    """
+
+    process: Literal["ou", "random_walk"] = "ou"
+    """ou: Ornstein-Uhlenbeck n ← n - θ n dt + σ √dt ξ, reset to 0 at every episode start.
+    random_walk: n ← clip(n - walk_decay n + walk_scale ξ, -1, 1), carried across episodes
+    (never reset), as in the authors' code."""
     theta: float = 0.15
     """OU mean reversion rate θ."""
     sigma: float = 0.2
     """OU noise scale σ."""
     dt: float = 1.0
     """OU time step."""
+    walk_decay: float = 0.00514
+    """random_walk only: pull towards 0 per step."""
+    walk_scale: float = 0.3
+    """random_walk only: scale of the Gaussian increment per step."""
+    schedule: Literal["exponential", "linear"] = "exponential"
+    """exponential: ε_k = ε_0 λ^k. linear: ε_k = max(floor, ε_0 - slope k) (authors' code:
+    slope 0.0018, floor 0.1, reached at episode 500)."""
     epsilon0: float = 1.0
     """Noise scale ε_0 at episode 0."""
     decay: float = 0.998
-    """Per-episode decay λ: ε_k = ε_0 λ^k (ε ≈ 0.05 by episode 1500)."""
+    """exponential only: per-episode decay λ (0.998: ε ≈ 0.05 by episode 1500)."""
+    slope: float = 0.0018
+    """linear only: decrease of ε per episode."""
+    floor: float = 0.1
+    """linear only: the smallest ε."""
+    stop_episode: int | None = None
+    """If set, ε = 0 from this episode on (exploration ends: the policy acts deterministically)."""
 
     def __post_init__(self) -> None:
-        for name in ("theta", "sigma", "dt", "epsilon0"):
+        if self.process not in ("ou", "random_walk"):
+            raise ValueError(
+                f"exploration process must be 'ou' or 'random_walk', got {self.process!r}"
+            )
+        if self.schedule not in ("exponential", "linear"):
+            raise ValueError(
+                f"exploration schedule must be 'exponential' or 'linear', got {self.schedule!r}"
+            )
+        for name in ("theta", "sigma", "dt", "epsilon0", "walk_scale", "slope", "floor"):
             require_number(f"exploration {name}", getattr(self, name), 0.0)
+        require_number("exploration walk_decay", self.walk_decay, 0.0, 1.0)
         require_number("exploration decay", self.decay, 0.0, 1.0, open_low=True)
+        if self.stop_episode is not None:
+            require_int("exploration stop_episode", self.stop_episode, 0)
 
     def scale(self, episode: Array) -> Array:
-        """ε_k at episode k (float32)."""
-        return (self.epsilon0 * jnp.power(F32(self.decay), jnp.asarray(episode, F32))).astype(F32)
+        """ε_k at episode k (0-based; float32)."""
+        k = jnp.asarray(episode, F32)
+        if self.schedule == "exponential":
+            epsilon = self.epsilon0 * jnp.power(F32(self.decay), k)
+        else:
+            epsilon = jnp.maximum(F32(self.floor), self.epsilon0 - F32(self.slope) * k)
+        if self.stop_episode is not None:
+            epsilon = jnp.where(k >= self.stop_episode, 0.0, epsilon)
+        return epsilon.astype(F32)
+
+    def start(self, noise: Array) -> Array:
+        """The noise at the start of an episode, given the last episode's final noise: 0 for OU
+        (reset), unchanged for the random walk. Shape (A,) -> (A,)."""
+        return jnp.zeros_like(noise) if self.process == "ou" else noise
 
     def step(self, noise: Array, key: Array) -> Array:
-        """Next OU noise: n + θ(0 - n) dt + σ √dt ξ. Shape (A,) -> (A,)."""
+        """Next noise value. Shape (A,) -> (A,)."""
         xi = jax.random.normal(key, noise.shape, F32)
+        if self.process == "random_walk":
+            return jnp.clip(noise - self.walk_decay * noise + self.walk_scale * xi, -1.0, 1.0)
         return noise - self.theta * noise * self.dt + self.sigma * math.sqrt(self.dt) * xi

@@ -11,6 +11,7 @@ from typing import Any, Literal
 
 from retain._checks import require_int, require_number, require_positive
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.envs.magman import MagmanParams
 from retain.memory.core import MAX_CAPACITY
 
 MemoryKind = Literal["fifo", "kde", "tde", "reservoir", "full", "dual", "hypothetical"]
@@ -64,6 +65,21 @@ class TrainConfig:
     """Coils of the magnetic manipulator (1..4)."""
     substeps: int = 2
     """RK4 sub-steps per control period of the simulator."""
+    coil_origin: float = 0.025
+    """Position of coil 1 [m]; coil i sits at coil_origin + 0.025 (i - 1). 0.025: paper eq. 9;
+    0.0: the authors' code (coil 1 under the start position)."""
+    rail_bounce: float = 0.0
+    """Speed [m/s] a ball leaves a rail end with, inward. 0: paper text; 0.001: authors' code."""
+    rail_penalty: float = 0.0
+    """Learner's extra cost for a step that hits a rail end, in eq. 10 units. 0: paper text;
+    10 (= 1 in their reward scale): authors' code."""
+    reward_scale: float = 1.0
+    """Factor on the learner's reward. 1: eq. 10; 0.1: authors' code. Evaluations always report
+    eq. 10 reward per step, so results of different scales compare directly."""
+    replacement: bool = True
+    """True: every batch is drawn with replacement. False: an episode's batches are drawn
+    without replacement (each memory's filled slots in a random order, reshuffled only when
+    exhausted), as in the authors' code. Uniform sampling only."""
     ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
     """DDPG hyper-parameters."""
     exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
@@ -93,12 +109,30 @@ class TrainConfig:
         require_positive("kde_c", self.kde_c)
         require_number("per_alpha", self.per_alpha, 0.0)
         require_number("per_beta", self.per_beta, 0.0)
-        if not isinstance(self.passive, bool):
-            raise ValueError(f"passive must be True or False, got {self.passive!r}")
+        for name in ("passive", "replacement"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if not self.replacement and self.sampling != "uniform":
+            raise ValueError("replacement=False draws uniformly; it needs sampling='uniform'")
+        for name in ("coil_origin", "rail_bounce", "rail_penalty", "reward_scale"):
+            require_number(name, getattr(self, name))
+        _ = self.params  # the physics fields must make a valid MagmanParams
         if not isinstance(self.ddpg, DDPGConfig):
             raise ValueError("ddpg must be a DDPGConfig")
         if not isinstance(self.exploration, ExplorationConfig):
             raise ValueError("exploration must be an ExplorationConfig")
+
+    @property
+    def params(self) -> MagmanParams:
+        """The simulator this config trains on."""
+        return MagmanParams(
+            n_coils=self.n_coils,
+            substeps=self.substeps,
+            coil_origin=self.coil_origin,
+            rail_bounce=self.rail_bounce,
+            rail_penalty=self.rail_penalty,
+            reward_scale=self.reward_scale,
+        )
 
     @property
     def evaluations(self) -> int:

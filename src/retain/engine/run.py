@@ -62,6 +62,9 @@ class RunResult:
     passive: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     """With ``config.passive``: the final states held by each passive memory (Fig. 4), by name
     ("fifo", "tde", "kde"), shape (trials, filled slots, 2)."""
+    saturation: np.ndarray | None = None
+    """(trials, evaluations): fraction of saturated actor outputs over the state grid (see
+    :func:`~retain.engine.train.saturation`); None in results written before it was recorded."""
 
     @property
     def eval_episodes(self) -> np.ndarray:
@@ -157,13 +160,14 @@ def run(
             trial = (
                 init(batch_keys, knobs(config)) if vmapped else init(batch_keys[0], knobs(config))
             )
-            task0, general0 = ev(trial)
-            task, general, rewards = [task0], [general0], []
+            task0, general0, saturation0 = ev(trial)
+            task, general, rewards, saturated = [task0], [general0], [], [saturation0]
             for _ in range(blocks):
-                trial, (t, g, r) = step(trial)
+                trial, (t, g, r, sat) = step(trial)
                 task.append(t)
                 general.append(g)
                 rewards.append(r)
+                saturated.append(sat)
                 bar.update(config.eval_every * len(batch_keys))
                 bar.set_postfix(task=f"{float(jnp.mean(t)):.2f}", gen=f"{float(jnp.mean(g)):.2f}")
             for i, mem in enumerate(trial.passive):
@@ -179,6 +183,7 @@ def run(
                     train_reward=np.atleast_2d(
                         np.concatenate([np.asarray(r) for r in rewards], axis=-1)
                     ),
+                    saturation=stack(saturated),
                 )
             )
         bar.close()
@@ -188,6 +193,7 @@ def run(
         task=merged.task,
         generalization=merged.generalization,
         train_reward=merged.train_reward,
+        saturation=merged.saturation,
         seconds=time.perf_counter() - began,
         first_trial=i0,
         passive={
@@ -237,6 +243,7 @@ def write_result(result: RunResult, out: str | os.PathLike) -> Path:
             generalization=result.generalization,
             train_reward=result.train_reward,
             eval_episodes=result.eval_episodes,
+            **({} if result.saturation is None else {"saturation": result.saturation}),
             **{f"passive_{name}": states for name, states in result.passive.items()},
         )
         files = {
@@ -309,6 +316,8 @@ def read_result(path: str | os.PathLike) -> RunResult:
         raise ValueError(f"{path} is damaged: {error}") from error
     if not 1 <= arrays["task"].shape[0] <= expected[0] or arrays["task"].shape[1:] != expected[1:]:
         raise ValueError(f"{path} is damaged: its metrics do not match its config")
+    if "saturation" in arrays and arrays["saturation"].shape != arrays["task"].shape:
+        raise ValueError(f"{path} is damaged: its saturation does not match its metrics")
     return RunResult(
         config=config,
         task=arrays["task"],
@@ -317,4 +326,5 @@ def read_result(path: str | os.PathLike) -> RunResult:
         seconds=seconds,
         first_trial=first_trial,
         passive={k[len("passive_") :]: v for k, v in arrays.items() if k.startswith("passive_")},
+        saturation=arrays.get("saturation"),
     )

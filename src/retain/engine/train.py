@@ -34,7 +34,15 @@ from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanParams
 from retain.memory import core
 from retain.memory.hypothetical import Hypothetical
 from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir
-from retain.memory.sampling import Batch, Linear, Prioritized, Uniform, sample_mixture
+from retain.memory.sampling import (
+    Batch,
+    Linear,
+    Prioritized,
+    Uniform,
+    gather_mixture,
+    plan_without_replacement,
+    sample_mixture,
+)
 from retain.memory.storage import MemoryState
 
 Array = jax.Array
@@ -71,16 +79,20 @@ class TrialState(NamedTuple):
     episode: Array  # int32 (), episodes done
     key: Array
     knobs: Knobs
+    noise: Array  # float32 (A,), the exploration noise at the end of the last episode
     passive: tuple[MemoryState, ...] = ()  # Fig. 4's observers, see PASSIVE
 
 
 class Metrics(NamedTuple):
-    """Per-trial results. task, generalization: (evaluations,) mean reward per step of
-    noise-free episodes; train_reward: (episodes,) mean reward per step of training episodes."""
+    """Per-trial results, all in eq. 10 reward per step whatever the learner's reward.
+    task, generalization: (evaluations,) of noise-free episodes; train_reward: (episodes,) of
+    training episodes; saturation: (evaluations,) fraction of the actor's outputs over a 20x20
+    state grid whose pre-tanh value exceeds 3 in magnitude."""
 
     task: Array
     generalization: Array
     train_reward: Array
+    saturation: Array
 
 
 # --------------------------------------------------------------------------- set-up
@@ -105,7 +117,7 @@ class Setup(NamedTuple):
 @functools.cache
 def setup(config: TrainConfig) -> Setup:
     """The environment, memories and writer that ``config`` describes."""
-    params = MagmanParams(n_coils=config.n_coils, substeps=config.substeps)
+    params = config.params
     low = params.state_low + params.action_low
     high = params.state_high + params.action_high
     kde = KDE(low=low, high=high, C=config.kde_c)
@@ -158,7 +170,8 @@ def init_trial(config: TrainConfig, key: Array, knob: Knobs | None = None) -> Tr
     )
     passive = tuple(core.init(r, config.capacity, 2, config.n_coils) for r in s.passive)
     knob = knobs(config) if knob is None else knob
-    return TrialState(agent, memories, jnp.asarray(0, jnp.int32), k_run, knob, passive)
+    noise = jnp.zeros((config.n_coils,), F32)
+    return TrialState(agent, memories, jnp.asarray(0, jnp.int32), k_run, knob, noise, passive)
 
 
 # ------------------------------------------------------------------------ episodes
@@ -171,26 +184,45 @@ def policy(params: MagmanParams, actor: ddpg.Params, state: Array) -> Array:
     )
 
 
-def evaluate(config: TrainConfig, actor: ddpg.Params) -> tuple[Array, Array]:
-    """(task, generalization) performance: mean reward per step of noise-free episodes from the
-    task start and averaged over the generalization starts. Scalars."""
+#: Saturation is measured at the centres of a SATURATION_GRID x SATURATION_GRID grid over the
+#: normalized state box.
+SATURATION_GRID = 20
+#: A pre-tanh actor output beyond this magnitude counts as saturated (tanh(3) = 0.995).
+SATURATION_THRESHOLD = 3.0
+
+
+def saturation(actor: ddpg.Params) -> Array:
+    """Fraction of actor outputs (grid states x action dims) with |pre-tanh| > 3. Scalar."""
+    centres = (jnp.arange(SATURATION_GRID, dtype=F32) + 0.5) / SATURATION_GRID * 2.0 - 1.0
+    grid = jnp.stack(jnp.meshgrid(centres, centres, indexing="ij"), axis=-1).reshape(-1, 2)
+    pre = ddpg.actor_preactivation(actor, grid)
+    return jnp.mean((jnp.abs(pre) > SATURATION_THRESHOLD).astype(F32))
+
+
+def evaluate(config: TrainConfig, actor: ddpg.Params) -> tuple[Array, Array, Array]:
+    """(task, generalization, saturation): mean eq. 10 reward per step of noise-free episodes
+    from the task start and averaged over the generalization starts, and :func:`saturation`.
+    Scalars."""
     params = setup(config).params
     starts = jnp.asarray((TASK_START, *GENERALIZATION_STARTS), F32)
 
     def step(states: Array, _: None) -> tuple[Array, Array]:
-        states, rewards = magman.transition(params, states, policy(params, actor, states))
-        return states, rewards
+        states, _ = magman.transition(params, states, policy(params, actor, states))
+        return states, magman.performance(params, states)
 
     _, rewards = jax.lax.scan(step, starts, None, length=config.steps)  # (steps, starts)
     per_start = jnp.mean(rewards, axis=0)
-    return per_start[0], jnp.mean(per_start[1:])
+    return per_start[0], jnp.mean(per_start[1:]), saturation(actor)
 
 
-def rollout(config: TrainConfig, trial: TrialState, key: Array) -> tuple[core.Experience, Array]:
-    """One training episode from the task start with decayed OU noise.
+def rollout(
+    config: TrainConfig, trial: TrialState, key: Array
+) -> tuple[core.Experience, Array, Array]:
+    """One training episode from the task start with exploration noise scaled by ε_k.
 
     Returns the episode's experiences in physical units (fields with a leading axis of
-    ``steps``) and the mean reward per step.
+    ``steps``, rewards as the learner sees them), the mean eq. 10 reward per step, and the
+    noise at the episode's end (A,).
     """
     params = setup(config).params
     epsilon = config.exploration.scale(trial.episode)
@@ -203,12 +235,15 @@ def rollout(config: TrainConfig, trial: TrialState, key: Array) -> tuple[core.Ex
         action = jnp.clip(action + epsilon * noise, -1.0, 1.0)
         current = magman.denormalize_action(params, action)
         next_state, reward = magman.transition(params, state, current)
-        return (next_state, noise), (state, current, reward, next_state)
+        performance = magman.performance(params, next_state)
+        return (next_state, noise), (state, current, reward, next_state, performance)
 
-    start = (jnp.asarray(TASK_START, F32), jnp.zeros((config.n_coils,), F32))
-    _, (states, currents, rewards, next_states) = jax.lax.scan(step, start, keys)
+    start = (jnp.asarray(TASK_START, F32), config.exploration.start(trial.noise))
+    (_, noise), (states, currents, rewards, next_states, performance) = jax.lax.scan(
+        step, start, keys
+    )
     episode = core.as_experience(states, currents, rewards, next_states, False)
-    return episode, jnp.mean(rewards)
+    return episode, jnp.mean(performance), noise
 
 
 def normalized(
@@ -236,10 +271,19 @@ def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
     s = setup(config)
     probabilities = mixture_probabilities(config, trial.episode, trial.knobs)
     samplers = (s.sampler,) * len(s.retentions)
+    updates, batch_size = config.ddpg.updates_per_episode, config.ddpg.batch_size
+    keys = jax.random.split(key, updates)
+    if config.replacement:
+        draws = keys
+    else:  # the episode's batches planned at once, memories fixed during the updates
+        draws = plan_without_replacement(trial.memories, probabilities, key, updates, batch_size)
 
-    def one(carry: tuple[ddpg.AgentState, tuple], k: Array) -> tuple[tuple, Array]:
+    def one(carry: tuple[ddpg.AgentState, tuple], draw: Array | tuple) -> tuple[tuple, Array]:
         agent, memories = carry
-        batch = sample_mixture(memories, samplers, probabilities, k, config.ddpg.batch_size)
+        if config.replacement:
+            batch = sample_mixture(memories, samplers, probabilities, draw, batch_size)
+        else:
+            batch = gather_mixture(memories, *draw)
         agent, info = ddpg.update(agent, config.ddpg, *normalized(s.params, batch), batch.weights)
         if s.needs_td:
             memories = tuple(
@@ -248,8 +292,7 @@ def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
             )
         return (agent, memories), info.critic_loss
 
-    keys = jax.random.split(key, config.ddpg.updates_per_episode)
-    (agent, memories), _ = jax.lax.scan(one, (trial.agent, trial.memories), keys)
+    (agent, memories), _ = jax.lax.scan(one, (trial.agent, trial.memories), draws)
     return trial._replace(agent=agent, memories=memories)
 
 
@@ -272,7 +315,7 @@ def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
     """One whole episode: rollout, memory writes, updates. Returns (trial, mean reward/step)."""
     s = setup(config)
     key, k_roll, k_hyp, k_mem, k_learn = jax.random.split(trial.key, 5)
-    experiences, train_reward = rollout(config, trial, k_roll)
+    experiences, train_reward, noise = rollout(config, trial, k_roll)
     if s.hypothetical is not None:
         experiences, _ = s.hypothetical(k_hyp, experiences, alpha=trial.knobs.alpha)
     memories = tuple(
@@ -283,18 +326,19 @@ def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
         core.add(r, m, experiences, jax.random.fold_in(k_mem, 100 + i))[0]
         for i, (r, m) in enumerate(zip(s.passive, refresh_td_errors(config, trial), strict=True))
     )
-    trial = trial._replace(memories=memories, key=key, passive=passive)
+    trial = trial._replace(memories=memories, key=key, passive=passive, noise=noise)
     trial = learn(config, trial, k_learn)
     return trial._replace(episode=trial.episode + 1), train_reward
 
 
-def block(config: TrainConfig, trial: TrialState) -> tuple[TrialState, tuple[Array, Array, Array]]:
-    """``eval_every`` episodes, then an evaluation. Returns (trial, (task, general, rewards))."""
+def block(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Metrics]:
+    """``eval_every`` episodes, then an evaluation. Returns (trial, Metrics of one evaluation:
+    task (), generalization (), train_reward (eval_every,), saturation ())."""
     trial, rewards = jax.lax.scan(
         lambda t, _: episode(config, t), trial, None, length=config.eval_every
     )
-    task, general = evaluate(config, trial.agent.actor)
-    return trial, (task, general, rewards)
+    task, general, saturated = evaluate(config, trial.agent.actor)
+    return trial, Metrics(task, general, rewards, saturated)
 
 
 # ------------------------------------------------------------------------ pure API
@@ -303,14 +347,16 @@ def block(config: TrainConfig, trial: TrialState) -> tuple[TrialState, tuple[Arr
 def train(config: TrainConfig, key: Array) -> Metrics:
     """One whole trial as a pure function of (config, key). Call inside ``jax.enable_x64``."""
     trial = init_trial(config, key)
-    task0, general0 = evaluate(config, trial.agent.actor)
-    _, (task, general, rewards) = jax.lax.scan(
+    first = evaluate(config, trial.agent.actor)
+    _, m = jax.lax.scan(
         lambda t, _: block(config, t), trial, None, length=config.episodes // config.eval_every
     )
+    task0, general0, saturation0 = first
     return Metrics(
-        task=jnp.concatenate([task0[None], task]),
-        generalization=jnp.concatenate([general0[None], general]),
-        train_reward=rewards.reshape(-1),
+        task=jnp.concatenate([task0[None], m.task]),
+        generalization=jnp.concatenate([general0[None], m.generalization]),
+        train_reward=m.train_reward.reshape(-1),
+        saturation=jnp.concatenate([saturation0[None], m.saturation]),
     )
 
 

@@ -57,6 +57,8 @@ __all__ = [
     "integrate",
     "normalize_action",
     "normalize_state",
+    "off_rail",
+    "performance",
     "reset_options",
     "reward",
     "start_states",
@@ -83,7 +85,7 @@ class MagmanParams:
     """
 
     n_coils: int = 3
-    """Number of coils (1..4); coil i (1-based) sits at ``coil_spacing * i`` m."""
+    """Number of coils (1..4); coil i (1-based) sits at ``coil_origin + coil_spacing (i - 1)``."""
     substeps: int = 2
     """RK4 sub-steps per control period. 2 matches the paper's simulator; 10 is ~converged."""
     mass: float = 3.200e-2
@@ -96,6 +98,9 @@ class MagmanParams:
     """Empirical magnetic force parameter c2 [m^2]."""
     coil_spacing: float = 0.025
     """Distance between coils [m]."""
+    coil_origin: float = 0.025
+    """Position of coil 1 [m]: 0.025 puts coil i at 0.025 i (paper eq. 9); the authors' code
+    puts coil 1 at 0.0, under the start position (protocol: open choices)."""
     dt: float = 0.02
     """Sampling (control) period Ts [s]."""
     y_min: float = -0.035
@@ -112,22 +117,35 @@ class MagmanParams:
     """Reward weight on |ẏ| [s/m]."""
     v_max: float = 0.4
     """Velocity bound used only for normalization ([-v_max, v_max] maps to [-1, 1]) [m/s]."""
+    rail_bounce: float = 0.0
+    """Speed [m/s] a ball that hit a rail end leaves it with, pointing inward: 0 stops it (paper
+    text); the authors' code uses 0.001."""
+    rail_penalty: float = 0.0
+    """Extra cost, in eq. 10 units, of a step that hits a rail end: 0 (paper text); the
+    authors' code charges 1 in its reward scale, i.e. 10 in eq. 10 units."""
+    reward_scale: float = 1.0
+    """Factor on the learner's reward: 1 is eq. 10; the authors' code uses 0.1 (eq. 10 / 10).
+    Performance (:func:`performance`) is always measured in eq. 10 units."""
 
     def __post_init__(self) -> None:
         require_int("n_coils", self.n_coils, 1, 4)
         require_int("substeps", self.substeps, 1)
         for name in ("mass", "c2", "dt", "u_max", "v_max", "coil_spacing"):
             require_positive(name, getattr(self, name))
+        require_positive("reward_scale", self.reward_scale)
+        require_number("rail_bounce", self.rail_bounce, 0.0)
+        require_number("rail_penalty", self.rail_penalty, 0.0)
         for name in ("damping", "c1", "y_ref", "position_weight", "velocity_weight", "y_min"):
             require_number(name, getattr(self, name))
         require_number("y_max", self.y_max)
+        require_number("coil_origin", self.coil_origin)
         if not self.y_min < self.y_max:
             raise ValueError(f"need y_min < y_max, got y_min={self.y_min}, y_max={self.y_max}")
 
     @property
     def coil_positions(self) -> tuple[float, ...]:
         """Coil positions [m], shape (n_coils,)."""
-        return tuple(self.coil_spacing * (i + 1) for i in range(self.n_coils))
+        return tuple(self.coil_origin + self.coil_spacing * i for i in range(self.n_coils))
 
     @property
     def state_low(self) -> tuple[float, float]:
@@ -204,13 +222,20 @@ def integrate(params: MagmanParams, state: Array, action: Array) -> Array:
     return state
 
 
+def off_rail(params: MagmanParams, state: Array) -> Array:
+    """Whether each state lies beyond a rail end (before the stops apply). (..., 2) -> (...)."""
+    y = jnp.asarray(state)[..., 0]
+    return (y < params.y_min) | (y > params.y_max)
+
+
 def apply_rail_stops(params: MagmanParams, state: Array) -> Array:
-    """Clip y to the rail; a ball that left it stops at the end (ẏ = 0). Shape (..., 2)."""
+    """Clip y to the rail; a ball that left it stops at the end (ẏ = 0), or leaves it inward at
+    ``rail_bounce`` m/s. Shape (..., 2)."""
     state = jnp.asarray(state)
     y, velocity = state[..., 0], state[..., 1]
-    off_rail = (y < params.y_min) | (y > params.y_max)
+    bounce = jnp.where(y < params.y_min, params.rail_bounce, -params.rail_bounce)
+    velocity = jnp.where(off_rail(params, state), bounce.astype(velocity.dtype), velocity)
     y = jnp.clip(y, params.y_min, params.y_max)
-    velocity = jnp.where(off_rail, jnp.zeros_like(velocity), velocity)
     return jnp.stack([y, velocity], axis=-1)
 
 
@@ -225,8 +250,9 @@ def step(params: MagmanParams, state: Array, action: Array) -> Array:
     return apply_rail_stops(params, integrate(params, state, action))
 
 
-def reward(params: MagmanParams, state: Array) -> Array:
-    """Eq. 10 on the given (next) state: -(100 |y - y_r| + 5 |ẏ|). Shape (..., 2) -> (...)."""
+def performance(params: MagmanParams, state: Array) -> Array:
+    """Eq. 10 on the given (next) state, -(100 |y - y_r| + 5 |ẏ|): the measure every evaluation
+    reports, whatever the learner's reward. Shape (..., 2) -> (...)."""
     state = jnp.asarray(state)
     return -(
         params.position_weight * jnp.abs(state[..., 0] - params.y_ref)
@@ -234,16 +260,25 @@ def reward(params: MagmanParams, state: Array) -> Array:
     )
 
 
+def reward(params: MagmanParams, state: Array, hit_rail: Array | bool = False) -> Array:
+    """The learner's reward on the given (next) state: ``reward_scale`` × (eq. 10 -
+    ``rail_penalty`` if the step hit a rail end); the defaults give eq. 10.
+    Shapes (..., 2), (...) -> (...)."""
+    penalty = params.rail_penalty * jnp.asarray(hit_rail, dtype=jnp.result_type(state))
+    return params.reward_scale * (performance(params, state) - penalty)
+
+
 def transition(params: MagmanParams, state: Array, action: Array) -> tuple[Array, Array]:
-    """(next_state, reward): the step and the reward on the state it reaches.
+    """(next_state, reward): the step and the learner's reward on the state it reaches.
 
     Args:
         state: shape (..., 2). action: shape (..., n_coils).
     Returns:
         next_state of shape (..., 2), reward of shape (...).
     """
-    next_state = step(params, state, action)
-    return next_state, reward(params, next_state)
+    moved = integrate(params, state, action)
+    next_state = apply_rail_stops(params, moved)
+    return next_state, reward(params, next_state, off_rail(params, moved))
 
 
 def normalize_state(params: MagmanParams, state: Array) -> Array:

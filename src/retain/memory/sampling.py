@@ -162,6 +162,62 @@ def sample_mixture(
     return mixed._replace(source=source)
 
 
+def _mixture_sources(
+    mems: Sequence[MemoryState], probabilities: Array, key: Array, shape: tuple[int, ...]
+) -> Array:
+    """Which memory each draw comes from: categorical over the non-empty memories. int32."""
+    probabilities = jnp.asarray(probabilities, jnp.float32)
+    if probabilities.shape != (len(mems),):
+        raise ValueError(f"probabilities must have shape ({len(mems)},), got {probabilities.shape}")
+    nonempty = jnp.stack([mem.size > 0 for mem in mems])
+    weights = jnp.where(nonempty, probabilities, 0.0)
+    weights = weights / jnp.maximum(jnp.sum(weights), jnp.finfo(jnp.float32).tiny)
+    return jax.random.categorical(key, jnp.log(weights), shape=shape).astype(INDEX_DTYPE)
+
+
+def plan_without_replacement(
+    mems: Sequence[MemoryState], probabilities: Array, key: Array, batches: int, batch_size: int
+) -> tuple[Array, Array]:
+    """Sources and slots of ``batches`` uniform mini-batches drawn without replacement.
+
+    Each element comes from memory k with probability ``probabilities[k]`` (as in
+    :func:`sample_mixture`); within a memory, successive draws walk through a random
+    permutation of its filled slots, starting over (same order) only once all were drawn. So an
+    experience is drawn at most ⌈draws / size⌉ times, and exactly once while draws <= size.
+
+    Returns:
+        (source, indices), each int32 of shape (batches, batch_size).
+    """
+    if not mems:
+        raise ValueError("need at least one memory")
+    keys = jax.random.split(key, len(mems) + 1)
+    total = batches * batch_size
+    source = _mixture_sources(mems, probabilities, keys[0], (total,))
+    indices = jnp.zeros((total,), INDEX_DTYPE)
+    for k, (mem, k_perm) in enumerate(zip(mems, keys[1:], strict=True)):
+        filled = jnp.arange(mem.capacity) < mem.size
+        order = jnp.argsort(jnp.where(filled, jax.random.uniform(k_perm, (mem.capacity,)), 2.0))
+        mine = source == k
+        rank = jnp.cumsum(mine.astype(INDEX_DTYPE)) - 1  # how many draws from k came before
+        slot = order[jnp.mod(rank, jnp.maximum(mem.size, 1))].astype(INDEX_DTYPE)
+        indices = jnp.where(mine, slot, indices)
+    return source.reshape(batches, batch_size), indices.reshape(batches, batch_size)
+
+
+def gather_mixture(mems: Sequence[MemoryState], source: Array, indices: Array) -> Batch:
+    """The batch of slots ``indices`` (B,) of memories ``source`` (B,); weights 1."""
+    parts = [gather(mem.storage, jnp.where(source == k, indices, 0)) for k, mem in enumerate(mems)]
+
+    def pick(*fields: Array) -> Array:
+        stacked = jnp.stack(fields)  # (K, B, ...)
+        where = source.reshape((1, source.shape[0]) + (1,) * (stacked.ndim - 2))
+        return jnp.take_along_axis(stacked, where, axis=0)[0]
+
+    state, action, reward, next_state, terminated = jax.tree_util.tree_map(pick, *parts)
+    weights = jnp.ones(source.shape, STORAGE_DTYPE)
+    return Batch(state, action, reward, next_state, terminated, indices, weights, source)
+
+
 @dataclasses.dataclass(frozen=True)
 class Constant:
     """A constant schedule: ``value`` at every step."""

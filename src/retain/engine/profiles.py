@@ -1,0 +1,131 @@
+"""Config overrides, the choices the paper leaves open, and named profiles.
+
+An override is a flat dict of config paths, ``{"coil_origin": 0.0, "exploration.process":
+"random_walk"}`` (nested tables are flattened). :data:`FACTORS` lists every choice the paper's
+text leaves open where the authors' code (or a reader) would choose differently
+(docs/protocol.md); :data:`PROFILES` names sets of them: ``paper-text`` (the defaults) and
+``authors-code`` (every factor the authors' own code uses, together).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.engine.config import TrainConfig
+
+#: Fields an override may not set: a run's scale and seed own them.
+RESERVED: frozenset[str] = frozenset({"trials", "seed", "episodes", "eval_every"})
+
+
+@dataclasses.dataclass(frozen=True)
+class Factor:
+    """One choice the paper leaves open: what it is, and the overrides of its alternative."""
+
+    name: str
+    description: str
+    overrides: Mapping[str, Any]
+    authors_code: bool
+    """Whether the alternative is what the authors' own code does (part of that profile)."""
+
+
+#: The factors of the open-choices study, in the order of docs/protocol.md.
+FACTORS: tuple[Factor, ...] = (
+    Factor("coils", "coil 1 at 0.0 m, under the start (not 0.025 m)", {"coil_origin": 0.0}, True),
+    Factor(
+        "rail",
+        "rail ends bounce inward at 0.001 m/s and cost 1 (their scale)",
+        {"rail_bounce": 0.001, "rail_penalty": 10.0},
+        True,
+    ),
+    Factor("reward", "reward = eq. 10 / 10", {"reward_scale": 0.1}, True),
+    Factor(
+        "noise",
+        "clipped random-walk noise, never reset",
+        {"exploration.process": "random_walk"},
+        True,
+    ),
+    Factor(
+        "schedule",
+        "ε linear to a floor of 0.1 at episode 500",
+        {"exploration.schedule": "linear"},
+        True,
+    ),
+    Factor("init", "fan-in init on the output layers", {"ddpg.last_layer_init": "fan_in"}, True),
+    Factor(
+        "batches", "an episode's batches drawn without replacement", {"replacement": False}, True
+    ),
+    Factor("decay-0.995", "ε = 0.995^k (0.05 by episode 600)", {"exploration.decay": 0.995}, False),
+    Factor("stop-1000", "ε = 0 from episode 1000 on", {"exploration.stop_episode": 1000}, False),
+    Factor("fifo-1000", "FIFO capacity 1000", {"capacity": 1000}, False),
+    Factor("fifo-4000", "FIFO capacity 4000", {"capacity": 4000}, False),
+    Factor("updates-400", "400 updates per episode", {"ddpg.updates_per_episode": 400}, False),
+)
+
+#: Named sets of overrides applied under every run: the paper's text (the defaults) or the
+#: authors' own code (every factor marked ``authors_code`` together).
+PROFILES: dict[str, dict[str, Any]] = {
+    "paper-text": {},
+    "authors-code": {k: v for f in FACTORS if f.authors_code for k, v in f.overrides.items()},
+}
+
+#: Named sets of overrides applied under every run: the paper's text (the defaults) or the
+#: authors' own code (every factor marked ``authors_code`` together).
+PROFILES: dict[str, dict[str, Any]] = {
+    "paper-text": {},
+    "authors-code": {k: v for f in FACTORS if f.authors_code for k, v in f.overrides.items()},
+}
+
+
+def flatten(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested tables to dotted paths: {"exploration": {"decay": 0.99}} -> {"exploration.decay"}."""
+    flat: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if not isinstance(key, str):
+            raise ValueError(f"override keys must be strings, got {key!r}")
+        path = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, f"{path}."))
+        else:
+            flat[path] = value
+    return flat
+
+
+_NESTED = {"ddpg": DDPGConfig, "exploration": ExplorationConfig}
+
+
+def apply_overrides(config: TrainConfig, overrides: Mapping[str, Any], what: str) -> TrainConfig:
+    """``config`` with ``overrides`` (dotted paths) set; ValueError naming ``what`` and the
+    path on an unknown field, a reserved one, or a value the config refuses."""
+    data = config.to_dict()
+    top = {f.name for f in dataclasses.fields(TrainConfig)}
+    for path, value in flatten(overrides).items():
+        parts = path.split(".")
+        if parts[0] in RESERVED:
+            raise ValueError(f"{what}: {path!r} is set by the scale or --seed, not by a study")
+        if parts[0] not in top or (len(parts) > 1 and parts[0] not in _NESTED):
+            raise ValueError(f"{what}: unknown config field {path!r}")
+        if parts[0] in _NESTED and len(parts) == 1:
+            raise ValueError(f"{what}: {path!r} is a group; set one of its fields")
+        if parts[0] in _NESTED:
+            fields = {f.name for f in dataclasses.fields(_NESTED[parts[0]])}
+            if len(parts) != 2 or parts[1] not in fields:
+                raise ValueError(
+                    f"{what}: unknown config field {path!r}; {parts[0]} has {sorted(fields)}"
+                )
+            data[parts[0]][parts[1]] = value
+        else:
+            data[parts[0]] = value
+    try:
+        return TrainConfig.from_dict(data)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{what}: {error}") from error
+
+
+def profile_config(config: TrainConfig, profile: str) -> TrainConfig:
+    """``config`` under a named profile (see :data:`PROFILES`)."""
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; choose from {sorted(PROFILES)}")
+    return apply_overrides(config, PROFILES[profile], f"profile {profile!r}")
