@@ -20,7 +20,9 @@ import tyro
 from tqdm.auto import tqdm
 
 from retain.engine.config import TrainConfig
+from retain.engine.profiles import PROFILES, profile_config
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
+from retain.envs.reference import MPCConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,12 +93,16 @@ class TrainCommand(TrainConfig):
     """Results directory (config.json, metrics.npz, manifest.json); written atomically."""
     progress: bool = True
     """Show a progress bar."""
+    profile: Literal["paper-text", "authors-code"] = "paper-text"
+    """Start from this profile's values (docs/protocol.md); flags given explicitly win."""
 
 
 def train(command: TrainCommand) -> None:
     """Run ``retain train``: train, print a one-line summary, write the results directory."""
-    config = TrainConfig(
-        **{f.name: getattr(command, f.name) for f in dataclasses.fields(TrainConfig)}
+    config = TrainConfig.from_dict(
+        {f.name: getattr(command, f.name) for f in dataclasses.fields(TrainConfig)}
+        | {"ddpg": dataclasses.asdict(command.ddpg)}
+        | {"exploration": dataclasses.asdict(command.exploration)}
     )
     from retain.engine.run import run, write_result
 
@@ -126,6 +132,12 @@ class ReproduceCommand:
     """ray only: the cluster to join (e.g. ray://head:10001); a local Ray instance when unset."""
     band: Literal["t", "iqm"] = "t"
     """Confidence bands: mean and 90% t-interval, or IQM and a 90% bootstrap interval."""
+    profile: Literal["paper-text", "authors-code"] = "paper-text"
+    """The open choices under every configuration (docs/protocol.md): the paper's text, or
+    every choice of the authors' own code; recorded in DIR/sweep.json."""
+    workers: int = 1
+    """local only: jobs run at once, each in its own process (2 uses both cores of a 2-core
+    machine ~1.7x better than one job's threads)."""
     progress: bool = True
     """Show progress bars."""
 
@@ -143,11 +155,68 @@ def reproduce(command: ReproduceCommand) -> None:
         backend=command.backend,
         progress=command.progress,
         address=command.address,
+        workers=command.workers,
+        profile=command.profile,
     )
     print(
         f"{done['ran']} job(s) run, {done['done']} already done, in {done['seconds'] / 60:.1f} min"
     )
     _print_report(*render(command.out, band=command.band))
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyCommand:
+    """Run a sensitivity study (variants x methods), then write DIR/study.md and its figures.
+
+    Rerun the same command after an interruption: finished jobs are kept, the rest is done."""
+
+    study: tyro.conf.Positional[str] = "open-choices"
+    """A built-in study (open-choices) or a study file (.toml / .json; see docs/study.md)."""
+    scale: Literal["smoke", "screen", "confirm"] = "screen"
+    """screen: 10 trials x 2000 episodes per cell; confirm: 30 x 2000; smoke: tests."""
+    methods: tuple[str, ...] | None = None
+    """Built-in methods to run instead of the study's (e.g. fifo dual-b0.25; "paper" = every
+    configuration of Figures 3-5)."""
+    variants: tuple[str, ...] | None = None
+    """Run only these variants of the study (by name)."""
+    profile: Literal["paper-text", "authors-code"] | None = None
+    """Profile under every run, instead of the study's own."""
+    out: Path = Path("runs/study")
+    """Directory for the results of every job, the figures and study.md."""
+    seed: int = 0
+    """The one seed of every run."""
+    backend: Literal["local", "ray"] = "local"
+    """Where jobs run: local (this machine), or ray (Ray tasks; needs `pip install retain[ray]`)."""
+    address: str | None = None
+    """ray only: the cluster to join (e.g. ray://head:10001); a local Ray instance when unset."""
+    workers: int = 1
+    """local only: jobs run at once, each in its own process."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+def study(command: StudyCommand) -> None:
+    """Run ``retain study``: the jobs (resuming), then the study report."""
+    from retain.experiments import study as studies
+    from retain.experiments.study_report import render_study
+
+    chosen = studies.select(
+        studies.load_study(command.study), command.methods, command.variants, command.profile
+    )
+    done = studies.execute(
+        chosen,
+        command.scale,
+        command.out,
+        seed=command.seed,
+        backend=command.backend,
+        progress=command.progress,
+        address=command.address,
+        workers=command.workers,
+    )
+    print(
+        f"{done['ran']} job(s) run, {done['done']} already done, in {done['seconds'] / 60:.1f} min"
+    )
+    print(f"study report: {render_study(command.out)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -177,23 +246,98 @@ def _print_report(path: Path, claims: list, table: list[tuple[str, str, str]]) -
     print(f"\nreport: {path}")
 
 
+@dataclasses.dataclass(frozen=True)
+class OptimalCommand:
+    """The near-optimal reference: MPC on the true model from the task start and every
+    generalization start; mean eq. 10 reward per step per start."""
+
+    profile: Literal["paper-text", "authors-code"] = "paper-text"
+    """The simulator's open choices (coil positions, rail ends) of this profile."""
+    n_coils: int = 3
+    """Coils of the magnetic manipulator (1..4)."""
+    coil_origin: float | None = None
+    """Position of coil 1 [m]; None: the profile's."""
+    rail_bounce: float | None = None
+    """Inward speed after a rail end [m/s]; None: the profile's."""
+    seed: int = 0
+    """Seed of the planner's samples."""
+    mpc: MPCConfig = dataclasses.field(default_factory=MPCConfig)
+    """Planner settings."""
+    out: Path | None = None
+    """Also write the figures to this JSON file (atomically)."""
+
+
+def optimal(command: OptimalCommand) -> None:
+    """Run ``retain optimal``: print the reference's score per start."""
+    import json
+
+    from retain._files import atomic_write
+    from retain.envs.reference import reference
+
+    config = profile_config(TrainConfig(n_coils=command.n_coils), command.profile)
+    changes = {
+        name: getattr(command, name)
+        for name in ("coil_origin", "rail_bounce")
+        if getattr(command, name) is not None
+    }
+    params = dataclasses.replace(config, **changes).params
+    with tqdm(total=1, desc="MPC from every start", unit="run") as bar:
+        result = reference(params, command.mpc, command.seed)
+        bar.update()
+    names = ["task start (0, 0)", *(f"generalization {s}" for s in GENERALIZATION_STARTS)]
+    print(f"\n{'start':<34}{'MPC reward/step':>18}")
+    for name, value in zip(names, result.per_start, strict=True):
+        print(f"{name:<34}{value:>18.3f}")
+    print(f"{'generalization (mean)':<34}{result.generalization:>18.3f}")
+    print(
+        f"zero current: task {result.zero_task:.3f}, generalization "
+        f"{result.zero_generalization:.3f}; {result.seconds:.1f} s"
+    )
+    if command.out is not None:
+        atomic_write(Path(command.out), json.dumps(result._asdict(), indent=2).encode())
+        print(f"written to {command.out}")
+
+
 #: Subcommand name -> (config dataclass, function that runs it).
 COMMANDS: dict[str, tuple[type, Callable[[Any], object]]] = {
     "train": (TrainCommand, train),
     "reproduce": (ReproduceCommand, reproduce),
     "report": (ReportCommand, report),
+    "study": (StudyCommand, study),
+    "optimal": (OptimalCommand, optimal),
     "rollout": (RolloutConfig, rollout),
 }
 
 
+def _profile_argument(args: list[str]) -> str | None:
+    """The value of ``--profile`` in ``args`` (last one wins), or None."""
+    value = None
+    for i, arg in enumerate(args):
+        if arg == "--profile" and i + 1 < len(args):
+            value = args[i + 1]
+        elif arg.startswith("--profile="):
+            value = arg.partition("=")[2]
+    return value
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``retain`` command."""
-    config = tyro.extras.subcommand_cli_from_dict(
-        {name: config_type for name, (config_type, _) in COMMANDS.items()},
-        args=sys.argv[1:] if argv is None else argv,
-        prog="retain",
-        description="retain: experience retention for deep RL (de Bruin et al., IROS 2016).",
-    )
+    args = sys.argv[1:] if argv is None else argv
+    profile = _profile_argument(args[1:]) if args[:1] == ["train"] else None
+    if profile is not None and profile in PROFILES:
+        # train --profile P: P's values become the defaults, so explicit flags still win
+        base = profile_config(TrainConfig(), profile)
+        default = TrainCommand(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
+        config = tyro.cli(
+            TrainCommand, args=args[1:], default=default, prog="retain train", description=None
+        )
+    else:
+        config = tyro.extras.subcommand_cli_from_dict(
+            {name: config_type for name, (config_type, _) in COMMANDS.items()},
+            args=args,
+            prog="retain",
+            description="retain: experience retention for deep RL (de Bruin et al., IROS 2016).",
+        )
     run = next(run for config_type, run in COMMANDS.values() if isinstance(config, config_type))
     try:
         run(config)

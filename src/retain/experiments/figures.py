@@ -17,6 +17,7 @@ from typing import Literal
 
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
 from retain.engine.config import TrainConfig
+from retain.engine.profiles import profile_config
 
 Scale = Literal["smoke", "quick", "paper"]
 Figure = Literal["fig3", "fig4", "fig5"]
@@ -68,13 +69,13 @@ SCALE_SPECS: dict[str, ScaleSpec] = {
 }
 
 
-def runs(figure: str, scale: str, seed: int = 0) -> tuple[Run, ...]:
-    """The runs ``figure`` needs at ``scale``."""
+def runs(figure: str, scale: str, seed: int = 0, profile: str = "paper-text") -> tuple[Run, ...]:
+    """The runs ``figure`` needs at ``scale``, under ``profile`` (docs/protocol.md)."""
     if figure not in FIGURES:
         raise ValueError(f"unknown figure {figure!r}; choose from {FIGURES} or 'all'")
     if scale not in SCALE_SPECS:
         raise ValueError(f"unknown scale {scale!r}; choose from {SCALES}")
-    base = SCALE_SPECS[scale].base(seed)
+    base = profile_config(SCALE_SPECS[scale].base(seed), profile)
     with_ = lambda **changes: dataclasses.replace(base, **changes)  # noqa: E731
     fifo = Run("fifo", "FIFO", base)
     if figure == "fig3":
@@ -104,11 +105,11 @@ def figures(which: str) -> tuple[str, ...]:
     return (which,)
 
 
-def all_runs(which: str, scale: str, seed: int = 0) -> tuple[Run, ...]:
+def all_runs(which: str, scale: str, seed: int = 0, profile: str = "paper-text") -> tuple[Run, ...]:
     """Every distinct run the named figures need, each once, in a stable order."""
     seen: dict[str, Run] = {}
     for figure in figures(which):
-        for run in runs(figure, scale, seed):
+        for run in runs(figure, scale, seed, profile):
             if run.name in seen and seen[run.name].config != run.config:
                 raise AssertionError(f"run {run.name} defined twice differently")
             seen.setdefault(run.name, run)

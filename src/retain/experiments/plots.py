@@ -55,11 +55,13 @@ def learning_curves(
     stem: Path,
     band: str = "t",
     level: float = 0.9,
+    reference: tuple[float, float] | None = None,
 ) -> list[Path]:
     """Task and generalization performance against episodes, mean (or IQM) and a band.
 
     ``band="t"``: mean and ``level`` t-interval over trials; ``band="iqm"``: interquartile mean
-    and a bootstrap interval. Writes ``stem``.png and ``stem``.pdf; returns their paths.
+    and a bootstrap interval. ``reference``: (task, generalization) of the near-optimal
+    controller, drawn dashed. Writes ``stem``.png and ``stem``.pdf; returns their paths.
     """
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharex=True, layout="constrained")
     for ax, measure, heading in (
@@ -74,6 +76,9 @@ def learning_curves(
             color = COLORS.get(run.name)
             ax.plot(x, centre, style, color=color, label=run.label, linewidth=1.6)
             ax.fill_between(x, low, high, color=color, alpha=0.18, linewidth=0)
+        if reference is not None:
+            value = reference[0 if measure == "task" else 1]
+            ax.axhline(value, color="black", linestyle="--", linewidth=1.0, label="MPC reference")
         ax.set_title(heading)
         ax.set_xlabel("episode")
         ax.set_ylabel("mean reward per step")
@@ -121,4 +126,125 @@ def density_maps(result: RunResult, stem: Path, C: float = 40.0, trial: int = 0)
         f"Experience distributions over the state space after {episodes} episodes "
         f"(trial {trial}; coverage over {result.task.shape[0]} trials, dotted: y_ref)"
     )
+    return _save(fig, stem)
+
+
+def trial_outcomes(
+    results: Sequence[tuple[Run, RunResult]],
+    title: str,
+    stem: Path,
+    reference: tuple[float, float] | None = None,
+) -> list[Path]:
+    """Per-trial view beside the mean ± CI panels: thin task curves of every trial per
+    configuration (collapsed trials in red), and strips of each trial's final task and
+    generalization performance. Writes ``stem``.png/.pdf."""
+    from retain.experiments.stats import collapsed, final
+
+    n = len(results)
+    fig = plt.figure(figsize=(3.0 * max(n, 2), 7.2), layout="constrained")
+    grid = fig.add_gridspec(2, n)
+    top = [fig.add_subplot(grid[0, i]) for i in range(n)]
+    for ax in top[1:]:
+        ax.sharey(top[0])
+    for ax, (run, result) in zip(top, results, strict=True):
+        broke = collapsed(result.task)
+        for curve, bad in zip(result.task, broke, strict=True):
+            ax.plot(
+                result.eval_episodes,
+                curve,
+                color="#d62728" if bad else COLORS.get(run.name, "#1f77b4"),
+                linewidth=0.7,
+                alpha=0.8 if bad else 0.45,
+            )
+        if reference is not None:
+            ax.axhline(reference[0], color="black", linestyle="--", linewidth=1.0)
+        ax.set_title(f"{run.label}\n{broke.sum()} of {len(broke)} collapsed", fontsize=9)
+        ax.set_xlabel("episode")
+        ax.grid(alpha=0.3)
+    top[0].set_ylabel("task reward per step (each trial)")
+    for column, measure in (
+        (slice(0, n // 2 or 1), "task"),
+        (slice(n // 2 or 1, n), "generalization"),
+    ):
+        ax = fig.add_subplot(grid[1, column])
+        rng = np.random.default_rng(0)  # jitter only: no effect on any number
+        for i, (run, result) in enumerate(results):
+            values = final(getattr(result, measure))
+            ax.scatter(
+                i + rng.uniform(-0.15, 0.15, len(values)),
+                values,
+                s=14,
+                color=COLORS.get(run.name, "#1f77b4"),
+                alpha=0.8,
+            )
+            ax.hlines(values.mean(), i - 0.3, i + 0.3, color="black", linewidth=1.2)
+        if reference is not None:
+            value = reference[0 if measure == "task" else 1]
+            ax.axhline(value, color="black", linestyle="--", linewidth=1.0)
+        ax.set_xticks(
+            range(n), [run.label for run, _ in results], rotation=30, ha="right", fontsize=8
+        )
+        ax.set_ylabel(f"final {measure} (last 10%)")
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(f"{title}: every trial (red: collapsed; dashed: MPC reference; bar: mean)")
+    return _save(fig, stem)
+
+
+def claims_grid(
+    variants: Sequence[str],
+    claims: Sequence[str],
+    verdicts: dict[tuple[str, str], tuple[bool, float]],
+    stem: Path,
+    title: str,
+) -> list[Path]:
+    """Variants (rows) x claims (columns), green where supported, red where not, grey where
+    the study ran no method the claim needs; each cell shows the largest p of its tests."""
+    fig, ax = plt.subplots(
+        figsize=(2.0 + 1.6 * len(claims), 1.0 + 0.42 * len(variants)), layout="constrained"
+    )
+    colours = {True: "#6dbf6d", False: "#e88a8a", None: "#dddddd"}
+    for i, variant in enumerate(variants):
+        for j, claim in enumerate(claims):
+            held = verdicts.get((variant, claim))
+            ax.add_patch(
+                plt.Rectangle((j, i), 1, 1, color=colours[None if held is None else held[0]])
+            )
+            text = "n/a" if held is None else f"p = {held[1]:.2g}"
+            ax.text(j + 0.5, i + 0.5, text, ha="center", va="center", fontsize=7)
+    ax.set_xlim(0, len(claims))
+    ax.set_ylim(len(variants), 0)
+    ax.set_xticks(np.arange(len(claims)) + 0.5, claims, rotation=25, ha="right", fontsize=8)
+    ax.set_yticks(np.arange(len(variants)) + 0.5, variants, fontsize=8)
+    ax.set_title(title, fontsize=10)
+    return _save(fig, stem)
+
+
+def variant_curves(
+    curves: Sequence[tuple[str, RunResult]],
+    stem: Path,
+    title: str,
+    references: Sequence[float | None] = (),
+) -> list[Path]:
+    """One method's mean task curve under every variant (one line each), with each variant's
+    collapsed-trial count in the legend. Writes ``stem``.png/.pdf."""
+    from retain.experiments.stats import collapsed
+
+    fig, ax = plt.subplots(figsize=(9, 5), layout="constrained")
+    cmap = plt.get_cmap("tab20")
+    for i, (label, result) in enumerate(curves):
+        broke = collapsed(result.task)
+        ax.plot(
+            result.eval_episodes,
+            result.task.mean(axis=0),
+            color=cmap(i % 20),
+            linewidth=1.4,
+            label=f"{label} ({broke.sum()}/{len(broke)} collapsed)",
+        )
+    for value in {r for r in references if r is not None}:
+        ax.axhline(value, color="black", linestyle="--", linewidth=0.8)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("task reward per step (mean over trials)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="lower right")
+    ax.set_title(title)
     return _save(fig, stem)

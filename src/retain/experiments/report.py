@@ -10,9 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
+from retain._files import atomic_write
 from retain.engine.run import RunResult
+from retain.envs.reference import ReferenceResult
 from retain.experiments import plots, stats
 from retain.experiments.figures import Run, runs
+from retain.experiments.optimal import cached_reference
 from retain.experiments.sweep import collect, read_sweep_file
 
 ALPHA = 0.05
@@ -22,12 +25,30 @@ ALPHA = 0.05
 class Claim:
     """One of the paper's qualitative results and the tests that decide it (all must pass)."""
 
+    key: str
+    """A short name (the study report's column)."""
     statement: str
     tests: tuple[stats.Comparison, ...]
 
     @property
     def supported(self) -> bool:
         return all(t.supported(ALPHA) for t in self.tests)
+
+    @property
+    def p_value(self) -> float:
+        """The largest p of its tests (the claim holds at level α iff this is < α)."""
+        return max(t.p_value for t in self.tests)
+
+
+#: Every claim's key, in the order of the paper (docs/protocol.md, the paper's claims).
+CLAIM_KEYS: tuple[str, ...] = (
+    "FIFO degrades",
+    "α=0.5 best",
+    "α=1 trade-off",
+    "KDE covers more",
+    "β=0.25 beats FIFO",
+    "TDE worse",
+)
 
 
 def _final(result: RunResult, measure: str) -> np.ndarray:
@@ -48,6 +69,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
         before = stats.window(fifo.task, 0.6, 0.75)  # ~episodes 1200-1500 at paper scale
         out.append(
             Claim(
+                "FIFO degrades",
                 "FIFO's task performance degrades once exploration has decayed "
                 "(episodes 60-75% of training vs the last 10%)",
                 (
@@ -72,9 +94,12 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
             for m in ("task", "generalization")
             for other in ("α = 0", "α = 1")
         )
-        out.append(Claim("α = 0.5 is best on both measures (final performance)", tests))
+        out.append(
+            Claim("α=0.5 best", "α = 0.5 is best on both measures (final performance)", tests)
+        )
         out.append(
             Claim(
+                "α=1 trade-off",
                 "α = 1 generalizes better than α = 0 but is worse on the task than α = 0",
                 (
                     _beats(r["α = 1"], r["α = 0"], ("α = 1", "α = 0"), "generalization"),
@@ -86,6 +111,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
         cover = {k: plots.coverages(v) for k, v in results["fig4-passive"].passive.items()}
         out.append(
             Claim(
+                "KDE covers more",
                 "KDE retention covers more of the state space than FIFO or TDE "
                 "(20x20 grid, same stream, equal capacity)",
                 tuple(
@@ -99,6 +125,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
     if has("fifo", "dual-b0.25"):
         out.append(
             Claim(
+                "β=0.25 beats FIFO",
                 "the two-memory method with β = 0.25 beats FIFO on both measures",
                 tuple(
                     _beats(results["dual-b0.25"], results["fifo"], ("β = 0.25", "FIFO"), m)
@@ -109,6 +136,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
     if has("fifo", "tde"):
         out.append(
             Claim(
+                "TDE worse",
                 "TDE retention with a small memory is worse than FIFO (task)",
                 (_beats(results["fifo"], results["tde"], ("FIFO", "TDE"), "task"),),
             )
@@ -125,6 +153,50 @@ def _pm(values: np.ndarray) -> str:
     return f"{mean:.3f} ± {half:.3f}"
 
 
+FINAL_HEADER = (
+    "| configuration | task | generalization | task (normalized) | generalization (normalized) "
+    "| collapsed | saturated | wall time |",
+    "| --- | --- | --- | --- | --- | --- | --- | --- |",
+)
+
+
+def final_row(label: str, result: RunResult, ref: ReferenceResult | None) -> str:
+    """One row of a final-performance table (see :data:`FINAL_HEADER`).
+
+    Final = mean over the last 10% of evaluations per trial; mean ± 90% t-interval over trials;
+    normalized = (score - zero current) / (reference - zero current); collapsed = trials that
+    collapsed (docs/protocol.md); saturated = mean final fraction of saturated actor outputs.
+    """
+    task, general = _final(result, "task"), _final(result, "generalization")
+    cells = [label, _pm(task), _pm(general)]
+    if ref is None:
+        cells += ["–", "–"]
+    else:
+        cells += [
+            _pm(stats.normalized_score(task, ref.zero_task, ref.task)),
+            _pm(stats.normalized_score(general, ref.zero_generalization, ref.generalization)),
+        ]
+    broke = stats.collapsed(result.task)
+    cells.append(f"{broke.sum()}/{len(broke)}")
+    cells.append(
+        "–" if result.saturation is None else f"{stats.final(result.saturation).mean():.2f}"
+    )
+    cells.append(_duration(result.seconds))
+    return "| " + " | ".join(cells) + " |"
+
+
+def reference_lines(ref: ReferenceResult) -> list[str]:
+    """The reference's figures as Markdown."""
+    starts = ", ".join(f"{v:.3f}" for v in ref.per_start[1:])
+    return [
+        f"Near-optimal reference (MPC on the true model, `retain optimal`): task "
+        f"{ref.task:.3f}, generalization {ref.generalization:.3f} (per start {starts}); zero "
+        f"current: task {ref.zero_task:.3f}, generalization {ref.zero_generalization:.3f}; "
+        f"computed in {_duration(ref.seconds)}.",
+        "",
+    ]
+
+
 def render(
     out: str | os.PathLike, band: str = "t"
 ) -> tuple[Path, list[Claim], list[tuple[str, str, str]]]:
@@ -134,8 +206,10 @@ def render(
     """
     out = Path(out)
     sweep = read_sweep_file(out)
-    scale, seed = sweep["scale"], sweep["seed"]
-    figure_runs: dict[str, tuple[Run, ...]] = {f: runs(f, scale, seed) for f in sweep["figures"]}
+    scale, seed, profile = sweep["scale"], sweep["seed"], sweep["profile"]
+    figure_runs: dict[str, tuple[Run, ...]] = {
+        f: runs(f, scale, seed, profile) for f in sweep["figures"]
+    }
     results: dict[str, RunResult] = {}
     labels: dict[str, str] = {}
     for figure_run in figure_runs.values():
@@ -143,33 +217,38 @@ def render(
             if r.name not in results:
                 results[r.name] = collect(r, out)
                 labels[r.name] = r.label
+    ref = cached_reference(next(iter(results.values())).config, out, seed)
+    curve_ref = (ref.task, ref.generalization)
     images: list[tuple[str, str]] = []
-    if "fig3" in figure_runs:
-        plots.learning_curves(
-            [(r, results[r.name]) for r in figure_runs["fig3"]],
+    curves = {
+        "fig3": (
             "Fig. 3: influence of the memory's distribution (FIFO, α)",
-            out / "fig3",
-            band=band,
-        )
-        images.append(("Fig. 3: FIFO with hypothetical experiences (α)", "fig3.png"))
-    if "fig4" in figure_runs:
-        plots.density_maps(results["fig4-passive"], out / "fig4")
-        images.append(("Fig. 4: state-space density of FIFO, TDE and KDE memories", "fig4.png"))
-    if "fig5" in figure_runs:
-        plots.learning_curves(
-            [(r, results[r.name]) for r in figure_runs["fig5"]],
+            "Fig. 3: FIFO with hypothetical experiences (α)",
+        ),
+        "fig5": (
             "Fig. 5: FIFO, TDE and the two-memory method",
-            out / "fig5",
-            band=band,
-        )
-        images.append(("Fig. 5: FIFO, TDE and FIFO + KDE (β)", "fig5.png"))
+            "Fig. 5: FIFO, TDE and FIFO + KDE (β)",
+        ),
+    }
+    for figure in (f for f in ("fig3", "fig4", "fig5") if f in figure_runs):
+        if figure == "fig4":
+            plots.density_maps(results["fig4-passive"], out / "fig4")
+            images.append(("Fig. 4: state-space density of FIFO, TDE and KDE memories", "fig4.png"))
+            continue
+        title, caption = curves[figure]
+        pairs = [(r, results[r.name]) for r in figure_runs[figure]]
+        plots.learning_curves(pairs, title, out / figure, band=band, reference=curve_ref)
+        plots.trial_outcomes(pairs, caption, out / f"{figure}-trials", reference=curve_ref)
+        images.append((caption, f"{figure}.png"))
+        images.append((f"{caption}, every trial", f"{figure}-trials.png"))
 
     found = claims(results)
     any_result = next(iter(results.values()))
     lines = [
         "# retain: reproduction of de Bruin et al. (IROS 2016)",
         "",
-        f"Scale **{scale}**, seed {seed}: {any_result.task.shape[0]} trials × "
+        f"Scale **{scale}**, seed {seed}, profile `{profile}`: "
+        f"{any_result.task.shape[0]} trials × "
         f"{any_result.config.episodes} episodes per configuration; "
         f"training time {_duration(sum(r.seconds for r in results.values()))} in total. "
         f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `retain report`.",
@@ -180,17 +259,20 @@ def render(
     lines += [
         "## Final performance",
         "",
-        "Mean reward per step over the last 10% of evaluations, mean ± 90% t-interval over trials.",
+        "Mean eq. 10 reward per step over the last 10% of evaluations, mean ± 90% t-interval over "
+        "trials; normalized: 1 = the reference below, 0 = zero current; collapsed: trials whose "
+        "last 10% is worse than their own best 10% window by more than 0.5; saturated: fraction "
+        "of the actor's outputs with |pre-tanh| > 3 over a 20×20 state grid at the end.",
         "",
-        "| configuration | task | generalization | wall time |",
-        "| --- | --- | --- | --- |",
+        *reference_lines(ref),
+        *FINAL_HEADER,
     ]
     table = [
         (labels[name], _pm(_final(result, "task")), _pm(_final(result, "generalization")))
         for name, result in results.items()
     ]
-    for (label, task, general), result in zip(table, results.values(), strict=True):
-        lines.append(f"| {label} | {task} | {general} | {_duration(result.seconds)} |")
+    for name, result in results.items():
+        lines.append(final_row(labels[name], result, ref))
     if "fig4-passive" in results:
         lines += [
             "",
@@ -219,7 +301,5 @@ def render(
         tests = "<br>".join(t.describe() for t in claim.tests)
         lines.append(f"| {claim.statement} | {verdict} | {tests} |")
     path = out / "report.md"
-    temporary = path.with_name(f".report.md.tmp-{os.getpid()}")
-    temporary.write_text("\n".join(lines) + "\n")
-    temporary.replace(path)
+    atomic_write(path, ("\n".join(lines) + "\n").encode())
     return path, found, table

@@ -117,3 +117,26 @@ def greater(
         mean_a=float(a.mean()),
         mean_b=float(b.mean()),
     )
+
+
+#: A trial collapses when its last-10% task performance is worse than its own best 10% window
+#: by more than this (eq. 10 reward per step; docs/protocol.md).
+COLLAPSE_MARGIN = 0.5
+
+
+def collapsed(
+    curves: np.ndarray, fraction: float = 0.1, margin: float = COLLAPSE_MARGIN
+) -> np.ndarray:
+    """Per-trial collapse: mean over the last ``fraction`` of the points is worse than the best
+    mean over any window of that length by more than ``margin``. (trials, points) -> bool
+    (trials,)."""
+    curves = np.asarray(curves, dtype=np.float64)
+    width = max(1, round(fraction * curves.shape[1]))
+    kernel = np.ones(width) / width
+    windows = np.stack([np.convolve(c, kernel, mode="valid") for c in curves])
+    return windows.max(axis=1) - windows[:, -1] > margin
+
+
+def normalized_score(score: np.ndarray | float, zero: float, reference: float) -> np.ndarray:
+    """(score - zero) / (reference - zero): 1 = the near-optimal reference, 0 = no current."""
+    return (np.asarray(score, dtype=np.float64) - zero) / (reference - zero)

@@ -12,10 +12,13 @@ same command therefore skips finished jobs and redoes only the unfinished one.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
+import multiprocessing
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
@@ -24,6 +27,7 @@ from tqdm.auto import tqdm
 
 from retain._files import atomic_write
 from retain.engine.config import TrainConfig
+from retain.engine.profiles import PROFILES
 from retain.engine.run import (
     RunResult,
     read_result,
@@ -52,11 +56,11 @@ class Job:
         return out / "runs" / self.run.name / f"trials-{self.first:03d}-{self.last:03d}"
 
 
-def plan(which: str, scale: str, seed: int = 0) -> list[Job]:
+def plan(which: str, scale: str, seed: int = 0, profile: str = "paper-text") -> list[Job]:
     """Every job of the named figures at ``scale``: each run split into trial batches."""
     batch = SCALE_SPECS[scale].trial_batch
     jobs = []
-    for r in all_runs(which, scale, seed):
+    for r in all_runs(which, scale, seed, profile):
         for first in range(0, r.config.trials, batch):
             jobs.append(Job(r, first, min(first + batch, r.config.trials)))
     return jobs
@@ -75,7 +79,8 @@ def is_done(job: Job, out: Path) -> bool:
 
 
 def read_sweep_file(out: str | os.PathLike) -> dict:
-    """The record of what a reproduction directory holds: format, scale, seed, figures.
+    """The record of what a reproduction directory holds: format, scale, seed, figures,
+    profile ("paper-text" for records written before profiles existed).
 
     ValueError if there is none, or it is damaged or not retain's.
     """
@@ -93,29 +98,39 @@ def read_sweep_file(out: str | os.PathLike) -> dict:
         and isinstance(held.get("seed"), int)
         and isinstance(held.get("figures"), list)
         and all(f in FIGURES for f in held["figures"])
+        and held.setdefault("profile", "paper-text") in PROFILES
     )
     if not valid:
         raise ValueError(f"{path} is not a retain sweep record; remove it or use another --out")
     return held
 
 
-def _check_sweep_file(out: Path, which: str, scale: str, seed: int) -> list[str]:
+def _check_sweep_file(out: Path, which: str, scale: str, seed: int, profile: str) -> list[str]:
     """Refuse to mix two different sweeps in one directory; returns the figures it will hold."""
     if not (out / "sweep.json").exists():
         return list(figures(which))
     held = read_sweep_file(out)
-    if (held["scale"], held["seed"]) != (scale, seed):
+    if (held["scale"], held["seed"], held["profile"]) != (scale, seed, profile):
         raise ValueError(
-            f"{out} holds a sweep with scale={held['scale']!r}, seed={held['seed']!r}; "
-            f"use another --out for scale={scale!r}, seed={seed!r}"
+            f"{out} holds a sweep with scale={held['scale']!r}, seed={held['seed']!r}, "
+            f"profile={held['profile']!r}; use another --out for scale={scale!r}, "
+            f"seed={seed!r}, profile={profile!r}"
         )
     return sorted(set(held["figures"]) | set(figures(which)))
 
 
-def _write_sweep_file(out: Path, scale: str, seed: int, figures_held: list[str]) -> None:
+def _write_sweep_file(
+    out: Path, scale: str, seed: int, figures_held: list[str], profile: str
+) -> None:
     """Record what this directory holds (atomically)."""
     out.mkdir(parents=True, exist_ok=True)
-    record = {"format": SWEEP_FORMAT, "scale": scale, "seed": seed, "figures": figures_held}
+    record = {
+        "format": SWEEP_FORMAT,
+        "scale": scale,
+        "seed": seed,
+        "figures": figures_held,
+        "profile": profile,
+    }
     atomic_write(out / "sweep.json", json.dumps(record, indent=2).encode())
 
 
@@ -145,35 +160,58 @@ def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> 
             ray.shutdown()
 
 
-def execute(
-    which: str,
-    scale: str,
-    out: str | os.PathLike,
-    seed: int = 0,
+def _execute_pool(todo: list[Job], out: Path, workers: int, bar: tqdm) -> None:
+    """Run jobs in ``workers`` local processes; the driver writes each result as it arrives.
+
+    Two jobs at once use a 2-core machine better than one job's own threads do (XLA's CPU
+    kernels for these small networks keep about 1.3 cores busy)."""
+    context = multiprocessing.get_context("spawn")  # fork after JAX started threads is unsafe
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        pending = {
+            pool.submit(_train_job, job.run.config, (job.first, job.last)): job for job in todo
+        }
+        try:
+            for future in concurrent.futures.as_completed(pending):
+                job = pending[future]
+                write_result(future.result(), job.path(out))
+                bar.set_postfix_str(f"{job.run.name} trials {job.first}-{job.last - 1} done")
+                bar.update()
+        except BaseException:
+            for future in pending:
+                future.cancel()
+            raise
+
+
+def execute_jobs(
+    jobs: list[Job],
+    out: Path,
     backend: Backend = "local",
     progress: bool = True,
     address: str | None = None,
+    workers: int = 1,
+    record: Callable[[], None] | None = None,
 ) -> dict[str, float]:
-    """Run every unfinished job; returns {"done": already done, "ran": run now, "seconds": ...}.
+    """Run every job of ``jobs`` not already done in ``out``; see :func:`execute`.
 
-    ``backend="ray"`` runs the jobs as Ray tasks on the cluster at ``address`` (a local Ray
-    instance when None); results are the same as with the local backend for the same seed.
-    """
+    ``record`` (e.g. writing the directory's description) is called once every argument and
+    memory check has passed, before any work: a refused sweep writes nothing."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; available: {BACKENDS}")
     if address is not None and backend != "ray":
         raise ValueError("--address is for --backend ray")
-    out = Path(out)
-    figures_held = _check_sweep_file(out, which, scale, seed)
-    jobs = plan(which, scale, seed)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if workers > 1 and backend != "local":
+        raise ValueError("--workers is for --backend local (Ray schedules its own workers)")
     todo = [job for job in jobs if not is_done(job, out)]
-    if backend == "local":  # jobs run one at a time here: the largest must fit (Ray: per worker)
+    if backend == "local":  # the largest jobs running at once must fit (Ray: per worker)
         largest: dict[TrainConfig, int] = {}
         for job in todo:
             largest[job.run.config] = max(largest.get(job.run.config, 0), job.last - job.first)
         for config, trials in largest.items():
-            require_fits_in_memory(config, trials)
-    _write_sweep_file(out, scale, seed, figures_held)
+            require_fits_in_memory(config, trials * min(workers, len(todo)))
+    if record is not None:
+        record()
     for folder in {job.path(out).parent for job in jobs}:
         if folder.exists():
             remove_stale_staging(folder)
@@ -188,13 +226,44 @@ def execute(
     )
     if backend == "ray" and todo:
         _execute_ray(todo, out, address, bar)
-    for job in todo if backend == "local" else ():
-        bar.set_postfix_str(f"{job.run.name} trials {job.first}-{job.last - 1}")
-        result = run(job.run.config, progress=progress, trials=(job.first, job.last))
-        write_result(result, job.path(out))
-        bar.update()
+    elif workers > 1 and len(todo) > 1:
+        _execute_pool(todo, out, workers, bar)
+    else:
+        for job in todo:
+            bar.set_postfix_str(f"{job.run.name} trials {job.first}-{job.last - 1}")
+            result = run(job.run.config, progress=progress, trials=(job.first, job.last))
+            write_result(result, job.path(out))
+            bar.update()
     bar.close()
     return {"done": len(jobs) - len(todo), "ran": len(todo), "seconds": time.perf_counter() - began}
+
+
+def execute(
+    which: str,
+    scale: str,
+    out: str | os.PathLike,
+    seed: int = 0,
+    backend: Backend = "local",
+    progress: bool = True,
+    address: str | None = None,
+    workers: int = 1,
+    profile: str = "paper-text",
+) -> dict[str, float]:
+    """Run every unfinished job; returns {"done": already done, "ran": run now, "seconds": ...}.
+
+    ``backend="ray"`` runs the jobs as Ray tasks on the cluster at ``address`` (a local Ray
+    instance when None); ``workers=N`` runs N local jobs at once. Results are the same for every
+    backend and worker count for the same seed.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; available: {BACKENDS}")
+    out = Path(out)
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; choose from {sorted(PROFILES)}")
+    figures_held = _check_sweep_file(out, which, scale, seed, profile)
+    jobs = plan(which, scale, seed, profile)
+    record = lambda: _write_sweep_file(out, scale, seed, figures_held, profile)  # noqa: E731
+    return execute_jobs(jobs, out, backend, progress, address, workers, record)
 
 
 def collect(r: Run, out: str | os.PathLike) -> RunResult:
@@ -209,8 +278,8 @@ def collect(r: Run, out: str | os.PathLike) -> RunResult:
     covered = sum(p.task.shape[0] for p in parts)
     if covered != r.config.trials:
         raise ValueError(
-            f"{folder} holds {covered} of {r.config.trials} trials; rerun `retain reproduce` "
-            "with the same arguments to finish it"
+            f"{folder} holds {covered} of {r.config.trials} trials; rerun the same "
+            "`retain reproduce` or `retain study` command to finish it"
         )
     merged = {
         name: np.concatenate([getattr(p, name) for p in parts], axis=0)
@@ -220,9 +289,15 @@ def collect(r: Run, out: str | os.PathLike) -> RunResult:
         name: np.concatenate([p.passive[name] for p in parts], axis=0)
         for name in (parts[0].passive if parts else {})
     }
+    saturation = (
+        np.concatenate([p.saturation for p in parts], axis=0)
+        if parts and all(p.saturation is not None for p in parts)
+        else None
+    )
     return RunResult(
         config=r.config,
         seconds=sum(p.seconds for p in parts),
         passive=passive,
+        saturation=saturation,
         **merged,
     )

@@ -1,0 +1,52 @@
+"""The near-optimal reference of each experiment, computed once per simulator and cached.
+
+Reports normalize every score by it; the figures draw it dashed. A directory keeps one
+``reference/<digest>.json`` per (simulator, MPC settings, episode length, seed), written
+atomically, so re-rendering a report costs nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from retain._files import atomic_write
+from retain.engine.config import TrainConfig
+from retain.envs.reference import MPCConfig, ReferenceResult, reference
+
+REFERENCE_FORMAT = "retain.reference"
+
+#: Cheap settings for smoke-scale runs (tests): same algorithm, far fewer samples.
+SMOKE_MPC = MPCConfig(horizon=10, population=64, elites=8, iterations=3)
+
+
+def mpc_for(config: TrainConfig) -> MPCConfig:
+    """MPC settings for ``config``'s evaluation episodes (cheap ones below 200 steps)."""
+    base = MPCConfig() if config.steps >= 200 else SMOKE_MPC
+    return dataclasses.replace(base, steps=config.steps)
+
+
+def cached_reference(config: TrainConfig, out: str | os.PathLike, seed: int = 0) -> ReferenceResult:
+    """The reference for ``config``'s simulator, from ``out/reference/`` or computed and stored."""
+    params, mpc = config.params, mpc_for(config)
+    key = json.dumps(
+        {"params": dataclasses.asdict(params), "mpc": dataclasses.asdict(mpc), "seed": seed},
+        sort_keys=True,
+    )
+    path = Path(out) / "reference" / f"{hashlib.sha256(key.encode()).hexdigest()[:16]}.json"
+    try:
+        held = json.loads(path.read_text())
+        if held.get("format") == REFERENCE_FORMAT and held.get("key") == key:
+            return ReferenceResult(
+                **{**held["result"], "per_start": tuple(held["result"]["per_start"])}
+            )
+    except (OSError, ValueError, TypeError, KeyError):
+        pass  # absent or damaged: compute it again
+    result = reference(params, mpc, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = {"format": REFERENCE_FORMAT, "key": key, "result": result._asdict()}
+    atomic_write(path, json.dumps(record, indent=2).encode())
+    return result

@@ -1,0 +1,170 @@
+"""`retain study`: study files, refusals before any work, runs, report, resume, workers."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from retain import cli
+from retain.engine.run import run
+from retain.envs.reference import MPCConfig, reference
+from retain.experiments import stats
+from retain.experiments import study as studies
+from retain.experiments.study_report import decide
+from retain.experiments.sweep import collect
+
+TOML = """
+name = "tiny"
+methods = ["fifo", "dual-b0.25"]
+[variants.default]
+[variants.reward]
+reward_scale = 0.1
+"""
+
+
+def write(tmp_path: Path, text: str, suffix: str = ".toml") -> Path:
+    path = tmp_path / f"study{suffix}"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("study")
+    out = folder / "out"
+    source = write(folder, TOML)
+    cli.main(["study", str(source), "--scale", "smoke", "--out", str(out), "--no-progress"])
+    return out
+
+
+def test_study_file_formats():
+    toml = studies.study_from_dict(
+        {"name": "x", "variants": {"a": {}, "b": {"exploration": {"decay": 0.99}}}}
+    )
+    assert [v.name for v in toml.variants] == ["a", "b"]
+    assert toml.variants[1].as_dict() == {"exploration.decay": 0.99}
+    assert [m.name for m in toml.methods] == list(studies.DEFAULT_METHODS)
+    custom = studies.study_from_dict(
+        {"variants": {"a": {}}, "methods": {"mine": {"memory": "kde", "capacity": 500}}}
+    )
+    assert custom.methods[0].as_dict() == {"capacity": 500, "memory": "kde"}
+    builtin = studies.load_study("open-choices")
+    assert len(builtin.variants) == 2 + len(studies.FACTORS)
+    assert builtin.variants[0].name == "default" and builtin.variants[-1].name == "authors-code"
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("[variants.a]\ncoil_orgin = 0.0\n", "variant 'a': unknown config field 'coil_orgin'"),
+        ('[variants.a.exploration]\nprocess = "levy"\n', "variant 'a'.*exploration process"),
+        ('methods = ["fifo", "lifo"]\n[variants.a]\n', "unknown method 'lifo'"),
+        ('colour = "red"\n[variants.a]\n', r"unknown study key\(s\) \['colour'\]"),
+        ('name = "x"\n', "needs a non-empty \\[variants\\] table"),
+        ('[variants."a b"]\n', "file-safe"),
+        ("[variants.a]\nseed = 3\n", "set by the scale or --seed"),
+        ("[variants.a]\ncapacity = -5\n", "variant 'a'.*capacity"),
+        ('[methods.m]\nmemory = "lifo"\n[variants.a]\n', "method 'm'.*unknown memory kind"),
+        ("[variants.a\n", "not a valid study file"),
+    ],
+)
+def test_bad_study_files_are_refused_before_any_work(tmp_path, capsys, text, match):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["study", str(write(tmp_path, text)), "--scale", "smoke", "--out", str(out)])
+    assert stop.value.code == 2
+    assert re.search(match, capsys.readouterr().err)
+    assert not out.exists()
+
+
+def test_unknown_study_variant_or_method_selection_is_refused(tmp_path, capsys):
+    for extra, match in (
+        (["--variants", "nope"], "unknown variant"),
+        (["--methods", "lifo"], "unknown method"),
+    ):
+        with pytest.raises(SystemExit):
+            cli.main(["study", "open-choices", "--scale", "smoke", "--out", str(tmp_path), *extra])
+        assert match in capsys.readouterr().err
+    assert not (tmp_path / "study.json").exists()
+
+
+def test_tiny_study_runs_and_reports(tiny):
+    record = json.loads((tiny / "study.json").read_text())
+    assert record["scale"] == "smoke" and record["study"]["name"] == "tiny"
+    report = (tiny / "study.md").read_text()
+    assert "| variant | FIFO degrades | β=0.25 beats FIFO |" in report
+    assert re.search(r"\| default \| (\*\*yes\*\*|no) \(p = [0-9.e-]+\) \|", report)
+    assert re.search(r"\| reward \| (\*\*yes\*\*|no) \(p = ", report)
+    for name in ("study-claims.png", "study-curves.png", "study-claims.pdf"):
+        assert (tiny / name).stat().st_size > 5_000, name
+    results, claims, references = decide(tiny)
+    assert set(results) == {"default", "reward"}
+    assert results["reward"]["fifo"].config.reward_scale == 0.1
+    assert {c.key for c in claims["default"]} == {"FIFO degrades", "β=0.25 beats FIFO"}
+    # the reward scale changes learning, never the units of the reported performance
+    assert not np.array_equal(results["default"]["fifo"].task, results["reward"]["fifo"].task)
+    assert np.all(results["reward"]["fifo"].task < 0)
+    collapsed = stats.collapsed(results["default"]["fifo"].task)
+    assert f"{collapsed.sum()}/{len(collapsed)}" in report
+    assert references["default"].task > references["default"].zero_task
+
+
+def test_rerun_resumes_and_other_scale_is_refused(tiny, tmp_path, capsys):
+    source = write(tmp_path, TOML)
+    cli.main(["study", str(source), "--scale", "smoke", "--out", str(tiny), "--no-progress"])
+    assert "0 job(s) run, 4 already done" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        cli.main(["study", str(source), "--scale", "screen", "--out", str(tiny), "--no-progress"])
+    assert "holds study 'tiny' at scale 'smoke'" in capsys.readouterr().err
+
+
+def test_collapse_criterion():
+    steady = np.tile(np.linspace(-3, -0.5, 50), (2, 1))
+    falling = np.concatenate([np.linspace(-3, -0.3, 40), np.full(10, -1.0)])
+    small_dip = np.concatenate([np.linspace(-3, -0.3, 40), np.full(10, -0.7)])
+    flags = stats.collapsed(np.stack([*steady, falling, small_dip]))
+    assert flags.tolist() == [False, False, True, False]
+
+
+def test_reference_is_reproducible_and_beats_zero_current():
+    cheap = MPCConfig(horizon=8, population=32, elites=4, iterations=2, steps=30)
+    first, again = reference(config=cheap, seed=1), reference(config=cheap, seed=1)
+    assert first.per_start == again.per_start
+    assert first.task > first.zero_task and first.generalization > first.zero_generalization
+    with pytest.raises(ValueError, match="elites"):
+        MPCConfig(population=4, elites=8)
+
+
+@pytest.mark.slow
+def test_open_choices_smoke_every_variant_two_workers_match_one_process(tmp_path):
+    """Every variant of the built-in study runs (FIFO only, to stay in budget), in two worker
+    processes, and gives exactly what a direct run in this process gives."""
+    out = tmp_path / "open"
+    argv = ["study", "open-choices", "--scale", "smoke", "--methods", "fifo", "--workers", "2"]
+    cli.main([*argv, "--out", str(out), "--no-progress"])
+    report = (out / "study.md").read_text()
+    study = studies.select(studies.open_choices(), ("fifo",))
+    for variant in study.variants:
+        assert f"| {variant.name} | " in report, variant.name
+    cells = studies.runs(study, "smoke")
+    for variant, _, r in (cells[0], cells[-1]):  # default, authors-code
+        direct = run(r.config, progress=False)
+        np.testing.assert_array_equal(collect(r, out).task, direct.task, err_msg=variant.name)
+
+
+def test_train_profile_gives_defaults_and_explicit_flags_win(monkeypatch):
+    seen = {}
+    monkeypatch.setitem(
+        cli.COMMANDS, "train", (cli.TrainCommand, lambda command: seen.update(c=command))
+    )
+    cli.main(["train", "--profile", "authors-code", "--reward-scale", "1.0"])
+    command = seen["c"]
+    assert command.coil_origin == 0.0 and command.exploration.process == "random_walk"
+    assert not command.replacement and command.ddpg.last_layer_init == "fan_in"
+    assert command.reward_scale == 1.0  # given explicitly: wins over the profile's 0.1
+    cli.main(["train", "--reward-scale", "0.5"])
+    assert seen["c"].coil_origin == 0.025 and seen["c"].reward_scale == 0.5
