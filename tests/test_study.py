@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from retain import cli
 from retain.engine.run import run
-from retain.envs.reference import MPCConfig, reference
+from retain.envs import magman
+from retain.envs.magman import MagmanParams
+from retain.envs.reference import GridConfig, MPCConfig, dp_values, reference
 from retain.experiments import stats
 from retain.experiments import study as studies
 from retain.experiments.study_report import decide
@@ -131,12 +135,33 @@ def test_collapse_criterion():
 
 
 def test_reference_is_reproducible_and_beats_zero_current():
-    cheap = MPCConfig(horizon=8, population=32, elites=4, iterations=2, steps=30)
+    grid = GridConfig(31, 31, levels=3)
+    cheap = MPCConfig(4, 16, 4, 2, steps=30, policy_levels=3, grid=grid)
     first, again = reference(config=cheap, seed=1), reference(config=cheap, seed=1)
     assert first.per_start == again.per_start
     assert first.task > first.zero_task and first.generalization > first.zero_generalization
     with pytest.raises(ValueError, match="elites"):
         MPCConfig(population=4, elites=8)
+    with pytest.raises(ValueError, match="grid y_points"):
+        GridConfig(y_points=1)
+
+
+def test_dynamic_programming_backup_is_exact_on_the_grid():
+    """With one step left, V(s) is the best reward over the action set, at every grid point."""
+    params, grid = MagmanParams(), GridConfig(9, 7, levels=3)
+    values = np.asarray(dp_values(params, grid, steps=1))
+    assert values.shape == (2, 9, 7) and np.all(values[1] == 0)
+    ys = np.linspace(params.y_min, params.y_max, 9)
+    vs = np.linspace(-grid.v_max, grid.v_max, 7)
+    levels = (0.0, 0.3, 0.6)
+    for i in (0, 4, 8):
+        for j in (0, 3, 6):
+            state = jnp.asarray([ys[i], vs[j]], jnp.float32)
+            best = max(
+                float(magman.performance(params, magman.step(params, state, jnp.asarray(a))))
+                for a in itertools.product(levels, repeat=3)
+            )
+            assert values[0, i, j] == pytest.approx(best, abs=1e-5)
 
 
 @pytest.mark.slow

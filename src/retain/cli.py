@@ -158,9 +158,7 @@ def reproduce(command: ReproduceCommand) -> None:
         workers=command.workers,
         profile=command.profile,
     )
-    print(
-        f"{done['ran']} job(s) run, {done['done']} already done, in {done['seconds'] / 60:.1f} min"
-    )
+    _print_done(done)
     _print_report(*render(command.out, band=command.band))
 
 
@@ -213,9 +211,7 @@ def study(command: StudyCommand) -> None:
         address=command.address,
         workers=command.workers,
     )
-    print(
-        f"{done['ran']} job(s) run, {done['done']} already done, in {done['seconds'] / 60:.1f} min"
-    )
+    _print_done(done)
     print(f"study report: {render_study(command.out)}")
 
 
@@ -234,6 +230,12 @@ def report(command: ReportCommand) -> None:
     from retain.experiments.report import render
 
     _print_report(*render(command.out, band=command.band))
+
+
+def _print_done(done: dict[str, float]) -> None:
+    print(
+        f"{done['ran']} job(s) run, {done['done']} already done, in {done['seconds'] / 60:.1f} min"
+    )
 
 
 def _print_report(path: Path, claims: list, table: list[tuple[str, str, str]]) -> None:

@@ -1,12 +1,16 @@
-"""A near-optimal reference controller for Magman: model-predictive control on the true model.
+"""A near-optimal reference controller for Magman: dynamic programming + MPC on the true model.
 
-The cross-entropy method (CEM) plans ``horizon`` steps ahead on the pure JAX dynamics: it samples
-``population`` action sequences around a mean plan (at four spreads at once, so that coarse
-samples find the basin and fine ones hold the ball at the unstable reference), keeps the
-``elites`` with the highest eq. 10 reward over the horizon plus a terminal term, refits the mean
-and spread, ``iterations`` times; then the first action of the best plan seen is applied and the
-plan, shifted by one step, seeds the next search (receding horizon). Plain gradient shooting
-stalls in local optima on this task; CEM does not need gradients.
+The state is two-dimensional, so finite-horizon dynamic programming on a (y, ẏ) grid is cheap:
+:func:`dp_values` gives V_t, the best eq. 10 return still to come from every grid point with
+``steps - t`` steps left (bilinear interpolation between points, a few current levels per
+coil). The grid alone is too coarse to hold the ball at the unstable reference precisely, so the
+controller is model-predictive control on the exact dynamics with V beyond its horizon: the
+cross-entropy method (CEM) samples ``population`` action sequences of ``horizon`` steps around a
+mean plan (at four spreads at once: coarse samples find the basin, fine ones its bottom), keeps
+the ``elites`` with the highest reward plus V_{t+horizon} of the state they end in, refits,
+``iterations`` times; the first action of the best plan seen is applied and the plan, shifted by
+one step, seeds the next search. Without V (CEM alone, horizons 25-60) the planner reached only
+-0.27 to -0.8 on the task start, and plain gradient shooting stalls in local optima.
 
 Scores are mean eq. 10 reward per step of a 200-step episode, like every evaluation of the
 engine, from the task start and each generalization start. The reference gives the top of the
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -32,15 +37,44 @@ from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanParams
 Array = jax.Array
 F32 = jnp.float32
 
-__all__ = ["MPCConfig", "ReferenceResult", "mpc_episode", "reference", "zero_current_scores"]
+__all__ = [
+    "GridConfig",
+    "MPCConfig",
+    "ReferenceResult",
+    "dp_values",
+    "mpc_episode",
+    "reference",
+    "zero_current_scores",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class GridConfig:
+    """The (y, ẏ) grid of the dynamic programming (bilinear interpolation between points)."""
+
+    y_points: int = 281
+    """Grid points over the rail (281: 0.5 mm apart)."""
+    v_points: int = 201
+    """Grid points over [-v_max, v_max] (201: 8 mm/s apart)."""
+    v_max: float = 0.8
+    """Velocity range of the grid [m/s]; faster states are clamped to its edge."""
+    levels: int = 5
+    """Current levels per coil in the backups (5: 0, 0.15, ..., 0.6 A)."""
+
+    def __post_init__(self) -> None:
+        for name in ("y_points", "v_points", "levels"):
+            require_int(f"grid {name}", getattr(self, name), 2)
+        require_number("grid v_max", self.v_max, 0.0, open_low=True)
 
 
 @dataclasses.dataclass(frozen=True)
 class MPCConfig:
-    """Cross-entropy-method MPC settings (the defaults take about a minute on 2 cores)."""
+    """The reference controller: dynamic programming on a grid for the values, then
+    cross-entropy-method MPC on the exact dynamics with those values beyond its horizon
+    (about 1.5 minutes on 2 cores with the defaults)."""
 
-    horizon: int = 25
-    """Planning horizon in control steps (25 = 0.5 s; longer horizons plan worse here)."""
+    horizon: int = 10
+    """Planning horizon in control steps; the grid's value function covers the rest."""
     population: int = 1000
     """Action sequences sampled per CEM iteration."""
     elites: int = 50
@@ -51,18 +85,24 @@ class MPCConfig:
     """Spread (normalized action units) of the first iteration around the shifted plan."""
     steps: int = 200
     """Closed-loop steps per episode (200 = the engine's evaluation episodes)."""
-    terminal_weight: float = 50.0
-    """Weight of the plan's last state in its return (see :func:`_plan_return`)."""
+    policy_levels: int = 11
+    """Current levels per coil of the grid policy's plan, a candidate of every search."""
+    grid: GridConfig = dataclasses.field(default_factory=GridConfig)
+    """The dynamic programming grid."""
 
     def __post_init__(self) -> None:
         for name in ("horizon", "population", "elites", "iterations", "steps"):
             require_int(f"MPC {name}", getattr(self, name), 1)
+        require_int("MPC policy_levels", self.policy_levels, 2)
+        if self.population < 2:
+            raise ValueError(f"MPC population must be >= 2, got {self.population}")
         if self.elites > self.population:
             raise ValueError(
                 f"MPC elites ({self.elites}) must not exceed population ({self.population})"
             )
         require_number("MPC init_std", self.init_std, 0.0, open_low=True)
-        require_number("MPC terminal_weight", self.terminal_weight, 0.0)
+        if not isinstance(self.grid, GridConfig):
+            raise ValueError("MPC grid must be a GridConfig")
 
 
 class ReferenceResult(NamedTuple):
@@ -77,29 +117,40 @@ class ReferenceResult(NamedTuple):
     seconds: float
 
 
-def _plan_return(params: MagmanParams, state: Array, plan: Array, terminal: float) -> Array:
+def _plan_return(
+    params: MagmanParams, state: Array, plan: Array, terminal: Callable[[Array], Array]
+) -> Array:
     """Eq. 10 reward summed over a plan of normalized actions (H, A) from ``state`` (2,), plus
-    ``terminal`` times the reward of the last state (a cheap stand-in for the value beyond the
-    horizon: plans must end near the reference and slow, not falling away from it)."""
+    ``terminal`` (the dynamic-programming value) of the state it ends in."""
 
     def step(s: Array, a: Array) -> tuple[Array, Array]:
         s, _ = magman.transition(params, s, magman.denormalize_action(params, a))
         return s, magman.performance(params, s)
 
     final, rewards = jax.lax.scan(step, state, plan)
-    return jnp.sum(rewards) + terminal * magman.performance(params, final)
+    return jnp.sum(rewards) + terminal(final)
 
 
-def _cem(params: MagmanParams, config: MPCConfig, state: Array, mean: Array, key: Array) -> Array:
-    """The CEM plan (H, A) from ``state``, searched around ``mean`` (H, A)."""
-    returns = jax.vmap(lambda p: _plan_return(params, state, p, config.terminal_weight))
+def _cem(
+    params: MagmanParams,
+    config: MPCConfig,
+    state: Array,
+    mean: Array,
+    key: Array,
+    terminal: Callable[[Array], Array],
+    greedy: Array,
+) -> Array:
+    """The CEM plan (H, A) from ``state``, searched around ``mean`` (H, A); ``greedy`` (H, A),
+    the grid policy's plan, is always one of the candidates."""
+    returns = jax.vmap(lambda p: _plan_return(params, state, p, terminal))
 
     def iteration(carry: tuple[Array, Array, Array, Array], k: Array) -> tuple[tuple, None]:
         mean, std, best_plan, best_return = carry
         noise = jax.random.normal(k, (config.population, *mean.shape), F32)
         # samples at four spreads at once: coarse ones find the basin, fine ones its bottom
         spread = jnp.asarray([1.0, 0.3, 0.1, 0.03], F32)[jnp.arange(config.population) % 4]
-        plans = jnp.clip(mean + std * spread[:, None, None] * noise, -1.0, 1.0).at[0].set(mean)
+        plans = jnp.clip(mean + std * spread[:, None, None] * noise, -1.0, 1.0)
+        plans = plans.at[0].set(mean).at[1].set(greedy)
         scores = returns(plans)
         elite = plans[jnp.argsort(-scores)[: config.elites]]
         top = jnp.argmax(scores)
@@ -114,20 +165,40 @@ def _cem(params: MagmanParams, config: MPCConfig, state: Array, mean: Array, key
     return best_plan
 
 
-def mpc_episode(params: MagmanParams, config: MPCConfig, start: Array, key: Array) -> Array:
-    """Closed-loop MPC from ``start`` (2,): eq. 10 rewards per step, shape (steps,)."""
-    n_coils = params.n_coils
+def mpc_episode(
+    params: MagmanParams, config: MPCConfig, values: Array, start: Array, key: Array
+) -> Array:
+    """Closed-loop MPC from ``start`` (2,) with the grid values ``values`` (steps + 1, ny, nv)
+    of :func:`dp_values` beyond the horizon: eq. 10 rewards per step, shape (steps,)."""
+    ys, vs = _grid(params, config.grid)
+    actions = _actions(params, config.policy_levels)
+    value = lambda t, s: _lookup(values[jnp.minimum(t, config.steps)], *_corners(ys, vs, s))  # noqa: E731
 
-    def control(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], Array]:
-        state, plan = carry
-        plan = _cem(params, config, state, plan, k)
+    def greedy(state: Array, t: Array) -> Array:
+        """``horizon`` steps of the grid's one-step-lookahead policy, normalized (H, A)."""
+
+        def step(s: Array, k: Array) -> tuple[Array, Array]:
+            moved, _ = magman.transition(
+                params, jnp.broadcast_to(s, (actions.shape[0], 2)), actions
+            )
+            best = jnp.argmax(magman.performance(params, moved) + value(t + k + 1, moved))
+            return moved[best], magman.normalize_action(params, actions[best])
+
+        _, plan = jax.lax.scan(step, state, jnp.arange(config.horizon))
+        return plan
+
+    def control(carry: tuple[Array, Array, Array], k: Array) -> tuple[tuple, Array]:
+        state, plan, t = carry
+        terminal = lambda s: value(t + config.horizon, s)  # noqa: E731
+        plan = _cem(params, config, state, plan, k, terminal, greedy(state, t))
         state, _ = magman.transition(params, state, magman.denormalize_action(params, plan[0]))
         shifted = jnp.concatenate([plan[1:], plan[-1:]], axis=0)
-        return (state, shifted), magman.performance(params, state)
+        return (state, shifted, t + 1), magman.performance(params, state)
 
-    plan = jnp.full((config.horizon, n_coils), -1.0, F32)  # zero current
+    plan = jnp.full((config.horizon, params.n_coils), -1.0, F32)  # zero current
     keys = jax.random.split(key, config.steps)
-    _, rewards = jax.lax.scan(control, (jnp.asarray(start, F32), plan), keys)
+    start = (jnp.asarray(start, F32), plan, jnp.asarray(0, jnp.int32))
+    _, rewards = jax.lax.scan(control, start, keys)
     return rewards
 
 
@@ -147,15 +218,16 @@ def zero_current_scores(params: MagmanParams, steps: int = 200) -> np.ndarray:
 def reference(
     params: MagmanParams | None = None, config: MPCConfig | None = None, seed: int = 0
 ) -> ReferenceResult:
-    """MPC from the task start and every generalization start (float32 physics, as the
-    engine's evaluations), with the zero-current scores beside it."""
+    """The reference from the task start and every generalization start (float32 physics, as
+    the engine's evaluations), with the zero-current scores beside it."""
     params = MagmanParams() if params is None else params
     config = MPCConfig() if config is None else config
     require_int("seed", seed, 0)
     began = time.perf_counter()
     starts = jnp.asarray((TASK_START, *GENERALIZATION_STARTS), F32)
     keys = jax.random.split(jax.random.key(seed), starts.shape[0])
-    episodes = jax.jit(jax.vmap(lambda s, k: mpc_episode(params, config, s, k)))
+    values = jax.jit(lambda: dp_values(params, config.grid, config.steps))()
+    episodes = jax.jit(jax.vmap(lambda s, k: mpc_episode(params, config, values, s, k)))
     per_start = np.asarray(jnp.mean(episodes(starts, keys), axis=1), np.float64)
     zero = zero_current_scores(params, config.steps)
     return ReferenceResult(
@@ -166,3 +238,62 @@ def reference(
         zero_generalization=float(zero[1:].mean()),
         seconds=time.perf_counter() - began,
     )
+
+
+# ------------------------------------------------------------------ dynamic programming
+
+
+def _actions(params: MagmanParams, levels: int) -> Array:
+    """Every combination of ``levels`` currents per coil, (levels^n_coils, n_coils) [A]."""
+    values = jnp.linspace(0.0, params.u_max, levels, dtype=F32)
+    grids = jnp.meshgrid(*([values] * params.n_coils), indexing="ij")
+    return jnp.stack([g.ravel() for g in grids], axis=-1)
+
+
+def _grid(params: MagmanParams, config: GridConfig) -> tuple[Array, Array]:
+    ys = jnp.linspace(params.y_min, params.y_max, config.y_points, dtype=F32)
+    vs = jnp.linspace(-config.v_max, config.v_max, config.v_points, dtype=F32)
+    return ys, vs
+
+
+def _corners(ys: Array, vs: Array, states: Array) -> tuple[Array, Array, Array, Array]:
+    """Bilinear cell (i, j) and weights (wy, wv) of ``states`` (..., 2), clamped to the grid."""
+    fy = jnp.clip((states[..., 0] - ys[0]) / (ys[1] - ys[0]), 0.0, ys.shape[0] - 1.0)
+    fv = jnp.clip((states[..., 1] - vs[0]) / (vs[1] - vs[0]), 0.0, vs.shape[0] - 1.0)
+    i = jnp.clip(jnp.floor(fy).astype(jnp.int32), 0, ys.shape[0] - 2)
+    j = jnp.clip(jnp.floor(fv).astype(jnp.int32), 0, vs.shape[0] - 2)
+    return i, j, fy - i, fv - j
+
+
+def _lookup(values: Array, i: Array, j: Array, wy: Array, wv: Array) -> Array:
+    """Bilinear interpolation of ``values`` (ny, nv) at the cells/weights of :func:`_corners`."""
+    return (
+        (1 - wy) * (1 - wv) * values[i, j]
+        + wy * (1 - wv) * values[i + 1, j]
+        + (1 - wy) * wv * values[i, j + 1]
+        + wy * wv * values[i + 1, j + 1]
+    )
+
+
+def dp_values(params: MagmanParams, config: GridConfig, steps: int) -> Array:
+    """V_t on the grid for t = 0..steps (V_steps = 0): the best eq. 10 return still to come
+    from each grid state with ``steps - t`` steps left, over ``levels`` currents per coil.
+    Shape (steps + 1, ny, nv)."""
+    ys, vs = _grid(params, config)
+    states = jnp.stack(jnp.meshgrid(ys, vs, indexing="ij"), axis=-1)  # (ny, nv, 2)
+    actions = _actions(params, config.levels)  # (K, n)
+    moved = jax.vmap(
+        lambda a: magman.transition(
+            params, states, jnp.broadcast_to(a, (*states.shape[:2], a.shape[0]))
+        )[0]
+    )(actions)
+    rewards = magman.performance(params, moved)  # (K, ny, nv)
+    corners = _corners(ys, vs, moved)
+
+    def backup(later: Array, _: None) -> tuple[Array, Array]:
+        now = jnp.max(rewards + _lookup(later, *corners), axis=0)
+        return now, now
+
+    last = jnp.zeros((config.y_points, config.v_points), F32)
+    _, earlier = jax.lax.scan(backup, last, None, length=steps)  # V_{T-1}, ..., V_0
+    return jnp.concatenate([earlier[::-1], last[None]], axis=0)

@@ -15,12 +15,14 @@ from pathlib import Path
 
 from retain._files import atomic_write
 from retain.engine.config import TrainConfig
-from retain.envs.reference import MPCConfig, ReferenceResult, reference
+from retain.envs.reference import GridConfig, MPCConfig, ReferenceResult, reference
 
 REFERENCE_FORMAT = "retain.reference"
 
 #: Cheap settings for smoke-scale runs (tests): same algorithm, far fewer samples.
-SMOKE_MPC = MPCConfig(horizon=10, population=64, elites=8, iterations=3)
+SMOKE_MPC = MPCConfig(
+    horizon=5, population=64, elites=8, iterations=3, grid=GridConfig(41, 41, levels=3)
+)
 
 
 def mpc_for(config: TrainConfig) -> MPCConfig:
@@ -31,7 +33,10 @@ def mpc_for(config: TrainConfig) -> MPCConfig:
 
 def cached_reference(config: TrainConfig, out: str | os.PathLike, seed: int = 0) -> ReferenceResult:
     """The reference for ``config``'s simulator, from ``out/reference/`` or computed and stored."""
-    params, mpc = config.params, mpc_for(config)
+    # the reference plans and scores eq. 10 on the dynamics: the learner's reward shaping
+    # (scale, rail penalty) changes neither, so variants that differ only there share it
+    params = dataclasses.replace(config.params, reward_scale=1.0, rail_penalty=0.0)
+    mpc = mpc_for(config)
     key = json.dumps(
         {"params": dataclasses.asdict(params), "mpc": dataclasses.asdict(mpc), "seed": seed},
         sort_keys=True,

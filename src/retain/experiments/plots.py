@@ -206,8 +206,9 @@ def claims_grid(
     for i, variant in enumerate(variants):
         for j, claim in enumerate(claims):
             held = verdicts.get((variant, claim))
+            colour = colours[None if held is None else held[0]]
             ax.add_patch(
-                plt.Rectangle((j, i), 1, 1, color=colours[None if held is None else held[0]])
+                plt.Rectangle((j, i), 1, 1, facecolor=colour, edgecolor="white", linewidth=2)
             )
             text = "n/a" if held is None else f"p = {held[1]:.2g}"
             ax.text(j + 0.5, i + 0.5, text, ha="center", va="center", fontsize=7)

@@ -185,14 +185,18 @@ def final_row(label: str, result: RunResult, ref: ReferenceResult | None) -> str
     return "| " + " | ".join(cells) + " |"
 
 
-def reference_lines(ref: ReferenceResult) -> list[str]:
-    """The reference's figures as Markdown."""
+def reference_lines(ref: ReferenceResult, results: list[RunResult]) -> list[str]:
+    """The reference's figures as Markdown, beside the best task evaluation any trial of
+    ``results`` reached (the reference should be at least as good)."""
     starts = ", ".join(f"{v:.3f}" for v in ref.per_start[1:])
+    best = max(float(np.max(r.task)) for r in results)
+    verdict = "beats" if ref.task >= best else "does **not** beat"
     return [
-        f"Near-optimal reference (MPC on the true model, `retain optimal`): task "
-        f"{ref.task:.3f}, generalization {ref.generalization:.3f} (per start {starts}); zero "
-        f"current: task {ref.zero_task:.3f}, generalization {ref.zero_generalization:.3f}; "
-        f"computed in {_duration(ref.seconds)}.",
+        f"Near-optimal reference (dynamic programming + MPC on the true model, `retain "
+        f"optimal`): task {ref.task:.4f}, generalization {ref.generalization:.3f} (per start "
+        f"{starts}); zero current: task {ref.zero_task:.3f}, generalization "
+        f"{ref.zero_generalization:.3f}; computed in {_duration(ref.seconds)}. The best task "
+        f"evaluation of any trial here is {best:.4f}: the reference {verdict} it.",
         "",
     ]
 
@@ -264,7 +268,7 @@ def render(
         "last 10% is worse than their own best 10% window by more than 0.5; saturated: fraction "
         "of the actor's outputs with |pre-tanh| > 3 over a 20×20 state grid at the end.",
         "",
-        *reference_lines(ref),
+        *reference_lines(ref, list(results.values())),
         *FINAL_HEADER,
     ]
     table = [

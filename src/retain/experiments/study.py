@@ -28,7 +28,7 @@ from typing import Any
 from retain._files import atomic_write
 from retain.engine.profiles import FACTORS, PROFILES, apply_overrides, flatten, profile_config
 from retain.experiments.figures import SCALE_SPECS, Run, ScaleSpec
-from retain.experiments.sweep import Backend, Job, execute_jobs
+from retain.experiments.sweep import Backend, Job, execute_jobs, read_record
 
 STUDY_FORMAT = "retain.study"
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
@@ -263,23 +263,17 @@ def plan(study: Study, scale: str, seed: int = 0) -> list[Job]:
 
 def read_study_file(out: str | os.PathLike) -> dict[str, Any]:
     """What a study directory holds (``study.json``); ValueError if absent or damaged."""
-    path = Path(out) / "study.json"
-    try:
-        held = json.loads(path.read_text())
-    except OSError as error:
-        raise ValueError(f"{out} holds no retain study (no readable study.json)") from error
-    except ValueError as error:
-        raise ValueError(f"{path} is damaged ({error}); remove it or use another --out") from error
-    valid = (
-        isinstance(held, dict)
-        and held.get("format") == STUDY_FORMAT
-        and held.get("scale") in STUDY_SCALES
-        and isinstance(held.get("seed"), int)
-        and isinstance(held.get("study"), dict)
+    return read_record(
+        out,
+        "study.json",
+        "study",
+        lambda held: (
+            held.get("format") == STUDY_FORMAT
+            and held.get("scale") in STUDY_SCALES
+            and isinstance(held.get("seed"), int)
+            and isinstance(held.get("study"), dict)
+        ),
     )
-    if not valid:
-        raise ValueError(f"{path} is not a retain study record; remove it or use another --out")
-    return held
 
 
 def stored_study(out: str | os.PathLike) -> tuple[Study, str, int]:

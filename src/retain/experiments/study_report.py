@@ -21,6 +21,7 @@ from retain.experiments.report import (
     Claim,
     claims,
     final_row,
+    reference_lines,
 )
 from retain.experiments.study import runs, stored_study
 from retain.experiments.sweep import collect
@@ -68,7 +69,7 @@ def render_study(out: str | os.PathLike) -> Path:
         present,
         verdicts,
         out / "study-claims",
-        f"{study.name} ({scale}): the paper's claims per variant "
+        f"{study.name} ({scale}): the paper's claims per variant\n"
         f"(green: supported at p < {ALPHA}; cell: largest p of the claim's tests)",
     )
     first_method = next(iter(methods))
@@ -142,10 +143,9 @@ def render_study(out: str | os.PathLike) -> Path:
         lines += [
             f"### {v}: {variants[v].label}",
             "",
-            f"Overrides: {_fmt_overrides(variants[v].as_dict())}. Reference task "
-            f"{ref.task:.3f}, generalization {ref.generalization:.3f}; zero current "
-            f"{ref.zero_task:.3f} / {ref.zero_generalization:.3f}.",
+            f"Overrides: {_fmt_overrides(variants[v].as_dict())}.",
             "",
+            *reference_lines(ref, list(cells.values())),
             *FINAL_HEADER,
         ]
         lines += [final_row(methods[m].label, r, ref) for m, r in cells.items()]

@@ -78,31 +78,44 @@ def is_done(job: Job, out: Path) -> bool:
     return result.config == job.run.config and result.first_trial == job.first
 
 
+def read_record(
+    out: str | os.PathLike, name: str, what: str, valid: Callable[[dict], bool]
+) -> dict:
+    """The JSON record ``out/name`` that describes a directory (a sweep or a study).
+
+    ValueError if there is none, it is damaged, or ``valid`` refuses it (not retain's ``what``).
+    """
+    path = Path(out) / name
+    try:
+        held = json.loads(path.read_text())
+    except OSError as error:
+        raise ValueError(f"{out} holds no retain {what} (no readable {name})") from error
+    except ValueError as error:
+        raise ValueError(f"{path} is damaged ({error}); remove it or use another --out") from error
+    if not (isinstance(held, dict) and valid(held)):
+        raise ValueError(f"{path} is not a retain {what} record; remove it or use another --out")
+    return held
+
+
 def read_sweep_file(out: str | os.PathLike) -> dict:
     """The record of what a reproduction directory holds: format, scale, seed, figures,
     profile ("paper-text" for records written before profiles existed).
 
     ValueError if there is none, or it is damaged or not retain's.
     """
-    path = Path(out) / "sweep.json"
-    try:
-        held = json.loads(path.read_text())
-    except OSError as error:
-        raise ValueError(f"{out} holds no retain reproduction (no readable sweep.json)") from error
-    except ValueError as error:
-        raise ValueError(f"{path} is damaged ({error}); remove it or use another --out") from error
-    valid = (
-        isinstance(held, dict)
-        and held.get("format") == SWEEP_FORMAT
-        and held.get("scale") in SCALE_SPECS
-        and isinstance(held.get("seed"), int)
-        and isinstance(held.get("figures"), list)
-        and all(f in FIGURES for f in held["figures"])
-        and held.setdefault("profile", "paper-text") in PROFILES
+    return read_record(
+        out,
+        "sweep.json",
+        "reproduction",
+        lambda held: (
+            held.get("format") == SWEEP_FORMAT
+            and held.get("scale") in SCALE_SPECS
+            and isinstance(held.get("seed"), int)
+            and isinstance(held.get("figures"), list)
+            and all(f in FIGURES for f in held["figures"])
+            and held.setdefault("profile", "paper-text") in PROFILES
+        ),
     )
-    if not valid:
-        raise ValueError(f"{path} is not a retain sweep record; remove it or use another --out")
-    return held
 
 
 def _check_sweep_file(out: Path, which: str, scale: str, seed: int, profile: str) -> list[str]:
