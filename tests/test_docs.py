@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from retain import cli
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
@@ -54,7 +56,7 @@ def test_cli_page_uses_only_real_subcommands_and_options():
     """Every `retain <subcommand> --option` in docs/cli.md appears in that subcommand's help."""
     retain_bin = Path(sys.executable).with_name("retain")
     lines = re.findall(r"^retain (\w+)(.*)$", (ROOT / "docs" / "cli.md").read_text(), flags=re.M)
-    assert {sub for sub, _ in lines} == {"train", "reproduce", "report", "rollout"}
+    assert {sub for sub, _ in lines} == set(cli.COMMANDS)  # every subcommand is shown
     helps: dict[str, str] = {}
     for sub, rest in lines:
         if sub not in helps:
