@@ -99,10 +99,8 @@ class TrainCommand(TrainConfig):
 
 def train(command: TrainCommand) -> None:
     """Run ``retain train``: train, print a one-line summary, write the results directory."""
-    config = TrainConfig.from_dict(
-        {f.name: getattr(command, f.name) for f in dataclasses.fields(TrainConfig)}
-        | {"ddpg": dataclasses.asdict(command.ddpg)}
-        | {"exploration": dataclasses.asdict(command.exploration)}
+    config = TrainConfig(
+        **{f.name: getattr(command, f.name) for f in dataclasses.fields(TrainConfig)}
     )
     from retain.engine.run import run, write_result
 

@@ -114,9 +114,7 @@ class TrainConfig:
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if not self.replacement and self.sampling != "uniform":
             raise ValueError("replacement=False draws uniformly; it needs sampling='uniform'")
-        for name in ("coil_origin", "rail_bounce", "rail_penalty", "reward_scale"):
-            require_number(name, getattr(self, name))
-        _ = self.params  # the physics fields must make a valid MagmanParams
+        _ = self.params  # the physics fields (coil_origin, rail_*, reward_scale) are its checks
         if not isinstance(self.ddpg, DDPGConfig):
             raise ValueError("ddpg must be a DDPGConfig")
         if not isinstance(self.exploration, ExplorationConfig):

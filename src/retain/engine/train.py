@@ -207,7 +207,7 @@ def evaluate(config: TrainConfig, actor: ddpg.Params) -> tuple[Array, Array, Arr
     starts = jnp.asarray((TASK_START, *GENERALIZATION_STARTS), F32)
 
     def step(states: Array, _: None) -> tuple[Array, Array]:
-        states, _ = magman.transition(params, states, policy(params, actor, states))
+        states = magman.step(params, states, policy(params, actor, states))
         return states, magman.performance(params, states)
 
     _, rewards = jax.lax.scan(step, starts, None, length=config.steps)  # (steps, starts)
@@ -272,9 +272,8 @@ def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
     probabilities = mixture_probabilities(config, trial.episode, trial.knobs)
     samplers = (s.sampler,) * len(s.retentions)
     updates, batch_size = config.ddpg.updates_per_episode, config.ddpg.batch_size
-    keys = jax.random.split(key, updates)
     if config.replacement:
-        draws = keys
+        draws = jax.random.split(key, updates)
     else:  # the episode's batches planned at once, memories fixed during the updates
         draws = plan_without_replacement(trial.memories, probabilities, key, updates, batch_size)
 

@@ -124,7 +124,7 @@ def _plan_return(
     ``terminal`` (the dynamic-programming value) of the state it ends in."""
 
     def step(s: Array, a: Array) -> tuple[Array, Array]:
-        s, _ = magman.transition(params, s, magman.denormalize_action(params, a))
+        s = magman.step(params, s, magman.denormalize_action(params, a))
         return s, magman.performance(params, s)
 
     final, rewards = jax.lax.scan(step, state, plan)
@@ -178,9 +178,7 @@ def mpc_episode(
         """``horizon`` steps of the grid's one-step-lookahead policy, normalized (H, A)."""
 
         def step(s: Array, k: Array) -> tuple[Array, Array]:
-            moved, _ = magman.transition(
-                params, jnp.broadcast_to(s, (actions.shape[0], 2)), actions
-            )
+            moved = magman.step(params, jnp.broadcast_to(s, (actions.shape[0], 2)), actions)
             best = jnp.argmax(magman.performance(params, moved) + value(t + k + 1, moved))
             return moved[best], magman.normalize_action(params, actions[best])
 
@@ -191,7 +189,7 @@ def mpc_episode(
         state, plan, t = carry
         terminal = lambda s: value(t + config.horizon, s)  # noqa: E731
         plan = _cem(params, config, state, plan, k, terminal, greedy(state, t))
-        state, _ = magman.transition(params, state, magman.denormalize_action(params, plan[0]))
+        state = magman.step(params, state, magman.denormalize_action(params, plan[0]))
         shifted = jnp.concatenate([plan[1:], plan[-1:]], axis=0)
         return (state, shifted, t + 1), magman.performance(params, state)
 
@@ -208,7 +206,7 @@ def zero_current_scores(params: MagmanParams, steps: int = 200) -> np.ndarray:
     off = jnp.zeros((starts.shape[0], params.n_coils), F32)
 
     def step(s: Array, _: None) -> tuple[Array, Array]:
-        s, _ = magman.transition(params, s, off)
+        s = magman.step(params, s, off)
         return s, magman.performance(params, s)
 
     _, rewards = jax.lax.scan(step, starts, None, length=steps)
@@ -283,9 +281,7 @@ def dp_values(params: MagmanParams, config: GridConfig, steps: int) -> Array:
     states = jnp.stack(jnp.meshgrid(ys, vs, indexing="ij"), axis=-1)  # (ny, nv, 2)
     actions = _actions(params, config.levels)  # (K, n)
     moved = jax.vmap(
-        lambda a: magman.transition(
-            params, states, jnp.broadcast_to(a, (*states.shape[:2], a.shape[0]))
-        )[0]
+        lambda a: magman.step(params, states, jnp.broadcast_to(a, (*states.shape[:2], a.shape[0])))
     )(actions)
     rewards = magman.performance(params, moved)  # (K, ny, nv)
     corners = _corners(ys, vs, moved)

@@ -16,7 +16,7 @@ from matplotlib.ticker import MaxNLocator
 from retain.engine.run import RunResult
 from retain.envs.magman import MagmanParams
 from retain.experiments.figures import Run
-from retain.experiments.stats import iqm_band, t_band
+from retain.experiments.stats import collapsed, final, iqm_band, t_band
 from retain.memory.diagnostics import coverage, density_map
 
 #: One colour per method, the same in every figure.
@@ -138,8 +138,6 @@ def trial_outcomes(
     """Per-trial view beside the mean ± CI panels: thin task curves of every trial per
     configuration (collapsed trials in red), and strips of each trial's final task and
     generalization performance. Writes ``stem``.png/.pdf."""
-    from retain.experiments.stats import collapsed, final
-
     n = len(results)
     fig = plt.figure(figsize=(3.0 * max(n, 2), 7.2), layout="constrained")
     grid = fig.add_gridspec(2, n)
@@ -228,8 +226,6 @@ def variant_curves(
 ) -> list[Path]:
     """One method's mean task curve under every variant (one line each), with each variant's
     collapsed-trial count in the legend. Writes ``stem``.png/.pdf."""
-    from retain.experiments.stats import collapsed
-
     fig, ax = plt.subplots(figsize=(9, 5), layout="constrained")
     cmap = plt.get_cmap("tab20")
     for i, (label, result) in enumerate(curves):

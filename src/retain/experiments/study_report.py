@@ -23,7 +23,7 @@ from retain.experiments.report import (
     final_row,
     reference_lines,
 )
-from retain.experiments.study import runs, stored_study
+from retain.experiments.study import Study, runs, stored_study
 from retain.experiments.sweep import collect
 
 
@@ -38,7 +38,12 @@ def decide(
 
     A cell that is not finished raises ValueError naming it (rerun the same ``retain study``).
     """
-    study, scale, seed = stored_study(out)
+    return _decide(out, *stored_study(out))
+
+
+def _decide(
+    out: str | os.PathLike, study: Study, scale: str, seed: int
+) -> tuple[dict[str, dict[str, RunResult]], dict[str, list[Claim]], dict[str, ReferenceResult]]:
     results: dict[str, dict[str, RunResult]] = {}
     for variant, method, run in runs(study, scale, seed):
         results.setdefault(variant.name, {})[method.name] = collect(run, out)
@@ -51,10 +56,10 @@ def decide(
 
 
 def render_study(out: str | os.PathLike) -> Path:
-    """Write ``out/study.md``, ``out/study-claims.{png,pdf}`` and ``out/study-fifo.{png,pdf}``."""
+    """Write ``out/study.md``, ``out/study-claims.{png,pdf}`` and ``out/study-curves.{png,pdf}``."""
     out = Path(out)
     study, scale, seed = stored_study(out)
-    results, found, references = decide(out)
+    results, found, references = _decide(out, study, scale, seed)
     variants = {v.name: v for v in study.variants}
     methods = {m.name: m for m in study.methods}
     any_result = next(iter(next(iter(results.values())).values()))

@@ -268,8 +268,6 @@ def execute(
     instance when None); ``workers=N`` runs N local jobs at once. Results are the same for every
     backend and worker count for the same seed.
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; available: {BACKENDS}")
     out = Path(out)
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; choose from {sorted(PROFILES)}")

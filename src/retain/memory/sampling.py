@@ -138,28 +138,12 @@ def sample_mixture(
     """
     if len(mems) != len(samplers) or not mems:
         raise ValueError(f"need one sampler per memory, got {len(mems)} and {len(samplers)}")
-    probabilities = jnp.asarray(probabilities, jnp.float32)
-    if probabilities.shape != (len(mems),):
-        raise ValueError(f"probabilities must have shape ({len(mems)},), got {probabilities.shape}")
     keys = jax.random.split(key, len(mems) + 1)
-    nonempty = jnp.stack([mem.size > 0 for mem in mems])
-    weights = jnp.where(nonempty, probabilities, 0.0)
-    weights = weights / jnp.maximum(jnp.sum(weights), jnp.finfo(jnp.float32).tiny)
-    source = jax.random.categorical(keys[0], jnp.log(weights), shape=(batch_size,)).astype(
-        INDEX_DTYPE
-    )
+    source = _mixture_sources(mems, probabilities, keys[0], (batch_size,))
     parts = [
         sample(mem, s, k, batch_size) for mem, s, k in zip(mems, samplers, keys[1:], strict=True)
     ]
-
-    def pick(*fields: Array) -> Array:
-        stacked = jnp.stack(fields)  # (K, B, ...)
-        return jnp.take_along_axis(
-            stacked, source.reshape((1, batch_size) + (1,) * (stacked.ndim - 2)), axis=0
-        )[0]
-
-    mixed = jax.tree_util.tree_map(pick, *parts)
-    return mixed._replace(source=source)
+    return _pick(source, parts)._replace(source=source)
 
 
 def _mixture_sources(
@@ -173,6 +157,17 @@ def _mixture_sources(
     weights = jnp.where(nonempty, probabilities, 0.0)
     weights = weights / jnp.maximum(jnp.sum(weights), jnp.finfo(jnp.float32).tiny)
     return jax.random.categorical(key, jnp.log(weights), shape=shape).astype(INDEX_DTYPE)
+
+
+def _pick(source: Array, parts: Sequence[Any]) -> Any:
+    """Element b of every field from ``parts[source[b]]``: K pytrees with leaves (B, ...)."""
+
+    def pick(*fields: Array) -> Array:
+        stacked = jnp.stack(fields)  # (K, B, ...)
+        where = source.reshape((1, source.shape[0]) + (1,) * (stacked.ndim - 2))
+        return jnp.take_along_axis(stacked, where, axis=0)[0]
+
+    return jax.tree_util.tree_map(pick, *parts)
 
 
 def plan_without_replacement(
@@ -207,13 +202,7 @@ def plan_without_replacement(
 def gather_mixture(mems: Sequence[MemoryState], source: Array, indices: Array) -> Batch:
     """The batch of slots ``indices`` (B,) of memories ``source`` (B,); weights 1."""
     parts = [gather(mem.storage, jnp.where(source == k, indices, 0)) for k, mem in enumerate(mems)]
-
-    def pick(*fields: Array) -> Array:
-        stacked = jnp.stack(fields)  # (K, B, ...)
-        where = source.reshape((1, source.shape[0]) + (1,) * (stacked.ndim - 2))
-        return jnp.take_along_axis(stacked, where, axis=0)[0]
-
-    state, action, reward, next_state, terminated = jax.tree_util.tree_map(pick, *parts)
+    state, action, reward, next_state, terminated = _pick(source, parts)
     weights = jnp.ones(source.shape, STORAGE_DTYPE)
     return Batch(state, action, reward, next_state, terminated, indices, weights, source)
 
