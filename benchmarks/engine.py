@@ -25,7 +25,7 @@ import numpy as np
 
 from retain.agents import ddpg
 from retain.engine.config import TrainConfig
-from retain.engine.run import run
+from retain.engine.driver import run
 from retain.envs import magman
 from retain.memory.replay import ReplayMemory
 from retain.memory.retention import FIFO

@@ -25,8 +25,12 @@ SECTIONS = [
     ("retain.envs.magman", "Pure, dtype-polymorphic JAX dynamics (jit/vmap/grad)."),
     ("retain.memory", "Replay memories: retention, sampling, the imperative facade."),
     ("retain.memory.core", "The functional memory API (pure; jit/vmap-able)."),
+    ("retain.memory.policy", "What a retention or sampling policy provides; the registries."),
+    ("retain.box", "Box(low, high): the one map between a box and [-1, 1]."),
+    ("retain.persist", "Crash-safe files: atomic writes, checked reads, checksums."),
     ("retain.agents.ddpg", "DDPG as pure JAX functions over plain pytrees."),
     ("retain.engine", "Training engine: train(config, key), vmapped trials, results."),
+    ("retain.engine.training", "The pure training functions (one trial; vmapped by the driver)."),
     ("retain.integrations.sb3", "Stable-Baselines3 replay buffers (extra: retain[sb3])."),
 ]
 
@@ -44,7 +48,8 @@ def _signature(obj: object) -> str:
 def _entry(name: str, obj: object) -> str:
     kind = "class" if inspect.isclass(obj) else "function" if callable(obj) else "value"
     if kind == "value":
-        header = f"### `{name}`\n\n```py\n{name} = {obj!r}\n```\n"
+        value = re.sub(r" at 0x[0-9a-f]+", "", repr(obj))  # addresses differ run to run
+        header = f"### `{name}`\n\n```py\n{name} = {value}\n```\n"
     else:
         header = f"### `{name}` ({kind})\n\n```py\n{name}{_signature(obj)}\n```\n"
     doc = inspect.getdoc(obj) if kind != "value" else None

@@ -54,15 +54,15 @@ def main(steps: int = 20_000, beta: float = 0.25, kde_size: int = 2000, seed: in
     model.learn(steps, callback=Progress(steps))
     seconds = time.perf_counter() - start
     buffer, params = model.replay_buffer, retain.MagmanParams()
-    box = (params.state_low, params.state_high)
+    box = params.state_box
     stream = buffer.observations[:, 0]  # SB3's FIFO, oldest first once rolled
     stream = np.roll(stream, -buffer.pos, axis=0) if buffer.full else stream[: buffer.pos]
     recent = stream[-kde_size:]  # what a FIFO of the KDE memory's size would hold
     result = {
         "task": evaluate(model, TASK_START),
         "generalization": float(np.mean([evaluate(model, s) for s in GENERALIZATION_STARTS])),
-        "coverage_kde": retain.memory.coverage(buffer.memory.states, *box),
-        "coverage_recent": retain.memory.coverage(recent, *box),
+        "coverage_kde": retain.memory.coverage(buffer.memory.states, box),
+        "coverage_recent": retain.memory.coverage(recent, box),
     }
     print(
         f"TD3 + DualReplayBuffer (beta={beta}), {steps} steps in {seconds:.0f} s: reward/step "

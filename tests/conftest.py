@@ -1,10 +1,45 @@
-"""Shared test helpers: a count of the fuzz cases each bad-input test tried, printed at the end."""
+"""Shared test helpers: the smallest complete training config and its one run, memory snapshots
+(for "a rejected call changes nothing"), and a count of the fuzz cases each bad-input test tried,
+printed at the end."""
 
 from __future__ import annotations
 
 from collections import Counter
 
+import numpy as np
+import pytest
+
+from retain.engine.config import TrainConfig
+from retain.memory.replay import ReplayMemory
+
 FUZZ_CASES: Counter[str] = Counter()
+
+#: The smallest complete training config: every stage (rollout, writes, updates, evaluation) runs.
+TINY = TrainConfig(trials=2, episodes=2, eval_every=1, steps=5)
+
+
+@pytest.fixture(scope="session")
+def tiny_result():
+    """``run(TINY)``, trained once per session (treat it as read-only)."""
+    from retain.engine.driver import run
+
+    return run(TINY, progress=False)
+
+
+def memory_snapshot(memory: ReplayMemory) -> dict:
+    """Everything observable about a memory: its arrays, counters and next random draws."""
+    return {name: np.array(value) for name, value in memory._arrays().items()} | {
+        "len": np.asarray(len(memory)),
+        "offered": np.asarray(memory.offered),
+        "samples_drawn": np.asarray(memory._samples_drawn),
+    }
+
+
+def assert_same_snapshot(a: dict, b: dict) -> None:
+    """Two :func:`memory_snapshot` results are equal, array by array."""
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):

@@ -39,5 +39,63 @@ def test_policy_specs_round_trip_and_refuse_unknowns():
     assert sampler_from_dict(sampler_to_dict(per)) == per
     with pytest.raises(ValueError, match="unknown retention policy 'lifo'"):
         retention_from_dict({"name": "lifo"})
-    with pytest.raises(ValueError, match="bad fields for sampler 'prioritized'"):
+    with pytest.raises(ValueError, match="bad fields for sampling policy 'prioritized'"):
         sampler_from_dict({"name": "prioritized", "gamma": 1})
+
+
+def test_registration_refuses_what_could_not_be_saved_or_jitted():
+    import dataclasses
+    from typing import ClassVar
+
+    from retain.memory import ReplayMemory, register_retention, register_sampling
+
+    class NotADataclass:
+        name: ClassVar[str] = "plain"
+
+        def init_aux(self, *sizes):
+            return ()
+
+        def select(self, mem, item, key): ...
+
+        def update_aux(self, mem, slot, write, item): ...
+
+    with pytest.raises(ValueError, match="frozen dataclass"):
+        register_retention(NotADataclass)
+
+    @dataclasses.dataclass(frozen=True)
+    class Nameless:
+        def draw(self, mem, key, batch_size): ...
+
+    with pytest.raises(ValueError, match="class attribute `name`"):
+        register_sampling(Nameless)
+
+    @dataclasses.dataclass(frozen=True)
+    class NoDraw:
+        name: ClassVar[str] = "no-draw"
+
+    with pytest.raises(ValueError, match=r"lacks method\(s\) \['draw'\]"):
+        register_sampling(NoDraw)
+
+    @dataclasses.dataclass(frozen=True)
+    class Impostor:
+        name: ClassVar[str] = "fifo"
+
+        def init_aux(self, *sizes):
+            return ()
+
+        def select(self, mem, item, key): ...
+
+        def update_aux(self, mem, slot, write, item): ...
+
+    with pytest.raises(ValueError, match="'fifo' is taken by FIFO"):
+        register_retention(Impostor)
+    # unregistered policies work, but a memory holding one refuses to save (and writes nothing)
+    memory = ReplayMemory(4, 1, 1, retention=dataclasses.replace(FIFO()))
+    assert memory.to_bytes()
+    unregistered = dataclasses.make_dataclass(
+        "Unregistered", [], bases=(FIFO,), frozen=True, namespace={"name": "unregistered"}
+    )
+    with pytest.raises(ValueError, match="is not registered"):
+        ReplayMemory(4, 1, 1, retention=unregistered()).to_bytes()
+    with pytest.raises(ValueError, match="RetentionPolicy instance"):
+        ReplayMemory(4, 1, 1, retention=FIFO)

@@ -11,9 +11,10 @@ import pytest
 
 from retain import cli
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
-from retain.engine.config import MEMORY_KINDS, TrainConfig
-from retain.engine.run import read_result, run, write_result
-from retain.engine.train import train_trials
+from retain.engine.config import MEMORY_PRESETS, TrainConfig
+from retain.engine.driver import run
+from retain.engine.results import read_result, write_result
+from retain.engine.training import train_trials
 
 # Small but complete: every stage (rollout, writes, updates, evaluation) runs.
 SMALL = TrainConfig(
@@ -44,7 +45,7 @@ def test_driver_equals_pure_single_program():
     np.testing.assert_array_equal(driven.train_reward, np.asarray(pure.train_reward))
 
 
-@pytest.mark.parametrize("memory", MEMORY_KINDS)
+@pytest.mark.parametrize("memory", sorted(MEMORY_PRESETS))
 def test_every_memory_kind_trains(memory):
     result = run(small(memory=memory, trials=2), progress=False)
     assert np.all(np.isfinite(result.task)) and np.all(np.isfinite(result.train_reward))

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import FUZZ_CASES
+from conftest import FUZZ_CASES, assert_same_snapshot, memory_snapshot
 from retain import FIFO, KDE, TDE, MagmanEnv, MixtureMemory, Prioritized, ReplayMemory, Reservoir
 from retain.engine.config import MEMORY_KINDS, SAMPLING_KINDS, TrainConfig
 from retain.envs import MagmanParams, MagmanVectorEnv
@@ -84,16 +84,8 @@ bad_count = st.one_of(
 # ----------------------------------------------------------------------------- snapshots
 
 
-def memory_snapshot(memory: ReplayMemory) -> dict:
-    arrays = {k: v.copy() for k, v in memory._arrays().items()}
-    return {"arrays": arrays, "n": (len(memory), memory.offered, memory._samples_drawn)}
-
-
 def assert_same_memory(memory: ReplayMemory, before: dict) -> None:
-    after = memory_snapshot(memory)
-    assert after["n"] == before["n"]
-    for key, array in before["arrays"].items():
-        np.testing.assert_array_equal(after["arrays"][key], array, err_msg=key)
+    assert_same_snapshot(before, memory_snapshot(memory))
 
 
 def filled_memory(retention=None, sampling=None) -> ReplayMemory:
@@ -424,11 +416,10 @@ def test_train_config_from_dict_refuses_garbage(data):
 
 
 @pytest.fixture(scope="module")
-def result_dir(tmp_path_factory):
-    from retain.engine.run import run, write_result
+def result_dir(tmp_path_factory, tiny_result):
+    from retain.engine.results import write_result
 
-    config = TrainConfig(trials=2, episodes=2, eval_every=1, steps=5)
-    return write_result(run(config, progress=False), tmp_path_factory.mktemp("result") / "r")
+    return write_result(tiny_result, tmp_path_factory.mktemp("result") / "r")
 
 
 @settings(
@@ -440,7 +431,7 @@ def test_damaged_results_are_refused_with_value_error(result_dir, data, tmp_path
     another exception, and never returns altered metrics."""
     import shutil
 
-    from retain.engine.run import read_result
+    from retain.engine.results import read_result
 
     FUZZ_CASES["read_result"] += 1
     original = read_result(result_dir)
@@ -476,7 +467,8 @@ def test_damaged_results_are_refused_with_value_error(result_dir, data, tmp_path
 
 def test_npz_members_are_checked_not_just_the_zip(tmp_path):
     """A metrics.npz rewritten as a valid zip with other arrays fails its checksum."""
-    from retain.engine.run import read_result, run, write_result
+    from retain.engine.driver import run
+    from retain.engine.results import read_result, write_result
 
     config = TrainConfig(trials=1, episodes=1, eval_every=1, steps=5)
     path = write_result(run(config, progress=False), tmp_path / "r")
@@ -539,14 +531,14 @@ REPRODUCE_OPTIONS = {
 @pytest.fixture
 def no_training(monkeypatch):
     """Fail loudly if bad arguments ever reach training."""
-    import importlib
+    from retain.engine import driver
+    from retain.experiments import sweep
 
     def refuse(*args, **kwargs):
         raise AssertionError("bad arguments reached training")
 
-    # (retain.engine.run the attribute is the function; the module is in sys.modules)
-    for module in ("retain.engine.run", "retain.experiments.sweep"):
-        monkeypatch.setattr(importlib.import_module(module), "run", refuse)
+    for module in (driver, sweep):
+        monkeypatch.setattr(module, "run", refuse)
 
 
 def exits_2(argv: list[str], capsys) -> str:

@@ -1,4 +1,4 @@
-"""Magman physics, rail stops, reward, Gymnasium conventions and bad input (SPEC §1)."""
+"""Magman physics, rail stops, reward, Gymnasium conventions, bad input (protocol: "The task")."""
 
 from __future__ import annotations
 

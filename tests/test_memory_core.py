@@ -270,7 +270,7 @@ def test_kde_spreads_contents_more_than_fifo():
             kept[name] = np.asarray(mem.storage.state)
     from retain.memory.diagnostics import coverage
 
-    fifo, kde = (coverage(kept[n], (-1, -1), (1, 1), bins=10) for n in ("fifo", "kde"))
+    fifo, kde = (coverage(kept[n], ((-1, -1), (1, 1)), bins=10) for n in ("fifo", "kde"))
     assert kde > 1.5 * fifo
 
 
@@ -428,10 +428,8 @@ def magman_writer(alpha: float) -> Hypothetical:
     params = magman.MagmanParams()
     return Hypothetical(
         alpha=alpha,
-        state_low=params.state_low,
-        state_high=params.state_high,
-        action_low=params.action_low,
-        action_high=params.action_high,
+        state_box=params.state_box,
+        action_box=params.action_box,
         simulate=functools.partial(magman.transition, params),
     )
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 from pathlib import Path
 
@@ -14,16 +13,16 @@ import pytest
 
 from retain.agents import ddpg
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.engine import training as engine
 from retain.engine.config import TrainConfig
+from retain.engine.driver import run
 from retain.engine.profiles import FACTORS, PROFILES, apply_overrides, profile_config
-from retain.engine.run import run
 from retain.envs import magman
 from retain.envs.magman import MagmanParams
 from retain.memory import core
 from retain.memory.retention import FIFO
 from retain.memory.sampling import gather_mixture, plan_without_replacement
 
-engine = importlib.import_module("retain.engine.train")  # the module (its function shadows it)
 GOLDEN = Path(__file__).parent / "data" / "golden-paper-text.npz"
 
 

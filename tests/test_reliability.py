@@ -13,15 +13,16 @@ import time
 import numpy as np
 import pytest
 
+from conftest import TINY
 from retain import KDE, ReplayMemory, cli
 from retain._resources import format_bytes
 from retain.engine.config import TrainConfig
-from retain.engine.run import estimate_bytes, read_result, remove_stale_staging, run, write_result
+from retain.engine.driver import estimate_bytes, run
+from retain.engine.results import read_result, remove_stale_staging, write_result
 from retain.experiments import sweep
 from retain.memory import core
 
 resources = importlib.import_module("retain._resources")
-SMALL = TrainConfig(trials=2, episodes=2, eval_every=1, steps=5)
 
 
 # ----------------------------------------------------------------------------- memory limits
@@ -76,13 +77,8 @@ def test_training_and_sweeps_too_large_fail_before_any_work(monkeypatch, tmp_pat
 # ----------------------------------------------------------------------------- crashed writes
 
 
-@pytest.fixture(scope="module")
-def small_result():
-    return run(SMALL, progress=False)
-
-
-def test_a_write_that_crashes_midway_leaves_the_old_result(small_result, tmp_path, monkeypatch):
-    path = write_result(small_result, tmp_path / "r")
+def test_a_write_that_crashes_midway_leaves_the_old_result(tiny_result, tmp_path, monkeypatch):
+    path = write_result(tiny_result, tmp_path / "r")
     before = read_result(path)
     calls = {"n": 0}
     real_fsync = os.fsync
@@ -94,7 +90,7 @@ def test_a_write_that_crashes_midway_leaves_the_old_result(small_result, tmp_pat
         real_fsync(fd)
 
     monkeypatch.setattr(os, "fsync", crash_on_second)
-    changed = dataclasses.replace(small_result, seconds=123.0)
+    changed = dataclasses.replace(tiny_result, seconds=123.0)
     with pytest.raises(OSError, match="disk on fire"):
         write_result(changed, path)
     monkeypatch.undo()
@@ -104,8 +100,8 @@ def test_a_write_that_crashes_midway_leaves_the_old_result(small_result, tmp_pat
     assert [p.name for p in tmp_path.iterdir()] == ["r"]  # no staging left by a live writer
 
 
-def test_what_killed_writers_leave_is_removed(small_result, tmp_path):
-    path = write_result(small_result, tmp_path / "trials-000-002")
+def test_what_killed_writers_leave_is_removed(tiny_result, tmp_path):
+    path = write_result(tiny_result, tmp_path / "trials-000-002")
     dead = subprocess.run(
         [sys.executable, "-c", "import os; print(os.getpid())"],
         text=True,
@@ -122,7 +118,7 @@ def test_what_killed_writers_leave_is_removed(small_result, tmp_path):
     assert sorted(p.name for p in removed) == sorted(
         [f".trials-000-002.tmp-{pid}", f".trials-002-004.old-{pid}"]
     )
-    assert alive.exists() and read_result(path).config == SMALL
+    assert alive.exists() and read_result(path).config == TINY
 
 
 def test_memory_save_cleans_a_killed_writers_temporary(tmp_path):

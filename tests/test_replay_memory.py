@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import assert_same_snapshot, memory_snapshot
 from retain import FIFO, KDE, TDE, Full, MixtureMemory, Prioritized, ReplayMemory, Reservoir
 from retain.memory import Linear
 
@@ -32,21 +33,6 @@ def filled(retention=None, capacity: int = 50, count: int = 80, seed: int = 0, *
     return mem
 
 
-def snapshot(mem: ReplayMemory) -> dict:
-    """Everything observable about a memory (its arrays, counters and next random draws)."""
-    return {name: np.array(value) for name, value in mem._arrays().items()} | {
-        "len": len(mem),
-        "offered": mem.offered,
-        "samples_drawn": mem._samples_drawn,
-    }
-
-
-def assert_same(a: dict, b: dict) -> None:
-    assert a.keys() == b.keys()
-    for key in a:
-        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
-
-
 # ----------------------------------------------------------------------------- contents
 
 
@@ -70,7 +56,7 @@ def test_add_batch_equals_repeated_add():
     data = stream(45)
     slots = [one.add(*row) for row in zip(*data, strict=True)]
     np.testing.assert_array_equal(many.add_batch(*data), slots)
-    assert_same(snapshot(one), snapshot(many))
+    assert_same_snapshot(memory_snapshot(one), memory_snapshot(many))
 
 
 def test_kde_densities_match_eq7():
@@ -104,7 +90,7 @@ def test_reservoir_and_full_report_dropped_experiences():
 
 def test_same_seed_same_results_different_seed_differs():
     a, b, c = (filled(Reservoir(), seed=s) for s in (7, 7, 8))
-    assert_same(snapshot(a), snapshot(b))
+    assert_same_snapshot(memory_snapshot(a), memory_snapshot(b))
     np.testing.assert_array_equal(a.sample(32).indices, b.sample(32).indices)
     assert not np.array_equal(a.sample(32).indices, c.sample(32).indices)
 
@@ -134,12 +120,12 @@ GOOD = (np.zeros(2), np.zeros(3), 0.0, np.zeros(2))
 )
 def test_bad_experience_is_rejected_and_changes_nothing(position, value, match):
     mem = filled(kde(), capacity=10, count=15)
-    before = snapshot(mem)
+    before = memory_snapshot(mem)
     args = [*GOOD, False]
     args[position] = value
     with pytest.raises(ValueError, match=match):
         mem.add(*args)
-    assert_same(before, snapshot(mem))
+    assert_same_snapshot(before, memory_snapshot(mem))
 
 
 @pytest.mark.parametrize(
@@ -154,13 +140,13 @@ def test_bad_experience_is_rejected_and_changes_nothing(position, value, match):
 )
 def test_bad_batch_is_rejected_and_changes_nothing(change, match):
     mem = filled(FIFO(), capacity=10, count=3)
-    before = snapshot(mem)
+    before = memory_snapshot(mem)
     states, actions, rewards, next_states = stream(4)
     args = {"states": states, "actions": actions, "rewards": rewards, "next_states": next_states}
     args.update(change)
     with pytest.raises(ValueError, match=match):
         mem.add_batch(**args)
-    assert_same(before, snapshot(mem))
+    assert_same_snapshot(before, memory_snapshot(mem))
 
 
 @pytest.mark.parametrize(
@@ -194,7 +180,7 @@ def test_bad_sampling_and_updates_change_nothing():
     with pytest.raises(ValueError, match="empty memory"):
         empty.sample(4)
     mem = filled(TDE(), capacity=10, count=6)
-    before = snapshot(mem)
+    before = memory_snapshot(mem)
     for call, match in (
         (lambda: mem.sample(0), "batch_size"),
         (lambda: mem.update_td_errors([0, 6], [1.0, 1.0]), r"indices must lie in \[0, 6\)"),
@@ -204,7 +190,7 @@ def test_bad_sampling_and_updates_change_nothing():
     ):
         with pytest.raises(ValueError, match=match):
             call()
-        assert_same(before, snapshot(mem))
+        assert_same_snapshot(before, memory_snapshot(mem))
 
 
 # -------------------------------------------------------------------------- persistence
@@ -220,12 +206,12 @@ def test_save_load_round_trip_is_exact(tmp_path, retention):
     path = mem.save(tmp_path / "memory.npz")
     loaded = ReplayMemory.load(path)
     assert repr(loaded) == repr(mem)
-    assert_same(snapshot(mem), snapshot(loaded))
+    assert_same_snapshot(memory_snapshot(mem), memory_snapshot(loaded))
     # ... and both continue identically.
     extra = stream(20, seed=5)
     np.testing.assert_array_equal(mem.add_batch(*extra), loaded.add_batch(*extra))
     np.testing.assert_array_equal(mem.sample(16).indices, loaded.sample(16).indices)
-    assert_same(snapshot(mem), snapshot(loaded))
+    assert_same_snapshot(memory_snapshot(mem), memory_snapshot(loaded))
 
 
 def test_corrupted_or_foreign_files_are_refused(tmp_path):
@@ -289,11 +275,11 @@ def test_mixture_schedule_and_validation():
         mixture.sample(4)
     with pytest.raises(ValueError, match="share state/action dims"):
         MixtureMemory([a, ReplayMemory(5, 3, 3)], [0.5, 0.5])
-    before_a, before_b = snapshot(a), snapshot(b)
+    before_a, before_b = memory_snapshot(a), memory_snapshot(b)
     with pytest.raises(ValueError, match="state must be finite"):
         mixture.add([np.nan, 0], [0, 0, 0], 0.0, [0, 0])
-    assert_same(before_a, snapshot(a))
-    assert_same(before_b, snapshot(b))
+    assert_same_snapshot(before_a, memory_snapshot(a))
+    assert_same_snapshot(before_b, memory_snapshot(b))
 
 
 def test_add_batch_without_waiting_gives_the_same_memory():
@@ -305,5 +291,5 @@ def test_add_batch_without_waiting_gives_the_same_memory():
         waited.add_batch(*one)
         assert background.add_batch(*one, wait=False) is None
     assert len(background) == len(waited) == 20 and background.offered == 50
-    assert_same(snapshot(waited), snapshot(background))
+    assert_same_snapshot(memory_snapshot(waited), memory_snapshot(background))
     np.testing.assert_array_equal(waited.sample(8).indices, background.sample(8).indices)

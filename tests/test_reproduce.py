@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from retain import cli
-from retain.engine.run import read_result
+from retain.engine.results import read_result
 from retain.experiments import stats
 from retain.experiments.figures import all_runs, runs
 from retain.experiments.sweep import collect, plan
@@ -44,7 +44,7 @@ def test_files_and_report_content(smoke):
     rows = [line for line in report.splitlines() if line.startswith("| ") and " ± " in line]
     assert len(rows) == 9 + 3  # nine configurations, three memories' coverage
     verdicts = re.findall(r"\| (\*\*supported\*\*|not supported) \|", report)
-    assert len(verdicts) == 6  # every claim of SPEC §4 is decided
+    assert len(verdicts) == 6  # every claim of the protocol is decided
     assert report.count("t-test") >= 12
 
 

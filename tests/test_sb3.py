@@ -21,7 +21,7 @@ from retain import KDE, MagmanParams, ReplayMemory
 from retain.integrations.sb3 import (
     DualReplayBuffer,
     KDEReplayBuffer,
-    kde_bounds,
+    kde_box,
     magman_kde_bounds,
 )
 from retain.memory.sampling import Linear
@@ -77,8 +77,7 @@ def test_time_limit_truncations_are_not_terminal_when_handled(cls, handle):
 
 def test_kde_buffer_retains_exactly_what_the_retain_memory_retains():
     buffer = KDEReplayBuffer(40, OBS, ACT, device="cpu", seed=3)
-    low, high = kde_bounds(OBS, ACT)
-    reference = ReplayMemory(40, 2, 1, retention=KDE(low, high), seed=3)
+    reference = ReplayMemory(40, 2, 1, retention=KDE.from_box(kde_box(OBS, ACT)), seed=3)
     rng = np.random.default_rng(0)
     for _ in range(300):
         t = float(rng.uniform(-0.9, 0.9)) ** 3  # denser near 0: KDE evicts there
@@ -298,9 +297,9 @@ def test_td3_with_dual_buffer_trains_on_magman_for_5000_steps(curves):
     buffer, params = model.replay_buffer, MagmanParams()
     recent = buffer.observations[buffer.pos - 2000 : buffer.pos, 0] if buffer.pos >= 2000 else None
     recent = buffer.observations[-2000:, 0] if recent is None else recent
-    box = (params.state_low, params.state_high)
-    kde_coverage = retain.memory.coverage(buffer.memory.states, *box)
-    fifo_coverage = retain.memory.coverage(recent, *box)
+    box = params.state_box
+    kde_coverage = retain.memory.coverage(buffer.memory.states, box)
+    fifo_coverage = retain.memory.coverage(recent, box)
     print(f"coverage of the (y, ydot) grid: D_U {kde_coverage:.3f}, last 2000 {fifo_coverage:.3f}")
     assert kde_coverage > fifo_coverage
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from retain import cli
-from retain.engine.run import run
+from retain.engine.driver import run
 from retain.envs import magman
 from retain.envs.magman import MagmanParams
-from retain.envs.reference import GridConfig, MPCConfig, dp_values, reference
+from retain.envs.planner import GridConfig, MPCConfig, dp_values, reference
 from retain.experiments import stats
 from retain.experiments import study as studies
 from retain.experiments.study_report import decide

@@ -3,6 +3,7 @@
 Importing ``retain`` registers the Gymnasium environment ``retain/Magman-v0``.
 """
 
+from retain.box import Box
 from retain.envs import ENV_ID, MagmanEnv, MagmanParams
 from retain.memory import (
     FIFO,
@@ -11,11 +12,17 @@ from retain.memory import (
     Batch,
     Full,
     Hypothetical,
+    MemoryLayout,
+    MemorySpec,
     MixtureMemory,
     Prioritized,
     ReplayMemory,
     Reservoir,
+    RetentionPolicy,
+    SamplingPolicy,
     Uniform,
+    register_retention,
+    register_sampling,
 )
 
 __version__ = "0.1.0"
@@ -26,14 +33,21 @@ __all__ = [
     "KDE",
     "TDE",
     "Batch",
+    "Box",
     "Full",
     "Hypothetical",
     "MagmanEnv",
     "MagmanParams",
+    "MemoryLayout",
+    "MemorySpec",
     "MixtureMemory",
     "Prioritized",
     "ReplayMemory",
     "Reservoir",
+    "RetentionPolicy",
+    "SamplingPolicy",
     "Uniform",
     "__version__",
+    "register_retention",
+    "register_sampling",
 ]

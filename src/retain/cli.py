@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 from retain.engine.config import TrainConfig
 from retain.engine.profiles import PROFILES, profile_config
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
-from retain.envs.reference import MPCConfig
+from retain.envs.planner import MPCConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +102,8 @@ def train(command: TrainCommand) -> None:
     config = TrainConfig(
         **{f.name: getattr(command, f.name) for f in dataclasses.fields(TrainConfig)}
     )
-    from retain.engine.run import run, write_result
+    from retain.engine.driver import run
+    from retain.engine.results import write_result
 
     result = run(config, progress=command.progress)
     print(result.summary())
@@ -269,10 +270,8 @@ class OptimalCommand:
 
 def optimal(command: OptimalCommand) -> None:
     """Run ``retain optimal``: print the reference's score per start."""
-    import json
-
-    from retain._files import atomic_write
-    from retain.envs.reference import reference
+    from retain.envs.planner import reference
+    from retain.persist import write_json
 
     config = profile_config(TrainConfig(n_coils=command.n_coils), command.profile)
     changes = {
@@ -294,7 +293,7 @@ def optimal(command: OptimalCommand) -> None:
         f"{result.zero_generalization:.3f}; {result.seconds:.1f} s"
     )
     if command.out is not None:
-        atomic_write(Path(command.out), json.dumps(result._asdict(), indent=2).encode())
+        write_json(Path(command.out), result._asdict())
         print(f"written to {command.out}")
 
 

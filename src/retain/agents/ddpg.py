@@ -1,4 +1,6 @@
-"""DDPG (Lillicrap et al.; paper Sec. II-A, SPEC §2) as pure JAX functions over plain pytrees.
+"""DDPG (Lillicrap et al.; paper Sec. II-A) as pure JAX functions over plain pytrees.
+
+Every constant and its source: docs/protocol.md, "The learner".
 
 Networks work on normalized inputs: states and actions in [-1, 1]. The actor ends in tanh, so
 its output is a normalized action; the environment's action is its affine image.
@@ -47,7 +49,8 @@ __all__ = [
 
 @dataclasses.dataclass(frozen=True)
 class DDPGConfig:
-    """DDPG hyper-parameters (SPEC §2; the paper gives none, these follow the authors' code)."""
+    """DDPG hyper-parameters (the paper gives none; these follow the authors' code, see
+    docs/protocol.md, "The learner")."""
 
     actor_hidden: tuple[int, ...] = (50, 50)
     """Hidden layer sizes of the actor (ReLU)."""

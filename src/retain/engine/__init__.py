@@ -1,11 +1,19 @@
-"""Training engine: ``train(config, key)`` for one trial, vmapped over trials, and its driver."""
+"""Training engine: ``train(config, key)`` for one trial, vmapped over trials, and its driver.
 
-from retain.engine.config import TrainConfig
+Modules: :mod:`~retain.engine.config` (``TrainConfig`` and the named memory layouts),
+:mod:`~retain.engine.training` (the pure functions: ``train``, ``block``, ``init_trial``, ...),
+:mod:`~retain.engine.driver` (``run``: progress, trial batches), :mod:`~retain.engine.results`
+(results directories), :mod:`~retain.engine.profiles` (the open choices as profiles).
+"""
+
+from retain.engine.config import MEMORY_PRESETS, TrainConfig
+from retain.engine.driver import run
 from retain.engine.profiles import PROFILES, Factor, apply_overrides, profile_config
-from retain.engine.run import RunResult, read_result, run, write_result
-from retain.engine.train import Metrics, train, train_trials
+from retain.engine.results import RunResult, read_result, write_result
+from retain.engine.training import Metrics, train, train_trials
 
 __all__ = [
+    "MEMORY_PRESETS",
     "PROFILES",
     "Factor",
     "Metrics",

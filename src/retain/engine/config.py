@@ -7,50 +7,65 @@ directory's ``config.json`` holds.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any, Literal
 
 from retain._checks import require_int, require_number, require_positive
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.envs import magman
 from retain.envs.magman import MagmanParams
 from retain.memory.core import MAX_CAPACITY
+from retain.memory.hypothetical import Hypothetical
+from retain.memory.layout import MemoryLayout, MemorySpec
+from retain.memory.policy import RetentionPolicy, SamplingPolicy
+from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir
+from retain.memory.sampling import Constant, Linear, Prioritized, Uniform
 
-MemoryKind = Literal["fifo", "kde", "tde", "reservoir", "full", "dual", "hypothetical"]
+MemoryKind = Literal["fifo", "kde", "tde", "reservoir", "full", "dual", "hypothetical", "custom"]
 SamplingKind = Literal["uniform", "prioritized"]
 MEMORY_KINDS: tuple[str, ...] = MemoryKind.__args__
 SAMPLING_KINDS: tuple[str, ...] = SamplingKind.__args__
+
+#: Field metadata of the inputs of the named layouts (``memory`` presets): once the layout is
+#: built, the engine reads it and none of these.
+PRESET = {"preset": True}
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """DDPG on the magnetic manipulator, all trials of one configuration in one program."""
 
-    memory: MemoryKind = "fifo"
-    """fifo, kde, tde, reservoir, full: one memory of `capacity`. dual: the paper's method, FIFO
-    D_π of `capacity` + KDE D_U of `uniform_capacity` mixed with probability `beta`.
-    hypothetical: FIFO fed uniform synthetic experiences with probability `alpha`."""
-    capacity: int = 2000
+    memory: MemoryKind = dataclasses.field(default="fifo", metadata=PRESET)
+    """A named memory layout. fifo, kde, tde, reservoir, full: one memory of `capacity`. dual:
+    the paper's method, FIFO D_π of `capacity` + KDE D_U of `uniform_capacity` mixed with
+    probability `beta`. hypothetical: FIFO fed uniform synthetic experiences with probability
+    `alpha`. custom: the layout given in `memories` (Python API)."""
+    capacity: int = dataclasses.field(default=2000, metadata=PRESET)
     """Experiences in the (first) memory; 2000 = 10 episodes."""
-    uniform_capacity: int = 2000
+    uniform_capacity: int = dataclasses.field(default=2000, metadata=PRESET)
     """dual only: experiences in the KDE memory D_U."""
-    beta: float = 0.25
+    beta: float = dataclasses.field(default=0.25, metadata=PRESET)
     """dual only: probability that a batch element comes from D_U (the paper's β)."""
-    beta_final: float | None = None
+    beta_final: float | None = dataclasses.field(default=None, metadata=PRESET)
     """dual only: if set, β rises linearly from `beta` to this over `beta_ramp_episodes`."""
-    beta_ramp_episodes: int = 1500
+    beta_ramp_episodes: int = dataclasses.field(default=1500, metadata=PRESET)
     """dual only: episodes over which β rises to `beta_final`."""
-    alpha: float = 0.5
+    alpha: float = dataclasses.field(default=0.5, metadata=PRESET)
     """hypothetical only: probability that an experience is replaced by a uniform synthetic one."""
-    kde_c: float = 10.0
+    kde_c: float = dataclasses.field(default=10.0, metadata=PRESET)
     """KDE kernel constant C (C_d = 2 / C on normalized coordinates)."""
-    sampling: SamplingKind = "uniform"
+    sampling: SamplingKind = dataclasses.field(default="uniform", metadata=PRESET)
     """How batches are drawn from each memory: uniform or prioritized (proportional, by |TD|)."""
-    per_alpha: float = 0.6
+    per_alpha: float = dataclasses.field(default=0.6, metadata=PRESET)
     """prioritized only: priority exponent α."""
-    per_beta: float = 0.4
+    per_beta: float = dataclasses.field(default=0.4, metadata=PRESET)
     """prioritized only: importance-sampling exponent β."""
-    passive: bool = False
+    passive: bool = dataclasses.field(default=False, metadata=PRESET)
     """Also feed the stream to passive FIFO, TDE and KDE memories of `capacity` that the agent
     never learns from (Fig. 4); the passive TDE's errors are recomputed once per episode."""
+    memories: MemoryLayout | None = None
+    """custom only: the memories, their mixture and writer (a retain.memory.MemoryLayout); the
+    fields above marked "only" are then unused."""
     trials: int = 30
     """Independent trials (vmapped: all run in one compiled program)."""
     episodes: int = 2000
@@ -112,9 +127,22 @@ class TrainConfig:
         for name in ("passive", "replacement"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
-        if not self.replacement and self.sampling != "uniform":
-            raise ValueError("replacement=False draws uniformly; it needs sampling='uniform'")
         _ = self.params  # the physics fields (coil_origin, rail_*, reward_scale) are its checks
+        if self.memory == "custom" and self.memories is None:
+            raise ValueError(
+                "memory='custom' needs memories= (a retain.memory.MemoryLayout; Python API only)"
+            )
+        if self.memory != "custom" and self.memories is not None:
+            raise ValueError(
+                f"memories= (a MemoryLayout) goes with memory='custom', not {self.memory!r}"
+            )
+        if self.memories is not None and not isinstance(self.memories, MemoryLayout):
+            raise ValueError(f"memories must be a MemoryLayout, got {self.memories!r}")
+        layout = self.layout
+        if not self.replacement and not all(
+            isinstance(m.sampler, Uniform) for m in layout.memories
+        ):
+            raise ValueError("replacement=False draws uniformly; it needs sampling='uniform'")
         if not isinstance(self.ddpg, DDPGConfig):
             raise ValueError("ddpg must be a DDPGConfig")
         if not isinstance(self.exploration, ExplorationConfig):
@@ -133,13 +161,32 @@ class TrainConfig:
         )
 
     @property
+    def layout(self) -> MemoryLayout:
+        """The memories this config learns from: ``memories``, or the named layout ``memory``
+        built from the preset fields."""
+        if self.memories is not None:
+            return self.memories
+        return MEMORY_PRESETS[self.memory](self)
+
+    @property
     def evaluations(self) -> int:
         """Number of evaluations per trial: before training and after every `eval_every`."""
         return self.episodes // self.eval_every + 1
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-able dict (nested configs as dicts)."""
-        return dataclasses.asdict(self)
+        """A JSON-able dict (nested configs as dicts; a custom layout's policies must be
+        registered)."""
+        data: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "memories":
+                if value is not None:  # preset configs keep the config.json they always had
+                    data[f.name] = value.to_dict()
+            elif dataclasses.is_dataclass(value):
+                data[f.name] = dataclasses.asdict(value)
+            else:
+                data[f.name] = value
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
@@ -164,4 +211,77 @@ class TrainConfig:
             data[name] = kind(
                 **{k: tuple(v) if isinstance(v, list) else v for k, v in data[name].items()}
             )
+        if data.get("memories") is not None:
+            # the writer's simulator is this config's simulator: build the rest first
+            physics = cls(**{**data, "memory": "fifo", "memories": None})
+            simulate = magman.simulator(physics.params)
+            data["memories"] = MemoryLayout.from_dict(data["memories"], simulate)
         return cls(**data)
+
+
+# ----------------------------------------------------------------------- named layouts
+
+
+def _sampler(config: TrainConfig) -> SamplingPolicy:
+    if config.sampling == "prioritized":
+        return Prioritized(alpha=config.per_alpha, beta=config.per_beta)
+    return Uniform()
+
+
+def _kde(config: TrainConfig) -> KDE:
+    params = config.params
+    return KDE.from_box(params.state_box + params.action_box, C=config.kde_c)
+
+
+def _observers(config: TrainConfig) -> tuple[MemorySpec, ...]:
+    if not config.passive:
+        return ()
+    return tuple(MemorySpec(r, config.capacity) for r in (FIFO(), TDE(), _kde(config)))
+
+
+def _single(retention: Callable[[TrainConfig], RetentionPolicy]) -> Callable:
+    def build(config: TrainConfig) -> MemoryLayout:
+        memory = MemorySpec(retention(config), config.capacity, _sampler(config))
+        return MemoryLayout((memory,), observers=_observers(config))
+
+    return build
+
+
+def _dual(config: TrainConfig) -> MemoryLayout:
+    sampler = _sampler(config)
+    if config.beta_final is None:
+        mixture = Constant(config.beta)
+    else:
+        mixture = Linear(config.beta, config.beta_final, config.beta_ramp_episodes)
+    return MemoryLayout(
+        (
+            MemorySpec(FIFO(), config.capacity, sampler),
+            MemorySpec(_kde(config), config.uniform_capacity, sampler),
+        ),
+        mixture=mixture,
+        observers=_observers(config),
+    )
+
+
+def _hypothetical(config: TrainConfig) -> MemoryLayout:
+    params = config.params
+    writer = Hypothetical(
+        alpha=config.alpha,
+        state_box=params.state_box,
+        action_box=params.action_box,
+        simulate=magman.simulator(params),
+    )
+    memory = MemorySpec(FIFO(), config.capacity, _sampler(config))
+    return MemoryLayout((memory,), writer=writer, observers=_observers(config))
+
+
+#: The named layouts of ``TrainConfig.memory``, built from the config's preset fields.
+MEMORY_PRESETS: dict[str, Callable[[TrainConfig], MemoryLayout]] = {
+    "fifo": _single(lambda config: FIFO()),
+    "kde": _single(_kde),
+    "tde": _single(lambda config: TDE()),
+    "reservoir": _single(lambda config: Reservoir()),
+    "full": _single(lambda config: Full()),
+    "dual": _dual,
+    "hypothetical": _hypothetical,
+}

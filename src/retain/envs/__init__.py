@@ -4,7 +4,7 @@ import gymnasium as gym
 
 from retain.envs import magman
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv, MagmanParams
-from retain.envs.reference import MPCConfig, ReferenceResult, reference
+from retain.envs.planner import MPCConfig, ReferenceResult, reference
 from retain.envs.vector import EnvState, FunctionalMagman, MagmanVectorEnv
 
 ENV_ID = "retain/Magman-v0"

@@ -1,4 +1,6 @@
-"""The magnetic manipulator ("Magman") of de Bruin et al. (IROS 2016), SPEC §1.
+"""The magnetic manipulator ("Magman") of de Bruin et al. (IROS 2016).
+
+Every constant and its source: docs/protocol.md, "The task".
 
 A steel ball rolls on a rail above ``n_coils`` electromagnets; the learner sets the coil currents.
 
@@ -31,7 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -41,6 +43,7 @@ import numpy as np
 from gymnasium import spaces
 
 from retain._checks import require_int, require_number, require_positive
+from retain.box import Box
 
 Array = jax.Array
 
@@ -61,6 +64,7 @@ __all__ = [
     "performance",
     "reset_options",
     "reward",
+    "simulator",
     "start_states",
     "step",
     "transition",
@@ -68,7 +72,7 @@ __all__ = [
 
 #: Training / task start state (y [m], ẏ [m/s]).
 TASK_START: tuple[float, float] = (0.0, 0.0)
-#: Generalization start states (after the authors' code), SPEC §1.
+#: Generalization start states (after the authors' code; docs/protocol.md, "The task").
 GENERALIZATION_STARTS: tuple[tuple[float, float], ...] = (
     (0.07, 0.0),
     (0.035, -0.1),
@@ -79,7 +83,8 @@ GENERALIZATION_STARTS: tuple[tuple[float, float], ...] = (
 
 @dataclasses.dataclass(frozen=True)
 class MagmanParams:
-    """Physical and task constants of the magnetic manipulator (paper Table I, SPEC §1).
+    """Physical and task constants of the magnetic manipulator (paper Table I; docs/protocol.md,
+    "The task").
 
     Frozen and hashable, so it can be a static argument of ``jax.jit`` or closed over.
     """
@@ -148,24 +153,34 @@ class MagmanParams:
         return tuple(self.coil_origin + self.coil_spacing * i for i in range(self.n_coils))
 
     @property
+    def state_box(self) -> Box:
+        """The state box used for normalization: y in [y_min, y_max], ẏ in [-v_max, v_max]."""
+        return Box((self.y_min, -self.v_max), (self.y_max, self.v_max))
+
+    @property
+    def action_box(self) -> Box:
+        """The currents box: [0, u_max] per coil, n_coils dimensions."""
+        return Box((0.0,) * self.n_coils, (self.u_max,) * self.n_coils)
+
+    @property
     def state_low(self) -> tuple[float, float]:
-        """Lower corner of the state box used for normalization: (y_min, -v_max)."""
-        return (self.y_min, -self.v_max)
+        """Lower corner of :attr:`state_box`: (y_min, -v_max)."""
+        return self.state_box.low
 
     @property
     def state_high(self) -> tuple[float, float]:
-        """Upper corner of the state box used for normalization: (y_max, v_max)."""
-        return (self.y_max, self.v_max)
+        """Upper corner of :attr:`state_box`: (y_max, v_max)."""
+        return self.state_box.high
 
     @property
     def action_low(self) -> tuple[float, ...]:
         """Lowest current per coil [A], shape (n_coils,)."""
-        return (0.0,) * self.n_coils
+        return self.action_box.low
 
     @property
     def action_high(self) -> tuple[float, ...]:
         """Highest current per coil [A], shape (n_coils,)."""
-        return (self.u_max,) * self.n_coils
+        return self.action_box.high
 
 
 # --------------------------------------------------------------------------- pure dynamics
@@ -281,21 +296,26 @@ def transition(params: MagmanParams, state: Array, action: Array) -> tuple[Array
     return next_state, reward(params, next_state, off_rail(params, moved))
 
 
+@functools.cache
+def simulator(params: MagmanParams) -> Callable[[Array, Array], tuple[Array, Array]]:
+    """:func:`transition` bound to ``params``: ``(state, action) -> (next_state, reward)``, the
+    same object for equal params (so layouts holding it compare and hash by value)."""
+    return functools.partial(transition, params)
+
+
 def normalize_state(params: MagmanParams, state: Array) -> Array:
     """Map (y, ẏ) from the normalization box to [-1, 1]. Shape (..., 2)."""
-    low = jnp.asarray(params.state_low, dtype=jnp.result_type(state))
-    high = jnp.asarray(params.state_high, dtype=low.dtype)
-    return 2.0 * (state - low) / (high - low) - 1.0
+    return params.state_box.normalize(jnp.asarray(state))
 
 
 def normalize_action(params: MagmanParams, action: Array) -> Array:
     """Map currents from [0, u_max] to [-1, 1]. Shape (..., n_coils)."""
-    return 2.0 * action / params.u_max - 1.0
+    return params.action_box.normalize(jnp.asarray(action))
 
 
 def denormalize_action(params: MagmanParams, action: Array) -> Array:
     """Map normalized actions from [-1, 1] to currents in [0, u_max]. Shape (..., n_coils)."""
-    return (action + 1.0) * (0.5 * params.u_max)
+    return params.action_box.denormalize(jnp.asarray(action))
 
 
 # ----------------------------------------------------------------------- Gymnasium env

@@ -1,4 +1,5 @@
-"""The paper's experiments (SPEC §4): which configurations each figure needs, at three scales.
+"""The paper's experiments (docs/protocol.md, "Memories and experiments"): which configurations
+each figure needs, at three scales.
 
 A *run* is one named :class:`~retain.engine.config.TrainConfig`; a figure is a tuple of runs.
 Runs shared by two figures (FIFO is α = 0 of Fig. 3 and the baseline of Fig. 5) are trained once.

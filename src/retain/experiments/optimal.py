@@ -13,11 +13,12 @@ import json
 import os
 from pathlib import Path
 
-from retain._files import atomic_write
 from retain.engine.config import TrainConfig
-from retain.envs.reference import GridConfig, MPCConfig, ReferenceResult, reference
+from retain.envs.planner import GridConfig, MPCConfig, ReferenceResult, reference
+from retain.persist import read_checked, write_json
 
 REFERENCE_FORMAT = "retain.reference"
+REFERENCE_VERSION = 1
 
 #: Cheap settings for smoke-scale runs (tests): same algorithm, far fewer samples.
 SMOKE_MPC = MPCConfig(
@@ -43,15 +44,19 @@ def cached_reference(config: TrainConfig, out: str | os.PathLike, seed: int = 0)
     )
     path = Path(out) / "reference" / f"{hashlib.sha256(key.encode()).hexdigest()[:16]}.json"
     try:
-        held = json.loads(path.read_text())
-        if held.get("format") == REFERENCE_FORMAT and held.get("key") == key:
+        held = read_checked(path, REFERENCE_FORMAT, REFERENCE_VERSION, "reference")
+        if held.get("key") == key:
             return ReferenceResult(
                 **{**held["result"], "per_start": tuple(held["result"]["per_start"])}
             )
-    except (OSError, ValueError, TypeError, KeyError):
+    except (ValueError, TypeError, KeyError):
         pass  # absent or damaged: compute it again
     result = reference(params, mpc, seed)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    record = {"format": REFERENCE_FORMAT, "key": key, "result": result._asdict()}
-    atomic_write(path, json.dumps(record, indent=2).encode())
+    record = {
+        "format": REFERENCE_FORMAT,
+        "version": REFERENCE_VERSION,
+        "key": key,
+        "result": result._asdict(),
+    }
+    write_json(path, record)
     return result

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -13,11 +14,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
-from retain.engine.run import RunResult
+from retain.engine.results import RunResult
 from retain.envs.magman import MagmanParams
 from retain.experiments.figures import Run
 from retain.experiments.stats import collapsed, final, iqm_band, t_band
 from retain.memory.diagnostics import coverage, density_map
+from retain.persist import write_atomic
 
 #: One colour per method, the same in every figure.
 COLORS: dict[str, str] = {
@@ -33,18 +35,15 @@ COLORS: dict[str, str] = {
     "passive-tde": "#d62728",
     "passive-kde": "#ff7f0e",
 }
-STATE_LOW = MagmanParams().state_low
-STATE_HIGH = MagmanParams().state_high
+STATE_BOX = MagmanParams().state_box
 
 
 def _save(fig: plt.Figure, stem: Path) -> list[Path]:
     paths = []
     for suffix in (".png", ".pdf"):
-        path = stem.with_suffix(suffix)
-        temporary = path.with_name(f".{path.name}.tmp{suffix}")
-        fig.savefig(temporary, dpi=150, bbox_inches="tight")
-        temporary.replace(path)
-        paths.append(path)
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=suffix[1:], dpi=150, bbox_inches="tight")
+        paths.append(write_atomic(stem.with_suffix(suffix), buffer.getvalue()))
     plt.close(fig)
     return paths
 
@@ -92,7 +91,7 @@ def learning_curves(
 
 def coverages(states: np.ndarray, bins: int = 20) -> np.ndarray:
     """Grid coverage of each trial's memory over the state domain. (trials, n, 2) -> (trials,)."""
-    return np.array([coverage(s, STATE_LOW, STATE_HIGH, bins=bins) for s in states])
+    return np.array([coverage(s, STATE_BOX, bins=bins) for s in states])
 
 
 def density_maps(result: RunResult, stem: Path, C: float = 40.0, trial: int = 0) -> list[Path]:
@@ -104,11 +103,11 @@ def density_maps(result: RunResult, stem: Path, C: float = 40.0, trial: int = 0)
     """
     names = (("fifo", "(a) FIFO"), ("tde", "(b) TDE"), ("kde", "(c) KDE (distribution-based)"))
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.6), sharey=True, layout="constrained")
-    extent = (STATE_LOW[0], STATE_HIGH[0], STATE_LOW[1], STATE_HIGH[1])
+    extent = (STATE_BOX.low[0], STATE_BOX.high[0], STATE_BOX.low[1], STATE_BOX.high[1])
     image = None
     for ax, (name, heading) in zip(axes, names, strict=True):
         states = result.passive[name]
-        _, _, density = density_map(states[trial], STATE_LOW, STATE_HIGH, C=C, resolution=120)
+        _, _, density = density_map(states[trial], STATE_BOX, C=C, resolution=120)
         image = ax.imshow(
             density, origin="lower", extent=extent, aspect="auto", cmap="viridis", vmin=0.0
         )

@@ -1,5 +1,6 @@
 """``DIR/report.md``: figures, final-performance and coverage tables, and the paper's claims
-(SPEC §4) each decided by a stated one-sided test at level 0.05, computed from stored results."""
+(docs/protocol.md, "Memories and experiments") each decided by a stated one-sided test at level
+0.05, computed from stored results."""
 
 from __future__ import annotations
 
@@ -10,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from retain._files import atomic_write
-from retain.engine.run import RunResult
-from retain.envs.reference import ReferenceResult
+from retain.engine.results import RunResult
+from retain.envs.planner import ReferenceResult
 from retain.experiments import plots, stats
 from retain.experiments.figures import Run, runs
 from retain.experiments.optimal import cached_reference
 from retain.experiments.sweep import collect, read_sweep_file
+from retain.persist import write_atomic
 
 ALPHA = 0.05
 
@@ -305,5 +306,5 @@ def render(
         tests = "<br>".join(t.describe() for t in claim.tests)
         lines.append(f"| {claim.statement} | {verdict} | {tests} |")
     path = out / "report.md"
-    atomic_write(path, ("\n".join(lines) + "\n").encode())
+    write_atomic(path, ("\n".join(lines) + "\n").encode())
     return path, found, table

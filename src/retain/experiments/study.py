@@ -25,12 +25,13 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from retain._files import atomic_write
 from retain.engine.profiles import FACTORS, PROFILES, apply_overrides, flatten, profile_config
 from retain.experiments.figures import SCALE_SPECS, Run, ScaleSpec
-from retain.experiments.sweep import Backend, Job, execute_jobs, read_record
+from retain.experiments.sweep import Backend, Job, execute_jobs
+from retain.persist import read_checked, write_json
 
 STUDY_FORMAT = "retain.study"
+STUDY_VERSION = 1
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 
 #: Study scales: smoke (tests), screen (10 trials x 2000 episodes), confirm (30 x 2000).
@@ -263,13 +264,13 @@ def plan(study: Study, scale: str, seed: int = 0) -> list[Job]:
 
 def read_study_file(out: str | os.PathLike) -> dict[str, Any]:
     """What a study directory holds (``study.json``); ValueError if absent or damaged."""
-    return read_record(
-        out,
-        "study.json",
+    return read_checked(
+        Path(out) / "study.json",
+        STUDY_FORMAT,
+        STUDY_VERSION,
         "study",
         lambda held: (
-            held.get("format") == STUDY_FORMAT
-            and held.get("scale") in STUDY_SCALES
+            held.get("scale") in STUDY_SCALES
             and isinstance(held.get("seed"), int)
             and isinstance(held.get("study"), dict)
         ),
@@ -316,7 +317,13 @@ def execute(
     holds another study, scale or seed. Returns {"done", "ran", "seconds"}."""
     out = Path(out)
     jobs = plan(study, scale, seed)
-    record = {"format": STUDY_FORMAT, "scale": scale, "seed": seed, "study": study.to_dict()}
+    record = {
+        "format": STUDY_FORMAT,
+        "version": STUDY_VERSION,
+        "scale": scale,
+        "seed": seed,
+        "study": study.to_dict(),
+    }
     if (out / "study.json").exists():  # the same study may change (cells kept by config)
         held = read_study_file(out)
         same = (held["study"].get("name"), held["scale"], held["seed"]) == (
@@ -333,6 +340,6 @@ def execute(
 
     def write_record() -> None:
         out.mkdir(parents=True, exist_ok=True)
-        atomic_write(out / "study.json", json.dumps(record, indent=2).encode())
+        write_json(out / "study.json", record)
 
     return execute_jobs(jobs, out, backend, progress, address, workers, write_record)

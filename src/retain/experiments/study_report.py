@@ -9,9 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from retain._files import atomic_write
-from retain.engine.run import RunResult
-from retain.envs.reference import ReferenceResult
+from retain.engine.results import RunResult
+from retain.envs.planner import ReferenceResult
 from retain.experiments import plots, stats
 from retain.experiments.optimal import cached_reference
 from retain.experiments.report import (
@@ -25,6 +24,7 @@ from retain.experiments.report import (
 )
 from retain.experiments.study import Study, runs, stored_study
 from retain.experiments.sweep import collect
+from retain.persist import write_atomic
 
 
 def _fmt_overrides(overrides: dict) -> str:
@@ -162,5 +162,5 @@ def render_study(out: str | os.PathLike) -> Path:
             tests = "; ".join(t.describe() for t in claim.tests)
             lines.append(f"- **{v}**, {claim.statement}: {verdict}. {tests}")
     path = out / "study.md"
-    atomic_write(path, ("\n".join(lines) + "\n").encode())
+    write_atomic(path, ("\n".join(lines) + "\n").encode())
     return path

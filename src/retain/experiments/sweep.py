@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import json
 import multiprocessing
 import os
 import time
@@ -25,22 +24,17 @@ from typing import Literal
 import numpy as np
 from tqdm.auto import tqdm
 
-from retain._files import atomic_write
 from retain.engine.config import TrainConfig
+from retain.engine.driver import require_fits_in_memory, run
 from retain.engine.profiles import PROFILES
-from retain.engine.run import (
-    RunResult,
-    read_result,
-    remove_stale_staging,
-    require_fits_in_memory,
-    run,
-    write_result,
-)
+from retain.engine.results import RunResult, read_result, write_result
 from retain.experiments.figures import FIGURES, SCALE_SPECS, Run, all_runs, figures
+from retain.persist import read_checked, remove_stale_staging, write_json
 
 Backend = Literal["local", "ray"]
 BACKENDS: tuple[str, ...] = Backend.__args__
 SWEEP_FORMAT = "retain.sweep"
+SWEEP_VERSION = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,38 +72,19 @@ def is_done(job: Job, out: Path) -> bool:
     return result.config == job.run.config and result.first_trial == job.first
 
 
-def read_record(
-    out: str | os.PathLike, name: str, what: str, valid: Callable[[dict], bool]
-) -> dict:
-    """The JSON record ``out/name`` that describes a directory (a sweep or a study).
-
-    ValueError if there is none, it is damaged, or ``valid`` refuses it (not retain's ``what``).
-    """
-    path = Path(out) / name
-    try:
-        held = json.loads(path.read_text())
-    except OSError as error:
-        raise ValueError(f"{out} holds no retain {what} (no readable {name})") from error
-    except ValueError as error:
-        raise ValueError(f"{path} is damaged ({error}); remove it or use another --out") from error
-    if not (isinstance(held, dict) and valid(held)):
-        raise ValueError(f"{path} is not a retain {what} record; remove it or use another --out")
-    return held
-
-
 def read_sweep_file(out: str | os.PathLike) -> dict:
     """The record of what a reproduction directory holds: format, scale, seed, figures,
     profile ("paper-text" for records written before profiles existed).
 
     ValueError if there is none, or it is damaged or not retain's.
     """
-    return read_record(
-        out,
-        "sweep.json",
+    return read_checked(
+        Path(out) / "sweep.json",
+        SWEEP_FORMAT,
+        SWEEP_VERSION,
         "reproduction",
         lambda held: (
-            held.get("format") == SWEEP_FORMAT
-            and held.get("scale") in SCALE_SPECS
+            held.get("scale") in SCALE_SPECS
             and isinstance(held.get("seed"), int)
             and isinstance(held.get("figures"), list)
             and all(f in FIGURES for f in held["figures"])
@@ -139,12 +114,13 @@ def _write_sweep_file(
     out.mkdir(parents=True, exist_ok=True)
     record = {
         "format": SWEEP_FORMAT,
+        "version": SWEEP_VERSION,
         "scale": scale,
         "seed": seed,
         "figures": figures_held,
         "profile": profile,
     }
-    atomic_write(out / "sweep.json", json.dumps(record, indent=2).encode())
+    write_json(out / "sweep.json", record)
 
 
 def _train_job(config, trials: tuple[int, int]) -> RunResult:

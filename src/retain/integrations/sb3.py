@@ -48,12 +48,14 @@ except ImportError as error:  # pragma: no cover - depends on the installed extr
     ) from error
 
 from retain._checks import require_int, require_number
+from retain.box import Box
 from retain.envs.magman import MagmanParams
+from retain.memory.policy import RetentionPolicy, uses_td_errors
 from retain.memory.replay import ReplayMemory
-from retain.memory.retention import KDE, TDE, Retention
+from retain.memory.retention import KDE
 from retain.memory.sampling import Constant, Linear
 
-__all__ = ["DualReplayBuffer", "KDEReplayBuffer", "kde_bounds", "magman_kde_bounds"]
+__all__ = ["DualReplayBuffer", "KDEReplayBuffer", "kde_box", "magman_kde_bounds"]
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -69,40 +71,41 @@ def _flat_dims(observation_space: spaces.Space, action_space: spaces.Space) -> t
     return int(np.prod(observation_space.shape)), int(np.prod(action_space.shape))
 
 
-def kde_bounds(
+def kde_box(
     observation_space: spaces.Box,
     action_space: spaces.Box,
     low: Any = None,
     high: Any = None,
-) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """KDE bounds (low, high), each of length obs_dim + action_dim.
+) -> Box:
+    """The KDE's state-action :class:`~retain.box.Box`, obs_dim + action_dim dimensions.
 
     Defaults: the observation space's bounds, then [-1, 1] per action dimension (SB3's scaled
     actions). Raises ValueError when a default bound is infinite.
     """
     obs_dim, act_dim = _flat_dims(observation_space, action_space)
-    bounds = []
-    for name, given, default in (
-        ("low", low, np.concatenate([observation_space.low.ravel(), -np.ones(act_dim)])),
-        ("high", high, np.concatenate([observation_space.high.ravel(), np.ones(act_dim)])),
-    ):
+    defaults = {
+        "low": np.concatenate([observation_space.low.ravel(), -np.ones(act_dim)]),
+        "high": np.concatenate([observation_space.high.ravel(), np.ones(act_dim)]),
+    }
+    bounds = {}
+    for name, given in (("low", low), ("high", high)):
         if given is None:
-            infinite = np.flatnonzero(~np.isfinite(default)).tolist()
+            infinite = np.flatnonzero(~np.isfinite(defaults[name])).tolist()
             if infinite:
                 raise ValueError(
                     f"observation dimension(s) {infinite} are unbounded in {observation_space}; "
                     f"pass replay_buffer_kwargs=dict(low=..., high=...) with {obs_dim + act_dim} "
                     f"values each ({obs_dim} observation, then {act_dim} action dimensions)"
                 )
-            given = default
-        values = np.asarray(given, dtype=np.float64).ravel()
+            given = defaults[name]
+        values = np.ravel(np.asarray(given, dtype=object))
         if values.shape != (obs_dim + act_dim,):
             raise ValueError(
                 f"KDE {name} must have {obs_dim + act_dim} values ({obs_dim} observation, then "
                 f"{act_dim} action dimensions), got {values.shape[0]}"
             )
-        bounds.append(tuple(float(v) for v in values))
-    return bounds[0], bounds[1]
+        bounds[name] = values
+    return Box.of(bounds["low"], bounds["high"], "KDE")
 
 
 def magman_kde_bounds(params: MagmanParams | None = None) -> dict[str, tuple[float, ...]]:
@@ -112,10 +115,8 @@ def magman_kde_bounds(params: MagmanParams | None = None) -> dict[str, tuple[flo
     ``replay_buffer_kwargs=dict(**magman_kde_bounds(), beta=0.25)``.
     """
     params = MagmanParams() if params is None else params
-    return {
-        "low": params.state_low + (-1.0,) * params.n_coils,
-        "high": params.state_high + (1.0,) * params.n_coils,
-    }
+    box = params.state_box + Box((-1.0,) * params.n_coils, (1.0,) * params.n_coils)
+    return {"low": box.low, "high": box.high}
 
 
 def _default_seed(action_space: spaces.Space) -> int:
@@ -141,12 +142,12 @@ class _Memory:
         observation_space: spaces.Box,
         action_space: spaces.Box,
         n_envs: int,
-        retention: Retention,
+        retention: RetentionPolicy,
         seed: int,
     ) -> None:
-        if isinstance(retention, TDE):
+        if uses_td_errors(retention):
             raise ValueError(
-                "TDE retention needs TD errors, which SB3's algorithms do not report to their "
+                f"{retention!r} needs TD errors, which SB3's algorithms do not report to their "
                 "buffer; use KDE, FIFO, Reservoir or Full"
             )
         self.obs_shape = tuple(observation_space.shape)
@@ -254,13 +255,13 @@ class KDEReplayBuffer(ReplayBuffer):
         low: Any = None,
         high: Any = None,
         C: float = 10.0,
-        retention: Retention | None = None,
+        retention: RetentionPolicy | None = None,
         seed: int | None = None,
     ) -> None:
         _check_sb3_options(optimize_memory_usage)
         require_int("buffer_size", buffer_size, 1)
         if retention is None:
-            retention = KDE(*kde_bounds(observation_space, action_space, low, high), C=C)
+            retention = KDE.from_box(kde_box(observation_space, action_space, low, high), C=C)
         seed = _default_seed(action_space) if seed is None else seed
         # The experiences live in the retain memory, so SB3's arrays are not allocated.
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs)
@@ -338,7 +339,7 @@ class DualReplayBuffer(ReplayBuffer):
         require_int("kde_size", kde_size, 1)
         if not isinstance(beta, Constant | Linear):
             beta = require_number("beta", beta, 0.0, 1.0)
-        retention = KDE(*kde_bounds(observation_space, action_space, low, high), C=C)
+        retention = KDE.from_box(kde_box(observation_space, action_space, low, high), C=C)
         seed = _default_seed(action_space) if seed is None else require_int("seed", seed, 0)
         super().__init__(
             buffer_size,

@@ -2,11 +2,23 @@
 
 Functional core (pure JAX, jit/vmap-able): :mod:`retain.memory.core`.
 Imperative facade: :class:`ReplayMemory`, :class:`MixtureMemory`.
+Policies are :class:`RetentionPolicy` / :class:`SamplingPolicy` (write your own and register
+it); a set of memories is a :class:`MemoryLayout` of :class:`MemorySpec`.
 """
 
 from retain.memory import core, diagnostics
 from retain.memory.diagnostics import coverage, density_map
 from retain.memory.hypothetical import Hypothetical
+from retain.memory.layout import Knobs, MemoryLayout, MemorySpec
+from retain.memory.policy import (
+    RetentionPolicy,
+    SamplingPolicy,
+    register_retention,
+    register_sampling,
+    registered_retention,
+    registered_sampling,
+    uses_td_errors,
+)
 from retain.memory.replay import MixtureMemory, ReplayMemory
 from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir, resync
 from retain.memory.sampling import Batch, Constant, Linear, Prioritized, Uniform
@@ -21,16 +33,26 @@ __all__ = [
     "Experience",
     "Full",
     "Hypothetical",
+    "Knobs",
     "Linear",
+    "MemoryLayout",
+    "MemorySpec",
     "MemoryState",
     "MixtureMemory",
     "Prioritized",
     "ReplayMemory",
     "Reservoir",
+    "RetentionPolicy",
+    "SamplingPolicy",
     "Uniform",
     "core",
     "coverage",
     "density_map",
     "diagnostics",
+    "register_retention",
+    "register_sampling",
+    "registered_retention",
+    "registered_sampling",
     "resync",
+    "uses_td_errors",
 ]

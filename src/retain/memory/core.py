@@ -13,12 +13,14 @@ Run KDE memories in x64 mode (``with jax.enable_x64(True)``) for exact float64 d
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import jax
 import jax.numpy as jnp
 
 from retain._checks import require_int
 from retain._resources import require_fits, tree_bytes
-from retain.memory.retention import Retention
+from retain.memory.policy import RetentionPolicy
 from retain.memory.sampling import Batch, sample, sample_mixture
 from retain.memory.storage import (
     INDEX_DTYPE,
@@ -45,13 +47,14 @@ __all__ = [
     "as_experience",
     "estimate_bytes",
     "init",
+    "route_td_errors",
     "sample",
     "sample_mixture",
     "update_td_errors",
 ]
 
 
-def init(retention: Retention, capacity: int, state_dim: int, action_dim: int) -> MemoryState:
+def init(retention: RetentionPolicy, capacity: int, state_dim: int, action_dim: int) -> MemoryState:
     """An empty memory. Raises ValueError for sizes < 1 or a retention that does not fit, and
     MemoryError (with the estimated size) for a memory larger than the available RAM."""
     require_int("capacity", capacity, 1, MAX_CAPACITY)
@@ -64,12 +67,16 @@ def init(retention: Retention, capacity: int, state_dim: int, action_dim: int) -
     return _empty(retention, capacity, state_dim, action_dim)
 
 
-def estimate_bytes(retention: Retention, capacity: int, state_dim: int, action_dim: int) -> int:
+def estimate_bytes(
+    retention: RetentionPolicy, capacity: int, state_dim: int, action_dim: int
+) -> int:
     """Bytes an empty memory of these sizes occupies (computed from shapes; nothing allocated)."""
     return tree_bytes(jax.eval_shape(lambda: _empty(retention, capacity, state_dim, action_dim)))
 
 
-def _empty(retention: Retention, capacity: int, state_dim: int, action_dim: int) -> MemoryState:
+def _empty(
+    retention: RetentionPolicy, capacity: int, state_dim: int, action_dim: int
+) -> MemoryState:
     return MemoryState(
         storage=empty_storage(capacity, state_dim, action_dim),
         size=jnp.asarray(0, INDEX_DTYPE),
@@ -80,7 +87,7 @@ def _empty(retention: Retention, capacity: int, state_dim: int, action_dim: int)
 
 
 def add_one(
-    retention: Retention, mem: MemoryState, item: Experience, key: Array
+    retention: RetentionPolicy, mem: MemoryState, item: Experience, key: Array
 ) -> tuple[MemoryState, Array]:
     """Offer one experience (fields without a batch axis). Returns (memory, slot written or -1)."""
     full = mem.size >= mem.capacity
@@ -101,7 +108,7 @@ def add_one(
 
 
 def add(
-    retention: Retention, mem: MemoryState, item: Experience, key: Array
+    retention: RetentionPolicy, mem: MemoryState, item: Experience, key: Array
 ) -> tuple[MemoryState, Array]:
     """Offer one experience or a batch (leading axis B on every field), in order.
 
@@ -126,5 +133,30 @@ def update_td_errors(mem: MemoryState, indices: Array, td_errors: Array) -> Memo
 
     With duplicate indices, one of their values is kept.
     """
+    return route_td_errors((mem,), jnp.zeros_like(indices), indices, td_errors)[0]
+
+
+def route_td_errors(
+    mems: Sequence[MemoryState], source: Array, indices: Array, td_errors: Array
+) -> tuple[MemoryState, ...]:
+    """Record each batch element's |TD error| in the memory it came from.
+
+    Element b updates slot ``indices[b]`` of memory ``source[b]`` and no other memory: the
+    elements of other memories are scattered out of range and dropped, so slot numbers that
+    coincide across memories cannot overwrite each other. Within one memory, duplicate slots
+    keep one of their values.
+
+    Args:
+        mems: K memory states.
+        source: int (B,), which memory each element came from (``Batch.source``).
+        indices: int (B,), the slot in that memory (``Batch.indices``).
+        td_errors: (B,), TD errors (their magnitude is recorded).
+    Returns:
+        the K memories, updated.
+    """
     values = jnp.abs(jnp.asarray(td_errors, STORAGE_DTYPE))
-    return mem._replace(td_error=mem.td_error.at[indices].set(values))
+    routed = []
+    for k, mem in enumerate(mems):
+        slots = jnp.where(source == k, indices, mem.capacity)  # out of range: dropped
+        routed.append(mem._replace(td_error=mem.td_error.at[slots].set(values, mode="drop")))
+    return tuple(routed)

@@ -7,25 +7,22 @@ from collections.abc import Sequence
 import numpy as np
 
 from retain._checks import require_int, require_positive
+from retain.box import Box
 
 
-def _normalized(points: np.ndarray, low: Sequence[float], high: Sequence[float]) -> np.ndarray:
-    points = np.asarray(points, dtype=np.float64)
-    low = np.asarray(low, dtype=np.float64)
-    high = np.asarray(high, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != low.shape[0] or low.shape != high.shape:
-        raise ValueError(
-            f"points must have shape (n, {low.shape[0]}) to match low/high, got {points.shape}"
-        )
-    if not np.all(low < high):
-        raise ValueError(f"need low < high in every dimension, got {low} and {high}")
-    if not np.all(np.isfinite(points)):
-        raise ValueError("points must be finite")
-    return 2.0 * (points - low) / (high - low) - 1.0
+def _box(box: Box | tuple[Sequence[float], Sequence[float]]) -> Box:
+    """A :class:`Box`, or (low, high) made into one (ValueError naming bad bounds)."""
+    if isinstance(box, Box):
+        return box
+    try:
+        low, high = box
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"box must be a Box or a (low, high) pair, got {box!r}") from error
+    return Box.of(low, high, "diagnostics box")
 
 
 def coverage(
-    points: np.ndarray, low: Sequence[float], high: Sequence[float], bins: int = 20
+    points: np.ndarray, box: Box | tuple[Sequence[float], Sequence[float]], bins: int = 20
 ) -> float:
     """Fraction of the cells of a ``bins``^k grid over [low, high] that hold at least one point.
 
@@ -33,12 +30,13 @@ def coverage(
 
     Args:
         points: shape (n, k), e.g. the (y, ẏ) of a memory's states.
-        low, high: the grid's box, length k each.
+        box: the grid's :class:`~retain.box.Box` (or a (low, high) pair), k dimensions.
     Returns:
         a number in [0, 1].
     """
     require_int("bins", bins, 1)
-    unit = (_normalized(points, low, high) + 1.0) / 2.0
+    box = _box(box)
+    unit = (box.normalize(box.require_points(points)) + 1.0) / 2.0
     cells = np.clip(np.floor(unit * bins).astype(np.int64), 0, bins - 1)
     occupied = (
         np.unique(np.ravel_multi_index(cells.T, (bins,) * cells.shape[1])) if len(cells) else []
@@ -48,8 +46,7 @@ def coverage(
 
 def density_map(
     points: np.ndarray,
-    low: Sequence[float],
-    high: Sequence[float],
+    box: Box | tuple[Sequence[float], Sequence[float]],
     C: float = 10.0,
     resolution: int = 100,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,7 +54,8 @@ def density_map(
 
     Args:
         points: shape (n, 2).
-        low, high: the box, length 2 each; each axis maps to [-1, 1].
+        box: the :class:`~retain.box.Box` (or a (low, high) pair), 2 dimensions; each axis
+            maps to [-1, 1].
         C: kernel constant (C_d = 2 / C).
         resolution: grid points per axis.
     Returns:
@@ -66,9 +64,10 @@ def density_map(
     """
     require_int("resolution", resolution, 2)
     require_positive("C", C)
-    normalized = _normalized(points, low, high)
-    if normalized.shape[1] != 2:
-        raise ValueError(f"density_map needs 2-D points, got {normalized.shape[1]}-D")
+    box = _box(box)
+    if box.dim != 2:
+        raise ValueError(f"density_map needs a 2-D box and points, got {box.dim}-D")
+    normalized = box.normalize(box.require_points(points))
     grid = np.linspace(-1.0, 1.0, resolution)
     gx, gy = np.meshgrid(grid, grid)
     cells = np.stack([gx.ravel(), gy.ravel()], axis=-1)
@@ -78,7 +77,7 @@ def density_map(
         squared = ((cells[:, None, :] - chunk[None, :, :]) ** 2).sum(-1)
         density += np.exp(-0.5 * C * squared).sum(-1)
     density /= max(len(normalized), 1)
-    low, high = np.asarray(low, float), np.asarray(high, float)
+    low, high = np.asarray(box.low), np.asarray(box.high)
     xs = low[0] + (grid + 1.0) / 2.0 * (high[0] - low[0])
     ys = low[1] + (grid + 1.0) / 2.0 * (high[1] - low[1])
     return xs, ys, density.reshape(resolution, resolution)

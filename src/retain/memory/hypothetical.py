@@ -10,13 +10,13 @@ magnetic manipulator pass ``functools.partial(retain.envs.magman.transition, par
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 
 from retain._checks import require_number
+from retain.box import Box
 from retain.memory.storage import Experience, as_experience
 
 Array = jax.Array
@@ -29,33 +29,23 @@ class Hypothetical:
 
     Args:
         alpha: replacement probability in [0, 1].
-        state_low, state_high: the state box to draw from, length S each.
-        action_low, action_high: the action box to draw from, length A each.
+        state_box: the :class:`~retain.box.Box` states are drawn from, S dimensions.
+        action_box: the :class:`~retain.box.Box` actions are drawn from, A dimensions.
         simulate: pure ``(state (..., S), action (..., A)) -> (next_state (..., S), reward (...))``.
     """
 
     alpha: float
-    state_low: tuple[float, ...]
-    state_high: tuple[float, ...]
-    action_low: tuple[float, ...]
-    action_high: tuple[float, ...]
+    state_box: Box
+    action_box: Box
     simulate: Simulator
 
     def __post_init__(self) -> None:
         require_number("Hypothetical alpha", self.alpha, 0.0, 1.0)
-        for what in ("state", "action"):
-            low = tuple(float(v) for v in getattr(self, f"{what}_low"))
-            high = tuple(float(v) for v in getattr(self, f"{what}_high"))
-            if len(low) != len(high) or not all(
-                math.isfinite(lo) and math.isfinite(hi) and lo < hi
-                for lo, hi in zip(low, high, strict=True)
-            ):
+        for name in ("state_box", "action_box"):
+            if not isinstance(getattr(self, name), Box):
                 raise ValueError(
-                    f"Hypothetical needs finite {what}_low < {what}_high of equal length, "
-                    f"got {low} and {high}"
+                    f"Hypothetical {name} must be a retain.box.Box, got {getattr(self, name)!r}"
                 )
-            object.__setattr__(self, f"{what}_low", low)
-            object.__setattr__(self, f"{what}_high", high)
         if not callable(self.simulate):
             raise ValueError("Hypothetical simulate must be a callable (state, action) -> ...")
 
@@ -72,20 +62,8 @@ class Hypothetical:
         k_replace, k_state, k_action = jax.random.split(key, 3)
         alpha = self.alpha if alpha is None else alpha
         replaced = jax.random.uniform(k_replace, batch, jnp.float32) < alpha
-        state = jax.random.uniform(
-            k_state,
-            (*batch, len(self.state_low)),
-            jnp.float32,
-            minval=jnp.asarray(self.state_low),
-            maxval=jnp.asarray(self.state_high),
-        )
-        action = jax.random.uniform(
-            k_action,
-            (*batch, len(self.action_low)),
-            jnp.float32,
-            minval=jnp.asarray(self.action_low),
-            maxval=jnp.asarray(self.action_high),
-        )
+        state = self.state_box.uniform(k_state, batch)
+        action = self.action_box.uniform(k_action, batch)
         next_state, reward = self.simulate(state, action)
         synthetic = as_experience(state, action, reward, next_state, False)
 

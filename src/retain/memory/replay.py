@@ -29,12 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from retain._checks import require_int
-from retain._files import atomic_write
 from retain.memory import core
+from retain.memory.policy import RetentionPolicy, SamplingPolicy
 from retain.memory.retention import (
     FIFO,
     KDE,
-    Retention,
     retention_from_dict,
     retention_to_dict,
 )
@@ -42,7 +41,6 @@ from retain.memory.sampling import (
     Batch,
     Constant,
     Linear,
-    Sampler,
     Uniform,
     sample,
     sample_mixture,
@@ -50,6 +48,7 @@ from retain.memory.sampling import (
     sampler_to_dict,
 )
 from retain.memory.storage import Experience, MemoryState
+from retain.persist import check_record, write_atomic
 
 FILE_FORMAT = "retain.ReplayMemory"
 FILE_VERSION = 1
@@ -89,6 +88,22 @@ def _flags(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
     return array.astype(bool)
 
 
+def _require_policy(policy: Any, protocol: type, kind: str) -> None:
+    """ValueError unless ``policy`` implements ``protocol`` and is hashable (a static jit
+    argument)."""
+    if isinstance(policy, type) or not isinstance(policy, protocol):
+        raise ValueError(
+            f"{kind} must be a {protocol.__name__} instance (see retain.memory.policy), "
+            f"got {policy!r}"
+        )
+    try:
+        hash(policy)
+    except TypeError as error:
+        raise ValueError(
+            f"{kind} policy {policy!r} must be hashable (a frozen dataclass)"
+        ) from error
+
+
 def _positive_int(value: Any, name: str, least: int = 1, most: int | None = None) -> int:
     """Like :func:`require_int`, also accepting numpy integers (e.g. from np.arange)."""
     return require_int(name, int(value) if isinstance(value, np.integer) else value, least, most)
@@ -103,18 +118,23 @@ def _key(seed: int | jax.Array, domain: int, counter: int | jax.Array) -> jax.Ar
 
 # Keys are derived inside the compiled calls, so one add or sample is one dispatch.
 @functools.partial(jax.jit, static_argnums=0, donate_argnums=1)
-def _add(retention: Retention, mem: MemoryState, item: Experience, seed, counter):
+def _add(retention: RetentionPolicy, mem: MemoryState, item: Experience, seed, counter):
     return core.add(retention, mem, item, _key(seed, _ADD, counter))
 
 
 @functools.partial(jax.jit, static_argnums=(1, 4))
-def _sample(mem: MemoryState, sampler: Sampler, seed, counter, batch_size: int) -> Batch:
+def _sample(mem: MemoryState, sampler: SamplingPolicy, seed, counter, batch_size: int) -> Batch:
     return sample(mem, sampler, _key(seed, _SAMPLE, counter), batch_size)
 
 
 @functools.partial(jax.jit, donate_argnums=0)
 def _update(mem: MemoryState, indices: jax.Array, td_errors: jax.Array) -> MemoryState:
     return core.update_td_errors(mem, indices, td_errors)
+
+
+@functools.partial(jax.jit, donate_argnums=0)
+def _route(mems, source, indices, td_errors) -> tuple[MemoryState, ...]:
+    return core.route_td_errors(mems, source, indices, td_errors)
 
 
 @functools.partial(jax.jit, static_argnums=(1, 5))
@@ -138,8 +158,10 @@ class ReplayMemory:
         state_dim: S, length of a state vector.
         action_dim: A, length of an action vector.
         retention: who gets overwritten when full: ``FIFO()`` (default), ``KDE(low, high, C)``,
-            ``TDE()``, ``Reservoir()`` or ``Full()``.
-        sampling: who gets read: ``Uniform()`` (default) or ``Prioritized(alpha, beta)``.
+            ``TDE()``, ``Reservoir()``, ``Full()``, or any
+            :class:`~retain.memory.policy.RetentionPolicy` (register it to save the memory).
+        sampling: who gets read: ``Uniform()`` (default), ``Prioritized(alpha, beta)``, or any
+            :class:`~retain.memory.policy.SamplingPolicy`.
         seed: the one seed all of this memory's randomness derives from.
     """
 
@@ -148,8 +170,8 @@ class ReplayMemory:
         capacity: int,
         state_dim: int,
         action_dim: int,
-        retention: Retention | None = None,
-        sampling: Sampler | None = None,
+        retention: RetentionPolicy | None = None,
+        sampling: SamplingPolicy | None = None,
         seed: int = 0,
     ) -> None:
         self._capacity = _positive_int(capacity, "capacity", most=core.MAX_CAPACITY)
@@ -157,10 +179,8 @@ class ReplayMemory:
         self._action_dim = _positive_int(action_dim, "action_dim", least=0)
         self._retention = FIFO() if retention is None else retention
         self._sampling = Uniform() if sampling is None else sampling
-        if not hasattr(self._retention, "select"):
-            raise ValueError(f"retention must be a retention policy, got {retention!r}")
-        if not hasattr(self._sampling, "draw"):
-            raise ValueError(f"sampling must be a sampling policy, got {sampling!r}")
+        _require_policy(self._retention, RetentionPolicy, "retention")
+        _require_policy(self._sampling, SamplingPolicy, "sampling")
         self._seed = _positive_int(seed, "seed", least=0)
         with jax.enable_x64(True):
             self._mem = core.init(
@@ -360,7 +380,7 @@ class ReplayMemory:
     def save(self, path: str | os.PathLike) -> Path:
         """Write the whole memory to ``path`` (npz) atomically; returns the path."""
         path = Path(path)
-        atomic_write(path, self.to_bytes())
+        write_atomic(path, self.to_bytes())
         return path
 
     @classmethod
@@ -384,14 +404,7 @@ class ReplayMemory:
             raise ValueError(f"{source} is not a readable retain memory file: {error}") from error
         except Exception as error:  # zipfile.BadZipFile and friends: a damaged file
             raise ValueError(f"{source} is damaged: {error}") from error
-        if not isinstance(meta, dict) or meta.get("format") != FILE_FORMAT:
-            format_name = meta.get("format") if isinstance(meta, dict) else None
-            raise ValueError(f"{source} is not a retain memory file (format {format_name!r})")
-        if meta.get("version") != FILE_VERSION:
-            raise ValueError(
-                f"{source} has format version {meta.get('version')}; "
-                f"this retain reads {FILE_VERSION}"
-            )
+        check_record(meta, source, FILE_FORMAT, FILE_VERSION, "memory file")
         if meta.get("sha256") != _digest(arrays):
             raise ValueError(f"{source} is corrupted: its checksum does not match its contents")
         memory = cls(
@@ -538,7 +551,10 @@ class MixtureMemory:
             mine = batch.indices[source == k]
             if mine.size and (mine.min() < 0 or mine.max() >= len(memory)):
                 raise ValueError(f"batch.indices for memory {k} must lie in [0, {len(memory)})")
-        for k, memory in enumerate(self._memories):
-            mine = source == k
-            if np.any(mine):
-                memory.update_td_errors(batch.indices[mine], errors[mine])
+        indices = np.asarray(batch.indices).astype(np.int32)
+        with jax.enable_x64(True):
+            routed = _route(
+                tuple(m._mem for m in self._memories), source.astype(np.int32), indices, errors
+            )
+        for memory, mem in zip(self._memories, routed, strict=True):
+            memory._mem = mem

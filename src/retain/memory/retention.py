@@ -1,28 +1,27 @@
 """Retention policies: which stored experience a new one overwrites once the memory is full.
 
-Each policy is a small frozen (hashable) dataclass, so it can be a static argument of ``jit``.
-All of them share one protocol, used by :func:`retain.memory.core.add`:
-
-* ``init_aux(capacity, state_dim, action_dim)``: the policy's own state (``()`` if none);
-* ``select(mem, item, key) -> (slot, write)``: the slot to overwrite when the memory is full, and
-  whether to write at all (reservoir and ``Full`` may drop the experience);
-* ``update_aux(mem, slot, write, item) -> aux``: the policy's state after ``item`` is written at
-  ``slot`` (``mem`` is the state before the write).
-
-While the memory is filling, every policy writes the next free slot.
+Each policy implements :class:`~retain.memory.policy.RetentionPolicy` (``init_aux``,
+``select``, ``update_aux``) and is registered by name, the way a user's own policy is
+(docs/memory.md). ``Reservoir`` and ``Full`` may drop an experience (``write`` false). While the
+memory is filling, every policy writes the next free slot.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from retain._checks import require_positive
-from retain.memory._spec import from_spec, to_spec
+from retain.box import Box
+from retain.memory.policy import (
+    RetentionPolicy,
+    policy_from_dict,
+    policy_to_dict,
+    register_retention,
+)
 from retain.memory.storage import (
     INDEX_DTYPE,
     Experience,
@@ -39,6 +38,7 @@ def _no_aux(capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
     return ()
 
 
+@register_retention
 @dataclasses.dataclass(frozen=True)
 class FIFO:
     """First in, first out: overwrite the oldest experience (the standard replay memory)."""
@@ -55,6 +55,7 @@ class FIFO:
         return mem.aux
 
 
+@register_retention
 @dataclasses.dataclass(frozen=True)
 class Full:
     """Never overwrite: once full, new experiences are dropped (slot -1)."""
@@ -71,6 +72,7 @@ class Full:
         return mem.aux
 
 
+@register_retention
 @dataclasses.dataclass(frozen=True)
 class Reservoir:
     """Reservoir sampling (Vitter's algorithm R): after t offers each is kept with prob. N/t.
@@ -93,6 +95,7 @@ class Reservoir:
         return mem.aux
 
 
+@register_retention
 @dataclasses.dataclass(frozen=True)
 class TDE:
     """TD-error retention (after Schaul et al.): overwrite the lowest |TD error|.
@@ -102,6 +105,7 @@ class TDE:
     """
 
     name: ClassVar[str] = "tde"
+    uses_td_errors: ClassVar[bool] = True
 
     def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
         return _no_aux(capacity, state_dim, action_dim)
@@ -147,18 +151,7 @@ def kernel_row(features: Array, x: Array, C: float) -> Array:
     return jnp.exp(-0.5 * C * squared)
 
 
-def _as_bounds(value: Any, name: str) -> tuple[float, ...]:
-    try:
-        bounds = tuple(float(v) for v in value)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"KDE {name} must be a sequence of numbers, got {value!r}") from error
-    if not bounds:
-        raise ValueError(f"KDE {name} must give one bound per state and action dimension")
-    if not all(math.isfinite(v) for v in bounds):
-        raise ValueError(f"KDE {name} must be finite, got {bounds}")
-    return bounds
-
-
+@register_retention
 @dataclasses.dataclass(frozen=True)
 class KDE:
     """Distribution-based retention (paper eq. 7): overwrite the most densely surrounded one.
@@ -187,18 +180,21 @@ class KDE:
     name: ClassVar[str] = "kde"
 
     def __post_init__(self) -> None:
-        low, high = _as_bounds(self.low, "low"), _as_bounds(self.high, "high")
-        if len(low) != len(high):
-            raise ValueError(f"KDE low and high differ in length: {len(low)} vs {len(high)}")
-        bad = [d for d, (lo, hi) in enumerate(zip(low, high, strict=True)) if not lo < hi]
-        if bad:
-            raise ValueError(
-                f"KDE needs low < high in every dimension; not so in dimension(s) {bad}"
-            )
+        box = Box.of(self.low, self.high, "KDE")
         require_positive("KDE C", self.C)
-        object.__setattr__(self, "low", low)
-        object.__setattr__(self, "high", high)
+        object.__setattr__(self, "low", box.low)
+        object.__setattr__(self, "high", box.high)
         object.__setattr__(self, "C", float(self.C))
+
+    @classmethod
+    def from_box(cls, box: Box, C: float = 10.0) -> KDE:
+        """KDE retention over the state-action :class:`~retain.box.Box` ``box``."""
+        return cls(low=box.low, high=box.high, C=C)
+
+    @property
+    def box(self) -> Box:
+        """The state-action box that is mapped to [-1, 1]."""
+        return Box(self.low, self.high)
 
     @property
     def dim(self) -> int:
@@ -208,18 +204,11 @@ class KDE:
     def features(self, state: Array, action: Array) -> Array:
         """Normalized state-action vectors in [-1, 1]: shapes (..., S), (..., A) -> (..., D).
 
-        Computed as (x - centre) * scale with both constants precomputed: no division and no
-        multiply-add that a compiler could contract, so every compiled path gives the same bits.
+        Computed by :meth:`Box.normalize_exact`, so every compiled path gives the same bits.
         """
         dtype = density_dtype()
         x = jnp.concatenate([jnp.asarray(state, dtype), jnp.asarray(action, dtype)], axis=-1)
-        centre = jnp.asarray(
-            [(lo + hi) / 2 for lo, hi in zip(self.low, self.high, strict=True)], dtype
-        )
-        scale = jnp.asarray(
-            [2 / (hi - lo) for lo, hi in zip(self.low, self.high, strict=True)], dtype
-        )
-        return (x - centre) * scale
+        return self.box.normalize_exact(x, dtype)
 
     def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> KDEAux:
         if state_dim + action_dim != self.dim:
@@ -278,19 +267,15 @@ def resync(retention: KDE, mem: MemoryState) -> MemoryState:
     return mem._replace(aux=mem.aux._replace(kernel_sums=sums))
 
 
-#: Every retention policy, by its ``name`` (used by save/load and configs).
-RETENTION_POLICIES: dict[str, type] = {
-    policy.name: policy for policy in (FIFO, Full, Reservoir, TDE, KDE)
-}
-
-Retention = FIFO | Full | Reservoir | TDE | KDE
+#: Kept for annotations: any retention policy.
+Retention = RetentionPolicy
 
 
-def retention_to_dict(retention: Retention) -> dict[str, Any]:
-    """A JSON-able description: ``{"name": ..., **fields}``."""
-    return to_spec(retention)
+def retention_to_dict(retention: RetentionPolicy) -> dict[str, Any]:
+    """A JSON-able description: ``{"name": ..., **fields}`` (the policy must be registered)."""
+    return policy_to_dict(retention, "retention")
 
 
-def retention_from_dict(spec: dict[str, Any]) -> Retention:
+def retention_from_dict(spec: dict[str, Any]) -> RetentionPolicy:
     """Inverse of :func:`retention_to_dict`; raises ValueError on an unknown name or field."""
-    return from_spec(spec, RETENTION_POLICIES, "retention policy")
+    return policy_from_dict(spec, "retention")

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from retain._checks import require_int, require_number, require_positive
-from retain.memory._spec import from_spec, to_spec
+from retain.memory.policy import SamplingPolicy, policy_from_dict, policy_to_dict, register_sampling
 from retain.memory.storage import INDEX_DTYPE, STORAGE_DTYPE, MemoryState, gather
 
 Array = jax.Array
@@ -42,6 +42,7 @@ class Batch(NamedTuple):
     source: Array
 
 
+@register_sampling
 @dataclasses.dataclass(frozen=True)
 class Uniform:
     """Uniform sampling over the filled slots, with replacement."""
@@ -56,6 +57,7 @@ class Uniform:
         return indices, jnp.ones((batch_size,), STORAGE_DTYPE)
 
 
+@register_sampling
 @dataclasses.dataclass(frozen=True)
 class Prioritized:
     """Proportional prioritized replay with importance-sampling weights (Schaul et al.).
@@ -71,6 +73,7 @@ class Prioritized:
     eps: float = 1e-6
 
     name: ClassVar[str] = "prioritized"
+    uses_td_errors: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         require_number("Prioritized alpha", self.alpha, 0.0)
@@ -103,7 +106,8 @@ class Prioritized:
         return indices, weights.astype(STORAGE_DTYPE)
 
 
-Sampler = Uniform | Prioritized
+#: Kept for annotations: any sampling policy.
+Sampler = SamplingPolicy
 
 
 def sample(mem: MemoryState, sampler: Sampler, key: Array, batch_size: int) -> Batch:
@@ -244,14 +248,11 @@ class Linear:
         return (self.start + fraction * (self.end - self.start)).astype(jnp.float32)
 
 
-SAMPLERS: dict[str, type] = {s.name: s for s in (Uniform, Prioritized)}
+def sampler_to_dict(sampler: SamplingPolicy) -> dict[str, Any]:
+    """A JSON-able description: ``{"name": ..., **fields}`` (the policy must be registered)."""
+    return policy_to_dict(sampler, "sampling")
 
 
-def sampler_to_dict(sampler: Sampler) -> dict[str, Any]:
-    """A JSON-able description: ``{"name": ..., **fields}``."""
-    return to_spec(sampler)
-
-
-def sampler_from_dict(spec: dict[str, Any]) -> Sampler:
+def sampler_from_dict(spec: dict[str, Any]) -> SamplingPolicy:
     """Inverse of :func:`sampler_to_dict`; raises ValueError on an unknown name or field."""
-    return from_spec(spec, SAMPLERS, "sampler")
+    return policy_from_dict(spec, "sampling")

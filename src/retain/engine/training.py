@@ -32,13 +32,9 @@ from retain.engine.config import TrainConfig
 from retain.envs import magman
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanParams
 from retain.memory import core
-from retain.memory.hypothetical import Hypothetical
-from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir
+from retain.memory.layout import Knobs, MemoryLayout
 from retain.memory.sampling import (
     Batch,
-    Linear,
-    Prioritized,
-    Uniform,
     gather_mixture,
     plan_without_replacement,
     sample_mixture,
@@ -48,27 +44,43 @@ from retain.memory.storage import MemoryState
 Array = jax.Array
 F32 = jnp.float32
 
-
-class Knobs(NamedTuple):
-    """Config values that are traced, not compiled in, so runs differing only in them share one
-    compiled program: α (hypothetical), β and β_final (dual), float32 scalars."""
-
-    alpha: Array
-    beta: Array
-    beta_final: Array
+__all__ = [
+    "Metrics",
+    "Setup",
+    "TrialState",
+    "block",
+    "episode",
+    "evaluate",
+    "init_trial",
+    "knobs",
+    "learn",
+    "observer_names",
+    "policy",
+    "rollout",
+    "saturation",
+    "setup",
+    "structural",
+    "train",
+    "train_trials",
+    "trial_keys",
+]
 
 
 def knobs(config: TrainConfig) -> Knobs:
-    """The traced values of ``config``."""
-    final = config.beta if config.beta_final is None else config.beta_final
-    return Knobs(*(jnp.asarray(v, F32) for v in (config.alpha, config.beta, final)))
+    """The traced values of ``config``: those of its memory layout (see
+    :meth:`~retain.memory.layout.MemoryLayout.knobs`)."""
+    return config.layout.knobs()
 
 
 def structural(config: TrainConfig) -> TrainConfig:
-    """``config`` with its traced values (see :class:`Knobs`) set to fixed placeholders: the key
-    under which its compiled program is cached."""
-    final = None if config.beta_final is None else 0.0
-    return dataclasses.replace(config, alpha=0.0, beta=0.0, beta_final=final)
+    """``config`` with its layout's traced values set to placeholders: the key under which its
+    compiled program is cached. Its layout is explicit (memory="custom") and the preset fields
+    that built it are reset, so configs that differ only in traced values map to one key."""
+    presets = {
+        f.name: f.default for f in dataclasses.fields(TrainConfig) if f.metadata.get("preset")
+    }
+    layout = config.layout.structural()
+    return dataclasses.replace(config, **{**presets, "memory": "custom", "memories": layout})
 
 
 class TrialState(NamedTuple):
@@ -80,7 +92,7 @@ class TrialState(NamedTuple):
     key: Array
     knobs: Knobs
     noise: Array  # float32 (A,), the exploration noise at the end of the last episode
-    passive: tuple[MemoryState, ...] = ()  # Fig. 4's observers, see PASSIVE
+    passive: tuple[MemoryState, ...] = ()  # Fig. 4's observers, see observer_names
 
 
 class Metrics(NamedTuple):
@@ -98,77 +110,32 @@ class Metrics(NamedTuple):
 # --------------------------------------------------------------------------- set-up
 
 
-#: The passive memories of Fig. 4, in the order of ``TrialState.passive``.
-PASSIVE: tuple[str, ...] = ("fifo", "tde", "kde")
-
-
 class Setup(NamedTuple):
     """Static pieces derived from a config (hashable: closed over by the compiled functions)."""
 
     params: MagmanParams
-    retentions: tuple
-    capacities: tuple[int, ...]
-    sampler: Uniform | Prioritized
-    hypothetical: Hypothetical | None
-    needs_td: bool
-    passive: tuple  # retention policies of the passive memories, () when off
+    layout: MemoryLayout
 
 
 @functools.cache
 def setup(config: TrainConfig) -> Setup:
-    """The environment, memories and writer that ``config`` describes."""
-    params = config.params
-    low = params.state_low + params.action_low
-    high = params.state_high + params.action_high
-    kde = KDE(low=low, high=high, C=config.kde_c)
-    single = {"fifo": FIFO(), "kde": kde, "tde": TDE(), "reservoir": Reservoir(), "full": Full()}
-    if config.memory == "dual":
-        retentions, capacities = (FIFO(), kde), (config.capacity, config.uniform_capacity)
-    elif config.memory == "hypothetical":
-        retentions, capacities = (FIFO(),), (config.capacity,)
-    else:
-        retentions, capacities = (single[config.memory],), (config.capacity,)
-    sampler = (
-        Prioritized(alpha=config.per_alpha, beta=config.per_beta)
-        if config.sampling == "prioritized"
-        else Uniform()
-    )
-    hypothetical = None
-    if config.memory == "hypothetical":
-        hypothetical = Hypothetical(
-            alpha=config.alpha,
-            state_low=params.state_low,
-            state_high=params.state_high,
-            action_low=params.action_low,
-            action_high=params.action_high,
-            simulate=functools.partial(magman.transition, params),
-        )
-    needs_td = config.sampling == "prioritized" or any(isinstance(r, TDE) for r in retentions)
-    passive = tuple(single[name] for name in PASSIVE) if config.passive else ()
-    return Setup(params, retentions, capacities, sampler, hypothetical, needs_td, passive)
+    """The simulator and the memory layout that ``config`` describes."""
+    return Setup(config.params, config.layout)
 
 
-def mixture_probabilities(config: TrainConfig, episode: Array, knob: Knobs) -> Array:
-    """Probability of each memory at ``episode``: (1,) = [1], or (2,) = [1 - β, β] for dual."""
-    if config.memory != "dual":
-        return jnp.ones((1,), F32)
-    if config.beta_final is None:
-        beta = knob.beta
-    else:
-        ramp = Linear(0.0, 1.0, config.beta_ramp_episodes)(episode)
-        beta = knob.beta + ramp * (knob.beta_final - knob.beta)
-    return jnp.stack([1.0 - beta, beta]).astype(F32)
+def observer_names(config: TrainConfig) -> tuple[str, ...]:
+    """Names of the passive memories (Fig. 4's observers), in the order of
+    ``TrialState.passive``: their retention policies' names, e.g. ("fifo", "tde", "kde")."""
+    return tuple(spec.retention.name for spec in config.layout.observers)
 
 
 def init_trial(config: TrainConfig, key: Array, knob: Knobs | None = None) -> TrialState:
     """A fresh trial: new networks, empty memories; ``knob`` defaults to ``knobs(config)``."""
-    s = setup(config)
+    layout = setup(config).layout
     k_agent, k_run = jax.random.split(key)
     agent = ddpg.init(k_agent, config.ddpg, 2, config.n_coils)
-    memories = tuple(
-        core.init(r, c, 2, config.n_coils) for r, c in zip(s.retentions, s.capacities, strict=True)
-    )
-    passive = tuple(core.init(r, config.capacity, 2, config.n_coils) for r in s.passive)
+    memories = tuple(core.init(m.retention, m.capacity, 2, config.n_coils) for m in layout.memories)
+    passive = tuple(core.init(m.retention, m.capacity, 2, config.n_coils) for m in layout.observers)
     knob = knobs(config) if knob is None else knob
     noise = jnp.zeros((config.n_coils,), F32)
     return TrialState(agent, memories, jnp.asarray(0, jnp.int32), k_run, knob, noise, passive)
@@ -260,17 +227,11 @@ def normalized(
     )
 
 
-def write_td_errors(mem: MemoryState, mine: Array, indices: Array, td_error: Array) -> MemoryState:
-    """Record |TD| for the batch elements drawn from this memory (``mine``: bool (B,))."""
-    current = mem.td_error[indices]
-    return core.update_td_errors(mem, indices, jnp.where(mine, td_error, current))
-
-
 def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
     """The updates after an episode: sample, normalize, DDPG step, TD errors back."""
     s = setup(config)
-    probabilities = mixture_probabilities(config, trial.episode, trial.knobs)
-    samplers = (s.sampler,) * len(s.retentions)
+    probabilities = s.layout.probabilities(trial.episode, trial.knobs)
+    samplers = tuple(m.sampler for m in s.layout.memories)
     updates, batch_size = config.ddpg.updates_per_episode, config.ddpg.batch_size
     if config.replacement:
         draws = jax.random.split(key, updates)
@@ -284,11 +245,8 @@ def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
         else:
             batch = gather_mixture(memories, *draw)
         agent, info = ddpg.update(agent, config.ddpg, *normalized(s.params, batch), batch.weights)
-        if s.needs_td:
-            memories = tuple(
-                write_td_errors(m, batch.source == i, batch.indices, info.td_error)
-                for i, m in enumerate(memories)
-            )
+        if s.layout.uses_td_errors:
+            memories = core.route_td_errors(memories, batch.source, batch.indices, info.td_error)
         return (agent, memories), info.critic_loss
 
     (agent, memories), _ = jax.lax.scan(one, (trial.agent, trial.memories), draws)
@@ -296,12 +254,13 @@ def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
 
 
 def refresh_td_errors(config: TrainConfig, trial: TrialState) -> tuple[MemoryState, ...]:
-    """The passive memories, the TDE one with |TD error| recomputed for all its contents by the
-    current networks (it is never replayed, so nothing else would update them)."""
+    """The passive memories, those whose retention reads |TD errors| (TDE) with them recomputed
+    for all their contents by the current networks (they are never replayed, so nothing else
+    would update them)."""
     s = setup(config)
     refreshed = []
-    for retention, mem in zip(s.passive, trial.passive, strict=True):
-        if isinstance(retention, TDE):
+    for spec, mem in zip(s.layout.observers, trial.passive, strict=True):
+        if spec.uses_td_errors:
             errors = ddpg.td_errors(trial.agent, config.ddpg, *normalized(s.params, mem.storage))
             filled = jnp.arange(mem.capacity) < mem.size
             # empty slots keep 0; the fill phase never consults the errors anyway
@@ -315,15 +274,17 @@ def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
     s = setup(config)
     key, k_roll, k_hyp, k_mem, k_learn = jax.random.split(trial.key, 5)
     experiences, train_reward, noise = rollout(config, trial, k_roll)
-    if s.hypothetical is not None:
-        experiences, _ = s.hypothetical(k_hyp, experiences, alpha=trial.knobs.alpha)
+    layout = s.layout
+    if layout.writer is not None:
+        experiences, _ = layout.writer(k_hyp, experiences, alpha=trial.knobs.alpha)
     memories = tuple(
-        core.add(r, m, experiences, jax.random.fold_in(k_mem, i))[0]
-        for i, (r, m) in enumerate(zip(s.retentions, trial.memories, strict=True))
+        core.add(spec.retention, m, experiences, jax.random.fold_in(k_mem, i))[0]
+        for i, (spec, m) in enumerate(zip(layout.memories, trial.memories, strict=True))
     )
+    observed = refresh_td_errors(config, trial)
     passive = tuple(
-        core.add(r, m, experiences, jax.random.fold_in(k_mem, 100 + i))[0]
-        for i, (r, m) in enumerate(zip(s.passive, refresh_td_errors(config, trial), strict=True))
+        core.add(spec.retention, m, experiences, jax.random.fold_in(k_mem, 100 + i))[0]
+        for i, (spec, m) in enumerate(zip(layout.observers, observed, strict=True))
     )
     trial = trial._replace(memories=memories, key=key, passive=passive, noise=noise)
     trial = learn(config, trial, k_learn)

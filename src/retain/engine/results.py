@@ -1,0 +1,148 @@
+"""Results directories: written atomically, read back with their checksums verified.
+
+A results directory holds ``config.json`` (the full config), ``metrics.npz`` (per-trial,
+per-evaluation arrays) and ``manifest.json`` (format, version, what, when, how long, the
+versions that made it, and a checksum of each file). It is staged in a sibling and renamed into
+place (:func:`retain.persist.write_atomic_dir`), so a reader never sees half a result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+import retain
+from retain.engine.config import TrainConfig
+from retain.persist import check_record, remove_stale_staging, sha256, write_atomic_dir
+
+RESULT_FORMAT = "retain.train-result"
+RESULT_VERSION = 1
+
+__all__ = [
+    "RESULT_FORMAT",
+    "RESULT_VERSION",
+    "RunResult",
+    "read_result",
+    "remove_stale_staging",
+    "write_result",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """Metrics of all trials (numpy, leading axis trials) and how long they took."""
+
+    config: TrainConfig
+    task: np.ndarray  # (trials, evaluations)
+    generalization: np.ndarray  # (trials, evaluations)
+    train_reward: np.ndarray  # (trials, episodes)
+    seconds: float
+    first_trial: int = 0
+    """Index of the first trial held (a sweep job holds trials first_trial.. of the config)."""
+    passive: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """With ``config.passive``: the final states held by each passive memory (Fig. 4), by name
+    ("fifo", "tde", "kde"), shape (trials, filled slots, 2)."""
+    saturation: np.ndarray | None = None
+    """(trials, evaluations): fraction of saturated actor outputs over the state grid (see
+    :func:`~retain.engine.training.saturation`); None in results written before it was recorded."""
+
+    @property
+    def eval_episodes(self) -> np.ndarray:
+        """Episode at which each evaluation was taken, (evaluations,)."""
+        return np.arange(self.config.evaluations) * self.config.eval_every
+
+    def summary(self) -> str:
+        """One line: final task / generalization performance over trials, and the time."""
+        last = max(1, round(0.1 * self.task.shape[1]))
+        task = self.task[:, -last:].mean(axis=1)
+        general = self.generalization[:, -last:].mean(axis=1)
+        return (
+            f"{self.config.memory}: final task {task.mean():.3f} ± {task.std():.3f}, "
+            f"generalization {general.mean():.3f} ± {general.std():.3f} "
+            f"(mean ± sd over {self.task.shape[0]} trials, last {last} evaluation"
+            f"{'s' if last > 1 else ''}); "
+            f"{self.task.shape[0]} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
+        )
+
+
+def write_result(result: RunResult, out: str | os.PathLike) -> Path:
+    """Write ``result`` as a results directory at ``out`` (atomically; replaces an old one)."""
+    buffer = io.BytesIO()
+    np.savez(
+        buffer,
+        task=result.task,
+        generalization=result.generalization,
+        train_reward=result.train_reward,
+        eval_episodes=result.eval_episodes,
+        **({} if result.saturation is None else {"saturation": result.saturation}),
+        **{f"passive_{name}": states for name, states in result.passive.items()},
+    )
+    files = {
+        "config.json": json.dumps(result.config.to_dict(), indent=2).encode(),
+        "metrics.npz": buffer.getvalue(),
+    }
+    manifest = {
+        "format": RESULT_FORMAT,
+        "version": RESULT_VERSION,
+        "retain": retain.__version__,
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "seconds": result.seconds,
+        "trials": [result.first_trial, result.first_trial + result.task.shape[0]],
+        "episodes": result.config.episodes,
+        "files": {name: sha256(data) for name, data in files.items()},
+    }
+    files["manifest.json"] = json.dumps(manifest, indent=2).encode()
+    return write_atomic_dir(out, files)
+
+
+def read_result(path: str | os.PathLike) -> RunResult:
+    """Read a results directory; ValueError if it is incomplete, corrupted or foreign."""
+    path = Path(path)
+    try:
+        manifest = json.loads((path / "manifest.json").read_text())
+        raw = {name: (path / name).read_bytes() for name in ("config.json", "metrics.npz")}
+    except (OSError, ValueError) as error:
+        raise ValueError(f"{path} is not a complete retain result: {error}") from error
+    check_record(manifest, str(path), RESULT_FORMAT, RESULT_VERSION, "result")
+    checksums = manifest.get("files")
+    if not isinstance(checksums, dict):
+        raise ValueError(f"{path}/manifest.json is damaged: it lists no checksums")
+    for name, data in raw.items():
+        if checksums.get(name) != sha256(data):
+            raise ValueError(f"{path / name} is corrupted: its checksum does not match")
+    try:
+        config = TrainConfig.from_dict(json.loads(raw["config.json"]))
+        with np.load(io.BytesIO(raw["metrics.npz"]), allow_pickle=False) as data:
+            arrays: dict[str, Any] = {k: data[k] for k in data.files}
+        seconds, first_trial = float(manifest["seconds"]), int(manifest["trials"][0])
+        expected = (config.trials, config.episodes // config.eval_every + 1)
+        if not all(k in arrays for k in ("task", "generalization", "train_reward")):
+            raise ValueError("metrics.npz lacks task, generalization or train_reward")
+    except (KeyError, IndexError, TypeError, ValueError) as error:
+        raise ValueError(f"{path} is damaged: {error}") from error
+    if not 1 <= arrays["task"].shape[0] <= expected[0] or arrays["task"].shape[1:] != expected[1:]:
+        raise ValueError(f"{path} is damaged: its metrics do not match its config")
+    if "saturation" in arrays and arrays["saturation"].shape != arrays["task"].shape:
+        raise ValueError(f"{path} is damaged: its saturation does not match its metrics")
+    return RunResult(
+        config=config,
+        task=arrays["task"],
+        generalization=arrays["generalization"],
+        train_reward=arrays["train_reward"],
+        seconds=seconds,
+        first_trial=first_trial,
+        passive={k[len("passive_") :]: v for k, v in arrays.items() if k.startswith("passive_")},
+        saturation=arrays.get("saturation"),
+    )

@@ -1,0 +1,177 @@
+"""What a retention or sampling policy is, and the registries that save and load them by name.
+
+A policy is a frozen (hashable) dataclass, so it can be a static argument of ``jit``; its
+fields are its whole configuration and must be JSON-able (numbers, strings, booleans, tuples of
+those). Register it under its ``name`` so that memories holding it can be saved and loaded, and
+engine configs holding it can be written to ``config.json``::
+
+    @register_retention
+    @dataclasses.dataclass(frozen=True)
+    class KeepLargestReward:
+        name: ClassVar[str] = "largest-reward"
+        def init_aux(self, capacity, state_dim, action_dim): return ()
+        def select(self, mem, item, key): ...          # (slot, write)
+        def update_aux(self, mem, slot, write, item): return mem.aux
+
+The same object then works in :class:`~retain.memory.replay.ReplayMemory`, in save/load, in
+:func:`retain.memory.core.add` and in the engine (``MemorySpec(KeepLargestReward(), 2000)``).
+docs/memory.md walks through a complete one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar, Protocol, TypeVar, runtime_checkable
+
+import jax
+
+from retain.memory.storage import Experience, MemoryState
+
+Array = jax.Array
+
+__all__ = [
+    "RetentionPolicy",
+    "SamplingPolicy",
+    "policy_from_dict",
+    "policy_to_dict",
+    "register_retention",
+    "register_sampling",
+    "registered_retention",
+    "registered_sampling",
+    "uses_td_errors",
+]
+
+
+@runtime_checkable
+class RetentionPolicy(Protocol):
+    """Who is overwritten once a memory is full. Used by :func:`retain.memory.core.add`.
+
+    While the memory is filling, every policy writes the next free slot; ``select`` is asked
+    only for the slot to overwrite once it is full.
+
+    Attributes:
+        name: the registry name (class attribute), e.g. "kde".
+        uses_td_errors: optional class attribute; True if ``select`` reads ``mem.td_error``, so
+            the engine must write replayed |TD errors| back (e.g. TD-error retention).
+    """
+
+    name: ClassVar[str]
+
+    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> Any:
+        """The policy's own state for an empty memory: a pytree of arrays whose shapes depend
+        only on the sizes (``()`` if none). It is saved with the memory, leaf by leaf."""
+        ...
+
+    def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
+        """(slot int32 (), write bool ()): where a full memory writes ``item`` (one
+        experience, no batch axis) and whether it writes at all (False drops it)."""
+        ...
+
+    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
+        """The auxiliary state after ``item`` is written at ``slot`` when ``write`` (``mem`` is
+        the state before the write; while filling, ``slot`` is the next free one)."""
+        ...
+
+
+@runtime_checkable
+class SamplingPolicy(Protocol):
+    """Who is read: the slots of a mini-batch. Used by :func:`retain.memory.sampling.sample`.
+
+    Attributes:
+        name: the registry name (class attribute), e.g. "uniform".
+        uses_td_errors: optional class attribute; True if ``draw`` reads ``mem.td_error``.
+    """
+
+    name: ClassVar[str]
+
+    def draw(self, mem: MemoryState, key: Array, batch_size: int) -> tuple[Array, Array]:
+        """(indices int32 (B,), importance weights float32 (B,)) of one batch, drawn among the
+        ``mem.size`` filled slots (the memory is not empty when the facade calls this)."""
+        ...
+
+
+_RETENTION: dict[str, type] = {}
+_SAMPLING: dict[str, type] = {}
+
+P = TypeVar("P", bound=type)
+
+
+def _register(registry: dict[str, type], kind: str, methods: tuple[str, ...], cls: P) -> P:
+    name = getattr(cls, "name", None)
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"a {kind} policy needs a class attribute `name` (a non-empty str)")
+    if not (dataclasses.is_dataclass(cls) and cls.__dataclass_params__.frozen):
+        raise ValueError(f"{kind} policy {cls.__name__} must be a frozen dataclass (hashable)")
+    missing = [m for m in methods if not callable(getattr(cls, m, None))]
+    if missing:
+        raise ValueError(f"{kind} policy {cls.__name__} lacks method(s) {missing}")
+    held = registry.get(name)
+    if held is not None and held is not cls and held.__qualname__ != cls.__qualname__:
+        raise ValueError(f"{kind} policy name {name!r} is taken by {held.__qualname__}")
+    registry[name] = cls
+    return cls
+
+
+def register_retention(cls: P) -> P:
+    """Register a retention policy class under its ``name`` (usable as a decorator).
+
+    ValueError if it is not a frozen dataclass with a name and the protocol's methods, or if
+    another class holds the name. Re-registering the same class (e.g. on reload) is allowed.
+    """
+    return _register(_RETENTION, "retention", ("init_aux", "select", "update_aux"), cls)
+
+
+def register_sampling(cls: P) -> P:
+    """Register a sampling policy class under its ``name`` (usable as a decorator); as
+    :func:`register_retention`."""
+    return _register(_SAMPLING, "sampling", ("draw",), cls)
+
+
+def registered_retention() -> dict[str, type]:
+    """The registered retention policies by name (a copy)."""
+    return dict(_RETENTION)
+
+
+def registered_sampling() -> dict[str, type]:
+    """The registered sampling policies by name (a copy)."""
+    return dict(_SAMPLING)
+
+
+def uses_td_errors(policy: Any) -> bool:
+    """Whether ``policy`` reads the memory's |TD errors| (its ``uses_td_errors`` attribute)."""
+    return bool(getattr(policy, "uses_td_errors", False))
+
+
+def _registry(policy_kind: str) -> dict[str, type]:
+    if policy_kind not in ("retention", "sampling"):
+        raise ValueError(f"policy kind must be 'retention' or 'sampling', got {policy_kind!r}")
+    return _RETENTION if policy_kind == "retention" else _SAMPLING
+
+
+def policy_to_dict(policy: Any, policy_kind: str) -> dict[str, Any]:
+    """``{"name": ..., **fields}``, JSON-able; ValueError if the policy is not registered."""
+    registry = _registry(policy_kind)
+    name = getattr(policy, "name", None)
+    if registry.get(name) is not type(policy):
+        raise ValueError(
+            f"{policy_kind} policy {policy!r} is not registered, so it cannot be saved; "
+            f"decorate its class with retain.memory.register_{policy_kind}"
+        )
+    return {"name": name, **dataclasses.asdict(policy)}
+
+
+def policy_from_dict(spec: Any, policy_kind: str) -> Any:
+    """Inverse of :func:`policy_to_dict`; ValueError on an unknown name or bad fields."""
+    registry = _registry(policy_kind)
+    if not isinstance(spec, dict):
+        raise ValueError(f"a {policy_kind} policy must be described by a dict, got {spec!r}")
+    fields = dict(spec)
+    name = fields.pop("name", None)
+    if name not in registry:
+        raise ValueError(f"unknown {policy_kind} policy {name!r}; known: {sorted(registry)}")
+    # JSON has no tuples: a list field comes back as the tuple it was
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+    try:
+        return registry[name](**fields)
+    except TypeError as error:
+        raise ValueError(f"bad fields for {policy_kind} policy {name!r}: {error}") from error
