@@ -471,3 +471,46 @@ def test_hypothetical_replacement(alpha):
 def test_hypothetical_rejects_bad_alpha():
     with pytest.raises(ValueError, match="alpha"):
         magman_writer(1.5)
+
+
+# -------------------------------------------------------------------------- running KDE
+
+
+def _running_normalized(x: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    width = high - low
+    ok = np.isfinite(width) & (width > 0)
+    centre = np.where(ok, (low + high) / 2, 0.0)
+    scale = np.where(ok, 2.0 / np.where(ok, width, 1.0), 0.0)
+    return (x - centre) * scale
+
+
+@pytest.mark.parametrize("drift", [0.0, 0.02])
+def test_running_kde_retains_what_naive_eq7_retains_under_the_running_range(drift):
+    """Every eviction equals argmax of eq. 7 computed from scratch, with each dimension
+    normalized by the range of everything offered before (stationary and drifting streams,
+    so the range grows rarely and often)."""
+    from retain.memory import ReplayMemory, RunningKDE
+
+    rng = np.random.default_rng(1)
+    capacity, count = 25, 300
+    points = rng.normal(size=(count, 3)) * [1.0, 5.0, 0.2] + drift * np.arange(count)[:, None]
+    points = points.astype(np.float32).astype(np.float64)  # what the memory stores
+    memory = ReplayMemory(capacity, 2, 1, retention=RunningKDE(C=10.0), seed=0)
+    stored: list[np.ndarray] = []
+    low, high = np.full(3, np.inf), np.full(3, -np.inf)
+    for point in points:
+        if len(stored) < capacity:
+            slot = len(stored)
+            stored.append(point)
+        else:
+            x = _running_normalized(np.array(stored), low, high)
+            density = np.exp(-5.0 * ((x[:, None] - x[None]) ** 2).sum(-1)).sum(1)
+            slot = int(np.argmax(density))
+            stored[slot] = point
+        low, high = np.minimum(low, point), np.maximum(high, point)
+        assert memory.add(point[:2], point[2:], 0.0, point[:2]) == slot
+    kept = np.concatenate([memory.states, memory.actions], axis=1)
+    np.testing.assert_array_equal(kept, np.array(stored, np.float32))
+    x = _running_normalized(np.array(stored), low, high)
+    naive = np.exp(-5.0 * ((x[:, None] - x[None]) ** 2).sum(-1)).sum(1) / capacity
+    np.testing.assert_allclose(memory.densities, naive, rtol=1e-9)

@@ -24,6 +24,7 @@ from retain.integrations.sb3 import (
     kde_box,
     magman_kde_bounds,
 )
+from retain.memory.retention import RunningKDE
 from retain.memory.sampling import Linear
 
 OBS = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -185,8 +186,13 @@ def test_bad_transitions_are_refused_and_change_nothing(cls, change, message):
 def test_bad_options_get_clear_errors():
     unbounded = spaces.Box(-np.inf, np.inf, (2,), np.float32)
     with pytest.raises(ValueError, match=r"dimension\(s\) \[0, 1\] are unbounded"):
-        KDEReplayBuffer(10, unbounded, ACT, device="cpu")
-    KDEReplayBuffer(10, unbounded, ACT, device="cpu", low=[-5, -5, -1], high=[5, 5, 1])
+        kde_box(unbounded, ACT)
+    # without bounds, the buffer normalizes by the running range of what it has seen
+    assert isinstance(
+        KDEReplayBuffer(10, unbounded, ACT, device="cpu").memory.retention, RunningKDE
+    )
+    fixed = KDEReplayBuffer(10, unbounded, ACT, device="cpu", low=[-5, -5, -1], high=[5, 5, 1])
+    assert isinstance(fixed.memory.retention, KDE)
     with pytest.raises(ValueError, match="KDE low must have 3 values"):
         KDEReplayBuffer(10, OBS, ACT, device="cpu", low=[0, 0], high=[1, 1, 1])
     with pytest.raises(ValueError, match="Box observation space"):

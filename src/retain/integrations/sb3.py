@@ -20,9 +20,12 @@ conventions hold: ``(n_envs, ...)`` inputs, time-limit truncations not treated a
 through retain's checksummed memory format). Observations are stored as float32.
 
 KDE works on the state-action vector. Its bounds default to the observation space's bounds and
-to [-1, 1] for actions (SB3 stores actions rescaled to [-1, 1]); pass ``low``/``high`` (one value
-per flattened observation dimension, then per action dimension) where the observation space is
-unbounded.
+to [-1, 1] for actions (SB3 stores actions rescaled to [-1, 1]). Where the observation space is
+unbounded in some dimension and no ``low``/``high`` are given, the buffer uses
+:class:`~retain.memory.retention.RunningKDE`: every dimension normalized by the running range of
+the data seen so far (exact densities, re-normalized whenever the range grows). Pass
+``low``/``high`` (one value per flattened observation dimension, then per action dimension) to
+fix the box instead.
 
 Randomness: every draw derives from ``seed``; by default the seed follows SB3's own ``seed=``
 (it is drawn from a copy of the algorithm's action-space generator, leaving SB3's stream as it
@@ -52,10 +55,10 @@ from retain.box import Box
 from retain.envs.magman import MagmanParams
 from retain.memory.policy import RetentionPolicy, uses_td_errors
 from retain.memory.replay import ReplayMemory
-from retain.memory.retention import KDE
+from retain.memory.retention import KDE, RunningKDE
 from retain.memory.sampling import Constant, Linear
 
-__all__ = ["DualReplayBuffer", "KDEReplayBuffer", "kde_box", "magman_kde_bounds"]
+__all__ = ["DualReplayBuffer", "KDEReplayBuffer", "kde_box", "kde_retention", "magman_kde_bounds"]
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -106,6 +109,25 @@ def kde_box(
             )
         bounds[name] = values
     return Box.of(bounds["low"], bounds["high"], "KDE")
+
+
+def kde_retention(
+    observation_space: spaces.Box,
+    action_space: spaces.Box,
+    low: Any = None,
+    high: Any = None,
+    C: float = 10.0,
+) -> KDE | RunningKDE:
+    """The buffers' retention: :class:`KDE` over :func:`kde_box` where the box is known (given,
+    or every observation dimension bounded); :class:`RunningKDE` (running-range normalization)
+    where an observation dimension is unbounded and no ``low``/``high`` are given."""
+    _flat_dims(observation_space, action_space)  # both must be Boxes
+    unbounded = not (
+        np.all(np.isfinite(observation_space.low)) and np.all(np.isfinite(observation_space.high))
+    )
+    if low is None and high is None and unbounded:
+        return RunningKDE(C=C)
+    return KDE.from_box(kde_box(observation_space, action_space, low, high), C=C)
 
 
 def magman_kde_bounds(params: MagmanParams | None = None) -> dict[str, tuple[float, ...]]:
@@ -261,7 +283,7 @@ class KDEReplayBuffer(ReplayBuffer):
         _check_sb3_options(optimize_memory_usage)
         require_int("buffer_size", buffer_size, 1)
         if retention is None:
-            retention = KDE.from_box(kde_box(observation_space, action_space, low, high), C=C)
+            retention = kde_retention(observation_space, action_space, low, high, C)
         seed = _default_seed(action_space) if seed is None else seed
         # The experiences live in the retain memory, so SB3's arrays are not allocated.
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs)
@@ -339,7 +361,7 @@ class DualReplayBuffer(ReplayBuffer):
         require_int("kde_size", kde_size, 1)
         if not isinstance(beta, Constant | Linear):
             beta = require_number("beta", beta, 0.0, 1.0)
-        retention = KDE.from_box(kde_box(observation_space, action_space, low, high), C=C)
+        retention = kde_retention(observation_space, action_space, low, high, C)
         seed = _default_seed(action_space) if seed is None else require_int("seed", seed, 0)
         super().__init__(
             buffer_size,

@@ -20,7 +20,7 @@ from retain.memory.policy import (
     uses_td_errors,
 )
 from retain.memory.replay import MixtureMemory, ReplayMemory
-from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir, resync
+from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir, RunningKDE, resync
 from retain.memory.sampling import Batch, Constant, Linear, Prioritized, Uniform
 from retain.memory.storage import Experience, MemoryState
 
@@ -43,6 +43,7 @@ __all__ = [
     "ReplayMemory",
     "Reservoir",
     "RetentionPolicy",
+    "RunningKDE",
     "SamplingPolicy",
     "Uniform",
     "core",

@@ -33,7 +33,6 @@ from retain.memory import core
 from retain.memory.policy import RetentionPolicy, SamplingPolicy
 from retain.memory.retention import (
     FIFO,
-    KDE,
     retention_from_dict,
     retention_to_dict,
 )
@@ -251,7 +250,7 @@ class ReplayMemory:
     @property
     def densities(self) -> np.ndarray:
         """KDE retention only: eq. 7's density of each stored experience, float64 (len,)."""
-        if not isinstance(self._retention, KDE):
+        if not callable(getattr(self._retention, "densities", None)):
             raise ValueError(f"densities exist only for KDE retention, not {self._retention!r}")
         with jax.enable_x64(True):
             return self._filled(self._retention.densities(self._mem))

@@ -261,6 +261,114 @@ class KDE:
         return mem.aux.kernel_sums / jnp.maximum(mem.size, 1)
 
 
+class RunningKDEAux(NamedTuple):
+    """Running-range KDE state.
+
+    Attributes:
+        raw: the stored state-action vectors in their own units, feature-major, (D, capacity).
+        kernel_sums: Σ_j k(x_i, x_j) under the current normalization, (capacity,).
+        low, high: the smallest and largest value of each dimension seen so far, (D,).
+    """
+
+    raw: Array
+    kernel_sums: Array
+    low: Array
+    high: Array
+
+
+@register_retention
+@dataclasses.dataclass(frozen=True)
+class RunningKDE:
+    """Eq. 7 without bounds: each dimension is normalized by the range of the data seen so far.
+
+    For spaces with no usable bounds (unbounded observations, e.g. velocities or MuJoCo-style
+    tasks). Each dimension's running range [min, max] over every experience offered is mapped to
+    [-1, 1] as :class:`KDE` maps its fixed box, and the densities are those of eq. 7 under that
+    normalization. A new experience is placed by the densities under the range *before* it
+    arrived; when it widens the range, every stored density is recomputed exactly under the new
+    one, an O(N²·D) step instead of the O(N·D) incremental update. For a stationary stream the
+    range grows O(D log t) times over t inserts (records of each dimension), so the total cost
+    stays near the incremental one; a drifting stream pays O(N²·D) at every new record. Under
+    ``vmap`` both branches run, so every insert costs O(N²·D): prefer :class:`KDE` with bounds
+    in the vmapped engine.
+
+    Args:
+        C: kernel constant, as in :class:`KDE`.
+    """
+
+    C: float = 10.0
+
+    name: ClassVar[str] = "running-kde"
+
+    def __post_init__(self) -> None:
+        require_positive("RunningKDE C", self.C)
+        object.__setattr__(self, "C", float(self.C))
+
+    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> RunningKDEAux:
+        dtype, dim = density_dtype(), state_dim + action_dim
+        return RunningKDEAux(
+            jnp.zeros((dim, capacity), dtype),
+            jnp.zeros((capacity,), dtype),
+            jnp.full((dim,), jnp.inf, dtype),
+            jnp.full((dim,), -jnp.inf, dtype),
+        )
+
+    @staticmethod
+    def _normalize(raw: Array, low: Array, high: Array) -> Array:
+        """Feature-major (D, ...) values mapped from [low, high] to [-1, 1] per dimension (a
+        dimension of zero width maps to 0: it separates no points)."""
+        width = high - low
+        ok = jnp.isfinite(width) & (width > 0)
+        centre = jnp.where(ok, (low + high) / 2, 0.0)
+        scale = jnp.where(ok, 2.0 / jnp.where(ok, width, 1.0), 0.0)
+        shape = (-1,) + (1,) * (raw.ndim - 1)
+        return (raw - centre.reshape(shape)) * scale.reshape(shape)
+
+    def _exact_sums(self, features: Array, valid: Array) -> Array:
+        def one(i: Array) -> Array:
+            return jnp.sum(jnp.where(valid, kernel_row(features, features[:, i], self.C), 0.0))
+
+        sums = jax.lax.map(one, jnp.arange(features.shape[1]))
+        return jnp.where(valid, sums, 0.0)
+
+    def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
+        valid = jnp.arange(mem.capacity) < mem.size
+        return first_index_of_max(jnp.where(valid, mem.aux.kernel_sums, -jnp.inf)), jnp.bool_(True)
+
+    def update_aux(
+        self, mem: MemoryState, slot: Array, write: Array, item: Experience
+    ) -> RunningKDEAux:
+        raw, sums, low, high = mem.aux
+        x = jnp.concatenate([item.state, item.action], axis=-1).astype(raw.dtype)
+        new_low, new_high = jnp.minimum(low, x), jnp.maximum(high, x)
+        raw_after = set_index(raw, slot, x, axis=1)
+        slots = jnp.arange(mem.capacity)
+        valid = slots < mem.size
+        valid_after = valid | (slots == slot)
+
+        def renormalized(_: None) -> Array:
+            return self._exact_sums(self._normalize(raw_after, new_low, new_high), valid_after)
+
+        def incremental(_: None) -> Array:
+            features = self._normalize(raw, low, high)
+            x_new = self._normalize(x, low, high)
+            overwrites = slot < mem.size
+            k_old = jnp.where(
+                valid & overwrites, kernel_row(features, features[:, slot], self.C), 0.0
+            )
+            k_new = jnp.where(slots == slot, 1.0, kernel_row(features, x_new, self.C))
+            k_new = jnp.where(valid_after, k_new, 0.0)
+            return jnp.where(slots == slot, jnp.sum(k_new), sums - k_old + k_new)
+
+        grew = jnp.any(new_low < low) | jnp.any(new_high > high)
+        sums = jax.lax.cond(grew, renormalized, incremental, None)
+        return RunningKDEAux(raw_after, sums, new_low, new_high)
+
+    def densities(self, mem: MemoryState) -> Array:
+        """Eq. 7's density of each slot under the current range; 0 for empty slots. (capacity,)."""
+        return mem.aux.kernel_sums / jnp.maximum(mem.size, 1)
+
+
 def resync(retention: KDE, mem: MemoryState) -> MemoryState:
     """The memory with its KDE densities recomputed exactly (O(N²·D)); for float32 code."""
     sums = retention.exact_kernel_sums(mem)
