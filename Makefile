@@ -1,31 +1,52 @@
-# Two commands: `make demo` and `make test`. Both create .venv and install what they need.
-PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
+# Two commands: `make demo` and `make test`. Both create .venv with a supported Python (3.11,
+# 3.12 or 3.13; PYTHON=/path/to/python to choose) and install the exact tested versions of
+# constraints.txt. EXTRAS=test,ray leaves out the SB3 extra (torch).
+PYTHON ?=
+FOUND  := $(shell PYTHON="$(PYTHON)" .ci/find-python 2>/dev/null)
+EXTRAS ?= dev
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+PIP    := pip install --quiet --disable-pip-version-check -c constraints.txt
+LINTED := src tests benchmarks examples docs/make_api.py
 
-.PHONY: demo test lint format bench clean
+.PHONY: demo test test-other-python lint format bench lock clean
 
-$(STAMP): pyproject.toml
-	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else "retain needs Python 3.11, found " + sys.version.split()[0] + " (set PYTHON=...)")'
-	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --disable-pip-version-check -e ".[dev]"
+$(STAMP): pyproject.toml constraints.txt
+	@PYTHON="$(PYTHON)" .ci/find-python >/dev/null  # says what is missing, and stops
+	@echo "creating $(VENV) with $(FOUND) (Python $$($(FOUND) -c 'import platform; print(platform.python_version())'))"
+	$(FOUND) -m venv $(VENV)
+	$(BIN)/$(PIP) -e ".[$(EXTRAS)]"
 	@touch $@
 
 demo: $(STAMP)
 	$(BIN)/retain reproduce all --scale quick --out runs/quick
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks examples docs/make_api.py
-	$(BIN)/ruff format --check src tests benchmarks examples docs/make_api.py
+	$(BIN)/ruff check $(LINTED)
+	$(BIN)/ruff format --check $(LINTED)
 	$(BIN)/python -m pytest
 
+# The core suite (no torch, SB3 or Ray) on a second supported Python, if the machine has one.
+test-other-python: $(STAMP)
+	@main=$$($(BIN)/python -c 'import sys; print("%d.%d" % sys.version_info[:2])'); \
+	other=$$(.ci/find-python --other $$main); \
+	if [ -z "$$other" ]; then \
+		echo "no second supported Python (3.11-3.13 other than $$main) on this machine: the core suite ran on Python $$main only"; \
+	else \
+		v=$$($$other -c 'import sys; print("%d.%d" % sys.version_info[:2])'); \
+		echo "core suite on a second Python: $$other (Python $$v)"; \
+		test -x .venv-$$v/bin/python || $$other -m venv .venv-$$v; \
+		.venv-$$v/bin/$(PIP) -e ".[test]" && \
+		.venv-$$v/bin/python -m pytest -q -p no:cacheprovider; \
+	fi
+
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks examples docs/make_api.py
+	$(BIN)/ruff check $(LINTED)
 
 format: $(STAMP)
-	$(BIN)/ruff format src tests benchmarks examples docs/make_api.py
-	$(BIN)/ruff check --fix src tests benchmarks examples docs/make_api.py
+	$(BIN)/ruff format $(LINTED)
+	$(BIN)/ruff check --fix $(LINTED)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/env.py
@@ -33,5 +54,11 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/engine.py
 	$(BIN)/python benchmarks/sb3.py
 
+# Rewrite constraints.txt from what .venv holds (after changing a dependency).
+lock: $(STAMP)
+	@{ sed -n '1,/^# Regenerate/p' constraints.txt; \
+	   $(BIN)/pip freeze --exclude-editable | grep -v '^-e' | sed 's/+cpu$$//'; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt
+
 clean:
-	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) .venv-3.* build dist src/*.egg-info .pytest_cache .ruff_cache .hypothesis

@@ -23,6 +23,7 @@ from retain.engine.config import TrainConfig
 from retain.engine.profiles import PROFILES, profile_config
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
 from retain.envs.planner import MPCConfig
+from retain.memory.layout import MemoryLayout
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,8 +90,10 @@ def rollout(config: RolloutConfig) -> dict[str, tuple[float, float]]:
 class TrainCommand(TrainConfig):
     """Train DDPG on the magnetic manipulator: all trials of one configuration, vmapped."""
 
+    memories: tyro.conf.Suppress[MemoryLayout | None] = None  # a layout is Python API only
     out: Path | None = None
-    """Results directory (config.json, metrics.npz, manifest.json); written atomically."""
+    """Results directory (config.json, metrics.npz, metrics.csv.gz, manifest.json); written
+    atomically."""
     progress: bool = True
     """Show a progress bar."""
     profile: Literal["paper-text", "authors-code"] = "paper-text"
@@ -297,6 +300,27 @@ def optimal(command: OptimalCommand) -> None:
         print(f"written to {command.out}")
 
 
+@dataclasses.dataclass(frozen=True)
+class ExportCommand:
+    """Write every result under DIR (a results, reproduction or study directory) as one tidy
+    table: run, trial, episode, metric, value."""
+
+    dir: tyro.conf.Positional[Path]
+    """The directory to export (searched recursively for results)."""
+    format: Literal["csv", "parquet"] = "csv"
+    """csv, or parquet (needs pandas and pyarrow)."""
+    out: Path | None = None
+    """The file to write; default DIR/metrics.csv or DIR/metrics.parquet."""
+
+
+def export(command: ExportCommand) -> None:
+    """Run ``retain export``."""
+    from retain.experiments.export import export as export_table
+
+    path = export_table(command.dir, command.format, command.out)
+    print(f"written to {path}")
+
+
 #: Subcommand name -> (config dataclass, function that runs it).
 COMMANDS: dict[str, tuple[type, Callable[[Any], object]]] = {
     "train": (TrainCommand, train),
@@ -304,6 +328,7 @@ COMMANDS: dict[str, tuple[type, Callable[[Any], object]]] = {
     "report": (ReportCommand, report),
     "study": (StudyCommand, study),
     "optimal": (OptimalCommand, optimal),
+    "export": (ExportCommand, export),
     "rollout": (RolloutConfig, rollout),
 }
 

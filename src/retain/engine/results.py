@@ -1,14 +1,18 @@
 """Results directories: written atomically, read back with their checksums verified.
 
 A results directory holds ``config.json`` (the full config), ``metrics.npz`` (per-trial,
-per-evaluation arrays) and ``manifest.json`` (format, version, what, when, how long, the
-versions that made it, and a checksum of each file). It is staged in a sibling and renamed into
-place (:func:`retain.persist.write_atomic_dir`), so a reader never sees half a result.
+per-evaluation arrays), ``metrics.csv.gz`` (the same as a tidy long table: trial, episode,
+metric, value) and ``manifest.json`` (format, version, what, when, how long, the versions that
+made it, and a checksum of each file). It is staged in a sibling and renamed into place
+(:func:`retain.persist.write_atomic_dir`), so a reader never sees half a result.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gzip
+import importlib.metadata
 import io
 import json
 import os
@@ -27,12 +31,38 @@ from retain.persist import check_record, remove_stale_staging, sha256, write_ato
 RESULT_FORMAT = "retain.train-result"
 RESULT_VERSION = 1
 
+#: The distributions whose versions a manifest records (when installed).
+RECORDED_PACKAGES = (
+    "jax",
+    "jaxlib",
+    "numpy",
+    "optax",
+    "gymnasium",
+    "torch",
+    "stable-baselines3",
+    "ray",
+)
+
+
+def installed_versions() -> dict[str, str]:
+    """Python's version and the installed version of each of :data:`RECORDED_PACKAGES`."""
+    versions = {"python": platform.python_version()}
+    for name in RECORDED_PACKAGES:
+        with contextlib.suppress(importlib.metadata.PackageNotFoundError):  # an absent extra
+            versions[name] = importlib.metadata.version(name)
+    return versions
+
+
 __all__ = [
     "RESULT_FORMAT",
     "RESULT_VERSION",
+    "TIDY_COLUMNS",
     "RunResult",
+    "installed_versions",
     "read_result",
     "remove_stale_staging",
+    "tidy_columns",
+    "tidy_csv",
     "write_result",
 ]
 
@@ -74,6 +104,55 @@ class RunResult:
         )
 
 
+#: Column names of the tidy table (:func:`tidy_columns`).
+TIDY_COLUMNS = ("trial", "episode", "metric", "value")
+
+
+def tidy_columns(result: RunResult) -> dict[str, np.ndarray]:
+    """The result as a tidy long-format table, one row per (trial, episode, metric):
+
+    * ``trial``: the trial's index in its configuration (``first_trial`` + row of the arrays);
+    * ``episode``: for ``task``, ``generalization``, ``saturation``, the training episodes done
+      before that evaluation (0, eval_every, ...); for ``train_reward``, the training episode
+      (0-based);
+    * ``metric``: ``task`` | ``generalization`` | ``saturation`` | ``train_reward``;
+    * ``value``: eq. 10 reward per step (``saturation``: a fraction).
+
+    Returns the four columns as numpy arrays of equal length.
+    """
+    parts = []
+    evaluations = {"task": result.task, "generalization": result.generalization}
+    if result.saturation is not None:
+        evaluations["saturation"] = result.saturation
+    for metric, values in [*evaluations.items(), ("train_reward", result.train_reward)]:
+        trials, points = values.shape
+        episodes = result.eval_episodes if metric != "train_reward" else np.arange(points)
+        parts.append(
+            (
+                np.repeat(np.arange(trials) + result.first_trial, points),
+                np.tile(episodes, trials),
+                np.full(trials * points, metric),
+                values.reshape(-1).astype(np.float64),
+            )
+        )
+    return {
+        name: np.concatenate([part[i] for part in parts]) for i, name in enumerate(TIDY_COLUMNS)
+    }
+
+
+def tidy_csv(result: RunResult, extra: dict[str, str] | None = None) -> bytes:
+    """:func:`tidy_columns` as CSV text (header first; ``extra`` adds constant columns first,
+    e.g. {"run": "fig3/fifo"}). Values have 9 significant digits: read back as float32, each is
+    exactly the stored one."""
+    columns = tidy_columns(result)
+    extra = extra or {}
+    lines = [",".join([*extra, *TIDY_COLUMNS])]
+    prefix = "".join(f"{value}," for value in extra.values())
+    for trial, episode, metric, value in zip(*columns.values(), strict=True):
+        lines.append(f"{prefix}{trial},{episode},{metric},{value:.9g}")
+    return ("\n".join(lines) + "\n").encode()
+
+
 def write_result(result: RunResult, out: str | os.PathLike) -> Path:
     """Write ``result`` as a results directory at ``out`` (atomically; replaces an old one)."""
     buffer = io.BytesIO()
@@ -89,6 +168,8 @@ def write_result(result: RunResult, out: str | os.PathLike) -> Path:
     files = {
         "config.json": json.dumps(result.config.to_dict(), indent=2).encode(),
         "metrics.npz": buffer.getvalue(),
+        # for pandas / seaborn: pd.read_csv("metrics.csv.gz"); mtime 0 keeps the bytes reproducible
+        "metrics.csv.gz": gzip.compress(tidy_csv(result), mtime=0),
     }
     manifest = {
         "format": RESULT_FORMAT,
@@ -96,6 +177,7 @@ def write_result(result: RunResult, out: str | os.PathLike) -> Path:
         "retain": retain.__version__,
         "jax": jax.__version__,
         "python": platform.python_version(),
+        "versions": installed_versions(),
         "machine": platform.machine(),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "seconds": result.seconds,
@@ -113,6 +195,8 @@ def read_result(path: str | os.PathLike) -> RunResult:
     try:
         manifest = json.loads((path / "manifest.json").read_text())
         raw = {name: (path / name).read_bytes() for name in ("config.json", "metrics.npz")}
+        if (path / "metrics.csv.gz").exists():  # results written before it existed lack it
+            raw["metrics.csv.gz"] = (path / "metrics.csv.gz").read_bytes()
     except (OSError, ValueError) as error:
         raise ValueError(f"{path} is not a complete retain result: {error}") from error
     check_record(manifest, str(path), RESULT_FORMAT, RESULT_VERSION, "result")
