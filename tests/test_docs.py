@@ -14,6 +14,8 @@ from retain import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+#: Top-level modules of the optional extras (retain[sb3], retain[ray]).
+OPTIONAL_EXTRAS = {"stable_baselines3", "torch", "ray"}
 
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
@@ -21,11 +23,20 @@ def test_python_blocks_run(page, tmp_path, monkeypatch):
     blocks = re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
     monkeypatch.chdir(tmp_path)  # examples may write files
     namespace: dict = {}
+    missing = set()
     for block in blocks:
-        exec(compile(block, f"{page.name}", "exec"), namespace)
+        try:
+            exec(compile(block, f"{page.name}", "exec"), namespace)
+        except ModuleNotFoundError as error:  # a block that shows an optional extra
+            if error.name.split(".")[0] not in OPTIONAL_EXTRAS:
+                raise
+            missing.add(error.name.split(".")[0])
+    if missing:
+        pytest.skip(f"blocks needing {sorted(missing)} not run: that extra is not installed")
 
 
 def test_api_reference_is_current():
+    pytest.importorskip("stable_baselines3", reason="the reference documents the sb3 extra too")
     result = subprocess.run(
         [sys.executable, str(ROOT / "docs" / "make_api.py"), "--check"],
         capture_output=True,
@@ -35,6 +46,7 @@ def test_api_reference_is_current():
 
 
 def test_every_public_name_has_a_docstring():
+    pytest.importorskip("stable_baselines3", reason="the reference documents the sb3 extra too")
     import importlib
 
     sys.path.insert(0, str(ROOT / "docs"))

@@ -103,7 +103,12 @@ def test_bad_ddpg_config(changes, match):
 def test_results_directory_round_trip_and_corruption(tmp_path):
     result = run(SMALL, progress=False)
     out = write_result(result, tmp_path / "run")
-    assert sorted(p.name for p in out.iterdir()) == ["config.json", "manifest.json", "metrics.npz"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "config.json",
+        "manifest.json",
+        "metrics.csv.gz",
+        "metrics.npz",
+    ]
     assert [p.name for p in tmp_path.iterdir()] == ["run"]  # no staging left behind
     loaded = read_result(out)
     assert loaded.config == SMALL
