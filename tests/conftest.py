@@ -4,7 +4,9 @@ printed at the end."""
 
 from __future__ import annotations
 
+import importlib.metadata
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +15,32 @@ from retain.engine.config import TrainConfig
 from retain.memory.replay import ReplayMemory
 
 FUZZ_CASES: Counter[str] = Counter()
+
+#: The packages whose versions decide the engine's floating-point bits.
+NUMERICS = ("jax", "jaxlib", "numpy")
+
+
+def _locked_numerics() -> list[str]:
+    """The NUMERICS whose installed version differs from constraints.txt (the tested lock)."""
+    locked = {}
+    for line in (Path(__file__).parents[1] / "constraints.txt").read_text().splitlines():
+        if line and not line.startswith("#"):
+            name, _, version = line.partition("==")
+            locked[name.lower()] = version
+    return [
+        f"{name} {importlib.metadata.version(name)} (locked {locked.get(name)})"
+        for name in NUMERICS
+        if importlib.metadata.version(name) != locked.get(name)
+    ]
+
+
+#: Golden values were written with the locked versions; other versions of the numerics give
+#: other float bits (same seed, same machine), so bit-for-bit comparisons with them run only
+#: on the locked set. Determinism within one installation is tested everywhere.
+requires_locked_numerics = pytest.mark.skipif(
+    bool(_locked_numerics()),
+    reason=f"golden bits belong to constraints.txt; installed: {', '.join(_locked_numerics())}",
+)
 
 #: The smallest complete training config: every stage (rollout, writes, updates, evaluation) runs.
 TINY = TrainConfig(trials=2, episodes=2, eval_every=1, steps=5)

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import requires_locked_numerics
 from retain.agents import ddpg
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
 from retain.engine import training as engine
@@ -26,6 +27,7 @@ from retain.memory.sampling import gather_mixture, plan_without_replacement
 GOLDEN = Path(__file__).parent / "data" / "golden-paper-text.npz"
 
 
+@requires_locked_numerics
 def test_paper_text_defaults_give_the_same_metrics_as_before_the_open_choices():
     """Golden values written by the engine before any open choice existed (same machine)."""
     golden = np.load(GOLDEN)

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import requires_locked_numerics
 from retain.box import Box
 from retain.engine import training
 from retain.engine.config import MEMORY_PRESETS, TrainConfig
@@ -35,6 +36,7 @@ GOLDEN_CASES = {
 }
 
 
+@requires_locked_numerics
 @pytest.mark.parametrize("case", sorted(GOLDEN_CASES))
 def test_layout_built_engine_gives_the_same_metrics_as_before(case):
     golden = np.load(GOLDEN)
