@@ -151,6 +151,36 @@ def kernel_row(features: Array, x: Array, C: float) -> Array:
     return jnp.exp(-0.5 * C * squared)
 
 
+def incremental_kernel_sums(
+    features: Array, x_new: Array, slot: Array, size: Array, sums: Array, C: float
+) -> Array:
+    """Σ_j k(x_i, x_j) after ``x_new`` is written at ``slot``, from the sums before, O(N·D):
+    every sum loses k(·, x_old) (if ``slot`` held one) and gains k(·, x_new); the slot's own sum
+    is its new kernel row's. ``features`` (D, N) are the normalized contents before the write,
+    ``size`` the filled slots before it. Returns (N,)."""
+    slots = jnp.arange(features.shape[1])
+    valid = slots < size
+    overwrites = slot < size  # false while filling: slot is the next free one
+    k_old = jnp.where(valid & overwrites, kernel_row(features, features[:, slot], C), 0.0)
+    valid_after = valid | (slots == slot)
+    # k(x_j, x_new) over the contents after the write: only column `slot` changes, to 1.
+    k_new = jnp.where(slots == slot, 1.0, kernel_row(features, x_new, C))
+    k_new = jnp.where(valid_after, k_new, 0.0)
+    # A select, not a dynamic-update-slice: XLA's CPU backend runs a DUS whose operand is
+    # computed as a scalar loop, the select vectorizes (2x faster inserts at N = 1e4).
+    return jnp.where(slots == slot, jnp.sum(k_new), sums - k_old + k_new)
+
+
+def exact_kernel_sums(features: Array, valid: Array, C: float) -> Array:
+    """Σ_j k(x_i, x_j) over the ``valid`` (N,) slots, from scratch, O(N²·D); 0 where not
+    valid. ``features``: normalized, (D, N). Returns (N,)."""
+
+    def one(i: Array) -> Array:
+        return jnp.sum(jnp.where(valid, kernel_row(features, features[:, i], C), 0.0))
+
+    return jnp.where(valid, jax.lax.map(one, jnp.arange(features.shape[1])), 0.0)
+
+
 @register_retention
 @dataclasses.dataclass(frozen=True)
 class KDE:
@@ -227,17 +257,7 @@ class KDE:
     def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> KDEAux:
         features, sums = mem.aux
         x_new = self.features(item.state, item.action).astype(features.dtype)
-        slots = jnp.arange(mem.capacity)
-        valid = slots < mem.size
-        overwrites = slot < mem.size  # false while filling: slot is the next free one
-        k_old = jnp.where(valid & overwrites, kernel_row(features, features[:, slot], self.C), 0.0)
-        valid_after = valid | (slots == slot)
-        # k(x_j, x_new) over the contents after the write: only column `slot` changes, to 1.
-        k_new = jnp.where(slots == slot, 1.0, kernel_row(features, x_new, self.C))
-        k_new = jnp.where(valid_after, k_new, 0.0)
-        # A select, not a dynamic-update-slice: XLA's CPU backend runs a DUS whose operand is
-        # computed as a scalar loop, the select vectorizes (2x faster inserts at N = 1e4).
-        sums = jnp.where(slots == slot, jnp.sum(k_new), sums - k_old + k_new)
+        sums = incremental_kernel_sums(features, x_new, slot, mem.size, sums, self.C)
         # The column write must follow every read of the old features. Making the written value
         # depend on the new sums (x + 0 * s, exact for finite s) tells XLA so; otherwise it
         # copies the whole (D, N) feature array each insert to be safe.
@@ -247,14 +267,8 @@ class KDE:
 
     def exact_kernel_sums(self, mem: MemoryState) -> Array:
         """Σ_j k(x_i, x_j) recomputed from scratch, O(N²·D), shape (capacity,)."""
-        features = mem.aux.features
         valid = jnp.arange(mem.capacity) < mem.size
-
-        def one(i: Array) -> Array:
-            return jnp.sum(jnp.where(valid, kernel_row(features, features[:, i], self.C), 0.0))
-
-        sums = jax.lax.map(one, jnp.arange(mem.capacity))
-        return jnp.where(valid, sums, 0.0)
+        return exact_kernel_sums(mem.aux.features, valid, self.C)
 
     def densities(self, mem: MemoryState) -> Array:
         """Eq. 7's density of each slot, (1/|D|) Σ_j k(x_i, x_j); 0 for empty slots. (capacity,)."""
@@ -324,13 +338,6 @@ class RunningKDE:
         shape = (-1,) + (1,) * (raw.ndim - 1)
         return (raw - centre.reshape(shape)) * scale.reshape(shape)
 
-    def _exact_sums(self, features: Array, valid: Array) -> Array:
-        def one(i: Array) -> Array:
-            return jnp.sum(jnp.where(valid, kernel_row(features, features[:, i], self.C), 0.0))
-
-        sums = jax.lax.map(one, jnp.arange(features.shape[1]))
-        return jnp.where(valid, sums, 0.0)
-
     def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
         valid = jnp.arange(mem.capacity) < mem.size
         return first_index_of_max(jnp.where(valid, mem.aux.kernel_sums, -jnp.inf)), jnp.bool_(True)
@@ -343,22 +350,15 @@ class RunningKDE:
         new_low, new_high = jnp.minimum(low, x), jnp.maximum(high, x)
         raw_after = set_index(raw, slot, x, axis=1)
         slots = jnp.arange(mem.capacity)
-        valid = slots < mem.size
-        valid_after = valid | (slots == slot)
+        valid_after = (slots < mem.size) | (slots == slot)
 
         def renormalized(_: None) -> Array:
-            return self._exact_sums(self._normalize(raw_after, new_low, new_high), valid_after)
+            features = self._normalize(raw_after, new_low, new_high)
+            return exact_kernel_sums(features, valid_after, self.C)
 
         def incremental(_: None) -> Array:
-            features = self._normalize(raw, low, high)
-            x_new = self._normalize(x, low, high)
-            overwrites = slot < mem.size
-            k_old = jnp.where(
-                valid & overwrites, kernel_row(features, features[:, slot], self.C), 0.0
-            )
-            k_new = jnp.where(slots == slot, 1.0, kernel_row(features, x_new, self.C))
-            k_new = jnp.where(valid_after, k_new, 0.0)
-            return jnp.where(slots == slot, jnp.sum(k_new), sums - k_old + k_new)
+            features, x_new = self._normalize(raw, low, high), self._normalize(x, low, high)
+            return incremental_kernel_sums(features, x_new, slot, mem.size, sums, self.C)
 
         grew = jnp.any(new_low < low) | jnp.any(new_high > high)
         sums = jax.lax.cond(grew, renormalized, incremental, None)
