@@ -58,6 +58,7 @@ __all__ = [
     "RESULT_VERSION",
     "TIDY_COLUMNS",
     "RunResult",
+    "csv_bytes",
     "installed_versions",
     "read_result",
     "remove_stale_staging",
@@ -140,17 +141,19 @@ def tidy_columns(result: RunResult) -> dict[str, np.ndarray]:
     }
 
 
-def tidy_csv(result: RunResult, extra: dict[str, str] | None = None) -> bytes:
-    """:func:`tidy_columns` as CSV text (header first; ``extra`` adds constant columns first,
-    e.g. {"run": "fig3/fifo"}). Values have 9 significant digits: read back as float32, each is
-    exactly the stored one."""
-    columns = tidy_columns(result)
-    extra = extra or {}
-    lines = [",".join([*extra, *TIDY_COLUMNS])]
-    prefix = "".join(f"{value}," for value in extra.values())
-    for trial, episode, metric, value in zip(*columns.values(), strict=True):
-        lines.append(f"{prefix}{trial},{episode},{metric},{value:.9g}")
+def csv_bytes(columns: dict[str, np.ndarray]) -> bytes:
+    """Equally long columns as CSV text, header first, in the columns' order. The last column
+    holds the values, written with 9 significant digits: read back as float32, each is exactly
+    the stored one."""
+    lines = [",".join(columns)]
+    for row in zip(*columns.values(), strict=True):
+        lines.append(",".join([*(str(v) for v in row[:-1]), f"{row[-1]:.9g}"]))
     return ("\n".join(lines) + "\n").encode()
+
+
+def tidy_csv(result: RunResult) -> bytes:
+    """:func:`tidy_columns` as CSV text (see :func:`csv_bytes`)."""
+    return csv_bytes(tidy_columns(result))
 
 
 def write_result(result: RunResult, out: str | os.PathLike) -> Path:

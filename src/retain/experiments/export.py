@@ -19,7 +19,13 @@ from typing import Literal
 
 import numpy as np
 
-from retain.engine.results import RESULT_FORMAT, TIDY_COLUMNS, read_result, tidy_columns
+from retain.engine.results import (
+    RESULT_FORMAT,
+    TIDY_COLUMNS,
+    csv_bytes,
+    read_result,
+    tidy_columns,
+)
 from retain.persist import write_atomic
 
 ExportFormat = Literal["csv", "parquet"]
@@ -88,9 +94,4 @@ def export(
         buffer = io.BytesIO()
         pd.DataFrame(merged).to_parquet(buffer, index=False)
         return write_atomic(out, buffer.getvalue())
-    lines = [",".join(merged)]
-    lines += [
-        f"{run},{trial},{episode},{metric},{value:.9g}"
-        for run, trial, episode, metric, value in zip(*merged.values(), strict=True)
-    ]
-    return write_atomic(out, ("\n".join(lines) + "\n").encode())
+    return write_atomic(out, csv_bytes(merged))

@@ -29,6 +29,7 @@ from retain.memory.policy import (
     SamplingPolicy,
     policy_from_dict,
     policy_to_dict,
+    require_policy,
     uses_td_errors,
 )
 from retain.memory.sampling import Constant, Linear, Uniform
@@ -48,12 +49,8 @@ class MemorySpec:
     sampler: SamplingPolicy = dataclasses.field(default_factory=Uniform)
 
     def __post_init__(self) -> None:
-        if isinstance(self.retention, type) or not isinstance(self.retention, RetentionPolicy):
-            raise ValueError(
-                f"MemorySpec retention must be a RetentionPolicy, got {self.retention!r}"
-            )
-        if isinstance(self.sampler, type) or not isinstance(self.sampler, SamplingPolicy):
-            raise ValueError(f"MemorySpec sampler must be a SamplingPolicy, got {self.sampler!r}")
+        require_policy(self.retention, RetentionPolicy, "MemorySpec retention")
+        require_policy(self.sampler, SamplingPolicy, "MemorySpec sampler")
         require_int("MemorySpec capacity", self.capacity, 1, MAX_CAPACITY)
 
     @property

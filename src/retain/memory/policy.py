@@ -38,6 +38,7 @@ __all__ = [
     "register_sampling",
     "registered_retention",
     "registered_sampling",
+    "require_policy",
     "uses_td_errors",
 ]
 
@@ -135,6 +136,21 @@ def registered_retention() -> dict[str, type]:
 def registered_sampling() -> dict[str, type]:
     """The registered sampling policies by name (a copy)."""
     return dict(_SAMPLING)
+
+
+def require_policy(policy: Any, protocol: type, what: str) -> None:
+    """ValueError naming ``what`` unless ``policy`` is an instance implementing ``protocol``
+    (:class:`RetentionPolicy` or :class:`SamplingPolicy`) and is hashable (a static ``jit``
+    argument)."""
+    if isinstance(policy, type) or not isinstance(policy, protocol):
+        raise ValueError(
+            f"{what} must be a {protocol.__name__} instance (see retain.memory.policy), "
+            f"got {policy!r}"
+        )
+    try:
+        hash(policy)
+    except TypeError as error:
+        raise ValueError(f"{what} {policy!r} must be hashable (a frozen dataclass)") from error
 
 
 def uses_td_errors(policy: Any) -> bool:

@@ -30,7 +30,7 @@ import numpy as np
 
 from retain._checks import require_int
 from retain.memory import core
-from retain.memory.policy import RetentionPolicy, SamplingPolicy
+from retain.memory.policy import RetentionPolicy, SamplingPolicy, require_policy
 from retain.memory.retention import (
     FIFO,
     retention_from_dict,
@@ -85,22 +85,6 @@ def _flags(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
     if array.dtype.kind != "b" and not np.all((array == 0) | (array == 1)):
         raise ValueError(f"{name} must be booleans (0/1), got {array!r}")
     return array.astype(bool)
-
-
-def _require_policy(policy: Any, protocol: type, kind: str) -> None:
-    """ValueError unless ``policy`` implements ``protocol`` and is hashable (a static jit
-    argument)."""
-    if isinstance(policy, type) or not isinstance(policy, protocol):
-        raise ValueError(
-            f"{kind} must be a {protocol.__name__} instance (see retain.memory.policy), "
-            f"got {policy!r}"
-        )
-    try:
-        hash(policy)
-    except TypeError as error:
-        raise ValueError(
-            f"{kind} policy {policy!r} must be hashable (a frozen dataclass)"
-        ) from error
 
 
 def _positive_int(value: Any, name: str, least: int = 1, most: int | None = None) -> int:
@@ -178,8 +162,8 @@ class ReplayMemory:
         self._action_dim = _positive_int(action_dim, "action_dim", least=0)
         self._retention = FIFO() if retention is None else retention
         self._sampling = Uniform() if sampling is None else sampling
-        _require_policy(self._retention, RetentionPolicy, "retention")
-        _require_policy(self._sampling, SamplingPolicy, "sampling")
+        require_policy(self._retention, RetentionPolicy, "retention")
+        require_policy(self._sampling, SamplingPolicy, "sampling")
         self._seed = _positive_int(seed, "seed", least=0)
         with jax.enable_x64(True):
             self._mem = core.init(
