@@ -286,10 +286,12 @@ def test_add_batch_without_waiting_gives_the_same_memory():
     waited = ReplayMemory(20, 2, 3, retention=kde(), seed=4)
     background = ReplayMemory(20, 2, 3, retention=kde(), seed=4)
     states, actions, rewards, next_states = stream(50, seed=2)
+    waited_slots, background_slots = [], []
     for i in range(50):
         one = (states[i : i + 1], actions[i : i + 1], rewards[i : i + 1], next_states[i : i + 1])
-        waited.add_batch(*one)
-        assert background.add_batch(*one, wait=False) is None
+        waited_slots.append(waited.add_batch(*one))
+        background_slots.append(background.add_batch(*one, wait=False))  # not waited for
+    np.testing.assert_array_equal(np.concatenate(background_slots), np.concatenate(waited_slots))
     assert len(background) == len(waited) == 20 and background.offered == 50
     assert_same_snapshot(memory_snapshot(waited), memory_snapshot(background))
     np.testing.assert_array_equal(waited.sample(8).indices, background.sample(8).indices)

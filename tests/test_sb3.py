@@ -207,6 +207,10 @@ def test_bad_options_get_clear_errors():
         KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.TDE())
     with pytest.raises(ValueError, match="empty"):
         DualReplayBuffer(10, OBS, ACT, device="cpu").sample(4)
+    with pytest.raises(ValueError, match="n_steps"):
+        KDEReplayBuffer(10, OBS, ACT, device="cpu", n_steps=0)
+    with pytest.raises(ValueError, match="gamma"):
+        DualReplayBuffer(10, OBS, ACT, device="cpu", n_steps=3, gamma=1.5)
 
 
 # ------------------------------------------------------------------------ with SB3 models
@@ -216,7 +220,8 @@ def magman(**kwargs):
     return gym.make(retain.ENV_ID, **kwargs)
 
 
-SMALL = {"net_arch": [32, 32]}
+def small() -> dict:
+    return {"net_arch": [32, 32]}  # a fresh dict each time: SB3's SAC adds keys to it
 
 
 @pytest.mark.parametrize("algorithm", [DDPG, TD3, SAC])
@@ -227,7 +232,7 @@ def test_works_as_replay_buffer_class_for_ddpg_td3_sac(algorithm, tmp_path):
         buffer_size=500,
         learning_starts=50,
         batch_size=32,
-        policy_kwargs=SMALL,
+        policy_kwargs=small(),
         replay_buffer_class=DualReplayBuffer,
         replay_buffer_kwargs={"kde_size": 100, **magman_kde_bounds()},
         seed=0,
@@ -330,3 +335,139 @@ def test_reset_empties_the_buffer(cls):
     add(buffer, 0.25)
     assert buffer.size() == 1
     np.testing.assert_allclose(buffer.sample(4).observations.numpy(), 0.25)
+
+
+# ------------------------------------------------------------------------ n-step returns
+
+
+def n_step_stream(steps: int, n_envs: int, seed: int):
+    """SB3-shaped transitions with terminations and time-limit truncations in every env."""
+    rng = np.random.default_rng(seed)
+    for t in range(steps):
+        obs = rng.uniform(-1, 1, (n_envs, 2)).astype(np.float32)
+        next_obs = rng.uniform(-1, 1, (n_envs, 2)).astype(np.float32)
+        action = rng.uniform(-1, 1, (n_envs, 1)).astype(np.float32)
+        reward = rng.normal(size=n_envs).astype(np.float32)
+        terminal = rng.random(n_envs) < 0.08
+        timeout = ~terminal & (rng.random(n_envs) < 0.08)
+        infos = [{"TimeLimit.truncated": bool(x)} for x in timeout]
+        yield t, obs, next_obs, action, reward, terminal | timeout, infos
+
+
+def sb3_n_step_samples(sb3, rows: np.ndarray, envs: np.ndarray) -> list[np.ndarray]:
+    """SB3's n-step samples of (row, env) pairs; SB3 draws the env of each row from numpy's
+    global generator, so the draw is replaced by the given envs for this one call."""
+    original = np.random.randint
+    np.random.randint = lambda *a, size=None: envs
+    try:
+        samples = sb3._get_samples(rows)
+    finally:
+        np.random.randint = original
+    fields = ("observations", "actions", "next_observations", "dones", "rewards", "discounts")
+    return [getattr(samples, f).numpy() for f in fields]
+
+
+def sb3_n_step_buffer(rows: int, n_envs: int, handle: bool = True):
+    from stable_baselines3.common.buffers import NStepReplayBuffer
+
+    # SB3 divides buffer_size by n_envs
+    return NStepReplayBuffer(
+        rows * n_envs, OBS, ACT, "cpu", n_envs, handle_timeout_termination=handle,
+        n_steps=3, gamma=0.9,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("handle", [True, False])
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_n_step_kde_buffer_stores_exactly_sb3s_n_step_transitions(n_envs, handle):
+    steps = 120
+    sb3 = sb3_n_step_buffer(steps, n_envs, handle)
+    ours = KDEReplayBuffer(
+        steps * n_envs, OBS, ACT, "cpu", n_envs, handle_timeout_termination=handle,
+        retention=retain.FIFO(), n_steps=3, gamma=0.9, seed=0,
+    )  # fmt: skip
+    for _, *transition in n_step_stream(steps, n_envs, seed=0):
+        sb3.add(*transition)
+        ours.add(*transition)
+    rows = np.repeat(np.arange(steps), n_envs)
+    envs = np.tile(np.arange(n_envs), steps)
+    theirs = np.concatenate(sb3_n_step_samples(sb3, rows, envs), axis=1)
+    # A step enters the memory once its window is complete: all but the last n - 1 steps of
+    # an env whose episode has not ended; SB3 samples those with windows cut at its newest step.
+    memory, part = ours.memory, ours.part
+    part._place()
+    discounts = 0.9 ** part.lengths[: len(memory)].astype(np.float32)
+    stored = np.concatenate(
+        [memory.states, memory.actions, memory.next_states, memory.terminated[:, None],
+         memory.rewards[:, None], discounts[:, None]],
+        axis=1,
+    )  # fmt: skip
+    pending = [len(window) for window in part.windows.pending]
+    assert len(memory) == steps * n_envs - sum(pending) and max(pending) <= 2
+    complete = np.ones(len(rows), bool)
+    for env, count in enumerate(pending):
+        complete[(envs == env) & (rows >= steps - count)] = False
+    order = lambda a: a[np.lexsort(a[:, :2].T)]  # noqa: E731 - observations are unique
+    np.testing.assert_array_equal(order(stored), order(theirs[complete]))
+    # Episode ends cut some windows short (γ or γ^2), others are full (γ^3).
+    assert set(part.lengths[: len(memory)].tolist()) == {1, 2, 3} and memory.terminated.any()
+
+
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_n_step_dual_buffer_fifo_part_gives_sb3s_targets(n_envs):
+    sb3 = sb3_n_step_buffer(64, n_envs)
+    dual = DualReplayBuffer(64 * n_envs, OBS, ACT, "cpu", n_envs, n_steps=3, gamma=0.9, seed=0)
+    for _, *transition in n_step_stream(100, n_envs, seed=1):  # 100 steps wrap 64 rows
+        sb3.add(*transition)
+        dual.add(*transition)
+    assert dual.full and dual.pos == 36
+    rows = np.repeat(np.arange(64), n_envs)
+    envs = np.tile(np.arange(n_envs), 64)
+    theirs = sb3_n_step_samples(sb3, rows, envs)
+    ours = dual.n_step_arrays(rows, envs)
+    names = ("observations", "actions", "next_observations", "dones", "rewards", "discounts")
+    for name, mine, sb3s in zip(names, ours, theirs, strict=True):
+        np.testing.assert_array_equal(mine, sb3s, err_msg=name)
+    # Samples carry the discounts, from both memories, and SB3's algorithms read them.
+    batch = dual.sample(256)
+    assert batch.discounts.shape == (256, 1)
+    assert set(np.round(batch.discounts.numpy().ravel().tolist(), 5)) == {0.9, 0.81, 0.729}
+
+
+@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+def test_n_step_buffers_train_td3_without_bounds_and_save_mid_window(cls, tmp_path):
+    model = TD3(
+        "MlpPolicy",
+        magman(max_steps=50),
+        buffer_size=300,
+        learning_starts=50,
+        batch_size=32,
+        policy_kwargs=small(),
+        replay_buffer_class=cls,
+        replay_buffer_kwargs={"n_steps": 3, "gamma": 0.99},  # SB3 passes its n_steps only here
+        seed=0,
+        device="cpu",
+    )
+    model.learn(151)  # 151 steps: windows are pending when the buffer is saved
+    buffer = model.replay_buffer
+    assert isinstance(buffer.memory.retention, RunningKDE)  # Magman's velocity is unbounded
+    assert any(
+        buffer.part.windows.pending if cls is KDEReplayBuffer else buffer.kde.windows.pending
+    )
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    expected = buffer.sample(64)
+    assert expected.discounts is not None and expected.discounts.shape == (64, 1)
+    assert torch.all(expected.discounts <= 0.99) and torch.any(expected.discounts < 0.98)
+    model.load_replay_buffer(tmp_path / "buffer.pkl")
+    restored = model.replay_buffer.sample(64)
+    for a, b in zip(expected, restored, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    model.learn(20, reset_num_timesteps=False)
+
+
+def test_one_step_buffers_give_no_discounts():
+    for cls in (KDEReplayBuffer, DualReplayBuffer):
+        buffer = cls(20, OBS, ACT, device="cpu", seed=0)
+        for t in np.linspace(-0.5, 0.5, 5):
+            add(buffer, float(t))
+        assert buffer.sample(4).discounts is None  # SB3 then uses its own gamma

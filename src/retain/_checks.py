@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 
 def require_int(name: str, value: Any, least: int, most: int | None = None) -> int:
     """``value`` if it is an int (not a bool) in [least, most], else ValueError naming ``name``."""
@@ -45,3 +47,32 @@ def require_number(
 def require_positive(name: str, value: Any) -> float:
     """A finite number > 0."""
     return require_number(name, value, 0.0, open_low=True)
+
+
+def require_real_array(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a finite float32 array of ``shape``, or ValueError naming the problem."""
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be an array of real numbers: {error}") from error
+    if array.dtype == object or array.dtype.kind not in "fiu":
+        raise ValueError(f"{name} must hold real numbers, got dtype {array.dtype}")
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        as32 = array.astype(np.float32)
+    if not np.all(np.isfinite(as32)):
+        raise ValueError(f"{name} must be finite float32 values (no NaN/inf), got {array!r}")
+    return as32
+
+
+def require_flags(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a bool array of ``shape`` (booleans or 0/1), or ValueError naming it."""
+    array = np.asarray(value)
+    if array.dtype == object or array.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be booleans, got dtype {array.dtype}")
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
+    if array.dtype.kind != "b" and not np.all((array == 0) | (array == 1)):
+        raise ValueError(f"{name} must be booleans (0/1), got {array!r}")
+    return array.astype(bool)

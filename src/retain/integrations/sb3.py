@@ -27,6 +27,20 @@ the data seen so far (exact densities, re-normalized whenever the range grows). 
 ``low``/``high`` (one value per flattened observation dimension, then per action dimension) to
 fix the box instead.
 
+N-step returns: ``replay_buffer_kwargs=dict(n_steps=3, gamma=0.99)`` (SB3 ignores its own
+``n_steps=`` with a custom buffer class and says so). Samples then carry SB3's n-step targets:
+``rewards`` = Σ_{k<K} γ^k r_{t+k} and ``discounts`` = γ^K, where the window of K ≤ n steps
+stops at the first termination or truncation; ``dones`` is the termination at the window's
+last step and ``next_observations`` its next observation; SB3's TD3/SAC/DDPG read
+``discounts``. D_π (the FIFO of :class:`DualReplayBuffer`) computes them at sampling time from
+its sequential storage, with SB3's ``NStepReplayBuffer`` arithmetic. A retained memory has no
+sequence to look along (retention overwrites anywhere), so the KDE memory receives each step as
+an n-step transition once its window is complete: n steps later, or when its episode ends. Until
+then the newest n - 1 steps of each env are held back (SB3's buffer samples those with windows
+cut at its newest step). Both give the same targets, bit for bit, on the same stream (tested).
+With ``VecNormalize(norm_reward=True)`` the n-step return is scaled as a whole; SB3 scales each
+reward, which differs only where its per-reward clipping bites.
+
 Randomness: every draw derives from ``seed``; by default the seed follows SB3's own ``seed=``
 (it is drawn from a copy of the algorithm's action-space generator, leaving SB3's stream as it
 would be with its own buffer).
@@ -50,7 +64,7 @@ except ImportError as error:  # pragma: no cover - depends on the installed extr
         'retain.integrations.sb3 needs Stable-Baselines3 and torch: pip install "retain[sb3]"'
     ) from error
 
-from retain._checks import require_int, require_number
+from retain._checks import require_flags, require_int, require_number, require_real_array
 from retain.box import Box
 from retain.envs.magman import MagmanParams
 from retain.memory.policy import RetentionPolicy, uses_td_errors
@@ -155,8 +169,56 @@ def _rows(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
     return array.reshape(shape)
 
 
+class _NStepWindows:
+    """Each env's pending transitions, released as n-step transitions once their window is full.
+
+    A transition at step t leaves when step t + n - 1 has been added (window of n rewards) or
+    when its episode ends first (termination or truncation: the window stops there), exactly
+    the windows of SB3's ``NStepReplayBuffer``. Released rows: (obs, action, return, next_obs
+    of the window's last step, terminated at that step, window length k), the target's
+    discount being γ^k.
+    """
+
+    def __init__(self, n_envs: int, n_steps: int, gamma: float) -> None:
+        self.n_steps = n_steps
+        self.pending: list[list[tuple[np.ndarray, ...]]] = [[] for _ in range(n_envs)]
+        self.powers = (gamma ** np.arange(n_steps, dtype=np.float32)).astype(np.float32)
+
+    def push(self, obs, next_obs, action, reward, terminated, done) -> tuple[np.ndarray, ...]:
+        """Add one step per env (rows of shape (n_envs, ...)); returns the released rows."""
+        released = []
+        for env, window in enumerate(self.pending):
+            window.append((obs[env], action[env], reward[env], next_obs[env], terminated[env]))
+            if done[env]:
+                released += [self._release(window[i:]) for i in range(len(window))]
+                window.clear()
+            elif len(window) == self.n_steps:
+                released.append(self._release(window))
+                window.pop(0)
+        if not released:
+            return ()
+        return tuple(np.stack(column) for column in zip(*released, strict=True))
+
+    def _release(self, window: list[tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
+        k = len(window)
+        rewards = np.array([step[2] for step in window], np.float32)
+        # SB3's arithmetic (float32 products, then the sum) so the returns agree bit for bit.
+        ret = (rewards * self.powers[:k]).sum(dtype=np.float32)
+        first, last = window[0], window[-1]
+        return first[0], first[1], ret, last[3], last[4], np.int32(k)
+
+    def clear(self) -> None:
+        for window in self.pending:
+            window.clear()
+
+
 class _Memory:
-    """A retain memory fed SB3's (n_envs, ...) transitions and read as SB3's sample arrays."""
+    """A retain memory fed SB3's (n_envs, ...) transitions and read as SB3's sample arrays.
+
+    With ``n_steps`` > 1 the memory stores n-step transitions (see :class:`_NStepWindows`) and
+    keeps the window length of the experience in each slot, so that a sample carries its
+    target's discount γ^k.
+    """
 
     def __init__(
         self,
@@ -166,6 +228,8 @@ class _Memory:
         n_envs: int,
         retention: RetentionPolicy,
         seed: int,
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ) -> None:
         if uses_td_errors(retention):
             raise ValueError(
@@ -175,9 +239,13 @@ class _Memory:
         self.obs_shape = tuple(observation_space.shape)
         self.obs_dim, self.action_dim = _flat_dims(observation_space, action_space)
         self.n_envs = n_envs
+        self.n_steps, self.gamma = n_steps, float(gamma)
         self.memory = ReplayMemory(
             capacity, self.obs_dim, self.action_dim, retention=retention, seed=seed
         )
+        self.windows = _NStepWindows(n_envs, n_steps, self.gamma) if n_steps > 1 else None
+        self.lengths = np.zeros(capacity, np.int32)  # n-step window length per slot
+        self._unplaced: list[tuple[Any, np.ndarray]] = []  # (slots, lengths) not yet recorded
 
     def clear(self) -> None:
         """Empty the memory: a fresh one with the same policy and seed."""
@@ -185,8 +253,12 @@ class _Memory:
         self.memory = ReplayMemory(
             m.capacity, m.state_dim, m.action_dim, m.retention, m.sampling, m.seed
         )
+        if self.windows is not None:
+            self.windows.clear()
+        self.lengths[:] = 0
+        self._unplaced.clear()
 
-    def add(self, obs, next_obs, action, reward, terminated) -> None:
+    def add(self, obs, next_obs, action, reward, terminated, done) -> None:
         n = self.n_envs
         for name, value in (("obs", obs), ("next_obs", next_obs)):
             if np.shape(value) != (n, *self.obs_shape):  # as SB3's own buffer stores them
@@ -194,45 +266,80 @@ class _Memory:
                     f"{name} must have shape (n_envs, *obs_shape) = {(n, *self.obs_shape)}, "
                     f"got {np.shape(value)}"
                 )
-        self.memory.add_batch(
-            _rows(obs, "obs", (n, self.obs_dim)),
-            _rows(action, "action", (n, self.action_dim)),
-            _rows(reward, "reward", (n,)),
-            _rows(next_obs, "next_obs", (n, self.obs_dim)),
-            terminated,
-            wait=False,  # the insert overlaps SB3's own work; the next sample waits for it
+        obs, next_obs, action, reward = (
+            require_real_array(_rows(value, name, shape), name, shape)
+            for name, value, shape in (
+                ("obs", obs, (n, self.obs_dim)),
+                ("next_obs", next_obs, (n, self.obs_dim)),
+                ("action", action, (n, self.action_dim)),
+                ("reward", reward, (n,)),
+            )
         )
+        if self.windows is None:
+            self._insert(obs, action, reward, next_obs, terminated)
+            return
+        # Validated above, so the windows only change when the step is accepted.
+        released = self.windows.push(obs, next_obs, action, reward, terminated, done)
+        if released:
+            obs, action, ret, next_obs, term, lengths = released
+            slots = self._insert(obs, action, ret, next_obs, term)
+            self._unplaced.append((slots, lengths))
+
+    def _insert(self, obs, action, reward, next_obs, terminated):
+        # The insert overlaps SB3's own work; the next sample waits for it.
+        return self.memory.add_batch(obs, action, reward, next_obs, terminated, wait=False)
+
+    def _place(self) -> None:
+        """Record the window lengths of the slots the inserts so far wrote, in order."""
+        for slots, lengths in self._unplaced:
+            for slot, length in zip(np.asarray(slots).tolist(), lengths.tolist(), strict=True):
+                if slot >= 0:
+                    self.lengths[slot] = length
+        self._unplaced.clear()
 
     def sample(self, batch_size: int) -> tuple[np.ndarray, ...]:
-        """(obs, actions, next_obs, dones (B, 1), rewards (B, 1)) as float32 numpy arrays."""
+        """(obs, actions, next_obs, dones (B, 1), rewards (B, 1), discounts (B, 1) or None) as
+        float32 numpy arrays; discounts only with n-step returns."""
         batch = self.memory.sample(batch_size)
+        discounts = None
+        if self.windows is not None:
+            self._place()
+            k = self.lengths[batch.indices].astype(np.float32)
+            discounts = (self.gamma**k).astype(np.float32).reshape(-1, 1)
         return (
             batch.state.reshape(batch_size, *self.obs_shape),
             batch.action,
             batch.next_state.reshape(batch_size, *self.obs_shape),
             batch.terminated.astype(np.float32).reshape(-1, 1),
             batch.reward.reshape(-1, 1),
+            discounts,
         )
+
+    def __getstate__(self) -> dict[str, Any]:
+        self._place()
+        return dict(self.__dict__)
 
 
 def _terminated(
     done: Any, infos: list[dict[str, Any]], n_envs: int, handle_timeouts: bool
-) -> np.ndarray:
-    """SB3's rule: a done caused by a time limit is not terminal (when timeouts are handled)."""
-    done = _rows(done, "done", (n_envs,)).astype(bool)
+) -> tuple[np.ndarray, np.ndarray]:
+    """(terminated, done), each (n_envs,) bool. SB3's rule: a done caused by a time limit is
+    not terminal (when timeouts are handled); either way the episode ends."""
+    done = require_flags(_rows(done, "done", (n_envs,)), "done", (n_envs,))
     if len(infos) != n_envs:
         raise ValueError(f"infos must hold one dict per env ({n_envs}), got {len(infos)}")
     if not handle_timeouts:
-        return done
+        return done, done
     timeouts = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos])
-    return done & ~timeouts
+    return done & ~timeouts, done
 
 
 def _as_samples(
-    buffer: ReplayBuffer, arrays: tuple[np.ndarray, ...], env: VecNormalize | None
+    buffer: ReplayBuffer, arrays: tuple[np.ndarray | None, ...], env: VecNormalize | None
 ) -> ReplayBufferSamples:
-    """SB3's samples from (obs, actions, next_obs, dones, rewards): normalized, as tensors."""
-    obs, actions, next_obs, dones, rewards = arrays
+    """SB3's samples from (obs, actions, next_obs, dones, rewards, discounts or None):
+    normalized, as tensors."""
+    obs, actions, next_obs, dones, rewards, discounts = arrays
     data = (
         buffer._normalize_obs(obs, env),
         actions,
@@ -240,12 +347,19 @@ def _as_samples(
         dones,
         buffer._normalize_reward(rewards, env),
     )
-    return ReplayBufferSamples(*(buffer.to_torch(a) for a in data))
+    samples = [buffer.to_torch(a) for a in data]
+    return ReplayBufferSamples(*samples, None if discounts is None else buffer.to_torch(discounts))
 
 
-def _check_sb3_options(optimize_memory_usage: bool) -> None:
+def _head(array: np.ndarray | None, count: int) -> np.ndarray | None:
+    return None if array is None else array[:count]
+
+
+def _check_sb3_options(optimize_memory_usage: bool, n_steps: int, gamma: float) -> None:
     if optimize_memory_usage:
         raise ValueError("retain's SB3 buffers do not support optimize_memory_usage=True")
+    require_int("n_steps", n_steps, 1)
+    require_number("gamma", gamma, 0.0, 1.0)
 
 
 # ------------------------------------------------------------------------------ buffers
@@ -259,6 +373,7 @@ class KDEReplayBuffer(ReplayBuffer):
         C: KDE kernel constant (default 10).
         retention: another retain retention policy instead of KDE (FIFO, Reservoir, Full).
         seed: seed of the memory's randomness (default: follows SB3's ``seed=``).
+        n_steps, gamma: n-step returns as SB3's ``NStepReplayBuffer`` computes them (see module).
 
     The whole ``buffer_size`` is one memory shared by the ``n_envs`` streams; ``size()`` is the
     number of stored experiences.
@@ -279,8 +394,10 @@ class KDEReplayBuffer(ReplayBuffer):
         C: float = 10.0,
         retention: RetentionPolicy | None = None,
         seed: int | None = None,
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ) -> None:
-        _check_sb3_options(optimize_memory_usage)
+        _check_sb3_options(optimize_memory_usage, n_steps, gamma)
         require_int("buffer_size", buffer_size, 1)
         if retention is None:
             retention = kde_retention(observation_space, action_space, low, high, C)
@@ -289,7 +406,10 @@ class KDEReplayBuffer(ReplayBuffer):
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs)
         self.optimize_memory_usage = False
         self.handle_timeout_termination = handle_timeout_termination
-        self.part = _Memory(buffer_size, observation_space, action_space, n_envs, retention, seed)
+        self.n_steps, self.gamma = n_steps, float(gamma)
+        self.part = _Memory(
+            buffer_size, observation_space, action_space, n_envs, retention, seed, n_steps, gamma
+        )
 
     @property
     def memory(self) -> ReplayMemory:
@@ -306,8 +426,8 @@ class KDEReplayBuffer(ReplayBuffer):
         infos: list[dict[str, Any]],
     ) -> None:
         """Offer one transition per env; shapes (n_envs, *obs_shape), (n_envs, A), (n_envs,)."""
-        terminated = _terminated(done, infos, self.n_envs, self.handle_timeout_termination)
-        self.part.add(obs, next_obs, action, reward, terminated)
+        terminated, done = _terminated(done, infos, self.n_envs, self.handle_timeout_termination)
+        self.part.add(obs, next_obs, action, reward, terminated, done)
         self.pos = (self.pos + 1) % self.buffer_size
         self.full = len(self.memory) == self.memory.capacity
 
@@ -336,6 +456,8 @@ class DualReplayBuffer(ReplayBuffer):
             or a retain schedule (``Linear``/``Constant``) over environment steps.
         low, high, C: KDE bounds and kernel constant (see module).
         seed: seed of all the buffer's draws (default: follows SB3's ``seed=``).
+        n_steps, gamma: n-step returns from both memories, as SB3's ``NStepReplayBuffer``
+            computes them (see module).
     """
 
     def __init__(
@@ -354,8 +476,10 @@ class DualReplayBuffer(ReplayBuffer):
         high: Any = None,
         C: float = 10.0,
         seed: int | None = None,
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ) -> None:
-        _check_sb3_options(optimize_memory_usage)
+        _check_sb3_options(optimize_memory_usage, n_steps, gamma)
         require_int("buffer_size", buffer_size, 1)
         kde_size = min(buffer_size, 10_000) if kde_size is None else kde_size
         require_int("kde_size", kde_size, 1)
@@ -373,7 +497,10 @@ class DualReplayBuffer(ReplayBuffer):
             handle_timeout_termination=handle_timeout_termination,
         )
         self.beta = beta
-        self.kde = _Memory(kde_size, observation_space, action_space, n_envs, retention, seed)
+        self.n_steps, self.gamma = n_steps, float(gamma)
+        self.kde = _Memory(
+            kde_size, observation_space, action_space, n_envs, retention, seed, n_steps, gamma
+        )
         # The mixture's and the FIFO's draws; the KDE memory has its own stream from `seed`.
         self._rng = np.random.default_rng([seed, 1])
 
@@ -392,8 +519,8 @@ class DualReplayBuffer(ReplayBuffer):
         infos: list[dict[str, Any]],
     ) -> None:
         """Offer one transition per env to both memories (shapes as SB3's ``ReplayBuffer``)."""
-        terminated = _terminated(done, infos, self.n_envs, self.handle_timeout_termination)
-        self.kde.add(obs, next_obs, action, reward, terminated)  # validates; raises first
+        terminated, ended = _terminated(done, infos, self.n_envs, self.handle_timeout_termination)
+        self.kde.add(obs, next_obs, action, reward, terminated, ended)  # validates; raises first
         super().add(obs, next_obs, action, reward, done, infos)
 
     def current_beta(self) -> float:
@@ -413,21 +540,28 @@ class DualReplayBuffer(ReplayBuffer):
         if self.size() == 0:
             raise ValueError("cannot sample from an empty buffer; add experiences first")
         from_kde = int(self._rng.binomial(batch_size, self.current_beta()))
+        if len(self.memory) == 0:  # n-step: D_U's first window is not complete yet
+            from_kde = 0
         parts = []
         if from_kde < batch_size:
             parts.append(self._fifo_arrays(batch_size - from_kde))
         if from_kde:
             # Always draw a full batch from D_U and keep the first `from_kde` (i.i.d. draws, so
             # still uniform): one compiled shape instead of one per possible count.
-            parts.append(tuple(a[:from_kde] for a in self.kde.sample(batch_size)))
-        arrays = tuple(np.concatenate(column) for column in zip(*parts, strict=True))
+            parts.append(tuple(_head(a, from_kde) for a in self.kde.sample(batch_size)))
+        arrays = tuple(
+            None if column[0] is None else np.concatenate(column)
+            for column in zip(*parts, strict=True)
+        )
         return _as_samples(self, arrays, env)
 
-    def _fifo_arrays(self, count: int) -> tuple[np.ndarray, ...]:
+    def _fifo_arrays(self, count: int) -> tuple[np.ndarray | None, ...]:
         """SB3's uniform FIFO draw, from this buffer's own generator instead of numpy's global."""
         upper = self.buffer_size if self.full else self.pos
         rows = self._rng.integers(0, upper, size=count)
         envs = self._rng.integers(0, self.n_envs, size=count)
+        if self.n_steps > 1:
+            return self.n_step_arrays(rows, envs)
         dones = self.dones[rows, envs] * (1 - self.timeouts[rows, envs])
         return (
             self.observations[rows, envs].astype(np.float32),
@@ -435,4 +569,31 @@ class DualReplayBuffer(ReplayBuffer):
             self.next_observations[rows, envs].astype(np.float32),
             dones.astype(np.float32).reshape(-1, 1),
             self.rewards[rows, envs].astype(np.float32).reshape(-1, 1),
+            None,
+        )
+
+    def n_step_arrays(self, rows: np.ndarray, envs: np.ndarray) -> tuple[np.ndarray, ...]:
+        """D_π's n-step transitions starting at ``rows`` (B,) of ``envs`` (B,): (obs, actions,
+        next_obs, dones (B, 1), returns (B, 1), discounts (B, 1)), as SB3's NStepReplayBuffer
+        computes them (its arithmetic, so the values agree bit for bit)."""
+        n = self.n_steps
+        window = (rows[:, None] + np.arange(n)[None]) % self.buffer_size  # (B, n)
+        column = envs[:, None]
+        ends = np.logical_or(self.dones[window, column], self.timeouts[window, column])
+        # The newest step's successor is not stored yet: a window stops there.
+        ends |= window == (self.pos - 1) % self.buffer_size
+        last = np.where(ends.any(axis=1), ends.argmax(axis=1), n - 1)
+        mask = np.arange(n)[None] <= last[:, None]
+        discounts = self.gamma ** mask.sum(axis=1, keepdims=True).astype(np.float32)
+        powers = self.gamma ** np.arange(n, dtype=np.float32)[None]
+        returns = (self.rewards[window, column] * powers * mask).sum(axis=1, keepdims=True)
+        final = (rows + last) % self.buffer_size
+        dones = self.dones[final, envs] * (1.0 - self.timeouts[final, envs])
+        return (
+            self.observations[rows, envs].astype(np.float32),
+            self.actions[rows, envs].astype(np.float32),
+            self.next_observations[final, envs].astype(np.float32),
+            dones.astype(np.float32).reshape(-1, 1),
+            returns.astype(np.float32),
+            discounts.astype(np.float32),
         )

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from retain._checks import require_int
+from retain._checks import require_flags, require_int, require_real_array
 from retain.memory import core
 from retain.memory.policy import RetentionPolicy, SamplingPolicy, require_policy
 from retain.memory.retention import (
@@ -57,34 +57,6 @@ _ADD, _SAMPLE = 0, 1
 
 
 # ----------------------------------------------------------------------------- validation
-
-
-def _real(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    """``value`` as a finite float32 array of ``shape``, or ValueError naming the problem."""
-    try:
-        array = np.asarray(value)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be an array of real numbers: {error}") from error
-    if array.dtype == object or array.dtype.kind not in "fiu":
-        raise ValueError(f"{name} must hold real numbers, got dtype {array.dtype}")
-    if array.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
-    with np.errstate(over="ignore", invalid="ignore"):
-        as32 = array.astype(np.float32)
-    if not np.all(np.isfinite(as32)):
-        raise ValueError(f"{name} must be finite float32 values (no NaN/inf), got {array!r}")
-    return as32
-
-
-def _flags(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    array = np.asarray(value)
-    if array.dtype == object or array.dtype.kind not in "biuf":
-        raise ValueError(f"{name} must be booleans, got dtype {array.dtype}")
-    if array.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
-    if array.dtype.kind != "b" and not np.all((array == 0) | (array == 1)):
-        raise ValueError(f"{name} must be booleans (0/1), got {array!r}")
-    return array.astype(bool)
 
 
 def _positive_int(value: Any, name: str, least: int = 1, most: int | None = None) -> int:
@@ -253,11 +225,11 @@ class ReplayMemory:
         Shapes: state (S,), action (A,), reward (), next_state (S,), terminated ().
         """
         item = Experience(
-            _real(state, "state", (self._state_dim,)),
-            _real(action, "action", (self._action_dim,)),
-            _real(reward, "reward", ()),
-            _real(next_state, "next_state", (self._state_dim,)),
-            _flags(terminated, "terminated", ()),
+            require_real_array(state, "state", (self._state_dim,)),
+            require_real_array(action, "action", (self._action_dim,)),
+            require_real_array(reward, "reward", ()),
+            require_real_array(next_state, "next_state", (self._state_dim,)),
+            require_flags(terminated, "terminated", ()),
         )
         return int(self._write(item))
 
@@ -270,29 +242,34 @@ class ReplayMemory:
         terminated: Any = None,
         *,
         wait: bool = True,
-    ) -> np.ndarray | None:
+    ) -> np.ndarray | jax.Array:
         """Offer B experiences in order. Returns the slot of each (-1: dropped), int32 (B,).
 
         Shapes: states (B, S), actions (B, A), rewards (B,), next_states (B, S),
         terminated (B,) or None (all False). With ``wait=False`` the inputs are validated, the
-        insert is dispatched and the call returns None at once: the insert runs in the
-        background (JAX's asynchronous dispatch) while the caller goes on, and whatever reads
-        the memory next waits for it. Results are the same either way.
+        insert is dispatched and the call returns at once: the insert runs in the background
+        (JAX's asynchronous dispatch) while the caller goes on, whatever reads the memory next
+        waits for it, and the slots come as a ``jax.Array`` that ``np.asarray`` waits for.
+        Results are the same either way.
         """
         rewards_array = np.asarray(rewards)
         if rewards_array.ndim != 1 or rewards_array.shape[0] < 1:
             raise ValueError(f"rewards must have shape (B,) with B >= 1, got {rewards_array.shape}")
         b = rewards_array.shape[0]
-        flags = np.zeros(b, bool) if terminated is None else _flags(terminated, "terminated", (b,))
+        flags = (
+            np.zeros(b, bool)
+            if terminated is None
+            else require_flags(terminated, "terminated", (b,))
+        )
         item = Experience(
-            _real(states, "states", (b, self._state_dim)),
-            _real(actions, "actions", (b, self._action_dim)),
-            _real(rewards, "rewards", (b,)),
-            _real(next_states, "next_states", (b, self._state_dim)),
+            require_real_array(states, "states", (b, self._state_dim)),
+            require_real_array(actions, "actions", (b, self._action_dim)),
+            require_real_array(rewards, "rewards", (b,)),
+            require_real_array(next_states, "next_states", (b, self._state_dim)),
             flags,
         )
         slots = self._write(item)
-        return np.asarray(slots) if wait else None
+        return np.asarray(slots) if wait else slots
 
     def _write(self, item: Experience) -> jax.Array:
         """Dispatch the insert; returns the slots as a (possibly not yet computed) JAX array."""
@@ -326,7 +303,7 @@ class ReplayMemory:
             )
         if indices_array.size and (indices_array.min() < 0 or indices_array.max() >= self._size):
             raise ValueError(f"indices must lie in [0, {self._size}), got {indices_array.tolist()}")
-        errors = _real(td_errors, "td_errors", indices_array.shape)
+        errors = require_real_array(td_errors, "td_errors", indices_array.shape)
         with jax.enable_x64(True):
             self._mem = _update(self._mem, indices_array.astype(np.int32), errors)
 
@@ -476,7 +453,9 @@ class MixtureMemory:
             self._schedule = probabilities
             self._probabilities = None
         else:
-            p = _real(probabilities, "probabilities", (len(memories),)).astype(np.float64)
+            p = require_real_array(probabilities, "probabilities", (len(memories),)).astype(
+                np.float64
+            )
             if np.any(p < 0) or abs(p.sum() - 1.0) > 1e-6:
                 raise ValueError(f"probabilities must be >= 0 and sum to 1, got {p.tolist()}")
             self._schedule = None
@@ -498,11 +477,11 @@ class MixtureMemory:
         """Offer one experience to every memory; returns the slot in each."""
         # Validate once against the first memory so a rejection changes no memory.
         first = self._memories[0]
-        _real(state, "state", (first.state_dim,))
-        _real(action, "action", (first.action_dim,))
-        _real(reward, "reward", ())
-        _real(next_state, "next_state", (first.state_dim,))
-        _flags(terminated, "terminated", ())
+        require_real_array(state, "state", (first.state_dim,))
+        require_real_array(action, "action", (first.action_dim,))
+        require_real_array(reward, "reward", ())
+        require_real_array(next_state, "next_state", (first.state_dim,))
+        require_flags(terminated, "terminated", ())
         return tuple(m.add(state, action, reward, next_state, terminated) for m in self._memories)
 
     def sample(self, batch_size: int, step: int = 0) -> Batch:
@@ -524,7 +503,7 @@ class MixtureMemory:
 
     def update_td_errors(self, batch: Batch, td_errors: Any) -> None:
         """Route each element's |TD error| back to the memory it came from."""
-        errors = _real(td_errors, "td_errors", batch.indices.shape)
+        errors = require_real_array(td_errors, "td_errors", batch.indices.shape)
         source = np.asarray(batch.source)
         if source.shape != batch.indices.shape or np.any(
             (source < 0) | (source >= len(self._memories))
