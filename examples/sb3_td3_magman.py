@@ -7,6 +7,7 @@ from the generalization starts (paper Sec. IV), and the coverage of the state sp
 KDE memory is compared with that of the last experiences (what a FIFO of that size holds).
 
     python examples/sb3_td3_magman.py [--steps 20000] [--beta 0.25] [--kde-size 2000]
+                                      [--bounds auto|magman]
 """
 
 from __future__ import annotations
@@ -21,23 +22,23 @@ from stable_baselines3 import TD3
 import retain
 from _progress import Progress  # examples/_progress.py
 from retain.envs import GENERALIZATION_STARTS, TASK_START
-from retain.integrations.sb3 import DualReplayBuffer, magman_kde_bounds
+from retain.integrations.sb3 import DualReplayBuffer, greedy_reward_per_step, magman_kde_bounds
 
 
-def evaluate(model: TD3, start: tuple[float, float]) -> float:
-    """Mean reward per step of one greedy 200-step episode from ``start``."""
-    env = gym.make(retain.ENV_ID)
-    obs, _ = env.reset(options={"state": start})
-    total = 0.0
-    for _ in range(200):
-        action, _ = model.predict(obs, deterministic=True)
-        obs, reward, *_ = env.step(action)
-        total += reward
-    return total / 200
+def main(
+    steps: int = 20_000,
+    beta: float = 0.25,
+    kde_size: int = 2000,
+    seed: int = 0,
+    bounds: str = "auto",
+) -> dict:
+    """Train and evaluate; returns the task and generalization rewards and the coverages.
 
-
-def main(steps: int = 20_000, beta: float = 0.25, kde_size: int = 2000, seed: int = 0) -> dict:
-    """Train and evaluate; returns the task and generalization rewards and the coverages."""
+    ``bounds="auto"``: the KDE normalizes by the running range of what it has seen (Magman's
+    velocity is unbounded in its observation space); ``"magman"``: Magman's state box."""
+    if bounds not in ("auto", "magman"):
+        raise ValueError(f"bounds must be 'auto' or 'magman', got {bounds!r}")
+    box_kwargs = magman_kde_bounds() if bounds == "magman" else {}
     model = TD3(
         "MlpPolicy",
         gym.make(retain.ENV_ID),
@@ -46,7 +47,7 @@ def main(steps: int = 20_000, beta: float = 0.25, kde_size: int = 2000, seed: in
         batch_size=64,
         policy_kwargs={"net_arch": [64, 64]},
         replay_buffer_class=DualReplayBuffer,
-        replay_buffer_kwargs={"kde_size": kde_size, "beta": beta, **magman_kde_bounds()},
+        replay_buffer_kwargs={"kde_size": kde_size, "beta": beta, **box_kwargs},
         seed=seed,
         device="cpu",
     )
@@ -59,8 +60,10 @@ def main(steps: int = 20_000, beta: float = 0.25, kde_size: int = 2000, seed: in
     stream = np.roll(stream, -buffer.pos, axis=0) if buffer.full else stream[: buffer.pos]
     recent = stream[-kde_size:]  # what a FIFO of the KDE memory's size would hold
     result = {
-        "task": evaluate(model, TASK_START),
-        "generalization": float(np.mean([evaluate(model, s) for s in GENERALIZATION_STARTS])),
+        "task": greedy_reward_per_step(model, TASK_START),
+        "generalization": float(
+            np.mean([greedy_reward_per_step(model, s) for s in GENERALIZATION_STARTS])
+        ),
         "coverage_kde": retain.memory.coverage(buffer.memory.states, box),
         "coverage_recent": retain.memory.coverage(recent, box),
     }
@@ -79,5 +82,6 @@ if __name__ == "__main__":
     parser.add_argument("--beta", type=float, default=0.25)
     parser.add_argument("--kde-size", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--bounds", choices=("auto", "magman"), default="auto")
     args = parser.parse_args()
-    main(args.steps, args.beta, args.kde_size, args.seed)
+    main(args.steps, args.beta, args.kde_size, args.seed, args.bounds)

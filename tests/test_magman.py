@@ -358,3 +358,17 @@ def test_bad_construction(kwargs, match):
 def test_step_before_reset():
     with pytest.raises(RuntimeError, match="reset"):
         MagmanEnv().step(np.zeros(3))
+
+
+def test_unbounded_observation_wrapper_changes_only_the_declared_space():
+    base = gym.make("Pendulum-v1")
+    env = retain.envs.UnboundedObservation(gym.make("Pendulum-v1"))
+    assert env.observation_space.shape == base.observation_space.shape
+    assert env.observation_space.dtype == base.observation_space.dtype
+    assert np.all(np.isinf(env.observation_space.low)) and np.all(
+        np.isinf(env.observation_space.high)
+    )
+    np.testing.assert_array_equal(env.reset(seed=3)[0], base.reset(seed=3)[0])
+    np.testing.assert_array_equal(env.step([0.5])[0], base.step([0.5])[0])
+    with pytest.raises(ValueError, match="Box observation space"):
+        retain.envs.UnboundedObservation(gym.make("FrozenLake-v1"))

@@ -21,6 +21,7 @@ from retain import KDE, MagmanParams, ReplayMemory
 from retain.integrations.sb3 import (
     DualReplayBuffer,
     KDEReplayBuffer,
+    greedy_reward_per_step,
     kde_box,
     magman_kde_bounds,
 )
@@ -260,14 +261,7 @@ class EvaluateEvery(BaseCallback):
 
     def _on_step(self) -> bool:
         if self.num_timesteps % self.every == 0:
-            env = magman()
-            obs, _ = env.reset()
-            total = 0.0
-            for _ in range(200):
-                action, _ = self.model.predict(obs, deterministic=True)
-                obs, reward, *_ = env.step(action)
-                total += reward
-            self.curve.append(total / 200)
+            self.curve.append(greedy_reward_per_step(self.model))
         return True
 
 
@@ -291,7 +285,8 @@ def learning_curve(buffer_class, kwargs, steps=5000, seed=0):
 
 @pytest.fixture(scope="module")
 def curves():
-    dual = learning_curve(DualReplayBuffer, {"kde_size": 2000, "beta": 0.25, **magman_kde_bounds()})
+    # The README one-liner: no bounds, so the KDE normalizes by the running range (RunningKDE).
+    dual = learning_curve(DualReplayBuffer, {"kde_size": 2000, "beta": 0.25})
     fifo = learning_curve(ReplayBuffer, {})
     return dual, fifo
 
@@ -471,3 +466,54 @@ def test_one_step_buffers_give_no_discounts():
         for t in np.linspace(-0.5, 0.5, 5):
             add(buffer, float(t))
         assert buffer.sample(4).discounts is None  # SB3 then uses its own gamma
+
+
+def test_bound_free_one_liner_on_an_unbounded_observation_env():
+    from gymnasium.utils.env_checker import check_env
+
+    env = retain.envs.UnboundedObservation(gym.make("Pendulum-v1"))
+    check_env(env, skip_render_check=True)
+    assert np.all(np.isinf(env.observation_space.low)) and np.all(
+        np.isinf(env.observation_space.high)
+    )
+    model = SAC(
+        "MlpPolicy",
+        env,
+        buffer_size=2000,
+        learning_starts=100,
+        batch_size=32,
+        policy_kwargs=small(),
+        replay_buffer_class=DualReplayBuffer,
+        replay_buffer_kwargs={"kde_size": 200, "beta": 0.25},  # the README one-liner, no bounds
+        seed=0,
+        device="cpu",
+    )
+    model.learn(1000)
+    buffer = model.replay_buffer
+    assert isinstance(buffer.memory.retention, RunningKDE) and len(buffer.memory) == 200
+
+    # Under the running range it ended with, D_U is spread more evenly (lower mean eq. 7
+    # density) than the newest 200 steps (what D_π's newest part holds) and covers more of the
+    # (angle, angular velocity) plane.
+    aux = buffer.memory.memory_state.aux
+    low, high = np.asarray(aux.low, np.float64), np.asarray(aux.high, np.float64)
+
+    def mean_density(points):
+        z = 2 * (points - low) / (high - low) - 1
+        return np.exp(-((z[:, None] - z[None]) ** 2).sum(-1) * 10 / 2).mean()
+
+    def plane(obs):
+        return np.stack([np.arctan2(obs[:, 1], obs[:, 0]), obs[:, 2]], axis=1)
+
+    recent = np.concatenate([buffer.observations[800:1000, 0], buffer.actions[800:1000, 0]], 1)
+    retained = np.concatenate([buffer.memory.states, buffer.memory.actions], 1)
+    box = ((-np.pi, -8.0), (np.pi, 8.0))
+    print(
+        f"mean density: D_U {mean_density(retained):.4f}, last 200 {mean_density(recent):.4f}; "
+        f"coverage of (angle, velocity): D_U {retain.memory.coverage(plane(retained), box):.3f}, "
+        f"last 200 {retain.memory.coverage(plane(recent), box):.3f}"
+    )
+    # the same normalization as the memory's own densities (their mean is the matrix's mean)
+    np.testing.assert_allclose(buffer.memory.densities.mean(), mean_density(retained), rtol=1e-4)
+    assert mean_density(retained) < mean_density(recent)
+    assert retain.memory.coverage(plane(retained), box) > retain.memory.coverage(plane(recent), box)

@@ -6,6 +6,7 @@ from retain.envs import magman
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv, MagmanParams
 from retain.envs.planner import MPCConfig, ReferenceResult, reference
 from retain.envs.vector import EnvState, FunctionalMagman, MagmanVectorEnv
+from retain.envs.wrappers import UnboundedObservation
 
 ENV_ID = "retain/Magman-v0"
 
@@ -30,6 +31,7 @@ __all__ = [
     "MagmanParams",
     "MagmanVectorEnv",
     "ReferenceResult",
+    "UnboundedObservation",
     "magman",
     "reference",
 ]

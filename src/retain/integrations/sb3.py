@@ -66,13 +66,20 @@ except ImportError as error:  # pragma: no cover - depends on the installed extr
 
 from retain._checks import require_flags, require_int, require_number, require_real_array
 from retain.box import Box
-from retain.envs.magman import MagmanParams
+from retain.envs.magman import TASK_START, MagmanEnv, MagmanParams
 from retain.memory.policy import RetentionPolicy, uses_td_errors
 from retain.memory.replay import ReplayMemory
 from retain.memory.retention import KDE, RunningKDE
 from retain.memory.sampling import Constant, Linear
 
-__all__ = ["DualReplayBuffer", "KDEReplayBuffer", "kde_box", "kde_retention", "magman_kde_bounds"]
+__all__ = [
+    "DualReplayBuffer",
+    "KDEReplayBuffer",
+    "greedy_reward_per_step",
+    "kde_box",
+    "kde_retention",
+    "magman_kde_bounds",
+]
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -153,6 +160,21 @@ def magman_kde_bounds(params: MagmanParams | None = None) -> dict[str, tuple[flo
     params = MagmanParams() if params is None else params
     box = params.state_box + Box((-1.0,) * params.n_coils, (1.0,) * params.n_coils)
     return {"low": box.low, "high": box.high}
+
+
+def greedy_reward_per_step(
+    model: Any, start: tuple[float, float] = TASK_START, env: MagmanEnv | None = None
+) -> float:
+    """Mean reward per step of one greedy Magman episode (200 steps by default) from ``start``
+    (y, ẏ): the paper's evaluation (Sec. IV) of an SB3 model, read through ``model.predict``."""
+    env = MagmanEnv() if env is None else env
+    obs, _ = env.reset(options={"state": start})
+    total, steps, done = 0.0, 0, False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total, steps, done = total + float(reward), steps + 1, terminated or truncated
+    return total / steps
 
 
 def _default_seed(action_space: spaces.Space) -> int:
