@@ -114,6 +114,36 @@ def test_export_joins_the_jobs_of_one_configuration(tiny_result, tmp_path, capsy
     assert len(rows) == 3 * len(tidy_columns(tiny_result)["value"])
 
 
+def test_tensorboard_export_holds_every_trial_and_the_mean(tiny_result, tmp_path, capsys):
+    pytest.importorskip("tensorboard", reason="the tb extra is not installed")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    write_result(tiny_result, tmp_path / "results" / "fifo")
+    cli.main(["export", str(tmp_path / "results"), "--format", "tensorboard"])
+    assert "written to" in capsys.readouterr().out
+    logdir = tmp_path / "results" / "tensorboard"
+    trials = tiny_result.task.shape[0]
+    assert sorted(p.name for p in (logdir / "fifo").iterdir()) == [
+        "mean",
+        *(f"trial-{t:03d}" for t in range(trials)),
+    ]
+
+    def scalars(run: str, tag: str) -> tuple[np.ndarray, np.ndarray]:
+        events = EventAccumulator(str(logdir / "fifo" / run))
+        events.Reload()
+        values = events.Scalars(tag)
+        return np.array([v.step for v in values]), np.array([v.value for v in values])
+
+    for trial in range(trials):
+        steps, values = scalars(f"trial-{trial:03d}", "task")
+        np.testing.assert_array_equal(steps, tiny_result.eval_episodes)
+        np.testing.assert_array_equal(values, tiny_result.task[trial])
+        steps, values = scalars(f"trial-{trial:03d}", "train_reward")
+        np.testing.assert_array_equal(values, tiny_result.train_reward[trial])
+    steps, values = scalars("mean", "generalization")
+    np.testing.assert_allclose(values, tiny_result.generalization.mean(axis=0), rtol=1e-6)
+
+
 def test_export_refuses_what_it_cannot_do_and_writes_nothing(tmp_path, capsys):
     with pytest.raises(ValueError, match="holds no retain results"):
         export(tmp_path)
@@ -121,6 +151,11 @@ def test_export_refuses_what_it_cannot_do_and_writes_nothing(tmp_path, capsys):
         export(tmp_path / "missing")
     with pytest.raises(ValueError, match="format must be"):
         export(tmp_path, "xlsx")
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError:
+        with pytest.raises(ValueError, match=r"retain\[tb\]"):
+            export(tmp_path, "tensorboard")
     try:
         import pandas  # noqa: F401
         import pyarrow  # noqa: F401

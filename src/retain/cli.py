@@ -303,14 +303,16 @@ def optimal(command: OptimalCommand) -> None:
 @dataclasses.dataclass(frozen=True)
 class ExportCommand:
     """Write every result under DIR (a results, reproduction or study directory) as one tidy
-    table: run, trial, episode, metric, value."""
+    table (run, trial, episode, metric, value) or as TensorBoard scalars."""
 
     dir: tyro.conf.Positional[Path]
     """The directory to export (searched recursively for results)."""
-    format: Literal["csv", "parquet"] = "csv"
-    """csv, or parquet (needs pandas and pyarrow)."""
+    format: Literal["csv", "parquet", "tensorboard"] = "csv"
+    """csv; parquet (needs pandas and pyarrow); tensorboard (event files, one run per
+    configuration and trial plus the mean; needs the tb extra)."""
     out: Path | None = None
-    """The file to write; default DIR/metrics.csv or DIR/metrics.parquet."""
+    """What to write; default DIR/metrics.csv, DIR/metrics.parquet or the directory
+    DIR/tensorboard."""
 
 
 def export(command: ExportCommand) -> None:

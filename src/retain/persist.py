@@ -111,8 +111,9 @@ def write_json(path: str | os.PathLike, record: Any) -> Path:
 
 
 def write_atomic_dir(path: str | os.PathLike, files: Mapping[str, bytes]) -> Path:
-    """Write the directory ``path`` holding ``files`` (name -> bytes) atomically, replacing an
-    old one: staged in a sibling, every file fsync'd, renamed into place, parent fsync'd."""
+    """Write the directory ``path`` holding ``files`` (name -> bytes; a name may be a relative
+    path such as ``"a/b.txt"``) atomically, replacing an old one: staged in a sibling, every
+    file and directory fsync'd, renamed into place, parent fsync'd."""
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_staging(out.parent)
@@ -121,8 +122,11 @@ def write_atomic_dir(path: str | os.PathLike, files: Mapping[str, bytes]) -> Pat
         shutil.rmtree(staging)
     staging.mkdir()
     try:
-        for name, data in files.items():
+        for name, data in files.items():  # a name may hold "/": a file in a subdirectory
+            (staging / name).parent.mkdir(parents=True, exist_ok=True)
             _fsync_file(staging / name, data)
+        for directory in sorted({(staging / name).parent for name in files}, reverse=True):
+            fsync_directory(directory)
         fsync_directory(staging)
         if out.exists():
             retired = out.with_name(f".{out.name}.old-{os.getpid()}")
