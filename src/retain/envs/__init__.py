@@ -1,14 +1,25 @@
-"""Environments: the magnetic manipulator as pure JAX dynamics and as a Gymnasium env."""
+"""Environments: the magnetic manipulator and the pendulum swing-up, as pure JAX dynamics and as
+Gymnasium (vector) envs."""
 
 import gymnasium as gym
 
-from retain.envs import magman
+from retain.envs import magman, pendulum
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv, MagmanParams
+from retain.envs.pendulum import PendulumParams, PendulumSwingupEnv
 from retain.envs.planner import MPCConfig, ReferenceResult, reference
-from retain.envs.vector import EnvState, FunctionalMagman, MagmanVectorEnv
+from retain.envs.task import ControlTask, task_params
+from retain.envs.vector import (
+    EnvState,
+    FunctionalEnv,
+    FunctionalMagman,
+    MagmanVectorEnv,
+    PendulumSwingupVectorEnv,
+    TaskVectorEnv,
+)
 from retain.envs.wrappers import UnboundedObservation
 
 ENV_ID = "retain/Magman-v0"
+PENDULUM_ENV_ID = "retain/PendulumSwingup-v0"
 
 if ENV_ID not in gym.registry:
     # The env owns its 200-step truncation (max_steps), so no TimeLimit wrapper is added here;
@@ -20,18 +31,35 @@ if ENV_ID not in gym.registry:
         kwargs={"max_steps": 200},
     )
 
+if PENDULUM_ENV_ID not in gym.registry:
+    gym.register(
+        id=PENDULUM_ENV_ID,
+        entry_point="retain.envs.pendulum:PendulumSwingupEnv",
+        vector_entry_point="retain.envs.vector:PendulumSwingupVectorEnv",
+        kwargs={"max_steps": 200},
+    )
+
 __all__ = [
     "ENV_ID",
     "GENERALIZATION_STARTS",
+    "PENDULUM_ENV_ID",
     "TASK_START",
+    "ControlTask",
     "EnvState",
+    "FunctionalEnv",
     "FunctionalMagman",
     "MPCConfig",
     "MagmanEnv",
     "MagmanParams",
     "MagmanVectorEnv",
+    "PendulumParams",
+    "PendulumSwingupEnv",
+    "PendulumSwingupVectorEnv",
     "ReferenceResult",
+    "TaskVectorEnv",
     "UnboundedObservation",
     "magman",
+    "pendulum",
     "reference",
+    "task_params",
 ]

@@ -182,6 +182,36 @@ class MagmanParams:
         """Highest current per coil [A], shape (n_coils,)."""
         return self.action_box.high
 
+    # The control-task interface (retain.envs.task.ControlTask) the engine trains on.
+    name: ClassVar[str] = "magman"
+
+    @property
+    def task_start(self) -> tuple[float, float]:
+        """Where training episodes and the task evaluation start: :data:`TASK_START`."""
+        return TASK_START
+
+    @property
+    def generalization_starts(self) -> tuple[tuple[float, float], ...]:
+        """The generalization evaluation's starts: :data:`GENERALIZATION_STARTS`."""
+        return GENERALIZATION_STARTS
+
+    def transition(self, state: Array, action: Array) -> tuple[Array, Array]:
+        """:func:`transition` of these params: (next_state, the learner's reward)."""
+        return transition(self, state, action)
+
+    def score(self, state: Array, action: Array, next_state: Array) -> Array:
+        """The evaluation measure of a step: eq. 10 on the state reached (:func:`performance`),
+        whatever the learner's reward. Shapes (..., 2), (..., n_coils), (..., 2) -> (...)."""
+        return performance(self, next_state)
+
+    def check_action(self, action: Any, shape: tuple[int, ...]) -> np.ndarray:
+        """:func:`check_currents` of these params."""
+        return check_currents(self, action, shape)
+
+    def start_states(self, value: Any, what: str, batch: int | None = None) -> np.ndarray:
+        """:func:`start_states` of these params."""
+        return start_states(self, value, what, batch)
+
 
 # --------------------------------------------------------------------------- pure dynamics
 

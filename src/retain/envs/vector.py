@@ -1,16 +1,17 @@
-"""Many magnetic manipulators at once, on the pure JAX dynamics.
+"""Many environments at once, on the pure JAX dynamics of a control task (Magman, pendulum).
 
 Two entry points, both one compiled call per step for all environments:
 
-* :class:`MagmanVectorEnv`, a Gymnasium ``VectorEnv`` (``gymnasium.make_vec("retain/Magman-v0",
-  num_envs=64)`` builds it). Float64, numpy in and out, Gymnasium's default ``NEXT_STEP``
-  autoreset: the step after an episode ends restarts that environment at its start state, with
-  reward 0 and the action ignored.
-* :class:`FunctionalMagman`, a gymnax-style pure interface (``reset(key) -> (obs, state)``,
-  ``step(key, state, action) -> (obs, state, reward, terminated, truncated)``) for training loops
-  written in JAX: jit it, vmap it, scan it. It does not autoreset; call ``reset`` where you want.
+* :class:`MagmanVectorEnv` / :class:`PendulumSwingupVectorEnv`, Gymnasium vector envs
+  (``gymnasium.make_vec("retain/Magman-v0", num_envs=64)`` builds the first). Float64, numpy in
+  and out, Gymnasium's default ``NEXT_STEP`` autoreset: the step after an episode ends restarts
+  that environment at its start state, with reward 0 and the action ignored.
+* :class:`FunctionalEnv` (:class:`FunctionalMagman` for Magman), a gymnax-style pure interface
+  (``reset(key) -> (obs, state)``, ``step(key, state, action) -> (obs, state, reward,
+  terminated, truncated)``) for training loops written in JAX: jit it, vmap it, scan it. It
+  does not autoreset; call ``reset`` where you want.
 
-The keys are accepted for interface compatibility only: Magman's start and dynamics are
+The keys are accepted for interface compatibility only: both tasks' starts and dynamics are
 deterministic.
 """
 
@@ -29,24 +30,18 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from retain._checks import require_int
-from retain.envs.magman import (
-    TASK_START,
-    MagmanEnv,
-    MagmanParams,
-    check_currents,
-    reset_options,
-    start_states,
-    transition,
-)
+from retain.envs.magman import MagmanEnv, MagmanParams, reset_options
+from retain.envs.pendulum import PendulumSwingupEnv
+from retain.envs.task import ControlTask
 
 Array = jax.Array
 
 
 class EnvState(NamedTuple):
-    """State of one or a batch of Magman environments.
+    """State of one or a batch of environments.
 
     Attributes:
-        physics: (y, ẏ), shape (..., 2).
+        physics: the task's state ((y, ẏ) for Magman, (θ, θ̇) for the pendulum), (..., S).
         steps: steps taken in the current episode, int32 (...).
     """
 
@@ -55,41 +50,48 @@ class EnvState(NamedTuple):
 
 
 @dataclasses.dataclass(frozen=True)
-class FunctionalMagman:
-    """Pure Magman episodes (gymnax style). Shapes broadcast over any leading batch axes.
+class FunctionalEnv:
+    """Pure episodes of a control task (gymnax style). Shapes broadcast over leading batch axes.
 
     Args:
-        params: the physics.
+        params: the task (any :class:`~retain.envs.task.ControlTask`).
         max_steps: episode length; ``truncated`` is True on the step that reaches it.
     """
 
-    params: MagmanParams = dataclasses.field(default_factory=MagmanParams)
+    params: ControlTask
     max_steps: int = 200
 
     def __post_init__(self) -> None:
         require_int("max_steps", self.max_steps, 1)
 
     def reset(self, key: Array | None = None, start: Array | None = None) -> tuple[Array, EnvState]:
-        """(observation (..., 2), state) at ``start`` (default (0, 0), the task start)."""
-        physics = jnp.asarray(TASK_START if start is None else start)
+        """(observation (..., S), state) at ``start`` (default: the task start)."""
+        physics = jnp.asarray(self.params.task_start if start is None else start)
         state = EnvState(physics, jnp.zeros(physics.shape[:-1], jnp.int32))
         return state.physics, state
 
     def step(
         self, key: Array | None, state: EnvState, action: Array
     ) -> tuple[Array, EnvState, Array, Array, Array]:
-        """One control period. action: currents, shape (..., n_coils).
+        """One control period. action: shape (..., A).
 
-        Returns (observation (..., 2), state, reward (...), terminated (...), truncated (...)).
+        Returns (observation (..., S), state, reward (...), terminated (...), truncated (...)).
         """
-        physics, reward = transition(self.params, state.physics, action)
+        physics, reward = self.params.transition(state.physics, action)
         steps = state.steps + 1
         truncated = steps >= self.max_steps
         return physics, EnvState(physics, steps), reward, jnp.zeros_like(truncated), truncated
 
 
+@dataclasses.dataclass(frozen=True)
+class FunctionalMagman(FunctionalEnv):
+    """:class:`FunctionalEnv` of Magman (default params: the paper's)."""
+
+    params: MagmanParams = dataclasses.field(default_factory=MagmanParams)
+
+
 @functools.lru_cache(maxsize=32)
-def _compiled_step(functional: FunctionalMagman):
+def _compiled_step(functional: FunctionalEnv):
     """All environments' step plus NEXT_STEP autoreset as one jitted call (run in x64 mode)."""
 
     def run(state: EnvState, ended: Array, starts: Array, action: Array):
@@ -103,16 +105,12 @@ def _compiled_step(functional: FunctionalMagman):
     return jax.jit(run)
 
 
-class MagmanVectorEnv(gym.vector.VectorEnv):
-    """``num_envs`` Magman environments stepped together in one compiled call.
+class TaskVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` copies of a single env (its params, spaces and episode length) stepped
+    together in one compiled call.
 
-    Args:
-        num_envs: number of environments (>= 1).
-        n_coils, substeps, **physics: as :class:`~retain.envs.magman.MagmanEnv`.
-        max_steps: episode length before truncation (default 200, as the single env).
-
-    ``reset(options={"state": s})`` starts every environment at ``s`` (shape (2,) or
-    (num_envs, 2)); autoresets return to those start states. ``options={"reset_mask": m}``
+    ``reset(options={"state": s})`` starts every environment at ``s`` (shape (S,) or
+    (num_envs, S)); autoresets return to those start states. ``options={"reset_mask": m}``
     (bool, (num_envs,)) resets only the masked environments.
     """
 
@@ -121,38 +119,31 @@ class MagmanVectorEnv(gym.vector.VectorEnv):
         "render_modes": [],
     }
 
-    def __init__(
-        self,
-        num_envs: int = 1,
-        n_coils: int = 3,
-        substeps: int = 2,
-        max_steps: int = 200,
-        **physics: float,
-    ) -> None:
+    def __init__(self, num_envs: int, single: gym.Env) -> None:
         self.num_envs = require_int("num_envs", num_envs, 1)
-        require_int("max_steps", max_steps, 1)
-        single = MagmanEnv(n_coils=n_coils, substeps=substeps, max_steps=max_steps, **physics)
-        self.params = single.params
-        self.max_steps = max_steps
+        self.params: ControlTask = single.params
+        self.max_steps = single.max_steps
         self.single_observation_space = single.observation_space
         self.single_action_space = single.action_space
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self._functional = FunctionalMagman(self.params, max_steps)
+        self._functional = FunctionalEnv(self.params, self.max_steps)
         self._step = _compiled_step(self._functional)
         self._state: EnvState | None = None
-        self._starts = np.tile(np.asarray(TASK_START, np.float64), (num_envs, 1))
+        self._state_dim = self.params.state_box.dim
+        self._action_dim = self.params.action_box.dim
+        self._starts = np.tile(np.asarray(self.params.task_start, np.float64), (num_envs, 1))
         self._ended = np.zeros(num_envs, bool)
 
     def reset(
         self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start episodes. Returns observations, float64 (num_envs, 2), and an empty info."""
+        """Start episodes. Returns observations, float64 (num_envs, S), and an empty info."""
         options = reset_options(options, ("state", "reset_mask"))
         starts = self._starts
         if options.get("state") is not None:
-            given = start_states(self.params, options["state"], 'options["state"]', self.num_envs)
-            starts = np.broadcast_to(given, (self.num_envs, 2)).copy()
+            given = self.params.start_states(options["state"], 'options["state"]', self.num_envs)
+            starts = np.broadcast_to(given, (self.num_envs, self._state_dim)).copy()
         mask = np.ones(self.num_envs, bool)
         if options.get("reset_mask") is not None:
             mask = np.asarray(options["reset_mask"])
@@ -178,16 +169,59 @@ class MagmanVectorEnv(gym.vector.VectorEnv):
     def step(
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Apply currents (num_envs, n_coils). Returns (obs, rewards, terminated, truncated, {})."""
+        """Apply actions (num_envs, A). Returns (obs, rewards, terminated, truncated, {})."""
         if self._state is None:
-            raise RuntimeError("MagmanVectorEnv: call reset() before step()")
-        currents = check_currents(self.params, actions, (self.num_envs, self.params.n_coils))
+            raise RuntimeError(f"{type(self).__name__}: call reset() before step()")
+        actions = self.params.check_action(actions, (self.num_envs, self._action_dim))
         with jax.enable_x64(True):
             state, reward, terminated, truncated = self._step(
-                self._state, jnp.asarray(self._ended), jnp.asarray(self._starts), currents
+                self._state, jnp.asarray(self._ended), jnp.asarray(self._starts), actions
             )
             obs = np.asarray(state.physics)
             reward, terminated, truncated = (np.asarray(a) for a in (reward, terminated, truncated))
         self._state = state
         self._ended = terminated | truncated
         return obs.copy(), reward, terminated, truncated, {}
+
+
+class MagmanVectorEnv(TaskVectorEnv):
+    """``num_envs`` Magman environments stepped together in one compiled call.
+
+    Args:
+        num_envs: number of environments (>= 1).
+        n_coils, substeps, **physics: as :class:`~retain.envs.magman.MagmanEnv`.
+        max_steps: episode length before truncation (default 200, as the single env).
+
+    Resets and autoresets as :class:`TaskVectorEnv`; states are (y, ẏ).
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        n_coils: int = 3,
+        substeps: int = 2,
+        max_steps: int = 200,
+        **physics: float,
+    ) -> None:
+        require_int("num_envs", num_envs, 1)
+        require_int("max_steps", max_steps, 1)
+        single = MagmanEnv(n_coils=n_coils, substeps=substeps, max_steps=max_steps, **physics)
+        super().__init__(num_envs, single)
+
+
+class PendulumSwingupVectorEnv(TaskVectorEnv):
+    """``num_envs`` pendulum swing-ups stepped together in one compiled call.
+
+    Args:
+        num_envs: number of environments (>= 1).
+        substeps, **physics: as :class:`~retain.envs.pendulum.PendulumSwingupEnv`.
+        max_steps: episode length before truncation (default 200).
+    """
+
+    def __init__(
+        self, num_envs: int = 1, substeps: int = 2, max_steps: int = 200, **physics: float
+    ) -> None:
+        require_int("num_envs", num_envs, 1)
+        require_int("max_steps", max_steps, 1)
+        single = PendulumSwingupEnv(substeps=substeps, max_steps=max_steps, **physics)
+        super().__init__(num_envs, single)

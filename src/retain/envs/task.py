@@ -1,0 +1,75 @@
+"""What the training engine needs of a control task: a frozen params object with pure JAX
+dynamics. :class:`~retain.envs.magman.MagmanParams` and
+:class:`~retain.envs.pendulum.PendulumParams` are the two built in."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Protocol, runtime_checkable
+
+import jax
+import numpy as np
+
+from retain.box import Box
+
+Array = jax.Array
+
+__all__ = ["ControlTask", "task_params"]
+
+
+@runtime_checkable
+class ControlTask(Protocol):
+    """A control task as the engine, the vector env and the planner use it.
+
+    Implementations are frozen, hashable dataclasses (static arguments of ``jax.jit``); the
+    functions are pure and broadcast over leading batch axes. S = state_box.dim,
+    A = action_box.dim.
+    """
+
+    name: ClassVar[str]
+
+    @property
+    def state_box(self) -> Box:
+        """Normalization box of the states, S dimensions (mapped to [-1, 1] for the networks)."""
+        ...
+
+    @property
+    def action_box(self) -> Box:
+        """The actions' box, A dimensions."""
+        ...
+
+    @property
+    def task_start(self) -> tuple[float, ...]:
+        """Start state of training episodes and of the task evaluation, (S,)."""
+        ...
+
+    @property
+    def generalization_starts(self) -> tuple[tuple[float, ...], ...]:
+        """Start states of the generalization evaluation, (G, S)."""
+        ...
+
+    def transition(self, state: Array, action: Array) -> tuple[Array, Array]:
+        """(next_state (..., S), the learner's reward (...)) from (..., S) and (..., A)."""
+        ...
+
+    def score(self, state: Array, action: Array, next_state: Array) -> Array:
+        """The evaluation measure of one step (what learning curves report), (...)."""
+        ...
+
+    def check_action(self, action: Any, shape: tuple[int, ...]) -> np.ndarray:
+        """``action`` as float64 of ``shape`` or ValueError naming what is wrong."""
+        ...
+
+    def start_states(self, value: Any, what: str, batch: int | None = None) -> np.ndarray:
+        """Start state(s) as float64, (S,) or (batch, S), or ValueError."""
+        ...
+
+
+def task_params(name: str) -> ControlTask:
+    """The default params of a built-in task: "magman" or "pendulum"."""
+    from retain.envs.magman import MagmanParams
+    from retain.envs.pendulum import PendulumParams
+
+    tasks = {"magman": MagmanParams, "pendulum": PendulumParams}
+    if name not in tasks:
+        raise ValueError(f"unknown task {name!r}; choose one of {sorted(tasks)}")
+    return tasks[name]()
