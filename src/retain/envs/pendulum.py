@@ -266,7 +266,9 @@ def start_states(value: Any, what: str, batch: int | None = None) -> np.ndarray:
         )
     if not np.all(np.isfinite(states)):
         raise ValueError(f"{what} must be finite, got {states.tolist()}")
-    states[..., 0] = np.mod(states[..., 0] + np.pi, 2 * np.pi) - np.pi
+    angle = states[..., 0]
+    outside = (angle < -np.pi) | (angle >= np.pi)  # wrap only those: others stay bit-exact
+    states[..., 0] = np.where(outside, np.mod(angle + np.pi, 2 * np.pi) - np.pi, angle)
     return states
 
 
