@@ -9,6 +9,7 @@ import jax
 import numpy as np
 import pytest
 
+import retain
 from retain import cli
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
 from retain.engine.config import MEMORY_PRESETS, TrainConfig
@@ -188,3 +189,19 @@ def test_passive_memories_observe_without_changing_learning():
     for states in watched.passive.values():
         assert states.shape == (3, 50, 2) and np.all(np.isfinite(states))
     assert not plain.passive
+
+
+def test_trains_on_the_pendulum_swing_up():
+    config = small(task="pendulum", memory="dual", uniform_capacity=100)
+    assert isinstance(config.params, retain.envs.PendulumParams)
+    result = run(config, progress=False)
+    assert result.task.shape == (config.trials, config.evaluations)
+    assert np.all(np.isfinite(result.task)) and np.all(np.isfinite(result.generalization))
+    # The pendulum's score: reward per step, in (-(5π + 0.1·30 + 3)/100, 0]; hanging still
+    # scores -5π/100 ≈ -0.157.
+    assert np.all(result.task <= 0) and np.all(result.task > -0.3)
+    assert result.first_trial == 0 and result.summary()
+    with pytest.raises(ValueError, match="n_coils belong to the Magman task"):
+        small(task="pendulum", n_coils=2)
+    with pytest.raises(ValueError, match="unknown task"):
+        small(task="cartpole")

@@ -12,8 +12,9 @@ from typing import Any, Literal
 
 from retain._checks import require_int, require_number, require_positive
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
-from retain.envs import magman
 from retain.envs.magman import MagmanParams
+from retain.envs.pendulum import PendulumParams
+from retain.envs.task import ControlTask, simulator
 from retain.memory.core import MAX_CAPACITY
 from retain.memory.hypothetical import Hypothetical
 from retain.memory.layout import MemoryLayout, MemorySpec
@@ -23,8 +24,13 @@ from retain.memory.sampling import Constant, Linear, Prioritized, Uniform
 
 MemoryKind = Literal["fifo", "kde", "tde", "reservoir", "full", "dual", "hypothetical", "custom"]
 SamplingKind = Literal["uniform", "prioritized"]
+TaskName = Literal["magman", "pendulum"]
+TASKS: tuple[str, ...] = TaskName.__args__
 MEMORY_KINDS: tuple[str, ...] = MemoryKind.__args__
 SAMPLING_KINDS: tuple[str, ...] = SamplingKind.__args__
+
+#: TrainConfig fields that only the Magman task has.
+_MAGMAN_FIELDS = ("n_coils", "coil_origin", "rail_bounce", "rail_penalty", "reward_scale")
 
 #: Field metadata of the inputs of the named layouts (``memory`` presets): once the layout is
 #: built, the engine reads it and none of these.
@@ -33,7 +39,8 @@ PRESET = {"preset": True}
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """DDPG on the magnetic manipulator, all trials of one configuration in one program."""
+    """DDPG on a control task (the magnetic manipulator by default), all trials of one
+    configuration in one program."""
 
     memory: MemoryKind = dataclasses.field(default="fifo", metadata=PRESET)
     """A named memory layout. fifo, kde, tde, reservoir, full: one memory of `capacity`. dual:
@@ -76,6 +83,10 @@ class TrainConfig:
     """Episodes between evaluations (task and generalization performance)."""
     seed: int = 0
     """The one seed every trial's randomness derives from."""
+    task: TaskName = "magman"
+    """The control task: magman (the paper's magnetic manipulator) or pendulum (the swing-up of
+    the authors' 2018 study). With pendulum, the Magman fields below (n_coils, coil_origin,
+    rail_bounce, rail_penalty, reward_scale) keep their defaults."""
     n_coils: int = 3
     """Coils of the magnetic manipulator (1..4)."""
     substeps: int = 2
@@ -113,6 +124,19 @@ class TrainConfig:
             require_int(name, getattr(self, name), 1)
         require_int("seed", self.seed, 0)
         require_int("n_coils", self.n_coils, 1, 4)
+        if self.task not in TASKS:
+            raise ValueError(f"unknown task {self.task!r}; choose one of {TASKS}")
+        if self.task != "magman":
+            changed = [
+                f.name
+                for f in dataclasses.fields(self)
+                if f.name in _MAGMAN_FIELDS and getattr(self, f.name) != f.default
+            ]
+            if changed:
+                raise ValueError(
+                    f"{', '.join(changed)} belong to the Magman task; task={self.task!r} needs "
+                    "their defaults"
+                )
         if self.episodes % self.eval_every:
             raise ValueError(
                 f"episodes ({self.episodes}) must be a multiple of eval_every ({self.eval_every})"
@@ -149,8 +173,10 @@ class TrainConfig:
             raise ValueError("exploration must be an ExplorationConfig")
 
     @property
-    def params(self) -> MagmanParams:
-        """The simulator this config trains on."""
+    def params(self) -> ControlTask:
+        """The simulator this config trains on: MagmanParams or PendulumParams."""
+        if self.task == "pendulum":
+            return PendulumParams(substeps=self.substeps)
         return MagmanParams(
             n_coils=self.n_coils,
             substeps=self.substeps,
@@ -214,7 +240,7 @@ class TrainConfig:
         if data.get("memories") is not None:
             # the writer's simulator is this config's simulator: build the rest first
             physics = cls(**{**data, "memory": "fifo", "memories": None})
-            simulate = magman.simulator(physics.params)
+            simulate = simulator(physics.params)
             data["memories"] = MemoryLayout.from_dict(data["memories"], simulate)
         return cls(**data)
 
@@ -269,7 +295,7 @@ def _hypothetical(config: TrainConfig) -> MemoryLayout:
         alpha=config.alpha,
         state_box=params.state_box,
         action_box=params.action_box,
-        simulate=magman.simulator(params),
+        simulate=simulator(params),
     )
     memory = MemorySpec(FIFO(), config.capacity, _sampler(config))
     return MemoryLayout((memory,), writer=writer, observers=_observers(config))

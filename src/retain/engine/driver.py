@@ -29,7 +29,6 @@ from retain.engine.training import (
     structural,
     trial_keys,
 )
-from retain.envs import GENERALIZATION_STARTS
 
 __all__ = ["compiled", "estimate_bytes", "require_fits_in_memory", "run"]
 
@@ -61,7 +60,8 @@ def estimate_bytes(config: TrainConfig, trials: int | None = None) -> int:
             functools.partial(init_trial, structural(config)), jax.random.key(0), knobs(config)
         )
     evaluations = config.episodes // config.eval_every + 1
-    metrics = 4 * (config.episodes + 2 * evaluations * (1 + len(GENERALIZATION_STARTS)))
+    starts = 1 + len(config.params.generalization_starts)
+    metrics = 4 * (config.episodes + 2 * evaluations * starts)
     return trials * (tree_bytes(one) + metrics)
 
 

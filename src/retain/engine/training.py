@@ -29,8 +29,7 @@ import jax.numpy as jnp
 
 from retain.agents import ddpg
 from retain.engine.config import TrainConfig
-from retain.envs import magman
-from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanParams
+from retain.envs.task import ControlTask
 from retain.memory import core
 from retain.memory.layout import Knobs, MemoryLayout
 from retain.memory.sampling import (
@@ -113,7 +112,7 @@ class Metrics(NamedTuple):
 class Setup(NamedTuple):
     """Static pieces derived from a config (hashable: closed over by the compiled functions)."""
 
-    params: MagmanParams
+    params: ControlTask
     layout: MemoryLayout
 
 
@@ -131,23 +130,24 @@ def observer_names(config: TrainConfig) -> tuple[str, ...]:
 
 def init_trial(config: TrainConfig, key: Array, knob: Knobs | None = None) -> TrialState:
     """A fresh trial: new networks, empty memories; ``knob`` defaults to ``knobs(config)``."""
-    layout = setup(config).layout
+    params, layout = setup(config)
     k_agent, k_run = jax.random.split(key)
-    agent = ddpg.init(k_agent, config.ddpg, 2, config.n_coils)
-    memories = tuple(core.init(m.retention, m.capacity, 2, config.n_coils) for m in layout.memories)
-    passive = tuple(core.init(m.retention, m.capacity, 2, config.n_coils) for m in layout.observers)
+    s, a = params.state_box.dim, params.action_box.dim
+    agent = ddpg.init(k_agent, config.ddpg, s, a)
+    memories = tuple(core.init(m.retention, m.capacity, s, a) for m in layout.memories)
+    passive = tuple(core.init(m.retention, m.capacity, s, a) for m in layout.observers)
     knob = knobs(config) if knob is None else knob
-    noise = jnp.zeros((config.n_coils,), F32)
+    noise = jnp.zeros((a,), F32)
     return TrialState(agent, memories, jnp.asarray(0, jnp.int32), k_run, knob, noise, passive)
 
 
 # ------------------------------------------------------------------------ episodes
 
 
-def policy(params: MagmanParams, actor: ddpg.Params, state: Array) -> Array:
-    """Noise-free currents [A] for physical states. Shape (..., 2) -> (..., n_coils)."""
-    return magman.denormalize_action(
-        params, ddpg.actor_apply(actor, magman.normalize_state(params, state))
+def policy(params: ControlTask, actor: ddpg.Params, state: Array) -> Array:
+    """Noise-free actions (Magman: currents [A]) for physical states. (..., S) -> (..., A)."""
+    return params.action_box.denormalize(
+        ddpg.actor_apply(actor, params.state_box.normalize(jnp.asarray(state)))
     )
 
 
@@ -158,28 +158,31 @@ SATURATION_GRID = 20
 SATURATION_THRESHOLD = 3.0
 
 
-def saturation(actor: ddpg.Params) -> Array:
-    """Fraction of actor outputs (grid states x action dims) with |pre-tanh| > 3. Scalar."""
+def saturation(actor: ddpg.Params, state_dim: int = 2) -> Array:
+    """Fraction of actor outputs (grid states x action dims) with |pre-tanh| > 3, over a
+    SATURATION_GRID^state_dim grid of normalized states. Scalar."""
     centres = (jnp.arange(SATURATION_GRID, dtype=F32) + 0.5) / SATURATION_GRID * 2.0 - 1.0
-    grid = jnp.stack(jnp.meshgrid(centres, centres, indexing="ij"), axis=-1).reshape(-1, 2)
+    axes = jnp.meshgrid(*[centres] * state_dim, indexing="ij")
+    grid = jnp.stack(axes, axis=-1).reshape(-1, state_dim)
     pre = ddpg.actor_preactivation(actor, grid)
     return jnp.mean((jnp.abs(pre) > SATURATION_THRESHOLD).astype(F32))
 
 
 def evaluate(config: TrainConfig, actor: ddpg.Params) -> tuple[Array, Array, Array]:
-    """(task, generalization, saturation): mean eq. 10 reward per step of noise-free episodes
-    from the task start and averaged over the generalization starts, and :func:`saturation`.
-    Scalars."""
+    """(task, generalization, saturation): the task's score per step (Magman: eq. 10 reward)
+    of noise-free episodes from the task start and averaged over the generalization starts,
+    and :func:`saturation`. Scalars."""
     params = setup(config).params
-    starts = jnp.asarray((TASK_START, *GENERALIZATION_STARTS), F32)
+    starts = jnp.asarray((params.task_start, *params.generalization_starts), F32)
 
     def step(states: Array, _: None) -> tuple[Array, Array]:
-        states = magman.step(params, states, policy(params, actor, states))
-        return states, magman.performance(params, states)
+        actions = policy(params, actor, states)
+        next_states, _ = params.transition(states, actions)
+        return next_states, params.score(states, actions, next_states)
 
     _, rewards = jax.lax.scan(step, starts, None, length=config.steps)  # (steps, starts)
     per_start = jnp.mean(rewards, axis=0)
-    return per_start[0], jnp.mean(per_start[1:]), saturation(actor)
+    return per_start[0], jnp.mean(per_start[1:]), saturation(actor, params.state_box.dim)
 
 
 def rollout(
@@ -198,14 +201,14 @@ def rollout(
     def step(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], tuple]:
         state, noise = carry
         noise = config.exploration.step(noise, k)
-        action = ddpg.actor_apply(trial.agent.actor, magman.normalize_state(params, state))
+        action = ddpg.actor_apply(trial.agent.actor, params.state_box.normalize(state))
         action = jnp.clip(action + epsilon * noise, -1.0, 1.0)
-        current = magman.denormalize_action(params, action)
-        next_state, reward = magman.transition(params, state, current)
-        performance = magman.performance(params, next_state)
+        current = params.action_box.denormalize(action)
+        next_state, reward = params.transition(state, current)
+        performance = params.score(state, current, next_state)
         return (next_state, noise), (state, current, reward, next_state, performance)
 
-    start = (jnp.asarray(TASK_START, F32), config.exploration.start(trial.noise))
+    start = (jnp.asarray(params.task_start, F32), config.exploration.start(trial.noise))
     (_, noise), (states, currents, rewards, next_states, performance) = jax.lax.scan(
         step, start, keys
     )
@@ -214,15 +217,15 @@ def rollout(
 
 
 def normalized(
-    params: MagmanParams, e: core.Experience | Batch
+    params: ControlTask, e: core.Experience | Batch
 ) -> tuple[Array, Array, Array, Array, Array]:
     """(state, action, reward, next_state, terminated) as the networks see them: states and
     actions mapped to [-1, 1]. Shapes as in ``e``."""
     return (
-        magman.normalize_state(params, e.state),
-        magman.normalize_action(params, e.action),
+        params.state_box.normalize(jnp.asarray(e.state)),
+        params.action_box.normalize(jnp.asarray(e.action)),
         e.reward,
-        magman.normalize_state(params, e.next_state),
+        params.state_box.normalize(jnp.asarray(e.next_state)),
         e.terminated,
     )
 

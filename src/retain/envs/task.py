@@ -4,6 +4,8 @@ dynamics. :class:`~retain.envs.magman.MagmanParams` and
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import jax
@@ -13,7 +15,7 @@ from retain.box import Box
 
 Array = jax.Array
 
-__all__ = ["ControlTask", "task_params"]
+__all__ = ["ControlTask", "simulator", "task_params"]
 
 
 @runtime_checkable
@@ -73,3 +75,14 @@ def task_params(name: str) -> ControlTask:
     if name not in tasks:
         raise ValueError(f"unknown task {name!r}; choose one of {sorted(tasks)}")
     return tasks[name]()
+
+
+@functools.cache
+def simulator(params: ControlTask) -> Callable[[Array, Array], tuple[Array, Array]]:
+    """``params.transition`` as ``(state, action) -> (next_state, reward)``, the same object
+    for equal params (so memory layouts holding it compare and hash by value)."""
+    from retain.envs import magman
+
+    if isinstance(params, magman.MagmanParams):
+        return magman.simulator(params)
+    return params.transition

@@ -33,7 +33,12 @@ def mpc_for(config: TrainConfig) -> MPCConfig:
 
 
 def cached_reference(config: TrainConfig, out: str | os.PathLike, seed: int = 0) -> ReferenceResult:
-    """The reference for ``config``'s simulator, from ``out/reference/`` or computed and stored."""
+    """The reference for ``config``'s simulator, from ``out/reference/`` or computed and stored.
+    Magman only (ValueError for another task)."""
+    if config.task != "magman":
+        raise ValueError(
+            f"the near-optimal reference exists for the Magman task only, not {config.task!r}"
+        )
     # the reference plans and scores eq. 10 on the dynamics: the learner's reward shaping
     # (scale, rail penalty) changes neither, so variants that differ only there share it
     params = dataclasses.replace(config.params, reward_scale=1.0, rail_penalty=0.0)
