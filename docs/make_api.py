@@ -21,11 +21,14 @@ OUTPUT = Path(__file__).with_name("api.md")
 # (module whose __all__ lists public names, what the section is for)
 SECTIONS = [
     ("retain", "Top level: the names most code needs."),
-    ("retain.envs", "The magnetic manipulator: Gymnasium env, vector env, functional interface."),
-    ("retain.envs.magman", "Pure, dtype-polymorphic JAX dynamics (jit/vmap/grad)."),
+    ("retain.envs", "The tasks: Gymnasium envs, vector envs, functional interface, wrappers."),
+    ("retain.envs.magman", "Magman: pure, dtype-polymorphic JAX dynamics (jit/vmap/grad)."),
+    ("retain.envs.pendulum", "The pendulum swing-up: pure JAX dynamics, Gymnasium env."),
+    ("retain.envs.task", "ControlTask: what the engine needs of a task."),
     ("retain.memory", "Replay memories: retention, sampling, the imperative facade."),
     ("retain.memory.core", "The functional memory API (pure; jit/vmap-able)."),
     ("retain.memory.policy", "What a retention or sampling policy provides; the registries."),
+    ("retain.memory.rank", "Stochastic-rank retention: Expl(α), StochasticTDE(α) (JMLR 2018)."),
     ("retain.box", "Box(low, high): the one map between a box and [-1, 1]."),
     ("retain.persist", "Crash-safe files: atomic writes, checked reads, checksums."),
     ("retain.agents.ddpg", "DDPG as pure JAX functions over plain pytrees."),

@@ -206,6 +206,10 @@ def test_bad_options_get_clear_errors():
         DualReplayBuffer(10, OBS, ACT, device="cpu", kde_size=0)
     with pytest.raises(ValueError, match="TD errors"):
         KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.TDE())
+    with pytest.raises(ValueError, match="TD errors"):
+        KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.memory.StochasticTDE())
+    with pytest.raises(ValueError, match="exploration effect"):
+        KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.memory.Expl())
     with pytest.raises(ValueError, match="empty"):
         DualReplayBuffer(10, OBS, ACT, device="cpu").sample(4)
     with pytest.raises(ValueError, match="n_steps"):

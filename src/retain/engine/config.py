@@ -19,10 +19,13 @@ from retain.memory.core import MAX_CAPACITY
 from retain.memory.hypothetical import Hypothetical
 from retain.memory.layout import MemoryLayout, MemorySpec
 from retain.memory.policy import RetentionPolicy, SamplingPolicy
+from retain.memory.rank import Expl, StochasticTDE
 from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir
 from retain.memory.sampling import Constant, Linear, Prioritized, Uniform
 
-MemoryKind = Literal["fifo", "kde", "tde", "reservoir", "full", "dual", "hypothetical", "custom"]
+MemoryKind = Literal[
+    "fifo", "kde", "tde", "expl", "tde-rank", "reservoir", "full", "dual", "hypothetical", "custom"
+]
 SamplingKind = Literal["uniform", "prioritized"]
 TaskName = Literal["magman", "pendulum"]
 TASKS: tuple[str, ...] = TaskName.__args__
@@ -43,7 +46,9 @@ class TrainConfig:
     configuration in one program."""
 
     memory: MemoryKind = dataclasses.field(default="fifo", metadata=PRESET)
-    """A named memory layout. fifo, kde, tde, reservoir, full: one memory of `capacity`. dual:
+    """A named memory layout. fifo, kde, tde, reservoir, full: one memory of `capacity`; expl,
+    tde-rank: one memory with stochastic-rank retention by exploration effect or |TD error|
+    (`rank_alpha`; JMLR 2018). dual:
     the paper's method, FIFO D_π of `capacity` + KDE D_U of `uniform_capacity` mixed with
     probability `beta`. hypothetical: FIFO fed uniform synthetic experiences with probability
     `alpha`. custom: the layout given in `memories` (Python API)."""
@@ -61,6 +66,8 @@ class TrainConfig:
     """hypothetical only: probability that an experience is replaced by a uniform synthetic one."""
     kde_c: float = dataclasses.field(default=10.0, metadata=PRESET)
     """KDE kernel constant C (C_d = 2 / C on normalized coordinates)."""
+    rank_alpha: float = dataclasses.field(default=1.2, metadata=PRESET)
+    """expl, tde-rank only: rank exponent α (rank i overwritten ∝ (1/i)^α; `steps` segments)."""
     sampling: SamplingKind = dataclasses.field(default="uniform", metadata=PRESET)
     """How batches are drawn from each memory: uniform or prioritized (proportional, by |TD|)."""
     per_alpha: float = dataclasses.field(default=0.6, metadata=PRESET)
@@ -146,6 +153,7 @@ class TrainConfig:
         if self.beta_final is not None:
             require_number("beta_final", self.beta_final, 0.0, 1.0)
         require_positive("kde_c", self.kde_c)
+        require_number("rank_alpha", self.rank_alpha, 0.0)
         require_number("per_alpha", self.per_alpha, 0.0)
         require_number("per_beta", self.per_beta, 0.0)
         for name in ("passive", "replacement"):
@@ -306,6 +314,8 @@ MEMORY_PRESETS: dict[str, Callable[[TrainConfig], MemoryLayout]] = {
     "fifo": _single(lambda config: FIFO()),
     "kde": _single(_kde),
     "tde": _single(lambda config: TDE()),
+    "expl": _single(lambda config: Expl(config.rank_alpha, config.steps)),
+    "tde-rank": _single(lambda config: StochasticTDE(config.rank_alpha, config.steps)),
     "reservoir": _single(lambda config: Reservoir()),
     "full": _single(lambda config: Full()),
     "dual": _dual,

@@ -201,18 +201,19 @@ def rollout(
     def step(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], tuple]:
         state, noise = carry
         noise = config.exploration.step(noise, k)
-        action = ddpg.actor_apply(trial.agent.actor, params.state_box.normalize(state))
-        action = jnp.clip(action + epsilon * noise, -1.0, 1.0)
+        greedy = ddpg.actor_apply(trial.agent.actor, params.state_box.normalize(state))
+        action = jnp.clip(greedy + epsilon * noise, -1.0, 1.0)
         current = params.action_box.denormalize(action)
         next_state, reward = params.transition(state, current)
         performance = params.score(state, current, next_state)
-        return (next_state, noise), (state, current, reward, next_state, performance)
+        explored = jnp.mean(jnp.abs(action - greedy))  # ‖a - μ(s)‖₁ / A, network units
+        return (next_state, noise), (state, current, reward, next_state, performance, explored)
 
     start = (jnp.asarray(params.task_start, F32), config.exploration.start(trial.noise))
-    (_, noise), (states, currents, rewards, next_states, performance) = jax.lax.scan(
+    (_, noise), (states, currents, rewards, next_states, performance, explored) = jax.lax.scan(
         step, start, keys
     )
-    episode = core.as_experience(states, currents, rewards, next_states, False)
+    episode = core.as_experience(states, currents, rewards, next_states, False, explored)
     return episode, jnp.mean(performance), noise
 
 
@@ -281,12 +282,18 @@ def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
     if layout.writer is not None:
         experiences, _ = layout.writer(k_hyp, experiences, alpha=trial.knobs.alpha)
     memories = tuple(
-        core.add(spec.retention, m, experiences, jax.random.fold_in(k_mem, i))[0]
+        core.refresh(
+            spec.retention,
+            core.add(spec.retention, m, experiences, jax.random.fold_in(k_mem, i))[0],
+        )  # refresh: once per episode (e.g. Expl's re-ranking); a no-op for most policies
         for i, (spec, m) in enumerate(zip(layout.memories, trial.memories, strict=True))
     )
     observed = refresh_td_errors(config, trial)
     passive = tuple(
-        core.add(spec.retention, m, experiences, jax.random.fold_in(k_mem, 100 + i))[0]
+        core.refresh(
+            spec.retention,
+            core.add(spec.retention, m, experiences, jax.random.fold_in(k_mem, 100 + i))[0],
+        )
         for i, (spec, m) in enumerate(zip(layout.observers, observed, strict=True))
     )
     trial = trial._replace(memories=memories, key=key, passive=passive, noise=noise)

@@ -68,6 +68,7 @@ from retain._checks import require_flags, require_int, require_number, require_r
 from retain.box import Box
 from retain.envs.magman import TASK_START, MagmanEnv, MagmanParams
 from retain.memory.policy import RetentionPolicy, uses_td_errors
+from retain.memory.rank import Expl
 from retain.memory.replay import ReplayMemory
 from retain.memory.retention import KDE, RunningKDE
 from retain.memory.sampling import Constant, Linear
@@ -257,6 +258,12 @@ class _Memory:
             raise ValueError(
                 f"{retention!r} needs TD errors, which SB3's algorithms do not report to their "
                 "buffer; use KDE, FIFO, Reservoir or Full"
+            )
+        if isinstance(retention, Expl):
+            raise ValueError(
+                f"{retention!r} ranks by each action's exploration effect ‖a - μ(s)‖, which "
+                "SB3 does not pass to its buffer (not supported yet); use KDE, FIFO, Reservoir "
+                "or Full"
             )
         self.obs_shape = tuple(observation_space.shape)
         self.obs_dim, self.action_dim = _flat_dims(observation_space, action_space)

@@ -19,6 +19,7 @@ from retain.memory.policy import (
     registered_sampling,
     uses_td_errors,
 )
+from retain.memory.rank import Expl, StochasticTDE
 from retain.memory.replay import MixtureMemory, ReplayMemory
 from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir, RunningKDE, resync
 from retain.memory.sampling import Batch, Constant, Linear, Prioritized, Uniform
@@ -31,6 +32,7 @@ __all__ = [
     "Batch",
     "Constant",
     "Experience",
+    "Expl",
     "Full",
     "Hypothetical",
     "Knobs",
@@ -45,6 +47,7 @@ __all__ = [
     "RetentionPolicy",
     "RunningKDE",
     "SamplingPolicy",
+    "StochasticTDE",
     "Uniform",
     "core",
     "coverage",

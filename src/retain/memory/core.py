@@ -47,6 +47,7 @@ __all__ = [
     "as_experience",
     "estimate_bytes",
     "init",
+    "refresh",
     "route_td_errors",
     "sample",
     "sample_mixture",
@@ -126,6 +127,14 @@ def add(
 
     indices = jnp.arange(item.reward.shape[0], dtype=INDEX_DTYPE)
     return jax.lax.scan(body, mem, (indices, item))
+
+
+def refresh(retention: RetentionPolicy, mem: MemoryState) -> MemoryState:
+    """The memory after its retention policy's periodic refresh (e.g. the once-per-episode
+    re-ranking of :class:`~retain.memory.rank.Expl`), or unchanged for a policy without a
+    ``refresh`` method. The engine calls it after each episode's writes."""
+    step = getattr(retention, "refresh", None)
+    return mem if step is None else mem._replace(aux=step(mem))
 
 
 def update_td_errors(mem: MemoryState, indices: Array, td_errors: Array) -> MemoryState:

@@ -54,6 +54,10 @@ class RetentionPolicy(Protocol):
         name: the registry name (class attribute), e.g. "kde".
         uses_td_errors: optional class attribute; True if ``select`` reads ``mem.td_error``, so
             the engine must write replayed |TD errors| back (e.g. TD-error retention).
+
+    Optional: ``refresh(mem) -> aux``, periodic work kept out of the per-write path (e.g. a
+    re-ranking): the engine calls it after each episode's writes, ``ReplayMemory`` whenever its
+    offers reach a multiple of the policy's ``refresh_period`` (:mod:`retain.memory.rank`).
     """
 
     name: ClassVar[str]

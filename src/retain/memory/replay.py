@@ -77,6 +77,11 @@ def _add(retention: RetentionPolicy, mem: MemoryState, item: Experience, seed, c
     return core.add(retention, mem, item, _key(seed, _ADD, counter))
 
 
+@functools.partial(jax.jit, static_argnums=0, donate_argnums=1)
+def _refresh(retention: RetentionPolicy, mem: MemoryState) -> MemoryState:
+    return core.refresh(retention, mem)
+
+
 @functools.partial(jax.jit, static_argnums=(1, 4))
 def _sample(mem: MemoryState, sampler: SamplingPolicy, seed, counter, batch_size: int) -> Batch:
     return sample(mem, sampler, _key(seed, _SAMPLE, counter), batch_size)
@@ -219,10 +224,12 @@ class ReplayMemory:
         reward: Any,
         next_state: Any,
         terminated: Any = False,
+        exploration: Any = 0.0,
     ) -> int:
         """Offer one experience. Returns the slot written, or -1 if the policy dropped it.
 
-        Shapes: state (S,), action (A,), reward (), next_state (S,), terminated ().
+        Shapes: state (S,), action (A,), reward (), next_state (S,), terminated (),
+        exploration () (the action's exploration effect, see :class:`Experience`; 0 unknown).
         """
         item = Experience(
             require_real_array(state, "state", (self._state_dim,)),
@@ -230,6 +237,7 @@ class ReplayMemory:
             require_real_array(reward, "reward", ()),
             require_real_array(next_state, "next_state", (self._state_dim,)),
             require_flags(terminated, "terminated", ()),
+            require_real_array(exploration, "exploration", ()),
         )
         return int(self._write(item))
 
@@ -240,17 +248,18 @@ class ReplayMemory:
         rewards: Any,
         next_states: Any,
         terminated: Any = None,
+        exploration: Any = None,
         *,
         wait: bool = True,
     ) -> np.ndarray | jax.Array:
         """Offer B experiences in order. Returns the slot of each (-1: dropped), int32 (B,).
 
         Shapes: states (B, S), actions (B, A), rewards (B,), next_states (B, S),
-        terminated (B,) or None (all False). With ``wait=False`` the inputs are validated, the
-        insert is dispatched and the call returns at once: the insert runs in the background
-        (JAX's asynchronous dispatch) while the caller goes on, whatever reads the memory next
-        waits for it, and the slots come as a ``jax.Array`` that ``np.asarray`` waits for.
-        Results are the same either way.
+        terminated (B,) or None (all False), exploration (B,) or None (all 0). With
+        ``wait=False`` the inputs are validated, the insert is dispatched and the call returns
+        at once: the insert runs in the background (JAX's asynchronous dispatch) while the
+        caller goes on, whatever reads the memory next waits for it, and the slots come as a
+        ``jax.Array`` that ``np.asarray`` waits for. Results are the same either way.
         """
         rewards_array = np.asarray(rewards)
         if rewards_array.ndim != 1 or rewards_array.shape[0] < 1:
@@ -267,12 +276,36 @@ class ReplayMemory:
             require_real_array(rewards, "rewards", (b,)),
             require_real_array(next_states, "next_states", (b, self._state_dim)),
             flags,
+            np.zeros(b, np.float32)
+            if exploration is None
+            else require_real_array(exploration, "exploration", (b,)),
         )
         slots = self._write(item)
         return np.asarray(slots) if wait else slots
 
     def _write(self, item: Experience) -> jax.Array:
-        """Dispatch the insert; returns the slots as a (possibly not yet computed) JAX array."""
+        """Dispatch the insert; returns the slots as a (possibly not yet computed) JAX array.
+
+        A policy with a ``refresh_period`` (e.g. :class:`~retain.memory.rank.Expl`) is
+        refreshed each time the offers reach a multiple of it, in the middle of a batch too.
+        """
+        period = getattr(self._retention, "refresh_period", None)
+        if period is None or item.reward.ndim == 0:
+            slots = self._write_chunk(item)
+            if period is not None and self._count % period == 0:
+                self._refresh()
+            return slots
+        b, parts, start = item.reward.shape[0], [], 0
+        while start < b:
+            stop = min(b, start + period - self._count % period)
+            chunk = Experience(*(field[start:stop] for field in item))
+            parts.append(self._write_chunk(chunk))
+            if self._count % period == 0:
+                self._refresh()
+            start = stop
+        return jnp.concatenate(parts)
+
+    def _write_chunk(self, item: Experience) -> jax.Array:
         with jax.enable_x64(True):
             self._mem, slots = _add(self._retention, self._mem, item, self._seed, self._count)
         count = int(np.prod(item.reward.shape, dtype=np.int64))
@@ -280,6 +313,10 @@ class ReplayMemory:
         # While filling, every policy writes the next free slot; once full, size stays.
         self._size = min(self._capacity, self._size + count)
         return slots
+
+    def _refresh(self) -> None:
+        with jax.enable_x64(True):
+            self._mem = _refresh(self._retention, self._mem)
 
     # -- reading -------------------------------------------------------------------------
     def sample(self, batch_size: int) -> Batch:
@@ -376,6 +413,9 @@ class ReplayMemory:
             seed=meta["seed"],
         )
         template = memory._arrays()
+        if "storage.exploration" not in arrays and "storage.state" in arrays:
+            # written before experiences recorded their exploration effect: unknown, 0
+            arrays["storage.exploration"] = np.zeros_like(template["storage.exploration"])
         if set(template) != set(arrays) or any(
             template[k].shape != arrays[k].shape or template[k].dtype != arrays[k].dtype
             for k in template

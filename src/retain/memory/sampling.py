@@ -113,8 +113,13 @@ Sampler = SamplingPolicy
 def sample(mem: MemoryState, sampler: Sampler, key: Array, batch_size: int) -> Batch:
     """One mini-batch of ``batch_size`` experiences from one memory."""
     indices, weights = sampler.draw(mem, key, batch_size)
+    e = gather(mem.storage, indices)
     return Batch(
-        *gather(mem.storage, indices),
+        e.state,
+        e.action,
+        e.reward,
+        e.next_state,
+        e.terminated,
         indices=indices,
         weights=weights,
         source=jnp.zeros((batch_size,), INDEX_DTYPE),
@@ -206,7 +211,7 @@ def plan_without_replacement(
 def gather_mixture(mems: Sequence[MemoryState], source: Array, indices: Array) -> Batch:
     """The batch of slots ``indices`` (B,) of memories ``source`` (B,); weights 1."""
     parts = [gather(mem.storage, jnp.where(source == k, indices, 0)) for k, mem in enumerate(mems)]
-    state, action, reward, next_state, terminated = _pick(source, parts)
+    state, action, reward, next_state, terminated, _ = _pick(source, parts)
     weights = jnp.ones(source.shape, STORAGE_DTYPE)
     return Batch(state, action, reward, next_state, terminated, indices, weights, source)
 

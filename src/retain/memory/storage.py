@@ -22,9 +22,13 @@ INDEX_DTYPE = jnp.int32
 
 
 class Experience(NamedTuple):
-    """One experience ⟨s, a, r, s'⟩ and whether s' is terminal, or a batch of them.
+    """One experience ⟨s, a, r, s'⟩, whether s' is terminal and how exploratory a was, or a
+    batch of them.
 
-    Shapes: state (..., S), action (..., A), reward (...), next_state (..., S), terminated (...).
+    Shapes: state (..., S), action (..., A), reward (...), next_state (..., S), terminated (...),
+    exploration (...): the exploration effect ‖a - μ(s)‖₁ / A of the action taken against the
+    policy's own, in the networks' [-1, 1] action units, recorded when stored (0 where unknown);
+    exploration-based retention (:class:`~retain.memory.retention.Expl`) ranks by it.
     """
 
     state: Array
@@ -32,6 +36,7 @@ class Experience(NamedTuple):
     reward: Array
     next_state: Array
     terminated: Array
+    exploration: Array
 
 
 class MemoryState(NamedTuple):
@@ -66,6 +71,7 @@ def empty_storage(capacity: int, state_dim: int, action_dim: int) -> Experience:
         reward=zeros((capacity,), STORAGE_DTYPE),
         next_state=zeros((capacity, state_dim), STORAGE_DTYPE),
         terminated=zeros((capacity,), jnp.bool_),
+        exploration=zeros((capacity,), STORAGE_DTYPE),
     )
 
 
@@ -75,10 +81,12 @@ def as_experience(
     reward: Array,
     next_state: Array,
     terminated: Array | bool = False,
+    exploration: Array | float = 0.0,
 ) -> Experience:
     """Pack arrays into an :class:`Experience` with storage dtypes (no validation).
 
-    Shapes: state (..., S), action (..., A), reward (...), next_state (..., S), terminated (...).
+    Shapes: state (..., S), action (..., A), reward (...), next_state (..., S), terminated and
+    exploration (...) or scalars (broadcast).
     """
     reward = jnp.asarray(reward, STORAGE_DTYPE)
     return Experience(
@@ -87,6 +95,7 @@ def as_experience(
         reward=reward,
         next_state=jnp.asarray(next_state, STORAGE_DTYPE),
         terminated=jnp.broadcast_to(jnp.asarray(terminated, jnp.bool_), reward.shape),
+        exploration=jnp.broadcast_to(jnp.asarray(exploration, STORAGE_DTYPE), reward.shape),
     )
 
 
