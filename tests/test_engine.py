@@ -205,3 +205,27 @@ def test_trains_on_the_pendulum_swing_up():
         small(task="pendulum", n_coils=2)
     with pytest.raises(ValueError, match="unknown task"):
         small(task="cartpole")
+
+
+def test_fused_configs_give_each_config_its_own_results():
+    from retain.engine.driver import fusable, run_fused
+
+    base = small(memory="dual", capacity=100, uniform_capacity=100)
+    low, high = (dataclasses.replace(base, beta=b) for b in (0.25, 0.75))
+    # one config fused alone: its knobs ride on the trials axis, bit-identical to run()
+    alone = run_fused([low], progress=False)[0]
+    expected = run(low, progress=False)
+    for name in ("task", "generalization", "train_reward", "saturation"):
+        np.testing.assert_array_equal(getattr(alone, name), getattr(expected, name))
+    # several: each config's trials keep their keys and knobs, wherever they sit in the batch
+    both, swapped = run_fused([low, high], progress=False), run_fused([high, low], progress=False)
+    assert both[0].config == low and both[1].config == high
+    np.testing.assert_array_equal(both[0].train_reward, swapped[1].train_reward)
+    np.testing.assert_array_equal(both[1].task, swapped[0].task)
+    assert not np.array_equal(both[0].train_reward, both[1].train_reward)  # β acts per trial
+    # against running apart: a wider batch rounds matrix products differently (float32), so
+    # results agree to rounding here and drift apart as training goes on
+    np.testing.assert_allclose(both[0].train_reward, expected.train_reward, atol=1e-4)
+    assert fusable(low, high) and not fusable(low, small(memory="fifo"))
+    with pytest.raises(ValueError, match="differ only in traced values"):
+        run_fused([low, small(memory="fifo")], progress=False)

@@ -30,24 +30,33 @@ from retain.engine.training import (
     trial_keys,
 )
 
-__all__ = ["compiled", "estimate_bytes", "require_fits_in_memory", "run"]
+__all__ = [
+    "compiled",
+    "estimate_bytes",
+    "fusable",
+    "require_fits_in_memory",
+    "run",
+    "run_fused",
+]
 
 
-def compiled(config: TrainConfig, vmapped: bool = True):
+def compiled(config: TrainConfig, vmapped: bool = True, lane_knobs: bool = False):
     """(init(keys, knobs), evaluate, block) for ``config``, jitted, over trials if ``vmapped``.
 
-    Configs that differ only in traced values (α, β) share one compiled program.
+    Configs that differ only in traced values (α, β) share one compiled program. With
+    ``lane_knobs`` the knobs carry the trials axis too (one α/β per trial: fused configs).
     """
-    return _compiled(structural(config), vmapped)
+    return _compiled(structural(config), vmapped, lane_knobs)
 
 
 @functools.cache
-def _compiled(config: TrainConfig, vmapped: bool):
+def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
     init = functools.partial(init_trial, config)
     ev = lambda trial: evaluate(config, trial.agent.actor)  # noqa: E731
     step = functools.partial(block, config)
     if vmapped:
-        init, ev, step = jax.vmap(init, in_axes=(0, None)), jax.vmap(ev), jax.vmap(step)
+        init = jax.vmap(init, in_axes=(0, 0 if lane_knobs else None))
+        ev, step = jax.vmap(ev), jax.vmap(step)
     return jax.jit(init), jax.jit(ev), jax.jit(step, donate_argnums=0)
 
 
@@ -87,30 +96,78 @@ def run(
     so a sweep can split a configuration into jobs. ``vmapped=False`` runs the trials one after
     the other (the per-trial loop the benchmark compares against).
     """
+    return _run_lanes([config], progress, vmapped, trials, fused=False)[0]
+
+
+def fusable(a: TrainConfig, b: TrainConfig) -> bool:
+    """Whether ``a`` and ``b`` differ only in traced values (α, β): one compiled program can
+    train both at once (:func:`run_fused`)."""
+    return structural(a) == structural(b)
+
+
+def run_fused(
+    configs: list[TrainConfig] | tuple[TrainConfig, ...],
+    progress: bool = True,
+    trials: tuple[int, int] | None = None,
+) -> list[RunResult]:
+    """Train several configs that differ only in traced values (α, β; see :func:`fusable`) as
+    one vmapped program over all their trials, each trial with its config's knobs; returns one
+    result per config, in order. Each config's trials use the keys they have in :func:`run`,
+    so results equal running them apart (bit for bit on this machine; tested). Each result's
+    ``seconds`` is the fused program's wall time divided by the number of configs.
+    """
+    configs = list(configs)
+    if not configs:
+        raise ValueError("run_fused needs at least one config")
+    for other in configs[1:]:
+        if not fusable(configs[0], other):
+            raise ValueError(
+                "run_fused needs configs that differ only in traced values (alpha, beta); "
+                f"{configs[0].memory!r} and {other.memory!r} differ in structure"
+            )
+    return _run_lanes(configs, progress, True, trials, fused=True)
+
+
+def _run_lanes(
+    configs: list[TrainConfig],
+    progress: bool,
+    vmapped: bool,
+    trials: tuple[int, int] | None,
+    fused: bool,
+) -> list[RunResult]:
+    config = configs[0]
     i0, i1 = (0, config.trials) if trials is None else trials
     if not 0 <= i0 < i1 <= config.trials:
         raise ValueError(f"trials must be a range within [0, {config.trials}], got {trials}")
-    require_fits_in_memory(config, (i1 - i0) if vmapped else 1)
+    per_config = i1 - i0
+    require_fits_in_memory(config, per_config * len(configs) if vmapped else 1)
     began = time.perf_counter()
     blocks = config.episodes // config.eval_every
     with jax.enable_x64(True):
-        keys = trial_keys(config)[i0:i1]
-        init, ev, step = compiled(config, vmapped)
+        keys = jnp.concatenate([trial_keys(c)[i0:i1] for c in configs])
+        init, ev, step = compiled(config, vmapped, lane_knobs=fused)
+        shared = knobs(config)
+        lane = jax.tree_util.tree_map(
+            lambda *values: jnp.repeat(jnp.stack(values), per_config, axis=0),
+            *(knobs(c) for c in configs),
+        )
+        names = "+".join(sorted({c.memory for c in configs}))
         bar = tqdm(
-            total=config.episodes * (i1 - i0),
-            desc=f"train {config.memory} ({i1 - i0} trials)",
+            total=config.episodes * len(keys),
+            desc=f"train {names} ({len(keys)} trials)",
             unit="ep",
             disable=not progress,
             unit_scale=True,
         )
-        batches = [keys] if vmapped else [keys[i : i + 1] for i in range(i1 - i0)]
+        if vmapped:
+            batches = [(keys, lane if fused else shared)]
+        else:
+            batches = [(keys[i], shared) for i in range(len(keys))]
         parts: list[Metrics] = []
-        names = observer_names(config)
-        passive: list[list[np.ndarray]] = [[] for _ in names]
-        for batch_keys in batches:
-            trial = (
-                init(batch_keys, knobs(config)) if vmapped else init(batch_keys[0], knobs(config))
-            )
+        observers = observer_names(config)
+        passive: list[list[np.ndarray]] = [[] for _ in observers]
+        for batch_keys, batch_knobs in batches:
+            trial = init(batch_keys, batch_knobs)
             task0, general0, saturation0 = ev(trial)
             task, general, rewards, saturated = [task0], [general0], [], [saturation0]
             for _ in range(blocks):
@@ -119,7 +176,7 @@ def run(
                 general.append(g)
                 rewards.append(r)
                 saturated.append(sat)
-                bar.update(config.eval_every * len(batch_keys))
+                bar.update(config.eval_every * (len(batch_keys) if vmapped else 1))
                 bar.set_postfix(task=f"{float(jnp.mean(t)):.2f}", gen=f"{float(jnp.mean(g)):.2f}")
             for i, mem in enumerate(trial.passive):
                 states = np.asarray(mem.storage.state)
@@ -139,16 +196,21 @@ def run(
             )
         bar.close()
     merged = Metrics(*(np.concatenate(fields, axis=0) for fields in zip(*parts, strict=True)))
-    return RunResult(
-        config=config,
-        task=merged.task,
-        generalization=merged.generalization,
-        train_reward=merged.train_reward,
-        saturation=merged.saturation,
-        seconds=time.perf_counter() - began,
-        first_trial=i0,
-        passive={
-            name: np.concatenate(parts_i, axis=0)
-            for name, parts_i in zip(names, passive, strict=True)
-        },
-    )
+    held = {name: np.concatenate(p, axis=0) for name, p in zip(observers, passive, strict=True)}
+    seconds = (time.perf_counter() - began) / len(configs)
+    results = []
+    for k, c in enumerate(configs):
+        rows = slice(k * per_config, (k + 1) * per_config)
+        results.append(
+            RunResult(
+                config=c,
+                task=merged.task[rows],
+                generalization=merged.generalization[rows],
+                train_reward=merged.train_reward[rows],
+                saturation=merged.saturation[rows],
+                seconds=seconds,
+                first_trial=i0,
+                passive={name: states[rows] for name, states in held.items()},
+            )
+        )
+    return results
