@@ -135,6 +135,8 @@ def test_presets_are_layouts_and_traced_values_come_from_the_layout():
         "fifo",
         "kde",
         "tde",
+        "expl",
+        "tde-rank",
         "reservoir",
         "full",
         "dual",
