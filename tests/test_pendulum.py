@@ -193,3 +193,26 @@ def test_params_implement_the_control_task_protocol():
     assert retain.envs.task_params("pendulum") == PendulumParams()
     with pytest.raises(ValueError, match="unknown task"):
         retain.envs.task_params("cartpole")
+
+
+def test_the_reference_swings_up_and_is_reproducible():
+    from retain.envs.planner import GridConfig, MPCConfig, reference
+
+    small = MPCConfig(
+        horizon=10, population=128, elites=16, iterations=4,
+        grid=GridConfig(121, 81, v_max=40.0, levels=5),
+    )  # fmt: skip
+    result = reference(PendulumParams(), small, seed=0)
+    # hanging still scores -5π/100 = -0.157 per step; pumping energy with u = 3 sign(θ̇)
+    # (test_energy_pumping_swings_up) about -0.15; the planner swings up and holds it upright
+    assert result.zero_task == pytest.approx(-5 * math.pi / 100, rel=1e-5)
+    assert result.task > -0.05 and result.generalization > -0.05
+    assert len(result.per_start) == 25
+    tiny = MPCConfig(horizon=4, population=16, elites=4, iterations=2, steps=20,
+                     grid=GridConfig(31, 31, v_max=40.0, levels=3))  # fmt: skip
+    first, again = (reference(PendulumParams(), tiny, seed=3) for _ in range(2))
+    assert first.per_start == again.per_start  # the same seed, the same figures
+    from retain import cli
+
+    with pytest.raises(ValueError, match="belong to the Magman task"):
+        cli.optimal(cli.OptimalCommand(task="pendulum", n_coils=2))

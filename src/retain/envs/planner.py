@@ -1,4 +1,5 @@
-"""A near-optimal reference controller for Magman: dynamic programming + MPC on the true model.
+"""A near-optimal reference controller: dynamic programming + MPC on the true model, for Magman
+and for any other two-dimensional :class:`~retain.envs.task.ControlTask` (the pendulum).
 
 The state is two-dimensional, so finite-horizon dynamic programming on a (y, ẏ) grid is cheap:
 :func:`dp_values` gives V_t, the best eq. 10 return still to come from every grid point with
@@ -12,9 +13,12 @@ the ``elites`` with the highest reward plus V_{t+horizon} of the state they end 
 one step, seeds the next search. Without V (CEM alone, horizons 25-60) the planner reached only
 -0.27 to -0.8 on the task start, and plain gradient shooting stalls in local optima.
 
-Scores are mean eq. 10 reward per step of a 200-step episode, like every evaluation of the
-engine, from the task start and each generalization start. The reference gives the top of the
-normalized score ``(score - zero) / (reference - zero)``: 1 = reference, 0 = no current.
+Scores are the task's score per step (Magman: eq. 10 reward) of a 200-step episode, like every
+evaluation of the engine, from the task start and each generalization start. For another task
+the grid spans its state box's first dimension and ±``GridConfig.v_max`` in the second
+(:data:`PENDULUM_MPC` for the pendulum), and "zero current" is the all-zero action. The
+reference gives the top of the normalized score ``(score - zero) / (reference - zero)``: 1 =
+reference, 0 = no current.
 
 Everything is a function of (params, config, seed): the same seed gives the same figures.
 """
@@ -31,13 +35,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from retain._checks import require_int, require_number
-from retain.envs import magman
-from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanParams
+from retain.envs.magman import MagmanParams
+from retain.envs.task import ControlTask
 
 Array = jax.Array
 F32 = jnp.float32
 
 __all__ = [
+    "PENDULUM_MPC",
     "GridConfig",
     "MPCConfig",
     "ReferenceResult",
@@ -117,22 +122,27 @@ class ReferenceResult(NamedTuple):
     seconds: float
 
 
+def _move(params: ControlTask, state: Array, action: Array) -> tuple[Array, Array]:
+    """(next state, the task's score of the step) for physical actions."""
+    moved, _ = params.transition(state, action)
+    return moved, params.score(state, action, moved)
+
+
 def _plan_return(
-    params: MagmanParams, state: Array, plan: Array, terminal: Callable[[Array], Array]
+    params: ControlTask, state: Array, plan: Array, terminal: Callable[[Array], Array]
 ) -> Array:
-    """Eq. 10 reward summed over a plan of normalized actions (H, A) from ``state`` (2,), plus
+    """The score summed over a plan of normalized actions (H, A) from ``state`` (2,), plus
     ``terminal`` (the dynamic-programming value) of the state it ends in."""
 
     def step(s: Array, a: Array) -> tuple[Array, Array]:
-        s = magman.step(params, s, magman.denormalize_action(params, a))
-        return s, magman.performance(params, s)
+        return _move(params, s, params.action_box.denormalize(a))
 
     final, rewards = jax.lax.scan(step, state, plan)
     return jnp.sum(rewards) + terminal(final)
 
 
 def _cem(
-    params: MagmanParams,
+    params: ControlTask,
     config: MPCConfig,
     state: Array,
     mean: Array,
@@ -166,10 +176,10 @@ def _cem(
 
 
 def mpc_episode(
-    params: MagmanParams, config: MPCConfig, values: Array, start: Array, key: Array
+    params: ControlTask, config: MPCConfig, values: Array, start: Array, key: Array
 ) -> Array:
     """Closed-loop MPC from ``start`` (2,) with the grid values ``values`` (steps + 1, ny, nv)
-    of :func:`dp_values` beyond the horizon: eq. 10 rewards per step, shape (steps,)."""
+    of :func:`dp_values` beyond the horizon: the score per step, shape (steps,)."""
     ys, vs = _grid(params, config.grid)
     actions = _actions(params, config.policy_levels)
     value = lambda t, s: _lookup(values[jnp.minimum(t, config.steps)], *_corners(ys, vs, s))  # noqa: E731
@@ -178,9 +188,9 @@ def mpc_episode(
         """``horizon`` steps of the grid's one-step-lookahead policy, normalized (H, A)."""
 
         def step(s: Array, k: Array) -> tuple[Array, Array]:
-            moved = magman.step(params, jnp.broadcast_to(s, (actions.shape[0], 2)), actions)
-            best = jnp.argmax(magman.performance(params, moved) + value(t + k + 1, moved))
-            return moved[best], magman.normalize_action(params, actions[best])
+            moved, scores = _move(params, jnp.broadcast_to(s, (actions.shape[0], 2)), actions)
+            best = jnp.argmax(scores + value(t + k + 1, moved))
+            return moved[best], params.action_box.normalize(actions[best])
 
         _, plan = jax.lax.scan(step, state, jnp.arange(config.horizon))
         return plan
@@ -189,40 +199,54 @@ def mpc_episode(
         state, plan, t = carry
         terminal = lambda s: value(t + config.horizon, s)  # noqa: E731
         plan = _cem(params, config, state, plan, k, terminal, greedy(state, t))
-        state = magman.step(params, state, magman.denormalize_action(params, plan[0]))
+        state, score = _move(params, state, params.action_box.denormalize(plan[0]))
         shifted = jnp.concatenate([plan[1:], plan[-1:]], axis=0)
-        return (state, shifted, t + 1), magman.performance(params, state)
+        return (state, shifted, t + 1), score
 
-    plan = jnp.full((config.horizon, params.n_coils), -1.0, F32)  # zero current
+    zero = params.action_box.normalize(jnp.zeros((params.action_box.dim,), F32))
+    plan = jnp.broadcast_to(zero, (config.horizon, params.action_box.dim)).astype(F32)
     keys = jax.random.split(key, config.steps)
     start = (jnp.asarray(start, F32), plan, jnp.asarray(0, jnp.int32))
     _, rewards = jax.lax.scan(control, start, keys)
     return rewards
 
 
-def zero_current_scores(params: MagmanParams, steps: int = 200) -> np.ndarray:
-    """Mean eq. 10 reward per step with all coils off, per start (task first): (1 + starts,)."""
-    starts = jnp.asarray((TASK_START, *GENERALIZATION_STARTS), F32)
-    off = jnp.zeros((starts.shape[0], params.n_coils), F32)
+def _starts(params: ControlTask) -> Array:
+    return jnp.asarray((params.task_start, *params.generalization_starts), F32)
+
+
+def zero_current_scores(params: ControlTask, steps: int = 200) -> np.ndarray:
+    """The mean score per step with the all-zero action (Magman: every coil off), per start
+    (task first): (1 + starts,)."""
+    starts = _starts(params)
+    off = jnp.zeros((starts.shape[0], params.action_box.dim), F32)
 
     def step(s: Array, _: None) -> tuple[Array, Array]:
-        s = magman.step(params, s, off)
-        return s, magman.performance(params, s)
+        return _move(params, s, off)
 
     _, rewards = jax.lax.scan(step, starts, None, length=steps)
     return np.asarray(jnp.mean(rewards, axis=0), np.float64)
 
 
+#: Reference settings for the pendulum swing-up: the grid spans θ̇ ∈ [-40, 40] rad/s.
+PENDULUM_MPC = MPCConfig(grid=GridConfig(v_max=40.0))
+
+
 def reference(
-    params: MagmanParams | None = None, config: MPCConfig | None = None, seed: int = 0
+    params: ControlTask | None = None, config: MPCConfig | None = None, seed: int = 0
 ) -> ReferenceResult:
     """The reference from the task start and every generalization start (float32 physics, as
-    the engine's evaluations), with the zero-current scores beside it."""
+    the engine's evaluations), with the zero-action scores beside it. ``params`` defaults to
+    Magman's; ``config`` to :class:`MPCConfig` (:data:`PENDULUM_MPC` for the pendulum)."""
     params = MagmanParams() if params is None else params
-    config = MPCConfig() if config is None else config
+    if params.state_box.dim != 2:
+        raise ValueError(f"the reference plans on a 2-D state grid; {params.name} has "
+                         f"{params.state_box.dim} state dimensions")  # fmt: skip
+    if config is None:
+        config = MPCConfig() if isinstance(params, MagmanParams) else PENDULUM_MPC
     require_int("seed", seed, 0)
     began = time.perf_counter()
-    starts = jnp.asarray((TASK_START, *GENERALIZATION_STARTS), F32)
+    starts = _starts(params)
     keys = jax.random.split(jax.random.key(seed), starts.shape[0])
     values = jax.jit(lambda: dp_values(params, config.grid, config.steps))()
     episodes = jax.jit(jax.vmap(lambda s, k: mpc_episode(params, config, values, s, k)))
@@ -241,15 +265,20 @@ def reference(
 # ------------------------------------------------------------------ dynamic programming
 
 
-def _actions(params: MagmanParams, levels: int) -> Array:
-    """Every combination of ``levels`` currents per coil, (levels^n_coils, n_coils) [A]."""
-    values = jnp.linspace(0.0, params.u_max, levels, dtype=F32)
-    grids = jnp.meshgrid(*([values] * params.n_coils), indexing="ij")
+def _actions(params: ControlTask, levels: int) -> Array:
+    """Every combination of ``levels`` values per action dimension over the action box,
+    (levels^A, A) physical (Magman: currents [A])."""
+    box = params.action_box
+    values = [
+        jnp.linspace(lo, hi, levels, dtype=F32) for lo, hi in zip(box.low, box.high, strict=True)
+    ]
+    grids = jnp.meshgrid(*values, indexing="ij")
     return jnp.stack([g.ravel() for g in grids], axis=-1)
 
 
-def _grid(params: MagmanParams, config: GridConfig) -> tuple[Array, Array]:
-    ys = jnp.linspace(params.y_min, params.y_max, config.y_points, dtype=F32)
+def _grid(params: ControlTask, config: GridConfig) -> tuple[Array, Array]:
+    box = params.state_box
+    ys = jnp.linspace(box.low[0], box.high[0], config.y_points, dtype=F32)
     vs = jnp.linspace(-config.v_max, config.v_max, config.v_points, dtype=F32)
     return ys, vs
 
@@ -273,17 +302,16 @@ def _lookup(values: Array, i: Array, j: Array, wy: Array, wv: Array) -> Array:
     )
 
 
-def dp_values(params: MagmanParams, config: GridConfig, steps: int) -> Array:
-    """V_t on the grid for t = 0..steps (V_steps = 0): the best eq. 10 return still to come
-    from each grid state with ``steps - t`` steps left, over ``levels`` currents per coil.
+def dp_values(params: ControlTask, config: GridConfig, steps: int) -> Array:
+    """V_t on the grid for t = 0..steps (V_steps = 0): the best score still to come from each
+    grid state with ``steps - t`` steps left, over ``levels`` values per action dimension.
     Shape (steps + 1, ny, nv)."""
     ys, vs = _grid(params, config)
     states = jnp.stack(jnp.meshgrid(ys, vs, indexing="ij"), axis=-1)  # (ny, nv, 2)
-    actions = _actions(params, config.levels)  # (K, n)
-    moved = jax.vmap(
-        lambda a: magman.step(params, states, jnp.broadcast_to(a, (*states.shape[:2], a.shape[0])))
-    )(actions)
-    rewards = magman.performance(params, moved)  # (K, ny, nv)
+    actions = _actions(params, config.levels)  # (K, A)
+    moved, rewards = jax.vmap(
+        lambda a: _move(params, states, jnp.broadcast_to(a, (*states.shape[:2], a.shape[0])))
+    )(actions)  # (K, ny, nv, 2), (K, ny, nv)
     corners = _corners(ys, vs, moved)
 
     def backup(later: Array, _: None) -> tuple[Array, Array]:

@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 
 from retain.engine.config import TrainConfig
-from retain.envs.planner import GridConfig, MPCConfig, ReferenceResult, reference
+from retain.envs.planner import PENDULUM_MPC, GridConfig, MPCConfig, ReferenceResult, reference
 from retain.persist import read_checked, write_json
 
 REFERENCE_FORMAT = "retain.reference"
@@ -27,21 +27,24 @@ SMOKE_MPC = MPCConfig(
 
 
 def mpc_for(config: TrainConfig) -> MPCConfig:
-    """MPC settings for ``config``'s evaluation episodes (cheap ones below 200 steps)."""
-    base = MPCConfig() if config.steps >= 200 else SMOKE_MPC
+    """MPC settings for ``config``'s task and evaluation episodes (cheap ones below 200
+    steps)."""
+    pendulum = config.task == "pendulum"
+    if config.steps >= 200:
+        base = PENDULUM_MPC if pendulum else MPCConfig()
+    else:
+        grid = dataclasses.replace(SMOKE_MPC.grid, v_max=PENDULUM_MPC.grid.v_max)
+        base = dataclasses.replace(SMOKE_MPC, grid=grid) if pendulum else SMOKE_MPC
     return dataclasses.replace(base, steps=config.steps)
 
 
 def cached_reference(config: TrainConfig, out: str | os.PathLike, seed: int = 0) -> ReferenceResult:
-    """The reference for ``config``'s simulator, from ``out/reference/`` or computed and stored.
-    Magman only (ValueError for another task)."""
-    if config.task != "magman":
-        raise ValueError(
-            f"the near-optimal reference exists for the Magman task only, not {config.task!r}"
-        )
-    # the reference plans and scores eq. 10 on the dynamics: the learner's reward shaping
-    # (scale, rail penalty) changes neither, so variants that differ only there share it
-    params = dataclasses.replace(config.params, reward_scale=1.0, rail_penalty=0.0)
+    """The reference for ``config``'s simulator, from ``out/reference/`` or computed and stored."""
+    params = config.params
+    if config.task == "magman":
+        # the reference plans and scores eq. 10 on the dynamics: the learner's reward shaping
+        # (scale, rail penalty) changes neither, so variants that differ only there share it
+        params = dataclasses.replace(params, reward_scale=1.0, rail_penalty=0.0)
     mpc = mpc_for(config)
     key = json.dumps(
         {"params": dataclasses.asdict(params), "mpc": dataclasses.asdict(mpc), "seed": seed},
