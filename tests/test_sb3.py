@@ -21,6 +21,7 @@ from retain import KDE, MagmanParams, ReplayMemory
 from retain.integrations.sb3 import (
     DualReplayBuffer,
     KDEReplayBuffer,
+    RecordExploration,
     greedy_reward_per_step,
     kde_box,
     magman_kde_bounds,
@@ -208,8 +209,10 @@ def test_bad_options_get_clear_errors():
         KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.TDE())
     with pytest.raises(ValueError, match="TD errors"):
         KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.memory.StochasticTDE())
-    with pytest.raises(ValueError, match="exploration effect"):
-        KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.memory.Expl())
+    expl = KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.memory.Expl())
+    with pytest.raises(ValueError, match="callback=RecordExploration"):
+        add(expl, 0.1)  # Expl needs each step's exploration effect
+    assert expl.size() == 0
     with pytest.raises(ValueError, match="empty"):
         DualReplayBuffer(10, OBS, ACT, device="cpu").sample(4)
     with pytest.raises(ValueError, match="n_steps"):
@@ -521,3 +524,39 @@ def test_bound_free_one_liner_on_an_unbounded_observation_env():
     np.testing.assert_allclose(buffer.memory.densities.mean(), mean_density(retained), rtol=1e-4)
     assert mean_density(retained) < mean_density(recent)
     assert retain.memory.coverage(plane(retained), box) > retain.memory.coverage(plane(recent), box)
+
+
+def test_expl_retention_with_sb3_keeps_the_exploratory_actions():
+    model = TD3(
+        "MlpPolicy",
+        magman(max_steps=50),
+        buffer_size=100,
+        learning_starts=50,
+        batch_size=32,
+        policy_kwargs=small(),
+        replay_buffer_class=KDEReplayBuffer,
+        replay_buffer_kwargs={"retention": retain.memory.Expl(1.2, 50)},
+        action_noise=None,
+        seed=0,
+        device="cpu",
+    )
+    seen = []
+
+    class Spy(BaseCallback):
+        def _on_step(self) -> bool:
+            seen.append(self.model.replay_buffer._exploration.copy())
+            return True
+
+    model.learn(400, callback=[RecordExploration(), Spy()])
+    stream = np.concatenate(seen)
+    kept = np.asarray(model.replay_buffer.memory.memory_state.storage.exploration)
+    assert stream.shape == (400,) and np.all(stream >= 0) and len(kept) == 100
+    # the first 50 steps are random actions (large effects), then the policy's own (0: TD3
+    # without action noise). Expl overwrites the least exploratory first: of the 50 random
+    # ones, FIFO would keep none after 300 more writes, uniform overwrites 50 · 0.99^300 ≈ 2.5
+    assert np.all(stream[60:] < 1e-6) and stream[:50].mean() > 0.1
+    assert np.sum(kept > 0.01) >= 20
+    with pytest.raises(ValueError, match="needs retain's KDEReplayBuffer"):
+        TD3("MlpPolicy", magman(max_steps=50), learning_starts=10, seed=0, device="cpu").learn(
+            20, callback=RecordExploration()
+        )

@@ -57,6 +57,7 @@ try:
     import torch as th
     from gymnasium import spaces
     from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.type_aliases import ReplayBufferSamples
     from stable_baselines3.common.vec_env import VecNormalize
 except ImportError as error:  # pragma: no cover - depends on the installed extras
@@ -76,6 +77,7 @@ from retain.memory.sampling import Constant, Linear
 __all__ = [
     "DualReplayBuffer",
     "KDEReplayBuffer",
+    "RecordExploration",
     "greedy_reward_per_step",
     "kde_box",
     "kde_retention",
@@ -198,8 +200,8 @@ class _NStepWindows:
     A transition at step t leaves when step t + n - 1 has been added (window of n rewards) or
     when its episode ends first (termination or truncation: the window stops there), exactly
     the windows of SB3's ``NStepReplayBuffer``. Released rows: (obs, action, return, next_obs
-    of the window's last step, terminated at that step, window length k), the target's
-    discount being γ^k.
+    of the window's last step, terminated at that step, exploration of step t, window length
+    k), the target's discount being γ^k.
     """
 
     def __init__(self, n_envs: int, n_steps: int, gamma: float) -> None:
@@ -207,11 +209,14 @@ class _NStepWindows:
         self.pending: list[list[tuple[np.ndarray, ...]]] = [[] for _ in range(n_envs)]
         self.powers = (gamma ** np.arange(n_steps, dtype=np.float32)).astype(np.float32)
 
-    def push(self, obs, next_obs, action, reward, terminated, done) -> tuple[np.ndarray, ...]:
+    def push(
+        self, obs, next_obs, action, reward, terminated, done, exploration
+    ) -> tuple[np.ndarray, ...]:
         """Add one step per env (rows of shape (n_envs, ...)); returns the released rows."""
         released = []
         for env, window in enumerate(self.pending):
-            window.append((obs[env], action[env], reward[env], next_obs[env], terminated[env]))
+            step = (obs[env], action[env], reward[env], next_obs[env], terminated[env])
+            window.append((*step, exploration[env]))
             if done[env]:
                 released += [self._release(window[i:]) for i in range(len(window))]
                 window.clear()
@@ -228,7 +233,7 @@ class _NStepWindows:
         # SB3's arithmetic (float32 products, then the sum) so the returns agree bit for bit.
         ret = (rewards * self.powers[:k]).sum(dtype=np.float32)
         first, last = window[0], window[-1]
-        return first[0], first[1], ret, last[3], last[4], np.int32(k)
+        return first[0], first[1], ret, last[3], last[4], first[5], np.int32(k)
 
     def clear(self) -> None:
         for window in self.pending:
@@ -259,12 +264,7 @@ class _Memory:
                 f"{retention!r} needs TD errors, which SB3's algorithms do not report to their "
                 "buffer; use KDE, FIFO, Reservoir or Full"
             )
-        if isinstance(retention, Expl):
-            raise ValueError(
-                f"{retention!r} ranks by each action's exploration effect ‖a - μ(s)‖, which "
-                "SB3 does not pass to its buffer (not supported yet); use KDE, FIFO, Reservoir "
-                "or Full"
-            )
+        self.needs_exploration = isinstance(retention, Expl)
         self.obs_shape = tuple(observation_space.shape)
         self.obs_dim, self.action_dim = _flat_dims(observation_space, action_space)
         self.n_envs = n_envs
@@ -287,8 +287,17 @@ class _Memory:
         self.lengths[:] = 0
         self._unplaced.clear()
 
-    def add(self, obs, next_obs, action, reward, terminated, done) -> None:
+    def add(self, obs, next_obs, action, reward, terminated, done, exploration=None) -> None:
         n = self.n_envs
+        if exploration is None:
+            if self.needs_exploration:
+                raise ValueError(
+                    "Expl retention ranks by each action's exploration effect ‖a - μ(s)‖₁ / A, "
+                    "which SB3 does not pass to its buffer: train with "
+                    "model.learn(..., callback=RecordExploration())"
+                )
+            exploration = np.zeros(n, np.float32)
+        exploration = require_real_array(exploration, "exploration", (n,))
         for name, value in (("obs", obs), ("next_obs", next_obs)):
             if np.shape(value) != (n, *self.obs_shape):  # as SB3's own buffer stores them
                 raise ValueError(
@@ -305,18 +314,20 @@ class _Memory:
             )
         )
         if self.windows is None:
-            self._insert(obs, action, reward, next_obs, terminated)
+            self._insert(obs, action, reward, next_obs, terminated, exploration)
             return
         # Validated above, so the windows only change when the step is accepted.
-        released = self.windows.push(obs, next_obs, action, reward, terminated, done)
+        released = self.windows.push(obs, next_obs, action, reward, terminated, done, exploration)
         if released:
-            obs, action, ret, next_obs, term, lengths = released
-            slots = self._insert(obs, action, ret, next_obs, term)
+            obs, action, ret, next_obs, term, explored, lengths = released
+            slots = self._insert(obs, action, ret, next_obs, term, explored)
             self._unplaced.append((slots, lengths))
 
-    def _insert(self, obs, action, reward, next_obs, terminated):
+    def _insert(self, obs, action, reward, next_obs, terminated, exploration):
         # The insert overlaps SB3's own work; the next sample waits for it.
-        return self.memory.add_batch(obs, action, reward, next_obs, terminated, wait=False)
+        return self.memory.add_batch(
+            obs, action, reward, next_obs, terminated, exploration, wait=False
+        )
 
     def _place(self) -> None:
         """Record the window lengths of the slots the inserts so far wrote, in order."""
@@ -391,6 +402,29 @@ def _check_sb3_options(optimize_memory_usage: bool, n_steps: int, gamma: float) 
     require_number("gamma", gamma, 0.0, 1.0)
 
 
+class RecordExploration(BaseCallback):
+    """Gives the buffer each step's exploration effect, which Expl retention ranks by.
+
+    SB3 passes its buffer the action taken (noise included) but not the policy's own action
+    μ(s). Before SB3 stores a step, this callback computes ‖a - μ(s)‖₁ / A for every env, in
+    SB3's scaled [-1, 1] action units (μ(s): ``policy.predict(obs, deterministic=True)``), and
+    hands it to the buffer: ``model.learn(n, callback=RecordExploration())``.
+    """
+
+    def _on_step(self) -> bool:
+        buffer = self.model.replay_buffer
+        if not hasattr(buffer, "set_exploration"):
+            raise ValueError(
+                f"RecordExploration needs retain's KDEReplayBuffer, got {type(buffer).__name__}"
+            )
+        taken = np.asarray(self.locals["buffer_actions"], np.float32)
+        greedy, _ = self.model.policy.predict(self.model._last_obs, deterministic=True)
+        greedy = self.model.policy.scale_action(np.asarray(greedy, np.float32))
+        taken, greedy = taken.reshape(len(taken), -1), greedy.reshape(len(taken), -1)
+        buffer.set_exploration(np.mean(np.abs(taken - greedy), axis=1))
+        return True
+
+
 # ------------------------------------------------------------------------------ buffers
 
 
@@ -400,7 +434,8 @@ class KDEReplayBuffer(ReplayBuffer):
     Args (after SB3's own, which SB3 passes itself):
         low, high: KDE bounds per flattened observation then action dimension (see module).
         C: KDE kernel constant (default 10).
-        retention: another retain retention policy instead of KDE (FIFO, Reservoir, Full).
+        retention: another retain retention policy instead of KDE (FIFO, Reservoir, Full, or
+            ``Expl(α)`` with ``callback=RecordExploration()`` in ``learn``).
         seed: seed of the memory's randomness (default: follows SB3's ``seed=``).
         n_steps, gamma: n-step returns as SB3's ``NStepReplayBuffer`` computes them (see module).
 
@@ -436,6 +471,7 @@ class KDEReplayBuffer(ReplayBuffer):
         self.optimize_memory_usage = False
         self.handle_timeout_termination = handle_timeout_termination
         self.n_steps, self.gamma = n_steps, float(gamma)
+        self._exploration: np.ndarray | None = None
         self.part = _Memory(
             buffer_size, observation_space, action_space, n_envs, retention, seed, n_steps, gamma
         )
@@ -456,9 +492,15 @@ class KDEReplayBuffer(ReplayBuffer):
     ) -> None:
         """Offer one transition per env; shapes (n_envs, *obs_shape), (n_envs, A), (n_envs,)."""
         terminated, done = _terminated(done, infos, self.n_envs, self.handle_timeout_termination)
-        self.part.add(obs, next_obs, action, reward, terminated, done)
+        self.part.add(obs, next_obs, action, reward, terminated, done, self._exploration)
+        self._exploration = None  # consumed (only once the step was accepted)
         self.pos = (self.pos + 1) % self.buffer_size
         self.full = len(self.memory) == self.memory.capacity
+
+    def set_exploration(self, exploration: np.ndarray) -> None:
+        """The exploration effect ‖a - μ(s)‖₁ / A (n_envs,) of the transitions the next
+        :meth:`add` stores; :class:`RecordExploration` calls it every step (Expl needs it)."""
+        self._exploration = require_real_array(exploration, "exploration", (self.n_envs,))
 
     def size(self) -> int:
         """Number of stored experiences."""
@@ -468,6 +510,7 @@ class KDEReplayBuffer(ReplayBuffer):
         """Empty the buffer (a fresh memory with the same policy and seed)."""
         super().reset()
         self.part.clear()
+        self._exploration = None
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """A uniform mini-batch of the stored experiences, as torch tensors on ``self.device``."""
