@@ -229,3 +229,14 @@ def test_fused_configs_give_each_config_its_own_results():
     assert fusable(low, high) and not fusable(low, small(memory="fifo"))
     with pytest.raises(ValueError, match="differ only in traced values"):
         run_fused([low, small(memory="fifo")], progress=False)
+
+
+def test_synthetic_state_experiences_use_the_current_policy_and_round_trip(tmp_path):
+    config = small(memory="hypothetical", alpha=0.3, synthetic="S")
+    assert config.layout.writer.synthetic == "S"
+    result = run(config, progress=False)
+    assert np.all(np.isfinite(result.task))
+    write_result(result, tmp_path / "s")
+    assert read_result(tmp_path / "s").config == config
+    layout = config.layout
+    assert type(layout).from_dict(layout.to_dict(), layout.writer.simulate) == layout

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -471,6 +472,41 @@ def test_hypothetical_replacement(alpha):
 def test_hypothetical_rejects_bad_alpha():
     with pytest.raises(ValueError, match="alpha"):
         magman_writer(1.5)
+    with pytest.raises(ValueError, match="synthetic must be one of"):
+        dataclasses.replace(magman_writer(0.5), synthetic="B")
+
+
+@pytest.mark.parametrize("kind", ["A", "S"])
+def test_synthetic_kinds_draw_only_their_part(kind):
+    params = magman.MagmanParams()
+    writer = dataclasses.replace(magman_writer(0.1), synthetic=kind)
+
+    def policy(states):  # a stand-in for the actor: currents from the position
+        return jnp.clip(jnp.stack([states[..., 0] * 4 + 0.3] * 3, axis=-1), 0.0, 0.6)
+
+    real = real_batch(20_000)
+    item, replaced = jax.jit(lambda k, x: writer(k, x, policy=policy))(jax.random.key(7), real)
+    replaced = np.asarray(replaced)
+    # the fraction: Binomial(20000, 0.1), within 5 standard deviations
+    assert abs(replaced.sum() - 2000) < 5 * np.sqrt(20_000 * 0.1 * 0.9)
+    states, actions = np.asarray(item.state)[replaced], np.asarray(item.action)[replaced]
+    if kind == "A":  # the visited state, a uniform action
+        np.testing.assert_array_equal(states, np.asarray(real.state)[replaced])
+        assert actions.std(axis=0).min() > 0.15  # uniform on [0, 0.6]: sd 0.17
+    else:  # a uniform state, the policy's action there
+        assert states.std(axis=0)[0] > 0.03  # uniform over the rail: sd 0.04
+        np.testing.assert_allclose(actions, policy(states), rtol=1e-6)
+    next_state, reward = magman.transition(params, states, actions)
+    np.testing.assert_allclose(
+        np.asarray(item.next_state)[replaced], next_state, rtol=1e-5, atol=1e-7
+    )
+    np.testing.assert_allclose(np.asarray(item.reward)[replaced], reward, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(
+        np.asarray(item.state)[~replaced], np.asarray(real.state)[~replaced]
+    )
+    if kind == "S":
+        with pytest.raises(ValueError, match="needs the policy"):
+            writer(jax.random.key(0), real_batch(4))
 
 
 # -------------------------------------------------------------------------- running KDE

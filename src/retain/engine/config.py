@@ -64,6 +64,10 @@ class TrainConfig:
     """dual only: episodes over which β rises to `beta_final`."""
     alpha: float = dataclasses.field(default=0.5, metadata=PRESET)
     """hypothetical only: probability that an experience is replaced by a uniform synthetic one."""
+    synthetic: Literal["S+A", "S", "A"] = dataclasses.field(default="S+A", metadata=PRESET)
+    """hypothetical only: what a synthetic experience draws uniformly. S+A: state and action
+    (the paper's); S: the state (action: the current policy's); A: the action (state: the
+    visited one). Next state and reward come from the true model (JMLR 2018)."""
     kde_c: float = dataclasses.field(default=10.0, metadata=PRESET)
     """KDE kernel constant C (C_d = 2 / C on normalized coordinates)."""
     rank_alpha: float = dataclasses.field(default=1.2, metadata=PRESET)
@@ -304,6 +308,7 @@ def _hypothetical(config: TrainConfig) -> MemoryLayout:
         state_box=params.state_box,
         action_box=params.action_box,
         simulate=simulator(params),
+        synthetic=config.synthetic,
     )
     memory = MemorySpec(FIFO(), config.capacity, _sampler(config))
     return MemoryLayout((memory,), writer=writer, observers=_observers(config))

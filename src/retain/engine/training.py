@@ -280,7 +280,10 @@ def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
     experiences, train_reward, noise = rollout(config, trial, k_roll)
     layout = s.layout
     if layout.writer is not None:
-        experiences, _ = layout.writer(k_hyp, experiences, alpha=trial.knobs.alpha)
+        actor = trial.agent.actor
+        experiences, _ = layout.writer(
+            k_hyp, experiences, alpha=trial.knobs.alpha, policy=lambda x: policy(s.params, actor, x)
+        )
     memories = tuple(
         core.refresh(
             spec.retention,

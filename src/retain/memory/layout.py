@@ -166,6 +166,8 @@ class MemoryLayout:
                     list(self.writer.action_box.high),
                 ],
             }
+            if self.writer.synthetic != "S+A":  # the paper's kind is left implicit
+                writer["synthetic"] = self.writer.synthetic
         return {
             "memories": [m.to_dict() for m in self.memories],
             "mixture": mixture,
@@ -199,6 +201,7 @@ class MemoryLayout:
                     state_box=Box.of(*writer["state_box"], "writer state_box"),
                     action_box=Box.of(*writer["action_box"], "writer action_box"),
                     simulate=simulate,
+                    synthetic=writer.get("synthetic", "S+A"),
                 )
             return cls(
                 memories=tuple(MemorySpec.from_dict(m) for m in data["memories"]),
