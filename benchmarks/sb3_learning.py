@@ -30,6 +30,7 @@ from retain.envs import GENERALIZATION_STARTS, TASK_START, UnboundedObservation
 from retain.integrations.sb3 import (
     DualReplayBuffer,
     KDEReplayBuffer,
+    greedy_return,
     greedy_reward_per_step,
     magman_kde_bounds,
 )
@@ -80,21 +81,6 @@ def magman_run(name: str, steps: int, seed: int) -> dict[str, float | str]:
     }
 
 
-def pendulum_return(model: SAC, episodes: int = 5, seed: int = 100) -> float:
-    """Mean greedy return on Pendulum-v1 (about -1400 untrained, -150 solved)."""
-    env = gym.make("Pendulum-v1")
-    returns = []
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        done, total = False, 0.0
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(action)
-            total, done = total + float(reward), terminated or truncated
-        returns.append(total)
-    return float(np.mean(returns))
-
-
 def pendulum_run(name: str, steps: int, size: int, seed: int) -> dict[str, float | str]:
     """Train SAC on the unbounded-observation Pendulum with one buffer."""
     buffer_class = {"SB3 ReplayBuffer": ReplayBuffer, "KDEReplayBuffer, no bounds": KDEReplayBuffer}
@@ -111,7 +97,8 @@ def pendulum_run(name: str, steps: int, size: int, seed: int) -> dict[str, float
     start = time.perf_counter()
     model.learn(steps)
     seconds = time.perf_counter() - start
-    return {"buffer": name, "seed": seed, "return": pendulum_return(model), "seconds": seconds}
+    score = greedy_return(model, gym.make("Pendulum-v1"))  # about -1400 untrained, -150 solved
+    return {"buffer": name, "seed": seed, "return": score, "seconds": seconds}
 
 
 def main() -> None:

@@ -14,27 +14,11 @@ import argparse
 import time
 
 import gymnasium as gym
-import numpy as np
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from _progress import Progress  # examples/_progress.py
-from retain.integrations.sb3 import KDEReplayBuffer
-
-
-def evaluate(model: SAC, episodes: int = 5, seed: int = 100) -> float:
-    """Mean return of greedy episodes (Pendulum: about -1400 untrained, -150 solved)."""
-    env = gym.make("Pendulum-v1")
-    returns = []
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        done, total = False, 0.0
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(action)
-            total, done = total + reward, terminated or truncated
-        returns.append(total)
-    return float(np.mean(returns))
+from retain.integrations.sb3 import KDEReplayBuffer, greedy_return
 
 
 def main(steps: int = 8000, buffer_size: int = 3000, buffer: str = "kde", seed: int = 0) -> float:
@@ -53,7 +37,7 @@ def main(steps: int = 8000, buffer_size: int = 3000, buffer: str = "kde", seed: 
     )
     start = time.perf_counter()
     model.learn(steps, callback=Progress(steps))
-    score = evaluate(model)
+    score = greedy_return(model, gym.make("Pendulum-v1"))  # ~ -1400 untrained, -150 solved
     print(
         f"SAC + {type(model.replay_buffer).__name__} ({buffer_size} slots), {steps} steps in "
         f"{time.perf_counter() - start:.0f} s: mean greedy return {score:.1f}"

@@ -22,6 +22,7 @@ from retain.integrations.sb3 import (
     DualReplayBuffer,
     KDEReplayBuffer,
     RecordExploration,
+    greedy_return,
     greedy_reward_per_step,
     kde_box,
     magman_kde_bounds,
@@ -498,6 +499,8 @@ def test_bound_free_one_liner_on_an_unbounded_observation_env():
     model.learn(1000)
     buffer = model.replay_buffer
     assert isinstance(buffer.memory.retention, RunningKDE) and len(buffer.memory) == 200
+    score = greedy_return(model, gym.make("Pendulum-v1"), episodes=2)
+    assert -2000 < score < 0 and score == greedy_return(model, gym.make("Pendulum-v1"), 2)
 
     # Under the running range it ended with, D_U is spread more evenly (lower mean eq. 7
     # density) than the newest 200 steps (what D_π's newest part holds) and covers more of the

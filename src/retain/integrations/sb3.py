@@ -78,6 +78,7 @@ __all__ = [
     "DualReplayBuffer",
     "KDEReplayBuffer",
     "RecordExploration",
+    "greedy_return",
     "greedy_reward_per_step",
     "kde_box",
     "kde_retention",
@@ -178,6 +179,22 @@ def greedy_reward_per_step(
         obs, reward, terminated, truncated, _ = env.step(action)
         total, steps, done = total + float(reward), steps + 1, terminated or truncated
     return total / steps
+
+
+def greedy_return(model: Any, env: Any, episodes: int = 5, seed: int = 100) -> float:
+    """Mean return of ``episodes`` greedy episodes of ``model`` (via ``model.predict``) on the
+    Gymnasium env ``env``, reset with seeds ``seed``, ``seed + 1``, ..."""
+    require_int("episodes", episodes, 1)
+    returns = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        done, total = False, 0.0
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total, done = total + float(reward), terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns))
 
 
 def _default_seed(action_space: spaces.Space) -> int:

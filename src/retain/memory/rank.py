@@ -89,15 +89,44 @@ def _ranking(metric: Array, size: Array) -> Array:
     return jnp.argsort(key, stable=True).astype(INDEX_DTYPE)
 
 
-def _check(policy: Any) -> None:
-    require_number(f"{policy.name} alpha", policy.alpha, 0.0)
-    require_int(f"{policy.name} buckets", policy.buckets, 1)
-    object.__setattr__(policy, "alpha", float(policy.alpha))
+class _StochasticRank:
+    """What both stochastic-rank policies share; each says only which metric it ranks by."""
+
+    alpha: float
+    buckets: int
+    name: ClassVar[str]
+
+    def __post_init__(self) -> None:
+        require_number(f"{self.name} alpha", self.alpha, 0.0)
+        require_int(f"{self.name} buckets", self.buckets, 1)
+        object.__setattr__(self, "alpha", float(self.alpha))
+
+    def metric(self, mem: MemoryState) -> Array:
+        """Each slot's usefulness, (capacity,); the smallest is overwritten most often."""
+        raise NotImplementedError
+
+    @property
+    def refresh_period(self) -> int:
+        """Offers between refreshes in :class:`~retain.memory.replay.ReplayMemory`."""
+        return self.buckets
+
+    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> RankAux:
+        return RankAux(jnp.arange(capacity, dtype=INDEX_DTYPE))
+
+    def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
+        return _select(self, mem, key)
+
+    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
+        return mem.aux  # the ranking changes only at refresh
+
+    def refresh(self, mem: MemoryState) -> RankAux:
+        """The ranking of the memory's contents now (once per period)."""
+        return RankAux(_ranking(self.metric(mem), mem.size))
 
 
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class Expl:
+class Expl(_StochasticRank):
     """Exploration-based stochastic-rank retention: overwrite rank i ∝ (1/i)^α, ranked by the
     exploration effect ‖a - μ(s)‖₁ / A (smallest first). See the module.
 
@@ -113,31 +142,13 @@ class Expl:
 
     name: ClassVar[str] = "expl"
 
-    def __post_init__(self) -> None:
-        _check(self)
-
-    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> RankAux:
-        return RankAux(jnp.arange(capacity, dtype=INDEX_DTYPE))
-
-    def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
-        return _select(self, mem, key)
-
-    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
-        return mem.aux
-
-    @property
-    def refresh_period(self) -> int:
-        """Offers between refreshes in :class:`~retain.memory.replay.ReplayMemory`."""
-        return self.buckets
-
-    def refresh(self, mem: MemoryState) -> RankAux:
-        """The ranking of the memory's contents now (once per period)."""
-        return RankAux(_ranking(mem.storage.exploration, mem.size))
+    def metric(self, mem: MemoryState) -> Array:
+        return mem.storage.exploration
 
 
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class StochasticTDE:
+class StochasticTDE(_StochasticRank):
     """TD-error stochastic-rank retention: overwrite rank i ∝ (1/i)^α, ranked by |TD error|
     (smallest first; a new experience's is +inf until it is replayed). See the module.
 
@@ -152,23 +163,5 @@ class StochasticTDE:
     name: ClassVar[str] = "tde-rank"
     uses_td_errors: ClassVar[bool] = True
 
-    def __post_init__(self) -> None:
-        _check(self)
-
-    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> RankAux:
-        return RankAux(jnp.arange(capacity, dtype=INDEX_DTYPE))
-
-    def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
-        return _select(self, mem, key)
-
-    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
-        return mem.aux
-
-    @property
-    def refresh_period(self) -> int:
-        """Offers between refreshes in :class:`~retain.memory.replay.ReplayMemory`."""
-        return self.buckets
-
-    def refresh(self, mem: MemoryState) -> RankAux:
-        """The ranking of the memory's contents now (once per period)."""
-        return RankAux(_ranking(mem.td_error, mem.size))
+    def metric(self, mem: MemoryState) -> Array:
+        return mem.td_error
