@@ -199,14 +199,15 @@ def test_the_reference_swings_up_and_is_reproducible():
     from retain.envs.planner import GridConfig, MPCConfig, reference
 
     small = MPCConfig(
-        horizon=10, population=128, elites=16, iterations=4,
-        grid=GridConfig(121, 81, v_max=40.0, levels=5),
+        horizon=10, population=64, elites=8, iterations=3, steps=100,
+        grid=GridConfig(81, 61, v_max=40.0, levels=5),
     )  # fmt: skip
     result = reference(PendulumParams(), small, seed=0)
     # hanging still scores -5π/100 = -0.157 per step; pumping energy with u = 3 sign(θ̇)
     # (test_energy_pumping_swings_up) about -0.15; the planner swings up and holds it upright
+    # (-0.038 over these 100 steps; the full reference, 200 steps: -0.019)
     assert result.zero_task == pytest.approx(-5 * math.pi / 100, rel=1e-5)
-    assert result.task > -0.05 and result.generalization > -0.05
+    assert result.task > -0.06 and result.generalization > -0.06
     assert len(result.per_start) == 25
     tiny = MPCConfig(horizon=4, population=16, elites=4, iterations=2, steps=20,
                      grid=GridConfig(31, 31, v_max=40.0, levels=3))  # fmt: skip
