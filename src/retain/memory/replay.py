@@ -513,7 +513,15 @@ class MixtureMemory:
         last = float(np.clip(self._schedule(step), 0.0, 1.0))
         return np.array([1.0 - last, last])
 
-    def add(self, state: Any, action: Any, reward: Any, next_state: Any, terminated: Any = False):
+    def add(
+        self,
+        state: Any,
+        action: Any,
+        reward: Any,
+        next_state: Any,
+        terminated: Any = False,
+        exploration: Any = 0.0,
+    ):
         """Offer one experience to every memory; returns the slot in each."""
         # Validate once against the first memory so a rejection changes no memory.
         first = self._memories[0]
@@ -522,7 +530,11 @@ class MixtureMemory:
         require_real_array(reward, "reward", ())
         require_real_array(next_state, "next_state", (first.state_dim,))
         require_flags(terminated, "terminated", ())
-        return tuple(m.add(state, action, reward, next_state, terminated) for m in self._memories)
+        require_real_array(exploration, "exploration", ())
+        return tuple(
+            m.add(state, action, reward, next_state, terminated, exploration)
+            for m in self._memories
+        )
 
     def sample(self, batch_size: int, step: int = 0) -> Batch:
         """A mixed batch; ``batch.source[b]`` is the memory element b came from."""
