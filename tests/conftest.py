@@ -4,7 +4,9 @@ printed at the end."""
 
 from __future__ import annotations
 
+import gc
 import importlib.metadata
+import os
 from collections import Counter
 from pathlib import Path
 
@@ -15,6 +17,22 @@ from retain.engine.config import TrainConfig
 from retain.memory.replay import ReplayMemory
 
 FUZZ_CASES: Counter[str] = Counter()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Free each test module's compiled programs when it ends. Every compiled XLA program holds
+    native code in memory mappings, Linux allows a process about 65,000 of them, and the whole
+    suite in one process compiles more programs than that holds (it was aborted at 85%)."""
+    yield
+    from retain.engine.driver import clear_compiled
+
+    clear_compiled()
+    gc.collect()
+    if os.environ.get("RETAIN_TEST_MAPS"):  # how many mappings remain, for diagnosis
+        with open("/proc/self/maps") as maps, open(os.environ["RETAIN_TEST_MAPS"], "a") as out:
+            out.write(f"{sum(1 for _ in maps)}\n")
+
 
 #: The packages whose versions decide the engine's floating-point bits.
 NUMERICS = ("jax", "jaxlib", "numpy")

@@ -31,6 +31,7 @@ from retain.engine.training import (
 )
 
 __all__ = [
+    "clear_compiled",
     "compiled",
     "estimate_bytes",
     "fusable",
@@ -49,7 +50,12 @@ def compiled(config: TrainConfig, vmapped: bool = True, lane_knobs: bool = False
     return _compiled(structural(config), vmapped, lane_knobs)
 
 
-@functools.cache
+#: Compiled programs kept: each holds native code (and memory mappings, of which Linux allows a
+#: process ~65,000), so a long sweep in one process must not keep every program it compiled.
+COMPILED_KEPT = 8
+
+
+@functools.lru_cache(maxsize=COMPILED_KEPT)
 def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
     init = functools.partial(init_trial, config)
     ev = lambda trial: evaluate(config, trial.agent.actor)  # noqa: E731
@@ -58,6 +64,18 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         init = jax.vmap(init, in_axes=(0, 0 if lane_knobs else None))
         ev, step = jax.vmap(ev), jax.vmap(step)
     return jax.jit(init), jax.jit(ev), jax.jit(step, donate_argnums=0)
+
+
+def clear_compiled() -> None:
+    """Free every compiled program this process holds: the engine's, the environments' and
+    JAX's own caches (the next call compiles again). Long-running processes that train many
+    different configurations can call it between them."""
+    from retain.envs import magman, pendulum, vector
+
+    _compiled.cache_clear()
+    for cached in (vector._compiled_step, magman._float64_transition, pendulum._float64_transition):
+        cached.cache_clear()
+    jax.clear_caches()
 
 
 def estimate_bytes(config: TrainConfig, trials: int | None = None) -> int:
