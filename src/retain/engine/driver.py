@@ -165,10 +165,6 @@ def _run_lanes(
         keys = jnp.concatenate([trial_keys(c)[i0:i1] for c in configs])
         init, ev, step = compiled(config, vmapped, lane_knobs=fused)
         shared = knobs(config)
-        lane = jax.tree_util.tree_map(
-            lambda *values: jnp.repeat(jnp.stack(values), per_config, axis=0),
-            *(knobs(c) for c in configs),
-        )
         names = "+".join(sorted({c.memory for c in configs}))
         bar = tqdm(
             total=config.episodes * len(keys),
@@ -177,8 +173,14 @@ def _run_lanes(
             disable=not progress,
             unit_scale=True,
         )
-        if vmapped:
-            batches = [(keys, lane if fused else shared)]
+        if fused:  # each trial carries its own config's knobs
+            lane = jax.tree_util.tree_map(
+                lambda *values: jnp.repeat(jnp.stack(values), per_config, axis=0),
+                *(knobs(c) for c in configs),
+            )
+            batches = [(keys, lane)]
+        elif vmapped:
+            batches = [(keys, shared)]
         else:
             batches = [(keys[i], shared) for i in range(len(keys))]
         parts: list[Metrics] = []

@@ -44,6 +44,7 @@ from gymnasium import spaces
 
 from retain._checks import require_int, require_number, require_positive
 from retain.box import Box
+from retain.envs import task
 
 Array = jax.Array
 
@@ -326,11 +327,10 @@ def transition(params: MagmanParams, state: Array, action: Array) -> tuple[Array
     return next_state, reward(params, next_state, off_rail(params, moved))
 
 
-@functools.cache
 def simulator(params: MagmanParams) -> Callable[[Array, Array], tuple[Array, Array]]:
     """:func:`transition` bound to ``params``: ``(state, action) -> (next_state, reward)``, the
-    same object for equal params (so layouts holding it compare and hash by value)."""
-    return functools.partial(transition, params)
+    same object for equal params (:func:`retain.envs.task.simulator`)."""
+    return task.simulator(params)
 
 
 def normalize_state(params: MagmanParams, state: Array) -> Array:

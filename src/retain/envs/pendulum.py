@@ -29,6 +29,7 @@ from gymnasium import spaces
 
 from retain._checks import require_int, require_number, require_positive
 from retain.box import Box
+from retain.envs import task
 from retain.envs.magman import reset_options
 
 Array = jax.Array
@@ -213,10 +214,10 @@ def transition(params: PendulumParams, state: Array, action: Array) -> tuple[Arr
     return next_state, reward(params, next_state, action)
 
 
-@functools.cache
 def simulator(params: PendulumParams) -> Callable[[Array, Array], tuple[Array, Array]]:
-    """:func:`transition` bound to ``params``, the same object for equal params."""
-    return functools.partial(transition, params)
+    """:func:`transition` bound to ``params``: ``(state, action) -> (next_state, reward)``, the
+    same object for equal params (:func:`retain.envs.task.simulator`)."""
+    return task.simulator(params)
 
 
 # ----------------------------------------------------------------------- Gymnasium env

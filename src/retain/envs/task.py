@@ -80,9 +80,6 @@ def task_params(name: str) -> ControlTask:
 @functools.cache
 def simulator(params: ControlTask) -> Callable[[Array, Array], tuple[Array, Array]]:
     """``params.transition`` as ``(state, action) -> (next_state, reward)``, the same object
-    for equal params (so memory layouts holding it compare and hash by value)."""
-    from retain.envs import magman
-
-    if isinstance(params, magman.MagmanParams):
-        return magman.simulator(params)
+    for equal params (so memory layouts holding it compare and hash by value). The tasks'
+    own ``magman.simulator`` / ``pendulum.simulator`` are this one cache."""
     return params.transition

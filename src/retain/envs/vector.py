@@ -203,8 +203,7 @@ class MagmanVectorEnv(TaskVectorEnv):
         max_steps: int = 200,
         **physics: float,
     ) -> None:
-        require_int("num_envs", num_envs, 1)
-        require_int("max_steps", max_steps, 1)
+        require_int("max_steps", max_steps, 1)  # the single env also allows None
         single = MagmanEnv(n_coils=n_coils, substeps=substeps, max_steps=max_steps, **physics)
         super().__init__(num_envs, single)
 
@@ -221,7 +220,6 @@ class PendulumSwingupVectorEnv(TaskVectorEnv):
     def __init__(
         self, num_envs: int = 1, substeps: int = 2, max_steps: int = 200, **physics: float
     ) -> None:
-        require_int("num_envs", num_envs, 1)
-        require_int("max_steps", max_steps, 1)
+        require_int("max_steps", max_steps, 1)  # the single env also allows None
         single = PendulumSwingupEnv(substeps=substeps, max_steps=max_steps, **physics)
         super().__init__(num_envs, single)

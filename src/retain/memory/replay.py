@@ -59,6 +59,28 @@ _ADD, _SAMPLE = 0, 1
 # ----------------------------------------------------------------------------- validation
 
 
+def _one_experience(
+    state_dim: int,
+    action_dim: int,
+    state: Any,
+    action: Any,
+    reward: Any,
+    next_state: Any,
+    terminated: Any,
+    exploration: Any,
+) -> Experience:
+    """One experience, validated: state (S,), action (A,), reward (), next_state (S,),
+    terminated (), exploration (); ValueError naming the first bad field."""
+    return Experience(
+        require_real_array(state, "state", (state_dim,)),
+        require_real_array(action, "action", (action_dim,)),
+        require_real_array(reward, "reward", ()),
+        require_real_array(next_state, "next_state", (state_dim,)),
+        require_flags(terminated, "terminated", ()),
+        require_real_array(exploration, "exploration", ()),
+    )
+
+
 def _positive_int(value: Any, name: str, least: int = 1, most: int | None = None) -> int:
     """Like :func:`require_int`, also accepting numpy integers (e.g. from np.arange)."""
     return require_int(name, int(value) if isinstance(value, np.integer) else value, least, most)
@@ -231,14 +253,10 @@ class ReplayMemory:
         Shapes: state (S,), action (A,), reward (), next_state (S,), terminated (),
         exploration () (the action's exploration effect, see :class:`Experience`; 0 unknown).
         """
-        item = Experience(
-            require_real_array(state, "state", (self._state_dim,)),
-            require_real_array(action, "action", (self._action_dim,)),
-            require_real_array(reward, "reward", ()),
-            require_real_array(next_state, "next_state", (self._state_dim,)),
-            require_flags(terminated, "terminated", ()),
-            require_real_array(exploration, "exploration", ()),
-        )
+        item = _one_experience(
+            self._state_dim, self._action_dim, state, action, reward, next_state, terminated,
+            exploration,
+        )  # fmt: skip
         return int(self._write(item))
 
     def add_batch(
@@ -525,12 +543,10 @@ class MixtureMemory:
         """Offer one experience to every memory; returns the slot in each."""
         # Validate once against the first memory so a rejection changes no memory.
         first = self._memories[0]
-        require_real_array(state, "state", (first.state_dim,))
-        require_real_array(action, "action", (first.action_dim,))
-        require_real_array(reward, "reward", ())
-        require_real_array(next_state, "next_state", (first.state_dim,))
-        require_flags(terminated, "terminated", ())
-        require_real_array(exploration, "exploration", ())
+        _one_experience(
+            first.state_dim, first.action_dim, state, action, reward, next_state, terminated,
+            exploration,
+        )  # fmt: skip
         return tuple(
             m.add(state, action, reward, next_state, terminated, exploration)
             for m in self._memories
