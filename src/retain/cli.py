@@ -117,13 +117,18 @@ def train(command: TrainCommand) -> None:
 @dataclasses.dataclass(frozen=True)
 class ReproduceCommand:
     """Reproduce the paper's figures: train every configuration, plot, write DIR/report.md.
+    `selection`: the authors' 2018 table instead, retention x sampling on both tasks
+    (docs/selection.md).
 
     Rerun the same command after an interruption: finished jobs are kept, the rest is done."""
 
-    figure: tyro.conf.Positional[Literal["fig3", "fig4", "fig5", "all"]] = "all"
-    """Which figure(s) to reproduce."""
+    figure: tyro.conf.Positional[Literal["fig3", "fig4", "fig5", "all", "selection"]] = "all"
+    """Which figure(s) to reproduce, or selection (the JMLR 2018 table)."""
     scale: Literal["smoke", "quick", "paper"] = "quick"
-    """paper: 30 trials x 2000 episodes (~1 h); quick: 10 x 300 (<= 15 min); smoke: tests."""
+    """paper: 30 trials x 2000 episodes (~1 h); quick: 10 x 300 (<= 15 min); smoke: tests.
+    selection: 56 configurations (28 per task) at the same trials x episodes."""
+    tasks: tuple[Literal["magman", "pendulum"], ...] = ("magman", "pendulum")
+    """selection only: the tasks of the table."""
     out: Path = Path("runs/reproduce")
     """Directory for the results of every job, the figures and report.md."""
     seed: int = 0
@@ -149,6 +154,11 @@ def reproduce(command: ReproduceCommand) -> None:
     from retain.experiments.report import render
     from retain.experiments.sweep import execute
 
+    if command.figure == "selection":
+        _reproduce_selection(command)
+        return
+    if command.tasks != ("magman", "pendulum"):
+        raise SystemExit("--tasks is for `retain reproduce selection`")
     done = execute(
         command.figure,
         command.scale,
@@ -162,6 +172,33 @@ def reproduce(command: ReproduceCommand) -> None:
     )
     _print_done(done)
     _print_report(*render(command.out, band=command.band))
+
+
+def _reproduce_selection(command: ReproduceCommand) -> None:
+    from retain.experiments.selection import execute_selection, render_selection
+
+    if command.profile != "paper-text":
+        raise SystemExit(
+            "`retain reproduce selection` has its own protocol (docs/selection.md); "
+            "--profile is for the paper's figures"
+        )
+    if not command.tasks:
+        raise SystemExit("--tasks needs at least one of magman, pendulum")
+    tasks = tuple(dict.fromkeys(command.tasks))
+    done = execute_selection(
+        command.scale,
+        command.out,
+        seed=command.seed,
+        tasks=tasks,
+        backend=command.backend,
+        progress=command.progress,
+        address=command.address,
+        workers=command.workers,
+    )
+    _print_done(done)
+    path = render_selection(command.out, command.scale, command.seed, tasks)
+    print(path.read_text())
+    print(f"report: {path}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,12 +21,19 @@ from retain.memory.layout import MemoryLayout, MemorySpec
 from retain.memory.policy import RetentionPolicy, SamplingPolicy
 from retain.memory.rank import Expl, StochasticTDE
 from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir
-from retain.memory.sampling import Constant, Linear, Prioritized, Uniform
+from retain.memory.sampling import (
+    Constant,
+    Linear,
+    Prioritized,
+    RankPrioritized,
+    ReplayCorrected,
+    Uniform,
+)
 
 MemoryKind = Literal[
     "fifo", "kde", "tde", "expl", "tde-rank", "reservoir", "full", "dual", "hypothetical", "custom"
 ]
-SamplingKind = Literal["uniform", "prioritized"]
+SamplingKind = Literal["uniform", "prioritized", "rank", "rank-is", "fis"]
 TaskName = Literal["magman", "pendulum"]
 TASKS: tuple[str, ...] = TaskName.__args__
 MEMORY_KINDS: tuple[str, ...] = MemoryKind.__args__
@@ -73,11 +80,23 @@ class TrainConfig:
     rank_alpha: float = dataclasses.field(default=1.2, metadata=PRESET)
     """expl, tde-rank only: rank exponent α (rank i overwritten ∝ (1/i)^α; `steps` segments)."""
     sampling: SamplingKind = dataclasses.field(default="uniform", metadata=PRESET)
-    """How batches are drawn from each memory: uniform or prioritized (proportional, by |TD|)."""
+    """How batches are drawn from each memory: uniform; prioritized (proportional, by |TD|);
+    rank (rank-based PER, P ∝ (1/rank)^`per_rank_alpha` by |TD|, ranked once per episode and
+    stratified over the episode's draws); rank-is (rank with importance weights, exponent
+    `is_beta` rising to `is_beta_final`); fis (uniform with FIS weights that undo retention
+    bias, `fis_reuse`). The last three: JMLR 2018."""
     per_alpha: float = dataclasses.field(default=0.6, metadata=PRESET)
     """prioritized only: priority exponent α."""
     per_beta: float = dataclasses.field(default=0.4, metadata=PRESET)
     """prioritized only: importance-sampling exponent β."""
+    per_rank_alpha: float = dataclasses.field(default=0.7, metadata=PRESET)
+    """rank, rank-is only: rank exponent α."""
+    is_beta: float = dataclasses.field(default=0.5, metadata=PRESET)
+    """rank-is, fis only: the weights' exponent β in the first episode; it rises linearly."""
+    is_beta_final: float = dataclasses.field(default=1.0, metadata=PRESET)
+    """rank-is, fis only: the weights' exponent β in the last episode."""
+    fis_reuse: float = dataclasses.field(default=8.0, metadata=PRESET)
+    """fis only: expected replays of an experience over a FIFO lifetime."""
     passive: bool = dataclasses.field(default=False, metadata=PRESET)
     """Also feed the stream to passive FIFO, TDE and KDE memories of `capacity` that the agent
     never learns from (Fig. 4); the passive TDE's errors are recomputed once per episode."""
@@ -160,6 +179,9 @@ class TrainConfig:
         require_number("rank_alpha", self.rank_alpha, 0.0)
         require_number("per_alpha", self.per_alpha, 0.0)
         require_number("per_beta", self.per_beta, 0.0)
+        for name in ("per_rank_alpha", "is_beta", "is_beta_final"):
+            require_number(name, getattr(self, name), 0.0)
+        require_positive("fis_reuse", self.fis_reuse)
         for name in ("passive", "replacement"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
@@ -263,6 +285,20 @@ class TrainConfig:
 def _sampler(config: TrainConfig) -> SamplingPolicy:
     if config.sampling == "prioritized":
         return Prioritized(alpha=config.per_alpha, beta=config.per_beta)
+    if config.sampling in ("rank", "rank-is"):
+        return RankPrioritized(
+            alpha=config.per_rank_alpha,
+            importance=config.sampling == "rank-is",
+            beta=config.is_beta,
+            beta_final=config.is_beta_final,
+        )
+    if config.sampling == "fis":
+        return ReplayCorrected(
+            reuse=config.fis_reuse,
+            steps_per_episode=config.steps,
+            beta=config.is_beta,
+            beta_final=config.is_beta_final,
+        )
     return Uniform()
 
 

@@ -71,13 +71,6 @@ PROFILES: dict[str, dict[str, Any]] = {
     "authors-code": {k: v for f in FACTORS if f.authors_code for k, v in f.overrides.items()},
 }
 
-#: Named sets of overrides applied under every run: the paper's text (the defaults) or the
-#: authors' own code (every factor marked ``authors_code`` together).
-PROFILES: dict[str, dict[str, Any]] = {
-    "paper-text": {},
-    "authors-code": {k: v for f in FACTORS if f.authors_code for k, v in f.overrides.items()},
-}
-
 
 def flatten(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """Nested tables to dotted paths: {"exploration": {"decay": 0.99}} -> {"exploration.decay"}."""

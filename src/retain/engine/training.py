@@ -35,6 +35,7 @@ from retain.memory.layout import Knobs, MemoryLayout
 from retain.memory.sampling import (
     Batch,
     gather_mixture,
+    plan_episode,
     plan_without_replacement,
     sample_mixture,
 )
@@ -232,25 +233,37 @@ def normalized(
 
 
 def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
-    """The updates after an episode: sample, normalize, DDPG step, TD errors back."""
+    """The updates after an episode: sample, normalize, DDPG step, TD errors (and replay
+    counts, for samplers that read them) back."""
     s = setup(config)
     probabilities = s.layout.probabilities(trial.episode, trial.knobs)
     samplers = tuple(m.sampler for m in s.layout.memories)
     updates, batch_size = config.ddpg.updates_per_episode, config.ddpg.batch_size
-    if config.replacement:
+    progress = trial.episode.astype(F32) / max(config.episodes - 1, 1)  # 0 first, 1 last
+    drawn_each_update = config.replacement and not s.layout.plans_episodes
+    if drawn_each_update:
         draws = jax.random.split(key, updates)
+    elif config.replacement:  # e.g. rank-based PER: ranked once, stratified over the episode
+        draws = plan_episode(
+            trial.memories, samplers, probabilities, key, updates, batch_size, progress
+        )
     else:  # the episode's batches planned at once, memories fixed during the updates
         draws = plan_without_replacement(trial.memories, probabilities, key, updates, batch_size)
 
     def one(carry: tuple[ddpg.AgentState, tuple], draw: Array | tuple) -> tuple[tuple, Array]:
         agent, memories = carry
-        if config.replacement:
-            batch = sample_mixture(memories, samplers, probabilities, draw, batch_size)
+        if drawn_each_update:
+            batch = sample_mixture(memories, samplers, probabilities, draw, batch_size, progress)
+        elif config.replacement:
+            source, indices, weights = draw
+            batch = gather_mixture(memories, source, indices)._replace(weights=weights)
         else:
             batch = gather_mixture(memories, *draw)
         agent, info = ddpg.update(agent, config.ddpg, *normalized(s.params, batch), batch.weights)
         if s.layout.uses_td_errors:
             memories = core.route_td_errors(memories, batch.source, batch.indices, info.td_error)
+        if s.layout.counts_replays:
+            memories = core.count_replays(memories, batch.source, batch.indices)
         return (agent, memories), info.critic_loss
 
     (agent, memories), _ = jax.lax.scan(one, (trial.agent, trial.memories), draws)

@@ -244,3 +244,29 @@ def variant_curves(
     ax.legend(fontsize=7, ncol=2, loc="lower right")
     ax.set_title(title)
     return _save(fig, stem)
+
+
+def selection_curves(
+    curves: Sequence[tuple[str, RunResult, RunResult, float]],
+    stem: Path,
+    score_factor: dict[str, float],
+    smooth: int = 20,
+) -> list[Path]:
+    """The FULL-against-FIFO motivation plot (JMLR 2018): per task, the training-episode score
+    (mean over trials, smoothed over ``smooth`` episodes) of a FIFO memory and of one that keeps
+    everything, with the near-optimal reference dashed. ``curves``: (task, FIFO result, FULL
+    result, reference score). Writes ``stem``.png/.pdf."""
+    fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 4), layout="constrained")
+    for ax, (task, fifo, full, ref) in zip(np.atleast_1d(axes), curves, strict=True):
+        for result, label, colour in ((fifo, "FIFO", "#1f77b4"), (full, "FULL", "#d62728")):
+            score = result.train_reward.mean(axis=0) * score_factor[task]
+            width = max(1, min(smooth, score.size))
+            smoothed = np.convolve(score, np.ones(width) / width, mode="valid")
+            ax.plot(np.arange(smoothed.size) + width, smoothed, color=colour, label=label)
+        ax.axhline(ref, color="black", linestyle="--", linewidth=0.8, label="near-optimal")
+        ax.set_title(task)
+        ax.set_xlabel("episode")
+        ax.set_ylabel("training score (mean over trials)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+    return _save(fig, stem)

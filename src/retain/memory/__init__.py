@@ -22,7 +22,15 @@ from retain.memory.policy import (
 from retain.memory.rank import Expl, StochasticTDE
 from retain.memory.replay import MixtureMemory, ReplayMemory
 from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir, RunningKDE, resync
-from retain.memory.sampling import Batch, Constant, Linear, Prioritized, Uniform
+from retain.memory.sampling import (
+    Batch,
+    Constant,
+    Linear,
+    Prioritized,
+    RankPrioritized,
+    ReplayCorrected,
+    Uniform,
+)
 from retain.memory.storage import Experience, MemoryState
 
 __all__ = [
@@ -42,6 +50,8 @@ __all__ = [
     "MemoryState",
     "MixtureMemory",
     "Prioritized",
+    "RankPrioritized",
+    "ReplayCorrected",
     "ReplayMemory",
     "Reservoir",
     "RetentionPolicy",

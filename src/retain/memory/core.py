@@ -45,6 +45,7 @@ __all__ = [
     "add",
     "add_one",
     "as_experience",
+    "count_replays",
     "estimate_bytes",
     "init",
     "refresh",
@@ -84,6 +85,7 @@ def _empty(
         count=jnp.asarray(0, INDEX_DTYPE),
         td_error=jnp.zeros((capacity,), STORAGE_DTYPE),
         aux=retention.init_aux(capacity, state_dim, action_dim),
+        replays=jnp.zeros((capacity,), INDEX_DTYPE),
     )
 
 
@@ -98,12 +100,14 @@ def add_one(
     aux = retention.update_aux(mem, slot, write, item)
     storage = write_slot(mem.storage, slot, item, write)
     td_error = set_index(mem.td_error, slot, jnp.where(write, jnp.inf, mem.td_error[slot]))
+    replays = set_index(mem.replays, slot, jnp.where(write, 0, mem.replays[slot]))
     new = MemoryState(
         storage=storage,
         size=mem.size + (write & ~full).astype(INDEX_DTYPE),
         count=mem.count + 1,
         td_error=td_error,
         aux=aux,
+        replays=replays,
     )
     return new, jnp.where(write, slot, -1).astype(INDEX_DTYPE)
 
@@ -169,3 +173,15 @@ def route_td_errors(
         slots = jnp.where(source == k, indices, mem.capacity)  # out of range: dropped
         routed.append(mem._replace(td_error=mem.td_error.at[slots].set(values, mode="drop")))
     return tuple(routed)
+
+
+def count_replays(
+    mems: Sequence[MemoryState], source: Array, indices: Array
+) -> tuple[MemoryState, ...]:
+    """Add one to the replay count of each batch element's slot in the memory it came from.
+    Duplicates count once each. Shapes: source (B,), indices (B,) as in ``Batch``."""
+    counted = []
+    for k, mem in enumerate(mems):
+        slots = jnp.where(source == k, indices, mem.capacity)  # out of range: dropped
+        counted.append(mem._replace(replays=mem.replays.at[slots].add(1, mode="drop")))
+    return tuple(counted)

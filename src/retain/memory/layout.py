@@ -58,6 +58,16 @@ class MemorySpec:
         """Whether its retention or sampling reads |TD errors| (so replays must report them)."""
         return uses_td_errors(self.retention) or uses_td_errors(self.sampler)
 
+    @property
+    def counts_replays(self) -> bool:
+        """Whether its sampler reads replay counts (so replays must be counted)."""
+        return bool(getattr(self.sampler, "counts_replays", False))
+
+    @property
+    def plans_episodes(self) -> bool:
+        """Whether its sampler draws an episode's batches at once (a ``plan`` method)."""
+        return hasattr(self.sampler, "plan")
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-able; the policies must be registered."""
         return {
@@ -216,6 +226,16 @@ class MemoryLayout:
     def uses_td_errors(self) -> bool:
         """Whether any learned-from memory reads |TD errors| (so updates must report them)."""
         return any(m.uses_td_errors for m in self.memories)
+
+    @property
+    def counts_replays(self) -> bool:
+        """Whether any learned-from memory's sampler reads replay counts."""
+        return any(m.counts_replays for m in self.memories)
+
+    @property
+    def plans_episodes(self) -> bool:
+        """Whether any learned-from memory's sampler plans an episode's batches at once."""
+        return any(m.plans_episodes for m in self.memories)
 
     def knobs(self) -> Knobs:
         """The traced values of this layout (unused ones are 0)."""

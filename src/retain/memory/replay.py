@@ -89,6 +89,15 @@ def _positive_int(value: Any, name: str, least: int = 1, most: int | None = None
 # ------------------------------------------------------------------------ jitted kernels
 
 
+def _progress(value: Any) -> np.float32:
+    """``value`` as a float32 in [0, 1]; ValueError naming it otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"progress must be a number in [0, 1], got {value!r}")
+    if not 0.0 <= float(value) <= 1.0:
+        raise ValueError(f"progress must lie in [0, 1], got {value!r}")
+    return np.float32(value)
+
+
 def _key(seed: int | jax.Array, domain: int, counter: int | jax.Array) -> jax.Array:
     return jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), domain), counter)
 
@@ -105,8 +114,13 @@ def _refresh(retention: RetentionPolicy, mem: MemoryState) -> MemoryState:
 
 
 @functools.partial(jax.jit, static_argnums=(1, 4))
-def _sample(mem: MemoryState, sampler: SamplingPolicy, seed, counter, batch_size: int) -> Batch:
-    return sample(mem, sampler, _key(seed, _SAMPLE, counter), batch_size)
+def _sample(
+    mem: MemoryState, sampler: SamplingPolicy, seed, counter, batch_size: int, progress
+) -> tuple[Batch, MemoryState]:
+    batch = sample(mem, sampler, _key(seed, _SAMPLE, counter), batch_size, progress)
+    if getattr(sampler, "counts_replays", False):
+        mem = core.count_replays((mem,), batch.source, batch.indices)[0]
+    return batch, mem
 
 
 @functools.partial(jax.jit, donate_argnums=0)
@@ -120,9 +134,12 @@ def _route(mems, source, indices, td_errors) -> tuple[MemoryState, ...]:
 
 
 @functools.partial(jax.jit, static_argnums=(1, 5))
-def _sample_mixture(mems, samplers, probabilities, seed, counter, batch_size) -> Batch:
+def _sample_mixture(mems, samplers, probabilities, seed, counter, batch_size, progress):
     key = _key(seed, _SAMPLE, counter)
-    return sample_mixture(mems, samplers, probabilities, key, batch_size)
+    batch = sample_mixture(mems, samplers, probabilities, key, batch_size, progress)
+    if any(getattr(s, "counts_replays", False) for s in samplers):
+        mems = core.count_replays(mems, batch.source, batch.indices)
+    return batch, mems
 
 
 def _to_numpy(batch: Batch) -> Batch:
@@ -337,14 +354,22 @@ class ReplayMemory:
             self._mem = _refresh(self._retention, self._mem)
 
     # -- reading -------------------------------------------------------------------------
-    def sample(self, batch_size: int) -> Batch:
-        """A mini-batch drawn by the sampling policy, as numpy arrays (see :class:`Batch`)."""
+    def sample(self, batch_size: int, progress: float = 0.0) -> Batch:
+        """A mini-batch drawn by the sampling policy, as numpy arrays (see :class:`Batch`).
+
+        ``progress`` in [0, 1] (the fraction of training done) sets the exponent of samplers
+        that anneal it (:class:`RankPrioritized`, :class:`ReplayCorrected`); others ignore it.
+        The replays are counted for samplers that read the counts (FIS)."""
         batch_size = _positive_int(batch_size, "batch_size")
+        progress = _progress(progress)
         if self._size == 0:
             raise ValueError("cannot sample from an empty memory; add experiences first")
         with jax.enable_x64(True):
-            batch = _sample(self._mem, self._sampling, self._seed, self._samples_drawn, batch_size)
+            batch, mem = _sample(
+                self._mem, self._sampling, self._seed, self._samples_drawn, batch_size, progress
+            )
             batch = _to_numpy(batch)
+        self._mem = mem
         self._samples_drawn += 1
         return batch
 
@@ -369,6 +394,7 @@ class ReplayMemory:
         arrays["size"] = np.asarray(mem.size)
         arrays["count"] = np.asarray(mem.count)
         arrays["td_error"] = np.asarray(mem.td_error)
+        arrays["replays"] = np.asarray(mem.replays)
         for i, leaf in enumerate(jax.tree_util.tree_leaves(mem.aux)):
             arrays[f"aux.{i}"] = np.asarray(leaf)
         return arrays
@@ -434,6 +460,9 @@ class ReplayMemory:
         if "storage.exploration" not in arrays and "storage.state" in arrays:
             # written before experiences recorded their exploration effect: unknown, 0
             arrays["storage.exploration"] = np.zeros_like(template["storage.exploration"])
+        if "replays" not in arrays and "td_error" in arrays:
+            # written before memories counted replays: none counted
+            arrays["replays"] = np.zeros_like(template["replays"])
         if set(template) != set(arrays) or any(
             template[k].shape != arrays[k].shape or template[k].dtype != arrays[k].dtype
             for k in template
@@ -452,6 +481,7 @@ class ReplayMemory:
                 size=jnp.asarray(arrays["size"]),
                 count=jnp.asarray(arrays["count"]),
                 td_error=jnp.asarray(arrays["td_error"]),
+                replays=jnp.asarray(arrays["replays"]),
                 aux=jax.tree_util.tree_unflatten(
                     aux_tree, [jnp.asarray(arrays[f"aux.{i}"]) for i in range(len(aux_leaves))]
                 ),
@@ -552,20 +582,26 @@ class MixtureMemory:
             for m in self._memories
         )
 
-    def sample(self, batch_size: int, step: int = 0) -> Batch:
-        """A mixed batch; ``batch.source[b]`` is the memory element b came from."""
+    def sample(self, batch_size: int, step: int = 0, progress: float = 0.0) -> Batch:
+        """A mixed batch; ``batch.source[b]`` is the memory element b came from. ``step`` sets
+        the mixture schedule, ``progress`` annealed sampler exponents (see
+        :meth:`ReplayMemory.sample`)."""
         batch_size = _positive_int(batch_size, "batch_size")
+        progress = _progress(progress)
         if all(len(m) == 0 for m in self._memories):
             raise ValueError("cannot sample from empty memories; add experiences first")
         with jax.enable_x64(True):
-            batch = _sample_mixture(
+            batch, mems = _sample_mixture(
                 tuple(m._mem for m in self._memories),
                 tuple(m.sampling for m in self._memories),
                 jnp.asarray(self.probabilities(step), jnp.float32),
                 self._seed,
                 self._samples_drawn,
                 batch_size,
+                progress,
             )
+        for memory, mem in zip(self._memories, mems, strict=True):
+            memory._mem = mem
         self._samples_drawn += 1
         return _to_numpy(batch)
 

@@ -4,6 +4,11 @@
 * :class:`Prioritized`: proportional prioritized replay (Schaul et al. 2016),
   P(i) = p_i^α / Σ_k p_k^α with p_i = |δ_i| + ε, importance weights w_i = (n P(i))^-β / max_k w_k.
   Experiences never replayed (|δ| = +inf) get the largest finite priority in the memory.
+* :class:`RankPrioritized`: rank-based prioritized replay (Schaul et al. 2016; the authors'
+  JMLR 2018 study), P(i) ∝ (1/rank_i)^α by |TD error| descending, stratified over
+  equal-probability segments, optional importance weights with β annealed over training.
+* :class:`ReplayCorrected`: uniform sampling with FIS weights, which undo the bias of a memory
+  that keeps some experiences longer than FIFO would (from per-slot replay counts).
 * :func:`sample_mixture`: each element of a batch comes from memory k with probability p_k (the
   paper's β for the two-memory method); :class:`Linear` and :class:`Constant` schedule it.
 
@@ -19,6 +24,7 @@ from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.special import betainc
 
 from retain._checks import require_int, require_number, require_positive
 from retain.memory.policy import SamplingPolicy, policy_from_dict, policy_to_dict, register_sampling
@@ -106,13 +112,195 @@ class Prioritized:
         return indices, weights.astype(STORAGE_DTYPE)
 
 
+def _FLOAT() -> Any:
+    """The default float type: float64 under x64, else float32."""
+    return jax.dtypes.canonicalize_dtype(jnp.float64)
+
+
+def _annealed(start: float, end: float, progress: Array) -> Array:
+    """start + (end - start) · clip(progress, 0, 1): an exponent annealed over training."""
+    fraction = jnp.clip(jnp.asarray(progress, jnp.float32), 0.0, 1.0)
+    return start + fraction * (end - start)
+
+
+@register_sampling
+@dataclasses.dataclass(frozen=True)
+class RankPrioritized:
+    """Rank-based prioritized replay: P(i) ∝ (1/rank_i)^α, rank 1 = the largest |TD error|
+    (never-replayed experiences, |δ| = +inf, rank first).
+
+    Draws are stratified: a batch of B (or, in the engine, an episode's updates × B draws at
+    once) takes one draw from each of B equal-probability segments of the rank distribution,
+    by the inverse CDF at a uniform point of the segment. The engine sorts by |TD error| once per
+    episode (the priorities are refreshed once per episode, as in the authors' code); a
+    ``draw`` outside the engine sorts at every call.
+
+    Args:
+        alpha: rank exponent α (0.7: the authors' and Schaul et al.'s).
+        importance: also return importance weights w_i = (N·P(i))^-β / max_k w_k ("PER+IS");
+            False: weights 1 ("PER").
+        beta: the weights' exponent at the start of training.
+        beta_final: the exponent at the end; β rises linearly with training progress.
+    """
+
+    alpha: float = 0.7
+    importance: bool = True
+    beta: float = 0.5
+    beta_final: float = 1.0
+
+    name: ClassVar[str] = "rank"
+    uses_td_errors: ClassVar[bool] = True
+    anneals: ClassVar[bool] = True
+
+    def __post_init__(self) -> None:
+        require_number("RankPrioritized alpha", self.alpha, 0.0)
+        require_number("RankPrioritized beta", self.beta, 0.0)
+        require_number("RankPrioritized beta_final", self.beta_final, 0.0)
+        if not isinstance(self.importance, bool):
+            raise ValueError(f"RankPrioritized importance must be a bool, got {self.importance!r}")
+
+    def ranked(self, mem: MemoryState) -> tuple[Array, Array]:
+        """(order, cdf): the filled slots by |TD error| descending (``order[r]`` holds rank
+        r + 1; empty slots last), int32 (capacity,); and the CDF of P(rank) over the filled
+        ranks, (capacity,) in the default float type (float64 under x64), 1 from rank
+        ``size`` on."""
+        filled = jnp.arange(mem.capacity) < mem.size
+        order = jnp.argsort(jnp.where(filled, -mem.td_error, jnp.inf), stable=True)
+        ranks = jnp.arange(1, mem.capacity + 1, dtype=_FLOAT())
+        weights = jnp.where(ranks <= mem.size, ranks ** (-self.alpha), 0.0)
+        cdf = jnp.cumsum(weights)
+        return order.astype(INDEX_DTYPE), cdf / jnp.maximum(cdf[-1], jnp.finfo(cdf.dtype).tiny)
+
+    def at(
+        self, mem: MemoryState, ranked: tuple[Array, Array], u: Array, progress: Array
+    ) -> tuple[Array, Array]:
+        """(slots, weights) at the points ``u`` in [0, 1) of the rank CDF (any shape)."""
+        order, cdf = ranked
+        size = jnp.maximum(mem.size, 1)
+        rank = jnp.clip(jnp.searchsorted(cdf, u.astype(cdf.dtype), side="right"), 0, size - 1)
+        slots = order[rank].astype(INDEX_DTYPE)
+        if not self.importance:
+            return slots, jnp.ones(u.shape, STORAGE_DTYPE)
+        beta = _annealed(self.beta, self.beta_final, progress)
+        # w / max w = (N P(r))^-β / (N P(N))^-β = (r / N)^(αβ), the largest weight at rank N
+        weights = ((rank + 1).astype(cdf.dtype) / size) ** (self.alpha * beta)
+        return slots, weights.astype(STORAGE_DTYPE)
+
+    def draw(
+        self, mem: MemoryState, key: Array, batch_size: int, progress: Array | float = 0.0
+    ) -> tuple[Array, Array]:
+        """(indices (B,), weights (B,)): one draw from each of B equal-probability segments,
+        in random order; ``progress`` in [0, 1] sets β."""
+        k_u, k_order = jax.random.split(key)
+        spread = jax.random.uniform(k_u, (batch_size,), _FLOAT())
+        u = (jnp.arange(batch_size, dtype=_FLOAT()) + spread) / batch_size
+        u = jax.random.permutation(k_order, u)
+        return self.at(mem, self.ranked(mem), u, jnp.asarray(progress, jnp.float32))
+
+    def plan(
+        self, mem: MemoryState, key: Array, position: Array, count: Array, progress: Array
+    ) -> tuple[Array, Array]:
+        """An episode's draws at once, ranked once: draw j of ``count`` (its ``position``,
+        shape (D,); positions >= count are unused) falls in segment perm(j) of ``count``
+        equal-probability segments. Returns (slots (D,), weights (D,))."""
+        k_perm, k_u = jax.random.split(key)
+        d = position.shape[0]
+        unused = jnp.arange(d) >= count
+        perm = jnp.argsort(jnp.where(unused, 2.0, jax.random.uniform(k_perm, (d,))))
+        segment = perm[jnp.clip(position, 0, d - 1)].astype(_FLOAT())
+        u = (segment + jax.random.uniform(k_u, (d,), _FLOAT())) / jnp.maximum(count, 1)
+        return self.at(mem, self.ranked(mem), jnp.minimum(u, 1.0), progress)
+
+
+def fis_weights(
+    replays: Array, episodes: Array, capacity: int, steps_per_episode: int, reuse: float
+) -> Array:
+    """Unnormalized FIS weights P(X > c + 1) for replay counts c, X ~ Binomial(n, p) with
+    n = min(episodes, capacity / steps_per_episode) (at least 1) and p = min(reuse / n, 1): the
+    chance that an experience a FIFO memory of this capacity held would have been replayed more
+    often than this one so far. Shapes: replays (...) int, episodes () -> (...) float32."""
+    n = jnp.clip(jnp.asarray(episodes, jnp.float32), 1.0, max(capacity / steps_per_episode, 1.0))
+    n = jnp.floor(n)
+    p = jnp.minimum(reuse / n, 1.0)
+    k = jnp.asarray(replays, jnp.float32) + 1.0  # P(X > k) = 1 - P(X <= k)
+    # P(X <= k) = I_{1-p}(n - k, k + 1) for 0 <= k < n; 1 for k >= n
+    below = jnp.where(k < n, betainc(jnp.maximum(n - k, 1.0), k + 1.0, 1.0 - p), 1.0)
+    return jnp.clip(1.0 - below, 0.0, 1.0).astype(jnp.float32)
+
+
+@register_sampling
+@dataclasses.dataclass(frozen=True)
+class ReplayCorrected:
+    """Uniform sampling with FIS weights ("Uniform+FIS", JMLR 2018): an experience replayed c
+    times so far gets weight ∝ P(X > c + 1) (see :func:`fis_weights`), raised to β and divided
+    by the largest weight in the memory, so experiences a retention policy kept longer than
+    FIFO would have count less. Needs the memory's replay counts (the engine and
+    ``ReplayMemory.sample`` keep them for this sampler).
+
+    Args:
+        reuse: expected replays of an experience over a FIFO lifetime (8: the authors').
+        steps_per_episode: offers per episode (n counts episodes as memory.count / this).
+        beta: the exponent at the start of training; beta_final: at the end (linear).
+    """
+
+    reuse: float = 8.0
+    steps_per_episode: int = 200
+    beta: float = 0.5
+    beta_final: float = 1.0
+
+    name: ClassVar[str] = "fis"
+    counts_replays: ClassVar[bool] = True
+    anneals: ClassVar[bool] = True
+
+    def __post_init__(self) -> None:
+        require_positive("ReplayCorrected reuse", self.reuse)
+        require_int("ReplayCorrected steps_per_episode", self.steps_per_episode, 1)
+        require_number("ReplayCorrected beta", self.beta, 0.0)
+        require_number("ReplayCorrected beta_final", self.beta_final, 0.0)
+
+    def weights(self, mem: MemoryState, indices: Array, progress: Array) -> Array:
+        """FIS weights of slots ``indices`` (B,), in (0, 1], the memory's largest = 1."""
+        episodes = mem.count // self.steps_per_episode
+        filled = jnp.arange(mem.capacity) < mem.size
+        fewest = jnp.min(jnp.where(filled, mem.replays, jnp.iinfo(INDEX_DTYPE).max))
+        raw = fis_weights(
+            mem.replays[indices], episodes, mem.capacity, self.steps_per_episode, self.reuse
+        )
+        top = fis_weights(fewest, episodes, mem.capacity, self.steps_per_episode, self.reuse)
+        beta = _annealed(self.beta, self.beta_final, progress)
+        ratio = raw / jnp.where(top > 0, top, 1.0)
+        weights = jnp.where(top > 0, ratio**beta, 1.0)  # nothing to undo: uniform
+        return weights.astype(STORAGE_DTYPE)
+
+    def draw(
+        self, mem: MemoryState, key: Array, batch_size: int, progress: Array | float = 0.0
+    ) -> tuple[Array, Array]:
+        """(indices (B,), weights (B,)): uniform slots (the same as :class:`Uniform` with the
+        same key) and their FIS weights; ``progress`` in [0, 1] sets β."""
+        indices, _ = Uniform().draw(mem, key, batch_size)
+        return indices, self.weights(mem, indices, jnp.asarray(progress, jnp.float32))
+
+
 #: Kept for annotations: any sampling policy.
 Sampler = SamplingPolicy
 
 
-def sample(mem: MemoryState, sampler: Sampler, key: Array, batch_size: int) -> Batch:
-    """One mini-batch of ``batch_size`` experiences from one memory."""
-    indices, weights = sampler.draw(mem, key, batch_size)
+def draw(
+    mem: MemoryState, sampler: Sampler, key: Array, batch_size: int, progress: Array | float = 0.0
+) -> tuple[Array, Array]:
+    """``sampler.draw``, given the training ``progress`` in [0, 1] if it anneals (its class
+    attribute ``anneals``, e.g. an importance exponent). (indices (B,), weights (B,))."""
+    if getattr(sampler, "anneals", False):
+        return sampler.draw(mem, key, batch_size, progress=progress)
+    return sampler.draw(mem, key, batch_size)
+
+
+def sample(
+    mem: MemoryState, sampler: Sampler, key: Array, batch_size: int, progress: Array | float = 0.0
+) -> Batch:
+    """One mini-batch of ``batch_size`` experiences from one memory; ``progress`` in [0, 1]
+    (training done) sets annealed exponents (:class:`RankPrioritized`, :class:`ReplayCorrected`)."""
+    indices, weights = draw(mem, sampler, key, batch_size, progress)
     e = gather(mem.storage, indices)
     return Batch(
         e.state,
@@ -132,6 +320,7 @@ def sample_mixture(
     probabilities: Array,
     key: Array,
     batch_size: int,
+    progress: Array | float = 0.0,
 ) -> Batch:
     """A batch whose each element comes from memory k with probability ``probabilities[k]``.
 
@@ -150,7 +339,8 @@ def sample_mixture(
     keys = jax.random.split(key, len(mems) + 1)
     source = _mixture_sources(mems, probabilities, keys[0], (batch_size,))
     parts = [
-        sample(mem, s, k, batch_size) for mem, s, k in zip(mems, samplers, keys[1:], strict=True)
+        sample(mem, s, k, batch_size, progress)
+        for mem, s, k in zip(mems, samplers, keys[1:], strict=True)
     ]
     return _pick(source, parts)._replace(source=source)
 
@@ -206,6 +396,48 @@ def plan_without_replacement(
         slot = order[jnp.mod(rank, jnp.maximum(mem.size, 1))].astype(INDEX_DTYPE)
         indices = jnp.where(mine, slot, indices)
     return source.reshape(batches, batch_size), indices.reshape(batches, batch_size)
+
+
+def plan_episode(
+    mems: Sequence[MemoryState],
+    samplers: Sequence[Sampler],
+    probabilities: Array,
+    key: Array,
+    batches: int,
+    batch_size: int,
+    progress: Array | float = 0.0,
+) -> tuple[Array, Array, Array]:
+    """The sources, slots and weights of an episode's ``batches`` mini-batches, drawn at once
+    from the memories as they are before the updates.
+
+    Elements pick memory k with probability ``probabilities[k]`` (as in
+    :func:`sample_mixture`). A sampler with a ``plan`` method (:class:`RankPrioritized`) spreads
+    its draws over as many equal-probability segments as it got draws; any other draws them
+    independently with ``draw``.
+
+    Returns:
+        (source, indices, weights), each of shape (batches, batch_size).
+    """
+    if len(mems) != len(samplers) or not mems:
+        raise ValueError(f"need one sampler per memory, got {len(mems)} and {len(samplers)}")
+    progress = jnp.asarray(progress, jnp.float32)
+    keys = jax.random.split(key, len(mems) + 1)
+    total = batches * batch_size
+    source = _mixture_sources(mems, probabilities, keys[0], (total,))
+    indices = jnp.zeros((total,), INDEX_DTYPE)
+    weights = jnp.ones((total,), STORAGE_DTYPE)
+    for k, (mem, sampler, k_draw) in enumerate(zip(mems, samplers, keys[1:], strict=True)):
+        mine = source == k
+        if hasattr(sampler, "plan"):
+            position = jnp.cumsum(mine.astype(INDEX_DTYPE)) - 1  # draws from k before this one
+            count = jnp.sum(mine.astype(INDEX_DTYPE))
+            slots, w = sampler.plan(mem, k_draw, position, count, progress)
+        else:
+            slots, w = draw(mem, sampler, k_draw, total, progress)
+        indices = jnp.where(mine, slots, indices)
+        weights = jnp.where(mine, w, weights)
+    shape = (batches, batch_size)
+    return source.reshape(shape), indices.reshape(shape), weights.reshape(shape)
 
 
 def gather_mixture(mems: Sequence[MemoryState], source: Array, indices: Array) -> Batch:

@@ -3,7 +3,7 @@
 Storage knows nothing of who gets overwritten (retention) or who gets read (sampling): it holds
 the experiences, how many slots are filled, how many experiences were offered, and the last
 known |TD error| of each slot (``+inf`` until the slot is replayed), which TD-error retention and
-prioritized sampling read.
+prioritized sampling read, and how often each slot was replayed (which FIS weights read).
 """
 
 from __future__ import annotations
@@ -48,6 +48,9 @@ class MemoryState(NamedTuple):
         count: number of experiences offered so far (written or not), int32 ().
         td_error: last |TD error| per slot, float32 (capacity,); ``+inf`` = never replayed.
         aux: the retention policy's own state (e.g. KDE densities); ``()`` when it has none.
+        replays: times each slot's experience was replayed since it was written, int32
+            (capacity,); counted only for samplers that read it
+            (:class:`~retain.memory.sampling.ReplayCorrected`), 0 otherwise.
     """
 
     storage: Experience
@@ -55,6 +58,7 @@ class MemoryState(NamedTuple):
     count: Array
     td_error: Array
     aux: Any
+    replays: Array
 
     @property
     def capacity(self) -> int:

@@ -1,0 +1,219 @@
+"""Sampling of the JMLR 2018 study: rank-based PER (stratified, importance weights annealed)
+and FIS weights from replay counts; in the functional core, the facade and the engine."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from retain.engine.config import TrainConfig
+from retain.engine.driver import run
+from retain.memory import FIFO, RankPrioritized, ReplayCorrected, ReplayMemory, core
+from retain.memory.sampling import fis_weights, plan_episode
+
+
+def memory_with_td(td: np.ndarray, capacity: int | None = None) -> core.MemoryState:
+    """A FIFO memory holding len(td) experiences whose slot i has |TD error| td[i]."""
+    n = len(td)
+    mem = core.init(FIFO(), capacity or n, 2, 1)
+    states = jnp.arange(2 * n, dtype=jnp.float32).reshape(n, 2)
+    items = core.as_experience(states, jnp.zeros((n, 1)), jnp.zeros(n), states)
+    mem, _ = core.add(FIFO(), mem, items, jax.random.key(0))
+    return core.update_td_errors(mem, jnp.arange(n, dtype=jnp.int32), jnp.asarray(td))
+
+
+def ranks_of(td: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    """0-based rank (largest |TD| first) of each drawn slot."""
+    rank_of_slot = np.argsort(np.argsort(-td, kind="stable"), kind="stable")
+    return rank_of_slot[slots]
+
+
+def planned(mem, sampler, draws: int, key: int = 1, progress: float = 0.0):
+    source, slots, weights = plan_episode(
+        (mem,), (sampler,), jnp.ones(1), jax.random.key(key), 1, draws, progress
+    )
+    assert np.all(np.asarray(source) == 0)
+    return np.asarray(slots[0]), np.asarray(weights[0])
+
+
+@pytest.mark.parametrize("alpha", [0.7, 1.2])
+def test_rank_based_draws_follow_one_over_rank_to_the_alpha(alpha):
+    n, draws = 60, 30_000
+    td = np.random.default_rng(0).permutation(n).astype(np.float32) + 1.0
+    mem = memory_with_td(td)
+    slots, _ = planned(mem, RankPrioritized(alpha=alpha, importance=False), draws)
+    counts = np.bincount(ranks_of(td, slots), minlength=n)
+    expected = (1.0 / np.arange(1, n + 1)) ** alpha
+    expected = expected / expected.sum() * draws
+    # stratified draws deviate less than independent ones: a chi-square test must pass easily
+    assert stats.chisquare(counts, expected).pvalue > 0.01
+    assert counts[0] > counts[n // 2] > 0
+
+
+def test_an_episodes_draws_are_stratified_one_per_equal_probability_segment():
+    n, draws = 500, 1600  # the protocol: 16 x 100 draws from one segment each
+    td = np.random.default_rng(1).gamma(1.0, size=n).astype(np.float32)
+    mem = memory_with_td(td)
+    slots, _ = planned(mem, RankPrioritized(importance=False), draws)
+    ranks = ranks_of(td, slots)
+    cdf = np.cumsum((1.0 / np.arange(1, n + 1)) ** 0.7)
+    cdf /= cdf[-1]
+    # one draw per segment [j/D, (j+1)/D): the draws up to rank r number D·cdf(r) within 1
+    at_most = np.array([(ranks <= r).sum() for r in range(n)])
+    assert np.all(np.abs(at_most - draws * cdf) <= 1.0 + 1e-6)
+    # independent draws would not be this even (a control for the test's power)
+    loose = np.random.default_rng(2).choice(n, draws, p=np.diff(cdf, prepend=0.0))
+    spread = np.array([(loose <= r).sum() for r in range(n)])
+    assert np.max(np.abs(spread - draws * cdf)) > 3.0
+
+
+def test_a_facade_batch_is_stratified_over_its_own_draws():
+    n, batch = 200, 16
+    td = np.random.default_rng(3).permutation(n).astype(np.float32)
+    mem = memory_with_td(td)
+    sampler = RankPrioritized(importance=False)
+    cdf = np.cumsum((1.0 / np.arange(1, n + 1)) ** 0.7)
+    cdf /= cdf[-1]
+    for seed in range(5):
+        slots, _ = sampler.draw(mem, jax.random.key(seed), batch)
+        ranks = ranks_of(td, np.asarray(slots))
+        at_most = np.array([(ranks <= r).sum() for r in range(n)])
+        assert np.all(np.abs(at_most - batch * cdf) <= 1.0 + 1e-6)
+
+
+@pytest.mark.parametrize(("progress", "beta"), [(0.0, 0.5), (0.5, 0.75), (1.0, 1.0)])
+def test_importance_weights_match_the_direct_formula_with_beta_annealed(progress, beta):
+    n = 80
+    td = np.random.default_rng(4).permutation(n).astype(np.float32)
+    with jax.enable_x64(True):
+        mem = memory_with_td(td, capacity=100)  # 80 of 100 slots filled: N = 80
+        slots, weights = planned(mem, RankPrioritized(alpha=0.7), 400, progress=progress)
+    p = (1.0 / np.arange(1, n + 1)) ** 0.7
+    p /= p.sum()
+    w = (n * p) ** -beta
+    direct = (w / w.max())[ranks_of(td, slots)]
+    np.testing.assert_allclose(weights, direct, rtol=1e-5)
+    assert weights.max() <= 1.0
+
+
+def test_never_replayed_experiences_rank_first():
+    td = np.array([0.5, np.inf, 2.0, 0.1], np.float32)
+    mem = memory_with_td(td)
+    order, _ = RankPrioritized().ranked(mem)
+    assert np.asarray(order).tolist() == [1, 2, 0, 3]
+
+
+def test_only_filled_slots_are_drawn():
+    mem = memory_with_td(np.arange(5, dtype=np.float32), capacity=64)
+    slots, _ = planned(mem, RankPrioritized(), 999)
+    assert set(np.unique(slots)) <= set(range(5))
+
+
+@pytest.mark.parametrize(("episodes", "counts"), [(3, [0, 1, 2, 5]), (200, [0, 3, 8, 20])])
+def test_fis_weights_match_a_direct_binomial_computation(episodes, counts):
+    capacity, steps, reuse = 10_000, 200, 8.0
+    n = min(episodes, capacity // steps)
+    p = min(reuse / n, 1.0)
+    direct = stats.binom.sf(np.array(counts) + 1, n, p)
+    with jax.enable_x64(True):
+        ours = fis_weights(jnp.asarray(counts), jnp.asarray(episodes), capacity, steps, reuse)
+    np.testing.assert_allclose(np.asarray(ours), direct, rtol=1e-4, atol=1e-7)
+
+
+def test_fis_sampler_normalizes_by_the_least_replayed_and_anneals_beta():
+    capacity, steps = 1000, 10
+    mem = memory_with_td(np.zeros(capacity, np.float32))
+    replays = np.random.default_rng(5).integers(0, 12, capacity).astype(np.int32)
+    mem = mem._replace(replays=jnp.asarray(replays), count=jnp.asarray(5000, jnp.int32))
+    sampler = ReplayCorrected(reuse=8.0, steps_per_episode=steps)
+    indices = jnp.arange(capacity, dtype=jnp.int32)
+    n, p = capacity // steps, 8.0 / (capacity // steps)  # 500 episodes: n = N / steps = 100
+    raw = stats.binom.sf(replays + 1, n, p)
+    for progress, beta in ((0.0, 0.5), (1.0, 1.0)):
+        with jax.enable_x64(True):
+            w = np.asarray(sampler.weights(mem, indices, jnp.asarray(progress)))
+        np.testing.assert_allclose(w, (raw / raw.max()) ** beta, rtol=1e-4, atol=1e-7)
+    assert w[replays == replays.min()].min() == pytest.approx(1.0)
+
+
+def test_replays_are_counted_by_sampling_and_reset_when_a_slot_is_overwritten():
+    mem = ReplayMemory(8, 2, 1, sampling=ReplayCorrected(steps_per_episode=4), seed=0)
+    for i in range(8):
+        mem.add([i, 0.0], [0.0], 0.0, [i, 1.0])
+    drawn = np.concatenate([mem.sample(16).indices for _ in range(5)])
+    replays = np.asarray(mem.memory_state.replays)
+    np.testing.assert_array_equal(replays, np.bincount(drawn, minlength=8))
+    mem.add([9.0, 0.0], [0.0], 0.0, [9.0, 1.0])  # FIFO overwrites slot 0
+    assert np.asarray(mem.memory_state.replays)[0] == 0
+    assert np.asarray(mem.memory_state.replays)[1:].tolist() == replays[1:].tolist()
+    again = ReplayMemory.from_bytes(mem.to_bytes())  # counts are saved
+    np.testing.assert_array_equal(again.memory_state.replays, mem.memory_state.replays)
+
+
+def test_uniform_sampling_counts_nothing():
+    mem = ReplayMemory(8, 2, 1, seed=0)
+    for i in range(8):
+        mem.add([i, 0.0], [0.0], 0.0, [i, 1.0])
+    mem.sample(16)
+    assert not np.asarray(mem.memory_state.replays).any()
+
+
+def test_a_mixture_stratifies_each_memory_over_the_draws_it_got():
+    n = 300
+    td = np.random.default_rng(6).permutation(n).astype(np.float32)
+    a, b = memory_with_td(td), memory_with_td(td[::-1].copy())
+    sampler = RankPrioritized(importance=False)
+    source, slots, _ = plan_episode(
+        (a, b), (sampler, sampler), jnp.asarray([0.75, 0.25]), jax.random.key(7), 100, 16
+    )
+    source, slots = np.asarray(source).ravel(), np.asarray(slots).ravel()
+    assert 0.7 < np.mean(source == 0) < 0.8
+    cdf = np.cumsum((1.0 / np.arange(1, n + 1)) ** 0.7)
+    cdf /= cdf[-1]
+    for k, metric in ((0, td), (1, td[::-1])):
+        ranks = ranks_of(metric, slots[source == k])
+        at_most = np.array([(ranks <= r).sum() for r in range(n)])
+        assert np.all(np.abs(at_most - len(ranks) * cdf) <= 1.0 + 1e-6)
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, "half", True])
+def test_a_bad_progress_is_refused_and_changes_nothing(bad):
+    mem = ReplayMemory(8, 2, 1, sampling=ReplayCorrected(steps_per_episode=4), seed=0)
+    mem.add([0.0, 0.0], [0.0], 0.0, [0.0, 1.0])
+    before = mem.to_bytes()
+    with pytest.raises(ValueError, match="progress"):
+        mem.sample(4, progress=bad)
+    assert mem.to_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("make", "field"),
+    [
+        (lambda: RankPrioritized(alpha=-1.0), "alpha"),
+        (lambda: RankPrioritized(importance=1), "importance"),
+        (lambda: ReplayCorrected(reuse=0.0), "reuse"),
+        (lambda: ReplayCorrected(steps_per_episode=0), "steps_per_episode"),
+        (lambda: TrainConfig(sampling="rank-is", is_beta=-1.0), "is_beta"),
+        (lambda: TrainConfig(sampling="per"), "sampling"),
+    ],
+)
+def test_bad_sampler_settings_are_refused_by_name(make, field):
+    with pytest.raises(ValueError, match=field):
+        make()
+
+
+@pytest.mark.slow
+def test_the_engine_runs_every_new_sampler_reproducibly_and_counts_replays():
+    base = dict(trials=2, episodes=6, eval_every=3, capacity=400, steps=50)
+    for sampling in ("rank", "rank-is", "fis"):
+        config = TrainConfig(memory="expl", sampling=sampling, **base)
+        first, second = run(config, progress=False), run(config, progress=False)
+        for field in ("task", "generalization", "train_reward"):
+            np.testing.assert_array_equal(getattr(first, field), getattr(second, field))
+        assert np.all(np.isfinite(first.task))
+    # the weights and draws matter: uniform sampling gives other results
+    uniform = run(TrainConfig(memory="expl", **base), progress=False)
+    assert not np.array_equal(uniform.train_reward, first.train_reward)
