@@ -129,6 +129,13 @@ class ReproduceCommand:
     selection: 56 configurations (28 per task) at the same trials x episodes."""
     tasks: tuple[Literal["magman", "pendulum"], ...] = ("magman", "pendulum")
     """selection only: the tasks of the table."""
+    samplings: tuple[Literal["uniform", "per", "per-is", "fis"], ...] = (
+        "uniform",
+        "per",
+        "per-is",
+        "fis",
+    )
+    """selection only: the sampling columns (uniform, per, per-is = PER+IS, fis = Uniform+FIS)."""
     out: Path = Path("runs/reproduce")
     """Directory for the results of every job, the figures and report.md."""
     seed: int = 0
@@ -157,8 +164,8 @@ def reproduce(command: ReproduceCommand) -> None:
     if command.figure == "selection":
         _reproduce_selection(command)
         return
-    if command.tasks != ("magman", "pendulum"):
-        raise SystemExit("--tasks is for `retain reproduce selection`")
+    if command.tasks != ("magman", "pendulum") or len(command.samplings) != 4:
+        raise SystemExit("--tasks and --samplings are for `retain reproduce selection`")
     done = execute(
         command.figure,
         command.scale,
@@ -182,21 +189,22 @@ def _reproduce_selection(command: ReproduceCommand) -> None:
             "`retain reproduce selection` has its own protocol (docs/selection.md); "
             "--profile is for the paper's figures"
         )
-    if not command.tasks:
-        raise SystemExit("--tasks needs at least one of magman, pendulum")
-    tasks = tuple(dict.fromkeys(command.tasks))
+    if not command.tasks or not command.samplings:
+        raise SystemExit("--tasks and --samplings need at least one value each")
+    tasks, samplings = tuple(dict.fromkeys(command.tasks)), tuple(dict.fromkeys(command.samplings))
     done = execute_selection(
         command.scale,
         command.out,
         seed=command.seed,
         tasks=tasks,
+        samplings=samplings,
         backend=command.backend,
         progress=command.progress,
         address=command.address,
         workers=command.workers,
     )
     _print_done(done)
-    path = render_selection(command.out, command.scale, command.seed, tasks)
+    path = render_selection(command.out, command.scale, command.seed, tasks, samplings)
     print(path.read_text())
     print(f"report: {path}")
 

@@ -28,6 +28,7 @@ from retain.agents.ddpg import DDPGConfig, ExplorationConfig
 from retain.engine.config import TrainConfig
 from retain.engine.results import RunResult
 from retain.experiments.figures import Run
+from retain.experiments.stats import greater
 from retain.experiments.sweep import Backend, Job, collect, execute_jobs
 from retain.persist import read_checked, write_atomic, write_json
 
@@ -116,15 +117,27 @@ def base_config(task: str, scale: str, seed: int = 0) -> TrainConfig:
     )
 
 
+SAMPLING_NAMES: tuple[str, ...] = tuple(name for name, _, _ in SAMPLINGS)
+
+
+def _require_subset(what: str, chosen: tuple[str, ...], known: tuple[str, ...]) -> None:
+    unknown = [c for c in chosen if c not in known]
+    if unknown or not chosen:
+        raise ValueError(f"unknown {what} {unknown or list(chosen)!r}; choose from {known}")
+
+
 def selection_runs(
-    scale: str, seed: int = 0, tasks: tuple[str, ...] = SELECTION_TASKS
+    scale: str,
+    seed: int = 0,
+    tasks: tuple[str, ...] = SELECTION_TASKS,
+    samplings: tuple[str, ...] = SAMPLING_NAMES,
 ) -> tuple[Run, ...]:
-    """Every run of the table: task × retention × sampling, named "<task>-<row>-<sampling>"."""
+    """Every run of the table: task × retention × sampling, named "<task>-<row>-<sampling>";
+    ``tasks`` and ``samplings`` (column names: uniform, per, per-is, fis) choose a part."""
     if scale not in SELECTION_SCALES:
         raise ValueError(f"unknown scale {scale!r}; choose from {tuple(SELECTION_SCALES)}")
-    unknown = [t for t in tasks if t not in SELECTION_TASKS]
-    if unknown or not tasks:
-        raise ValueError(f"unknown task(s) {unknown or tasks!r}; choose from {SELECTION_TASKS}")
+    _require_subset("task(s)", tasks, SELECTION_TASKS)
+    _require_subset("sampling(s)", samplings, SAMPLING_NAMES)
     runs = []
     for task in tasks:
         base = base_config(task, scale, seed)
@@ -133,6 +146,8 @@ def selection_runs(
             if row == "full":
                 changes["capacity"] = base.episodes * base.steps  # every experience of the run
             for col, col_label, sampling in SAMPLINGS:
+                if col not in samplings:
+                    continue
                 config = dataclasses.replace(base, sampling=sampling, **changes)
                 runs.append(Run(f"{task}-{row}-{col}", f"{row_label}, {col_label}", config))
     return tuple(runs)
@@ -165,6 +180,7 @@ def execute_selection(
     out: str | os.PathLike,
     seed: int = 0,
     tasks: tuple[str, ...] = SELECTION_TASKS,
+    samplings: tuple[str, ...] = SAMPLING_NAMES,
     backend: Backend = "local",
     progress: bool = True,
     address: str | None = None,
@@ -172,7 +188,7 @@ def execute_selection(
 ) -> dict[str, float]:
     """Run every unfinished job of the table (resumable, as ``retain reproduce``)."""
     out = Path(out)
-    runs = selection_runs(scale, seed, tasks)
+    runs = selection_runs(scale, seed, tasks, samplings)
     _check_record(out, scale, seed)
     record = {
         "format": SELECTION_FORMAT,
@@ -232,67 +248,126 @@ def bold(cells: dict[str, Cell]) -> set[str]:
     return chosen
 
 
+def conclusions(cells: dict[str, dict[str, Cell]], samplings: tuple[str, ...]) -> list[str]:
+    """The authors' published conclusions (JMLR 2018), each decided on ``cells`` (task ->
+    configuration -> :class:`Cell`) with the tests the table uses."""
+    lines = []
+    winners = {task: max(c, key=lambda name: c[name].mean) for task, c in cells.items()}
+    rows = {task: name.removeprefix(f"{task}-") for task, name in winners.items()}
+    if len(cells) > 1:
+        same = len(set(rows.values())) == 1
+        everywhere = all(
+            f"{task}-{next(iter(rows.values()))}" in bold(c) for task, c in cells.items()
+        )
+        verdict = "not supported" if same or everywhere else "supported"
+        best = ", ".join(f"{task}: {row}" for task, row in rows.items())
+        lines.append(
+            f"- *No single strategy wins everywhere*: **{verdict}** (best mean per task: {best}"
+            + ("; the same configuration is best or bold on every task" if everywhere else "")
+            + ")."
+        )
+    if "uniform" in samplings:
+        for task, c in cells.items():
+            fifo = c[f"{task}-fifo-uniform"]
+            parts = []
+            for row, label, _ in RETENTIONS:
+                if not row.startswith("expl"):
+                    continue
+                test = greater(
+                    c[f"{task}-{row}-uniform"].per_trial, fifo.per_trial, (label, "FIFO"), task
+                )
+                mark = "better" if test.supported() else "not better"
+                parts.append(f"{label} {test.mean_a:.3f} {mark} (p = {test.p_value:.2g})")
+            lines.append(
+                f"- *Exploration-based retention helps when exploration decays* ({task}, uniform "
+                f"sampling, FIFO {fifo.mean:.3f}; Welch, one-sided, p < 0.05): " + "; ".join(parts)
+            )
+        for task, c in cells.items():
+            full = f"{task}-full-uniform"
+            verdict = "supported" if full not in bold(c) else "not supported"
+            lines.append(
+                f"- *FULL is not always best* ({task}): **{verdict}** (FULL, uniform: "
+                f"{c[full].mean:.3f}; best: {winners[task].removeprefix(task + '-')} "
+                f"{c[winners[task]].mean:.3f})."
+            )
+    return lines
+
+
 def render_selection(
-    out: str | os.PathLike, scale: str, seed: int = 0, tasks: tuple[str, ...] = SELECTION_TASKS
+    out: str | os.PathLike,
+    scale: str,
+    seed: int = 0,
+    tasks: tuple[str, ...] = SELECTION_TASKS,
+    samplings: tuple[str, ...] = SAMPLING_NAMES,
 ) -> Path:
-    """Write DIR/report.md (the table per task) and DIR/selection-curves.png; returns the
-    report's path. Every job must be done."""
+    """Write DIR/report.md (the table per task, the per-configuration times, the authors'
+    conclusions decided) and, with uniform sampling, DIR/selection-curves.png (FULL against
+    FIFO); returns the report's path. Every job of the chosen part must be done."""
     from retain.experiments import plots
     from retain.experiments.optimal import cached_reference
 
     out = Path(out)
-    runs = selection_runs(scale, seed, tasks)
+    runs = selection_runs(scale, seed, tasks, samplings)
     results = {r.name: collect(r, out) for r in runs}
+    columns = [(name, label) for name, label, _ in SAMPLINGS if name in samplings]
     lines = [
         f"# Experience selection: retention × sampling ({scale} scale, seed {seed})",
         "",
         "Score: 10 × mean reward per step of the training episodes in the authors' reward scale "
-        f"(Magman: eq. 10 per step). Over the last half of training: **mean** (over trials), "
+        "(Magman: eq. 10 per step). Over the last half of training: **mean** (over trials), "
         f"**% good** (episodes scoring > {GOOD_SCORE}), **subopt** (best episode minus the "
         "near-optimal reference). Bold: the best mean of the task and every mean a one-way "
-        f"ANOVA does not tell from it (p ≥ {ANOVA_LEVEL}).",
+        f"ANOVA does not tell from it (p ≥ {ANOVA_LEVEL}). Protocol: docs/selection.md.",
         "",
     ]
-    curves = []
+    curves, all_cells = [], {}
     for task in tasks:
-        first = results[f"{task}-fifo-uniform"].config
-        ref = cached_reference(first, out, seed)
-        ref_score = ref.task * SCORE_FACTOR[task]
+        first = next(r for r in runs if r.config.task == task).config
+        ref_score = cached_reference(first, out, seed).task * SCORE_FACTOR[task]
         cells = {
             f"{task}-{row}-{col}": cell(results[f"{task}-{row}-{col}"], ref_score)
             for row, _, _ in RETENTIONS
-            for col, _, _ in SAMPLINGS
+            for col, _ in columns
         }
+        all_cells[task] = cells
         strong = bold(cells)
-        trials, episodes = first.trials, first.episodes
         lines += [
-            f"## {task} ({trials} trials × {episodes} episodes; reference score {ref_score:.3f})",
+            f"## {task} ({first.trials} trials × {first.episodes} episodes; near-optimal "
+            f"score {ref_score:.3f})",
             "",
             "| retention | "
-            + " | ".join(f"{label} mean / % good / subopt" for _, label, _ in SAMPLINGS)
+            + " | ".join(f"{label} mean / % good / subopt" for _, label in columns)
             + " |",
-            "| --- |" + " --- |" * len(SAMPLINGS),
+            "| --- |" + " --- |" * len(columns),
         ]
         for row, row_label, _ in RETENTIONS:
             parts = []
-            for col, _, _ in SAMPLINGS:
+            for col, _ in columns:
                 name = f"{task}-{row}-{col}"
                 c = cells[name]
-                mean = f"{c.mean:.3f}"
-                mean = f"**{mean}**" if name in strong else mean
+                mean = f"**{c.mean:.3f}**" if name in strong else f"{c.mean:.3f}"
                 parts.append(f"{mean} / {100 * c.good:.0f}% / {c.subopt:.3f}")
             lines.append(f"| {row_label} | " + " | ".join(parts) + " |")
-        seconds = sum(c.seconds for c in cells.values())
         lines += [
             "",
-            f"Training time, all {len(cells)} configurations: {seconds / 60:.1f} min.",
+            "Training time per configuration (min, all trials; "
+            f"total {sum(c.seconds for c in cells.values()) / 60:.1f} min):",
             "",
+            "| retention | " + " | ".join(label for _, label in columns) + " |",
+            "| --- |" + " --- |" * len(columns),
         ]
-        curves.append(
-            (task, results[f"{task}-fifo-uniform"], results[f"{task}-full-uniform"], ref_score)
-        )
-    plots.selection_curves(curves, out / "selection-curves.png", SCORE_FACTOR)
-    lines += ["![FULL against FIFO](selection-curves.png)", ""]
+        for row, row_label, _ in RETENTIONS:
+            times = [f"{cells[f'{task}-{row}-{col}'].seconds / 60:.1f}" for col, _ in columns]
+            lines.append(f"| {row_label} | " + " | ".join(times) + " |")
+        lines.append("")
+        if "uniform" in samplings:
+            fifo, full = results[f"{task}-fifo-uniform"], results[f"{task}-full-uniform"]
+            curves.append((task, fifo, full, ref_score))
+    lines += ["## The authors' conclusions, decided on this table", ""]
+    lines += [*conclusions(all_cells, samplings), ""]
+    if curves:
+        plots.selection_curves(curves, out / "selection-curves", SCORE_FACTOR)
+        lines += ["![FULL against FIFO](selection-curves.png)", ""]
     path = out / "report.md"
-    write_atomic(path, ("\n".join(lines)).encode())
+    write_atomic(path, "\n".join(lines).encode())
     return path

@@ -1,0 +1,193 @@
+"""How close the engine comes to this machine's limit.
+
+Prints, measured in this run:
+  * the machine's achieved fp32 peak: a 2048 x 2048 matmul pinned to one core and on all cores
+    (each in its own process, so XLA sizes its thread pool to the cores it may use);
+  * per configuration kind (FIFO, hypothetical, TDE, dual = FIFO + KDE, rank PER), at paper
+    settings and 10 vmapped trials: seconds per episode of all trials, the floating-point work
+    per episode from XLA's cost analysis of each phase (a DDPG update, a rollout step, a memory
+    insert; transcendentals such as exp counted as one flop), the achieved GFlop/s, and its
+    fraction of the measured peak;
+  * the per-episode split of that time between rollout, memory inserts, updates and
+    evaluation, each phase timed alone as the same vmapped compiled function the engine runs.
+
+    .venv/bin/python benchmarks/roofline.py [--trials 10] [--episodes 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+
+PEAK_SCRIPT = r"""
+import json, time, jax, jax.numpy as jnp
+n = 2048
+a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32)
+f = jax.jit(lambda x: x @ x)
+f(a).block_until_ready()
+best = float("inf")
+for _ in range(5):
+    t = time.perf_counter(); f(a).block_until_ready(); best = min(best, time.perf_counter() - t)
+print(json.dumps({"gflops": 2 * n**3 / best / 1e9}))
+"""
+
+
+def measured_peak(cores: list[int]) -> float:
+    """GFlop/s of a fp32 matmul in a fresh process pinned to ``cores``."""
+    env = {**os.environ, "OMP_NUM_THREADS": str(len(cores))}
+    command = ["taskset", "-c", ",".join(map(str, cores)), sys.executable, "-c", PEAK_SCRIPT]
+    out = subprocess.run(command, capture_output=True, text=True, env=env, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])["gflops"]
+
+
+def flops(fn, *args) -> float:
+    """XLA's count of flops + transcendentals of one call of ``jax.jit(fn)(*args)``."""
+    analysis = jax.jit(fn).lower(*args).compile().cost_analysis()
+    if isinstance(analysis, list):  # older JAX returned one dict per device
+        analysis = analysis[0]
+    return float(analysis.get("flops", 0.0)) + float(analysis.get("transcendentals", 0.0))
+
+
+def timed(fn, *args, repeats: int = 5) -> float:
+    """Best wall seconds of a compiled call (after one warm-up)."""
+    jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        began = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - began)
+    return best
+
+
+def kind_configs(trials: int, episodes: int):
+    from retain.engine.config import TrainConfig
+
+    base = TrainConfig(trials=trials, episodes=episodes, eval_every=20)
+    return {
+        "fifo": base,
+        "hypothetical": dataclasses.replace(base, memory="hypothetical", alpha=0.5),
+        "tde": dataclasses.replace(base, memory="tde"),
+        "dual": dataclasses.replace(base, memory="dual", beta=0.25),
+        "fifo + rank PER": dataclasses.replace(base, sampling="rank-is"),
+    }
+
+
+def profile(config) -> dict[str, float]:
+    """Per-episode seconds (all trials) of each phase, and the flops of one episode."""
+    from retain.agents import ddpg
+    from retain.engine import training
+    from retain.memory import core
+
+    keys = training.trial_keys(config)
+    s = training.setup(config)
+    trials = jax.jit(jax.vmap(lambda k: training.init_trial(config, k)))(keys)
+    split = lambda t: jax.vmap(lambda k: jax.random.split(k, 2)[1])(t.key)  # noqa: E731
+
+    rollout = jax.jit(jax.vmap(lambda t, k: training.rollout(config, t, k)[0]))
+    experiences = rollout(trials, split(trials))
+
+    def insert(t, e, k):
+        return tuple(
+            core.add(spec.retention, m, e, k)[0]
+            for spec, m in zip(s.layout.memories, t.memories, strict=True)
+        )
+
+    inserts = jax.jit(jax.vmap(insert))
+    learn = jax.jit(jax.vmap(lambda t, k: training.learn(config, t, k).agent))
+    evaluate = jax.jit(jax.vmap(lambda a: training.evaluate(config, a)))
+    seconds = {
+        "rollout": timed(rollout, trials, split(trials)),
+        "memory inserts": timed(inserts, trials, experiences, split(trials)),
+        "updates": timed(learn, trials, split(trials)),
+        "evaluation": timed(evaluate, trials.agent.actor) / config.eval_every,
+    }
+    # flops: one update (batch B), one rollout step, one insert, per trial
+    one = jax.tree_util.tree_map(lambda x: x[0], trials)
+    b, sd, ad = config.ddpg.batch_size, s.params.state_box.dim, s.params.action_box.dim
+    zeros = lambda *shape: np.zeros(shape, np.float32)  # noqa: E731
+    f_update = flops(
+        lambda a: ddpg.update(
+            a,
+            config.ddpg,
+            zeros(b, sd),
+            zeros(b, ad),
+            zeros(b),
+            zeros(b, sd),
+            zeros(b) > 0,
+            np.ones(b, np.float32),
+        ),
+        one.agent,
+    )
+
+    def step(actor, state):
+        action = training.policy(s.params, actor, state)
+        return s.params.transition(state, action)
+
+    f_step = flops(step, one.agent.actor, zeros(sd))
+    item = jax.tree_util.tree_map(lambda x: x[0, 0], experiences)
+    f_insert = sum(
+        flops(
+            lambda m, i, spec=spec: core.add_one(spec.retention, m, i, jax.random.key(0))[0],
+            m,
+            item,
+        )
+        for spec, m in zip(s.layout.memories, one.memories, strict=True)
+    )
+    per_episode = (
+        config.ddpg.updates_per_episode * f_update + config.steps * f_step + config.steps * f_insert
+    )
+    return {**seconds, "flops per episode (1 trial)": per_episode}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--trials", type=int, default=10)
+    parser.add_argument("--episodes", type=int, default=40)
+    args = parser.parse_args()
+    from retain.engine.driver import run
+
+    cores = sorted(os.sched_getaffinity(0))
+    peak_one = measured_peak(cores[:1])
+    peak_all = measured_peak(cores)
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {len(cores)} core(s)")
+    print(
+        f"achieved fp32 peak (2048^2 matmul): 1 core {peak_one:,.1f} GFlop/s, "
+        f"{len(cores)} cores {peak_all:,.1f} GFlop/s\n"
+    )
+    rows = []
+    with jax.enable_x64(True):
+        for kind, config in kind_configs(args.trials, args.episodes).items():
+            run(config, progress=False)  # compile
+            result = run(config, progress=False)
+            per_episode = result.seconds / config.episodes
+            p = profile(config)
+            work = p.pop("flops per episode (1 trial)") * config.trials
+            gflops = work / per_episode / 1e9
+            rows.append((kind, per_episode, work, gflops, p))
+    print(
+        f"{'kind':<18}{'s/episode':>11}{'MFlop/episode':>15}{'GFlop/s':>10}"
+        f"{'of peak':>9}   split (rollout / inserts / updates / evaluation)"
+    )
+    for kind, per_episode, work, gflops, p in rows:
+        total = sum(p.values())
+        split = " / ".join(f"{100 * v / total:.0f}%" for v in p.values())
+        print(
+            f"{kind:<18}{per_episode:>11.4f}{work / 1e6:>15,.1f}{gflops:>10.2f}"
+            f"{100 * gflops / peak_all:>8.2f}%   {split}"
+        )
+    print(
+        f"\n({args.trials} vmapped trials, paper settings: 200 steps, 100 updates of 16 per "
+        "episode; the split times each phase alone, so it sums to about the episode time)"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,136 @@
+"""`retain reproduce selection`: the JMLR 2018 table (retention × sampling, both tasks)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from retain import cli
+from retain.engine.results import RunResult
+from retain.experiments.selection import (
+    RETENTIONS,
+    SAMPLINGS,
+    Cell,
+    bold,
+    cell,
+    conclusions,
+    selection_runs,
+)
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("selection") / "smoke"
+    args = ["reproduce", "selection", "--scale", "smoke", "--out", str(out), "--no-progress"]
+    cli.main([*args, "--workers", "2"])
+    return out
+
+
+@pytest.mark.slow
+def test_the_smoke_table_has_every_row_and_column_for_both_tasks(smoke, capsys):
+    report = (smoke / "report.md").read_text()
+    for task in ("magman", "pendulum"):
+        assert f"## {task} (2 trials × 4 episodes" in report
+    rows = [line for line in report.splitlines() if re.match(r"\| [A-Z].* / .*%", line)]
+    assert len(rows) == 2 * len(RETENTIONS)
+    for line in rows:
+        assert line.count("%") == len(SAMPLINGS)  # mean / % good / subopt per column
+    assert report.count("**") >= 4  # at least the best of each task is bold
+    assert report.count("*No single strategy wins everywhere*") == 1
+    assert report.count("*FULL is not always best*") == 2
+    assert (smoke / "selection-curves.png").stat().st_size > 10_000
+    assert len(list((smoke / "runs").iterdir())) == 2 * len(RETENTIONS) * len(SAMPLINGS)
+    # rerunning finds every job done
+    args = ["reproduce", "selection", "--scale", "smoke", "--out", str(smoke), "--no-progress"]
+    cli.main(args)
+    assert "0 job(s) run, 56 already done" in capsys.readouterr().out
+
+
+def test_runs_follow_the_protocol():
+    runs = {r.name: r.config for r in selection_runs("paper")}
+    assert len(runs) == 56
+    full = runs["magman-full-uniform"]
+    assert full.capacity == 400_000 and full.memory == "full"
+    assert runs["magman-fifo-per-is"].capacity == 10_000
+    assert runs["magman-expl-0.25-fis"].rank_alpha == 0.25
+    assert runs["pendulum-tde-1.2-per"].memory == "tde-rank"
+    assert runs["pendulum-tde-1.2-per"].sampling == "rank"
+    for config in runs.values():
+        assert config.exploration.schedule == "linear"
+        assert config.exploration.process == "random_walk"
+        assert config.exploration.floor == 0.1 and config.exploration.slope == 0.9 / 500
+        assert (config.trials, config.episodes) == (30, 2000)
+    assert runs["magman-fifo-uniform"].reward_scale == 0.1
+    assert runs["pendulum-fifo-uniform"].reward_scale == 1.0
+    part = selection_runs("quick", tasks=("pendulum",), samplings=("uniform",))
+    assert [r.name for r in part] == [f"pendulum-{row}-uniform" for row, _, _ in RETENTIONS]
+
+
+def fake(task: str, rewards: np.ndarray) -> RunResult:
+    config = selection_runs("smoke", tasks=(task,), samplings=("uniform",))[0].config
+    trials, episodes = rewards.shape
+    zeros = np.zeros((trials, 3))
+    return RunResult(config, zeros, zeros, rewards, seconds=1.0)
+
+
+def test_columns_mean_good_and_subopt_are_computed_over_the_last_half():
+    rewards = np.array([[-9.0, -9.0, -0.5, -0.3], [-9.0, -9.0, -0.2, -1.0]])
+    c = cell(fake("magman", rewards), reference=-0.1)
+    assert c.mean == pytest.approx(np.mean([-0.5, -0.3, -0.2, -1.0]))
+    assert c.good == pytest.approx(0.5)  # -0.3 and -0.2 score above -0.4
+    assert c.subopt == pytest.approx(-0.2 - -0.1)
+    np.testing.assert_allclose(c.per_trial, [-0.4, -0.6])
+    # the pendulum's score is 10 x its reward per step
+    assert cell(fake("pendulum", rewards / 10), reference=0.0).mean == pytest.approx(c.mean)
+
+
+def cells_of(means: dict[str, list[float]]) -> dict[str, Cell]:
+    return {
+        name: Cell(float(np.mean(v)), 0.0, 0.0, np.asarray(v, float), 1.0)
+        for name, v in means.items()
+    }
+
+
+def test_bold_is_the_best_and_what_anova_cannot_tell_from_it():
+    cells = cells_of(
+        {
+            "a": [1.0, 1.1, 0.9, 1.0],
+            "b": [0.95, 1.2, 0.8, 1.05],  # overlaps a: p >> 0.1
+            "c": [0.0, 0.1, -0.1, 0.05],  # far below: p << 0.1
+        }
+    )
+    assert bold(cells) == {"a", "b"}
+
+
+def test_conclusions_name_their_verdicts():
+    rows = [row for row, _, _ in RETENTIONS]
+    good = [1.0, 1.1, 0.9, 1.0]
+    bad = [0.0, 0.1, -0.1, 0.05]
+    magman = cells_of({f"magman-{r}-uniform": good if r == "expl-1.2" else bad for r in rows})
+    pendulum = cells_of({f"pendulum-{r}-uniform": good if r == "fifo" else bad for r in rows})
+    lines = conclusions({"magman": magman, "pendulum": pendulum}, ("uniform",))
+    text = "\n".join(lines)
+    assert "*No single strategy wins everywhere*: **supported**" in text
+    assert "Expl(1.2) 1.000 better" in text and "Expl(0.5) 0.013 not better" in text
+    assert "*FULL is not always best* (magman): **supported**" in text
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--samplings", "uniform", "--profile", "authors-code"], "own protocol"),
+        (["--tasks", "magman"], None),  # for selection only: refused on figures below
+    ],
+)
+def test_bad_selection_arguments_are_refused_before_any_work(tmp_path, args, message, capsys):
+    out = tmp_path / "out"
+    if message is None:
+        with pytest.raises(SystemExit, match="selection"):
+            cli.main(["reproduce", "fig3", "--scale", "smoke", "--out", str(out), *args])
+    else:
+        with pytest.raises(SystemExit, match=message):
+            cli.main(["reproduce", "selection", "--scale", "smoke", "--out", str(out), *args])
+    assert not out.exists()
