@@ -9,6 +9,10 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PIP    := pip install --quiet --disable-pip-version-check -c constraints.txt
 LINTED := src tests benchmarks examples docs/make_api.py
+# Test processes (pytest-xdist), each test module in one process: most of the suite's time is
+# single-threaded XLA compilation, so two processes use both cores of a 2-core machine.
+TEST_WORKERS ?= 2
+PYTEST := -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 .PHONY: demo test test-other-python lint format bench lock clean
 
@@ -25,7 +29,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check $(LINTED)
 	$(BIN)/ruff format --check $(LINTED)
-	$(BIN)/python -m pytest
+	$(BIN)/python $(PYTEST)
 
 # The core suite (no torch, SB3 or Ray) on a second supported Python, if the machine has one.
 test-other-python: $(STAMP)
@@ -38,7 +42,7 @@ test-other-python: $(STAMP)
 		echo "core suite on a second Python: $$other (Python $$v)"; \
 		test -x .venv-$$v/bin/python || $$other -m venv .venv-$$v; \
 		.venv-$$v/bin/$(PIP) -e ".[test]" && \
-		.venv-$$v/bin/python -m pytest -q -p no:cacheprovider; \
+		.venv-$$v/bin/python $(PYTEST) -q -p no:cacheprovider; \
 	fi
 
 lint: $(STAMP)

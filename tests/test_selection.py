@@ -25,7 +25,7 @@ from retain.experiments.selection import (
 def smoke(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("selection") / "smoke"
     args = ["reproduce", "selection", "--scale", "smoke", "--out", str(out), "--no-progress"]
-    cli.main([*args, "--workers", "2"])
+    cli.main(args)
     return out
 
 
@@ -71,7 +71,7 @@ def test_runs_follow_the_protocol():
 
 def fake(task: str, rewards: np.ndarray) -> RunResult:
     config = selection_runs("smoke", tasks=(task,), samplings=("uniform",))[0].config
-    trials, episodes = rewards.shape
+    trials = rewards.shape[0]
     zeros = np.zeros((trials, 3))
     return RunResult(config, zeros, zeros, rewards, seconds=1.0)
 

@@ -260,13 +260,16 @@ def selection_curves(
     for ax, (task, fifo, full, ref) in zip(np.atleast_1d(axes), curves, strict=True):
         for result, label, colour in ((fifo, "FIFO", "#1f77b4"), (full, "FULL", "#d62728")):
             score = result.train_reward.mean(axis=0) * score_factor[task]
-            width = max(1, min(smooth, score.size))
+            width = max(1, min(smooth, score.size // 10))  # short runs: (almost) unsmoothed
             smoothed = np.convolve(score, np.ones(width) / width, mode="valid")
-            ax.plot(np.arange(smoothed.size) + width, smoothed, color=colour, label=label)
+            episodes = np.arange(smoothed.size) + width  # the window's last episode, 1-based
+            ax.plot(
+                episodes, smoothed, color=colour, label=label, marker="." if width == 1 else None
+            )
         ax.axhline(ref, color="black", linestyle="--", linewidth=0.8, label="near-optimal")
         ax.set_title(task)
         ax.set_xlabel("episode")
         ax.set_ylabel("training score (mean over trials)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="lower right")
+        ax.legend(fontsize=8, loc="best")
     return _save(fig, stem)
