@@ -168,11 +168,18 @@ def route_td_errors(
         the K memories, updated.
     """
     values = jnp.abs(jnp.asarray(td_errors, STORAGE_DTYPE))
-    routed = []
-    for k, mem in enumerate(mems):
-        slots = jnp.where(source == k, indices, mem.capacity)  # out of range: dropped
-        routed.append(mem._replace(td_error=mem.td_error.at[slots].set(values, mode="drop")))
-    return tuple(routed)
+    return tuple(
+        mem._replace(
+            td_error=mem.td_error.at[_own_slots(mem, k, source, indices)].set(values, mode="drop")
+        )
+        for k, mem in enumerate(mems)
+    )
+
+
+def _own_slots(mem: MemoryState, k: int, source: Array, indices: Array) -> Array:
+    """The batch's slots in memory ``k``; elements from other memories get an out-of-range
+    slot, so a ``mode="drop"`` scatter ignores them. Shapes (B,)."""
+    return jnp.where(source == k, indices, mem.capacity)
 
 
 def count_replays(
@@ -180,8 +187,9 @@ def count_replays(
 ) -> tuple[MemoryState, ...]:
     """Add one to the replay count of each batch element's slot in the memory it came from.
     Duplicates count once each. Shapes: source (B,), indices (B,) as in ``Batch``."""
-    counted = []
-    for k, mem in enumerate(mems):
-        slots = jnp.where(source == k, indices, mem.capacity)  # out of range: dropped
-        counted.append(mem._replace(replays=mem.replays.at[slots].add(1, mode="drop")))
-    return tuple(counted)
+    return tuple(
+        mem._replace(
+            replays=mem.replays.at[_own_slots(mem, k, source, indices)].add(1, mode="drop")
+        )
+        for k, mem in enumerate(mems)
+    )
