@@ -31,6 +31,7 @@ SECTIONS = [
     ("retain.memory.rank", "Stochastic-rank retention: Expl(α), StochasticTDE(α) (JMLR 2018)."),
     ("retain.box", "Box(low, high): the one map between a box and [-1, 1]."),
     ("retain.persist", "Crash-safe files: atomic writes, checked reads, checksums."),
+    ("retain.compile_cache", "The persistent cache of compiled programs the CLI uses."),
     ("retain.agents.ddpg", "DDPG as pure JAX functions over plain pytrees."),
     ("retain.engine", "Training engine: train(config, key), vmapped trials, results."),
     ("retain.engine.training", "The pure training functions (one trial; vmapped by the driver)."),

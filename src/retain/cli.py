@@ -19,6 +19,7 @@ import numpy as np
 import tyro
 from tqdm.auto import tqdm
 
+from retain.compile_cache import enable_compile_cache
 from retain.engine.config import TrainConfig
 from retain.engine.profiles import PROFILES, profile_config
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
@@ -432,6 +433,7 @@ def main(argv: list[str] | None = None) -> None:
         )
     run = next(run for config_type, run in COMMANDS.values() if isinstance(config, config_type))
     try:
+        enable_compile_cache()  # each program compiles once per machine (RETAIN_COMPILE_CACHE)
         run(config)
     except (ValueError, MemoryError) as error:  # found past parsing (e.g. a directory's contents)
         print(f"retain: error: {error}", file=sys.stderr)

@@ -13,6 +13,7 @@ same command therefore skips finished jobs and redoes only the unfinished one.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 import multiprocessing
 import os
@@ -24,6 +25,7 @@ from typing import Literal
 import numpy as np
 from tqdm.auto import tqdm
 
+from retain.compile_cache import active_compile_cache, enable_compile_cache
 from retain.engine.config import TrainConfig
 from retain.engine.driver import require_fits_in_memory, run
 from retain.engine.profiles import PROFILES
@@ -123,8 +125,13 @@ def _write_sweep_file(
     write_json(out / "sweep.json", record)
 
 
-def _train_job(config, trials: tuple[int, int]) -> RunResult:
-    """One job's training, as run by a worker (no files: the driver writes the results)."""
+def _train_job(config, trials: tuple[int, int], cache: str | None = None) -> RunResult:
+    """One job's training, as run by a worker (no files: the driver writes the results);
+    ``cache``: the driver's compile cache directory, which the worker shares if it can."""
+    if cache is not None:
+        # A directory this node cannot create (a Ray node elsewhere) only means compiling.
+        with contextlib.suppress(ValueError):
+            enable_compile_cache(cache)
     return run(config, progress=False, trials=trials)
 
 
@@ -137,7 +144,8 @@ def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> 
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     try:
         task = ray.remote(num_cpus=1)(_train_job)
-        pending = {task.remote(job.run.config, (job.first, job.last)): job for job in todo}
+        cache = active_compile_cache()
+        pending = {task.remote(job.run.config, (job.first, job.last), cache): job for job in todo}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             job = pending.pop(ready[0])
@@ -155,9 +163,11 @@ def _execute_pool(todo: list[Job], out: Path, workers: int, bar: tqdm) -> None:
     Two jobs at once use a 2-core machine better than one job's own threads do (XLA's CPU
     kernels for these small networks keep about 1.3 cores busy)."""
     context = multiprocessing.get_context("spawn")  # fork after JAX started threads is unsafe
+    cache = active_compile_cache()
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
         pending = {
-            pool.submit(_train_job, job.run.config, (job.first, job.last)): job for job in todo
+            pool.submit(_train_job, job.run.config, (job.first, job.last), cache): job
+            for job in todo
         }
         try:
             for future in concurrent.futures.as_completed(pending):
