@@ -10,11 +10,24 @@ import os
 from collections import Counter
 from pathlib import Path
 
+# Every test process, and the CLI subprocesses and sweep workers the tests start, share one
+# persistent compile cache in the checkout, turned on before anything compiles: most of the
+# suite's time is XLA compiling, and many tests compile the same programs.
+os.environ.setdefault("RETAIN_COMPILE_CACHE", str(Path(__file__).parents[1] / ".cache" / "jax"))
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # Test processes run side by side, one per core: torch's OpenMP threads, two per process
+    # by default, spin-wait for a busy core (the 5000-step TD3 test took 415 s instead of 33 s).
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import numpy as np
 import pytest
 
-from retain.engine.config import TrainConfig
-from retain.memory.replay import ReplayMemory
+from retain.compile_cache import enable_compile_cache
+
+enable_compile_cache()
+
+from retain.engine.config import TrainConfig  # noqa: E402
+from retain.memory.replay import ReplayMemory  # noqa: E402
 
 FUZZ_CASES: Counter[str] = Counter()
 
