@@ -65,4 +65,4 @@ lock: $(STAMP)
 	mv constraints.txt.new constraints.txt
 
 clean:
-	rm -rf $(VENV) .venv-3.* build dist src/*.egg-info .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) .venv-3.* .cache build dist src/*.egg-info .pytest_cache .ruff_cache .hypothesis
