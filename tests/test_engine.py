@@ -46,6 +46,35 @@ def test_driver_equals_pure_single_program():
     np.testing.assert_array_equal(driven.train_reward, np.asarray(pure.train_reward))
 
 
+def test_driver_init_equals_init_trial_and_shares_the_networks_program():
+    import jax
+
+    from retain.engine import driver
+    from retain.engine.training import init_trial, knobs, trial_keys
+
+    driver.clear_compiled()
+    for config in (SMALL, small(memory="dual", beta=0.5), small(memory="kde")):
+        with jax.enable_x64(True):
+            keys = trial_keys(config)
+            parts = driver.compiled(config)[0](keys, knobs(config))
+            whole = jax.jit(jax.vmap(lambda k, c=config: init_trial(c, k)))(keys)
+
+        def raw(tree):
+            return [
+                np.asarray(
+                    jax.random.key_data(x)
+                    if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+                    else x
+                )
+                for x in jax.tree_util.tree_leaves(tree)
+            ]
+
+        for got, want in zip(raw(parts), raw(whole), strict=True):
+            np.testing.assert_array_equal(got, want)
+    # three memory layouts, one DDPG setting: the networks' init compiled once
+    assert driver._compiled_agent_init.cache_info().misses == 1
+
+
 @pytest.mark.parametrize("memory", sorted(MEMORY_PRESETS))
 def test_every_memory_kind_trains(memory):
     result = run(small(memory=memory, trials=2), progress=False)

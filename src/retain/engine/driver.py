@@ -17,15 +17,20 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from retain._resources import require_fits, tree_bytes
+from retain.agents import ddpg
+from retain.agents.ddpg import DDPGConfig
 from retain.engine.config import TrainConfig
 from retain.engine.results import RunResult
 from retain.engine.training import (
     Metrics,
+    TrialState,
+    assemble_trial,
     block,
     evaluate,
     init_trial,
     knobs,
     observer_names,
+    setup,
     structural,
     trial_keys,
 )
@@ -57,13 +62,39 @@ COMPILED_KEPT = 8
 
 @functools.lru_cache(maxsize=COMPILED_KEPT)
 def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
-    init = functools.partial(init_trial, config)
+    task = setup(config).params
+    dims = task.state_box.dim, task.action_box.dim
+    agent = _compiled_agent_init(config.ddpg, *dims, vmapped)
+    assemble = functools.partial(assemble_trial, config)
     ev = lambda trial: evaluate(config, trial.agent.actor)  # noqa: E731
     step = functools.partial(block, config)
+    split = _split
     if vmapped:
-        init = jax.vmap(init, in_axes=(0, 0 if lane_knobs else None))
-        ev, step = jax.vmap(ev), jax.vmap(step)
-    return jax.jit(init), jax.jit(ev), jax.jit(step, donate_argnums=0)
+        assemble = jax.vmap(assemble, in_axes=(0, 0, 0 if lane_knobs else None))
+        ev, step, split = jax.vmap(ev), jax.vmap(step), jax.vmap(split)
+    assemble, split = jax.jit(assemble), jax.jit(split)
+
+    def init(keys: jax.Array, knob) -> TrialState:
+        """training.init_trial, in three compiled parts: the networks' part (several seconds
+        of compiling, for its many random draws) is shared by every config with these DDPG
+        settings and dimensions. Same bits as one program (tested)."""
+        k_agent, k_run = split(keys)
+        return assemble(agent(k_agent), k_run, knob)
+
+    return init, jax.jit(ev), jax.jit(step, donate_argnums=0)
+
+
+def _split(key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    k_agent, k_run = jax.random.split(key)
+    return k_agent, k_run
+
+
+@functools.lru_cache(maxsize=COMPILED_KEPT)
+def _compiled_agent_init(config: DDPGConfig, state_dim: int, action_dim: int, vmapped: bool):
+    """training.init_agent (the same ``ddpg.init`` call) for every config with these DDPG
+    settings and dimensions."""
+    init = functools.partial(ddpg.init, config=config, state_dim=state_dim, action_dim=action_dim)
+    return jax.jit(jax.vmap(init) if vmapped else init)
 
 
 def clear_compiled() -> None:
@@ -73,6 +104,7 @@ def clear_compiled() -> None:
     from retain.envs import magman, pendulum, vector
 
     _compiled.cache_clear()
+    _compiled_agent_init.cache_clear()
     for cached in (vector._compiled_step, magman._float64_transition, pendulum._float64_transition):
         cached.cache_clear()
     jax.clear_caches()

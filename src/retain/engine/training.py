@@ -48,9 +48,11 @@ __all__ = [
     "Metrics",
     "Setup",
     "TrialState",
+    "assemble_trial",
     "block",
     "episode",
     "evaluate",
+    "init_agent",
     "init_trial",
     "knobs",
     "learn",
@@ -131,15 +133,30 @@ def observer_names(config: TrainConfig) -> tuple[str, ...]:
 
 def init_trial(config: TrainConfig, key: Array, knob: Knobs | None = None) -> TrialState:
     """A fresh trial: new networks, empty memories; ``knob`` defaults to ``knobs(config)``."""
-    params, layout = setup(config)
     k_agent, k_run = jax.random.split(key)
+    return assemble_trial(config, init_agent(config, k_agent), k_run, knob)
+
+
+def init_agent(config: TrainConfig, key: Array) -> ddpg.AgentState:
+    """The fresh networks of a trial, from the first half of its key's split (see
+    :func:`init_trial`). It depends only on ``config.ddpg`` and the task's dimensions, so the
+    driver compiles it once for every configuration that shares them."""
+    params = setup(config).params
+    return ddpg.init(key, config.ddpg, params.state_box.dim, params.action_box.dim)
+
+
+def assemble_trial(
+    config: TrainConfig, agent: ddpg.AgentState, key: Array, knob: Knobs | None = None
+) -> TrialState:
+    """A fresh trial around the fresh networks ``agent``: empty memories, the run key ``key``
+    (the second half of the trial key's split), ``knob`` (default ``knobs(config)``)."""
+    params, layout = setup(config)
     s, a = params.state_box.dim, params.action_box.dim
-    agent = ddpg.init(k_agent, config.ddpg, s, a)
     memories = tuple(core.init(m.retention, m.capacity, s, a) for m in layout.memories)
     passive = tuple(core.init(m.retention, m.capacity, s, a) for m in layout.observers)
     knob = knobs(config) if knob is None else knob
     noise = jnp.zeros((a,), F32)
-    return TrialState(agent, memories, jnp.asarray(0, jnp.int32), k_run, knob, noise, passive)
+    return TrialState(agent, memories, jnp.asarray(0, jnp.int32), key, knob, noise, passive)
 
 
 # ------------------------------------------------------------------------ episodes
