@@ -57,6 +57,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/memory.py
 	$(BIN)/python benchmarks/engine.py
 	$(BIN)/python benchmarks/sb3.py
+	$(BIN)/python benchmarks/compile_cache.py
 
 # Rewrite constraints.txt from what .venv holds (after changing a dependency).
 lock: $(STAMP)
