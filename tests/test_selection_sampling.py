@@ -11,7 +11,15 @@ from scipy import stats
 
 from retain.engine.config import TrainConfig
 from retain.engine.driver import run
-from retain.memory import FIFO, RankPrioritized, ReplayCorrected, ReplayMemory, core
+from retain.memory import (
+    FIFO,
+    RankPrioritized,
+    ReplayCorrected,
+    ReplayMemory,
+    Uniform,
+    core,
+    counts_replays,
+)
 from retain.memory.sampling import fis_weights, plan_episode
 
 
@@ -140,6 +148,8 @@ def test_fis_sampler_normalizes_by_the_least_replayed_and_anneals_beta():
 
 
 def test_replays_are_counted_by_sampling_and_reset_when_a_slot_is_overwritten():
+    assert counts_replays(ReplayCorrected(steps_per_episode=4))
+    assert not counts_replays(Uniform()) and not counts_replays(RankPrioritized())
     mem = ReplayMemory(8, 2, 1, sampling=ReplayCorrected(steps_per_episode=4), seed=0)
     for i in range(8):
         mem.add([i, 0.0], [0.0], 0.0, [i, 1.0])

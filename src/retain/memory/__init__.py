@@ -13,6 +13,7 @@ from retain.memory.layout import Knobs, MemoryLayout, MemorySpec
 from retain.memory.policy import (
     RetentionPolicy,
     SamplingPolicy,
+    counts_replays,
     register_retention,
     register_sampling,
     registered_retention,
@@ -60,6 +61,7 @@ __all__ = [
     "StochasticTDE",
     "Uniform",
     "core",
+    "counts_replays",
     "coverage",
     "density_map",
     "diagnostics",

@@ -27,6 +27,7 @@ from retain.memory.hypothetical import Hypothetical, Simulator
 from retain.memory.policy import (
     RetentionPolicy,
     SamplingPolicy,
+    counts_replays,
     policy_from_dict,
     policy_to_dict,
     require_policy,
@@ -61,7 +62,7 @@ class MemorySpec:
     @property
     def counts_replays(self) -> bool:
         """Whether its sampler reads replay counts (so replays must be counted)."""
-        return bool(getattr(self.sampler, "counts_replays", False))
+        return counts_replays(self.sampler)
 
     @property
     def plans_episodes(self) -> bool:

@@ -32,6 +32,7 @@ Array = jax.Array
 __all__ = [
     "RetentionPolicy",
     "SamplingPolicy",
+    "counts_replays",
     "policy_from_dict",
     "policy_to_dict",
     "register_retention",
@@ -85,6 +86,8 @@ class SamplingPolicy(Protocol):
     Attributes:
         name: the registry name (class attribute), e.g. "uniform".
         uses_td_errors: optional class attribute; True if ``draw`` reads ``mem.td_error``.
+        counts_replays: optional class attribute; True if ``draw`` reads ``mem.replays`` (how
+            often each slot was replayed), so the engine and the facade count every draw.
     """
 
     name: ClassVar[str]
@@ -160,6 +163,12 @@ def require_policy(policy: Any, protocol: type, what: str) -> None:
 def uses_td_errors(policy: Any) -> bool:
     """Whether ``policy`` reads the memory's |TD errors| (its ``uses_td_errors`` attribute)."""
     return bool(getattr(policy, "uses_td_errors", False))
+
+
+def counts_replays(policy: Any) -> bool:
+    """Whether ``policy`` (a sampler) reads each slot's replay count (its ``counts_replays``
+    attribute), so every draw must be counted."""
+    return bool(getattr(policy, "counts_replays", False))
 
 
 def _registry(policy_kind: str) -> dict[str, type]:

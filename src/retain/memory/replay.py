@@ -30,7 +30,12 @@ import numpy as np
 
 from retain._checks import require_flags, require_int, require_real_array
 from retain.memory import core
-from retain.memory.policy import RetentionPolicy, SamplingPolicy, require_policy
+from retain.memory.policy import (
+    RetentionPolicy,
+    SamplingPolicy,
+    counts_replays,
+    require_policy,
+)
 from retain.memory.retention import (
     FIFO,
     retention_from_dict,
@@ -118,7 +123,7 @@ def _sample(
     mem: MemoryState, sampler: SamplingPolicy, seed, counter, batch_size: int, progress
 ) -> tuple[Batch, MemoryState]:
     batch = sample(mem, sampler, _key(seed, _SAMPLE, counter), batch_size, progress)
-    if getattr(sampler, "counts_replays", False):
+    if counts_replays(sampler):
         mem = core.count_replays((mem,), batch.source, batch.indices)[0]
     return batch, mem
 
@@ -137,7 +142,7 @@ def _route(mems, source, indices, td_errors) -> tuple[MemoryState, ...]:
 def _sample_mixture(mems, samplers, probabilities, seed, counter, batch_size, progress):
     key = _key(seed, _SAMPLE, counter)
     batch = sample_mixture(mems, samplers, probabilities, key, batch_size, progress)
-    if any(getattr(s, "counts_replays", False) for s in samplers):
+    if any(counts_replays(s) for s in samplers):
         mems = core.count_replays(mems, batch.source, batch.indices)
     return batch, mems
 
