@@ -30,8 +30,9 @@ from retain.engine.training import (
     init_trial,
     knobs,
     observer_names,
-    setup,
+    split_trial_key,
     structural,
+    task_dims,
     trial_keys,
 )
 
@@ -62,13 +63,11 @@ COMPILED_KEPT = 8
 
 @functools.lru_cache(maxsize=COMPILED_KEPT)
 def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
-    task = setup(config).params
-    dims = task.state_box.dim, task.action_box.dim
-    agent = _compiled_agent_init(config.ddpg, *dims, vmapped)
+    agent = _compiled_agent_init(config.ddpg, *task_dims(config), vmapped)
     assemble = functools.partial(assemble_trial, config)
     ev = lambda trial: evaluate(config, trial.agent.actor)  # noqa: E731
     step = functools.partial(block, config)
-    split = _split
+    split = split_trial_key
     if vmapped:
         assemble = jax.vmap(assemble, in_axes=(0, 0, 0 if lane_knobs else None))
         ev, step, split = jax.vmap(ev), jax.vmap(step), jax.vmap(split)
@@ -84,15 +83,10 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
     return init, jax.jit(ev), jax.jit(step, donate_argnums=0)
 
 
-def _split(key: jax.Array) -> tuple[jax.Array, jax.Array]:
-    k_agent, k_run = jax.random.split(key)
-    return k_agent, k_run
-
-
 @functools.lru_cache(maxsize=COMPILED_KEPT)
 def _compiled_agent_init(config: DDPGConfig, state_dim: int, action_dim: int, vmapped: bool):
-    """training.init_agent (the same ``ddpg.init`` call) for every config with these DDPG
-    settings and dimensions."""
+    """init_trial's ``ddpg.init`` call, for every config with these DDPG settings and
+    dimensions (see :func:`~retain.engine.training.task_dims`)."""
     init = functools.partial(ddpg.init, config=config, state_dim=state_dim, action_dim=action_dim)
     return jax.jit(jax.vmap(init) if vmapped else init)
 

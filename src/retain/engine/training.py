@@ -52,7 +52,6 @@ __all__ = [
     "block",
     "episode",
     "evaluate",
-    "init_agent",
     "init_trial",
     "knobs",
     "learn",
@@ -61,7 +60,9 @@ __all__ = [
     "rollout",
     "saturation",
     "setup",
+    "split_trial_key",
     "structural",
+    "task_dims",
     "train",
     "train_trials",
     "trial_keys",
@@ -133,25 +134,31 @@ def observer_names(config: TrainConfig) -> tuple[str, ...]:
 
 def init_trial(config: TrainConfig, key: Array, knob: Knobs | None = None) -> TrialState:
     """A fresh trial: new networks, empty memories; ``knob`` defaults to ``knobs(config)``."""
+    k_agent, k_run = split_trial_key(key)
+    agent = ddpg.init(k_agent, config.ddpg, *task_dims(config))
+    return assemble_trial(config, agent, k_run, knob)
+
+
+def split_trial_key(key: Array) -> tuple[Array, Array]:
+    """A trial key's two halves: (the networks' init key, the run key)."""
     k_agent, k_run = jax.random.split(key)
-    return assemble_trial(config, init_agent(config, k_agent), k_run, knob)
+    return k_agent, k_run
 
 
-def init_agent(config: TrainConfig, key: Array) -> ddpg.AgentState:
-    """The fresh networks of a trial, from the first half of its key's split (see
-    :func:`init_trial`). It depends only on ``config.ddpg`` and the task's dimensions, so the
-    driver compiles it once for every configuration that shares them."""
+def task_dims(config: TrainConfig) -> tuple[int, int]:
+    """(S, A): the task's state and action dimensions. The networks' init reads only these and
+    ``config.ddpg``, so the driver compiles it once for every config that shares them."""
     params = setup(config).params
-    return ddpg.init(key, config.ddpg, params.state_box.dim, params.action_box.dim)
+    return params.state_box.dim, params.action_box.dim
 
 
 def assemble_trial(
     config: TrainConfig, agent: ddpg.AgentState, key: Array, knob: Knobs | None = None
 ) -> TrialState:
     """A fresh trial around the fresh networks ``agent``: empty memories, the run key ``key``
-    (the second half of the trial key's split), ``knob`` (default ``knobs(config)``)."""
-    params, layout = setup(config)
-    s, a = params.state_box.dim, params.action_box.dim
+    (the second half of :func:`split_trial_key`), ``knob`` (default ``knobs(config)``)."""
+    layout = setup(config).layout
+    s, a = task_dims(config)
     memories = tuple(core.init(m.retention, m.capacity, s, a) for m in layout.memories)
     passive = tuple(core.init(m.retention, m.capacity, s, a) for m in layout.observers)
     knob = knobs(config) if knob is None else knob
