@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 from retain import cli
+from retain.engine.driver import relative_cost
 from retain.engine.results import read_result
 from retain.experiments import stats
 from retain.experiments.figures import all_runs, runs
-from retain.experiments.sweep import collect, plan
+from retain.experiments.sweep import _pin_worker, collect, longest_first, plan, worker_cores
 
 FIGURE_FILES = [f"fig{n}.{ext}" for n in (3, 4, 5) for ext in ("png", "pdf")]
 
@@ -217,3 +218,45 @@ def test_address_needs_the_ray_backend(tmp_path, capsys):
         )
     assert exit_info.value.code == 2
     assert "--address is for --backend ray" in capsys.readouterr().err
+
+
+def test_workers_get_disjoint_core_groups_and_pin_to_them():
+    if not hasattr(os, "sched_getaffinity"):
+        pytest.skip("this platform cannot pin processes")
+    cores = sorted(os.sched_getaffinity(0))
+    groups = worker_cores(len(cores))
+    assert sorted(c for g in groups for c in g) == cores and all(len(g) == 1 for g in groups)
+    assert worker_cores(len(cores) + 1) == [None] * (len(cores) + 1)  # more workers than cores
+    if len(cores) < 2:
+        pytest.skip("needs two cores")
+    import concurrent.futures
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    queue = context.Queue()
+    for group in worker_cores(2):
+        queue.put(group)
+    with concurrent.futures.ProcessPoolExecutor(
+        2, mp_context=context, initializer=_pin_worker, initargs=(queue,)
+    ) as pool:
+        seen = set()
+        for _ in range(20):  # until both workers have answered
+            seen |= {tuple(sorted(a)) for a in pool.map(_affinity_after, [0.05] * 4)}
+            if len(seen) == 2:
+                break
+    assert sorted(seen) == sorted(worker_cores(2))
+
+
+def _affinity_after(seconds: float) -> set[int]:
+    time.sleep(seconds)  # keep this worker busy so that the other one takes the next task
+    return os.sched_getaffinity(0)
+
+
+def test_longest_jobs_are_scheduled_first():
+    jobs = plan("all", "paper")
+    order = [job.run.name for job in longest_first(jobs)]
+    assert order[:3] == ["fig4-passive"] * 3
+    assert set(order[3:12]) == {"dual-b0.25", "dual-b0.5", "dual-b0.75"}
+    assert sorted(map(id, longest_first(jobs))) == sorted(map(id, jobs))  # a reordering
+    cost = {r.name: relative_cost(r.config) for r in all_runs("all", "paper")}
+    assert cost["fifo"] < cost["dual-b0.25"] < cost["fig4-passive"]

@@ -35,12 +35,14 @@ from retain.engine.training import (
     task_dims,
     trial_keys,
 )
+from retain.memory.retention import KDE, RunningKDE
 
 __all__ = [
     "clear_compiled",
     "compiled",
     "estimate_bytes",
     "fusable",
+    "relative_cost",
     "require_fits_in_memory",
     "run",
     "run_fused",
@@ -116,6 +118,22 @@ def estimate_bytes(config: TrainConfig, trials: int | None = None) -> int:
     starts = 1 + len(config.params.generalization_starts)
     metrics = 4 * (config.episodes + 2 * evaluations * starts)
     return trials * (tree_bytes(one) + metrics)
+
+
+def relative_cost(config: TrainConfig) -> float:
+    """Estimated compute of one trial of ``config``, in arbitrary units, for scheduling (not
+    a time): per episode, the updates' batch rows plus the KDE inserts (O(capacity) each) plus
+    the passive TDE refresh (O(capacity)). On this machine's paper-scale jobs it predicts dual /
+    FIFO as 1.5 (measured 1.5) and Fig. 4's passive run as 1.75 (measured 1.8)."""
+    layout = config.layout
+    per_episode = config.ddpg.updates_per_episode * config.ddpg.batch_size
+    for spec in (*layout.memories, *layout.observers):
+        if isinstance(spec.retention, KDE | RunningKDE):
+            per_episode += config.steps * spec.capacity / 500
+    for spec in layout.observers:
+        if spec.uses_td_errors:
+            per_episode += spec.capacity / 5
+    return float(config.episodes * per_episode)
 
 
 def require_fits_in_memory(config: TrainConfig, trials: int | None = None) -> None:

@@ -27,7 +27,7 @@ from tqdm.auto import tqdm
 
 from retain.compile_cache import active_compile_cache, enable_compile_cache
 from retain.engine.config import TrainConfig
-from retain.engine.driver import require_fits_in_memory, run
+from retain.engine.driver import relative_cost, require_fits_in_memory, run
 from retain.engine.profiles import PROFILES
 from retain.engine.results import RunResult, read_result, write_result
 from retain.experiments.figures import FIGURES, SCALE_SPECS, Run, all_runs, figures
@@ -157,17 +157,50 @@ def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> 
             ray.shutdown()
 
 
-def _execute_pool(todo: list[Job], out: Path, workers: int, bar: tqdm) -> None:
-    """Run jobs in ``workers`` local processes; the driver writes each result as it arrives.
+def worker_cores(workers: int) -> list[tuple[int, ...] | None]:
+    """The CPU cores each of ``workers`` local processes is pinned to: this process's cores
+    split into ``workers`` disjoint, equal groups; None for each (no pinning) where the platform
+    cannot pin or there are fewer cores than workers.
 
-    Two jobs at once use a 2-core machine better than one job's own threads do (XLA's CPU
-    kernels for these small networks keep about 1.3 cores busy)."""
+    Pinned, each worker's XLA sizes its thread pool to its own cores: on 2 cores, two pinned
+    single-thread jobs train 1.1x faster each than two unpinned jobs that share both cores
+    (benchmarks/engine.py), since XLA's threads gain little on these small networks."""
+    if not hasattr(os, "sched_getaffinity"):
+        return [None] * workers
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < workers:
+        return [None] * workers
+    per = len(cores) // workers
+    return [tuple(cores[i * per : (i + 1) * per]) for i in range(workers)]
+
+
+def _pin_worker(cores: multiprocessing.Queue) -> None:
+    """Pool initializer: pin this worker to the next free group of cores, before JAX starts."""
+    group = cores.get()
+    if group is not None:
+        os.sched_setaffinity(0, group)
+
+
+def longest_first(jobs: list[Job]) -> list[Job]:
+    """``jobs`` ordered by estimated compute, largest first (ties keep their order), so that
+    parallel workers finish together instead of one running the last long job alone."""
+    return sorted(jobs, key=lambda job: -(job.last - job.first) * relative_cost(job.run.config))
+
+
+def _execute_pool(todo: list[Job], out: Path, workers: int, bar: tqdm) -> None:
+    """Run jobs in ``workers`` local processes, each pinned to its own cores (see
+    :func:`worker_cores`), longest first; the driver writes each result as it arrives."""
     context = multiprocessing.get_context("spawn")  # fork after JAX started threads is unsafe
     cache = active_compile_cache()
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+    groups = context.Queue()
+    for group in worker_cores(workers):
+        groups.put(group)
+    with concurrent.futures.ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_pin_worker, initargs=(groups,)
+    ) as pool:
         pending = {
             pool.submit(_train_job, job.run.config, (job.first, job.last), cache): job
-            for job in todo
+            for job in longest_first(todo)
         }
         try:
             for future in concurrent.futures.as_completed(pending):
