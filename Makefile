@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml constraints.txt
 	@touch $@
 
 demo: $(STAMP)
-	$(BIN)/retain reproduce all --scale quick --out runs/quick
+	$(BIN)/retain reproduce all --scale quick --out runs/quick --workers auto
 
 test: $(STAMP)
 	$(BIN)/ruff check $(LINTED)

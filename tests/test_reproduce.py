@@ -10,16 +10,27 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
+import tyro
 
 from retain import cli
-from retain.engine.driver import relative_cost
+from retain.engine.driver import estimate_bytes, relative_cost
 from retain.engine.results import read_result
-from retain.experiments import stats
+from retain.experiments import stats, sweep
 from retain.experiments.figures import all_runs, runs
-from retain.experiments.sweep import _pin_worker, collect, longest_first, plan, worker_cores
+from retain.experiments.sweep import (
+    _affordable_workers,
+    _pin_worker,
+    collect,
+    longest_first,
+    plan,
+    resolve_workers,
+    usable_cores,
+    worker_cores,
+)
 
 FIGURE_FILES = [f"fig{n}.{ext}" for n in (3, 4, 5) for ext in ("png", "pdf")]
 
@@ -260,3 +271,27 @@ def test_longest_jobs_are_scheduled_first():
     assert sorted(map(id, longest_first(jobs))) == sorted(map(id, jobs))  # a reordering
     cost = {r.name: relative_cost(r.config) for r in all_runs("all", "paper")}
     assert cost["fifo"] < cost["dual-b0.25"] < cost["fig4-passive"]
+
+
+def test_workers_auto_is_one_per_core_and_bad_counts_are_refused(tmp_path, capsys):
+    out = tmp_path / "refused"
+    assert resolve_workers("auto") == usable_cores() >= 1
+    assert resolve_workers(3) == 3
+    for bad in (0, -1, True, 1.5, "two"):
+        with pytest.raises(ValueError, match="workers must be an int >= 1 or 'auto'"):
+            resolve_workers(bad)
+    jobs = plan("fig3", "paper")  # 10 trials x 2000 episodes each
+    assert _affordable_workers(jobs, 2) <= 2
+    with mock.patch.object(sweep, "available_bytes", lambda: None):
+        assert _affordable_workers(jobs, 64) == 64  # memory unknown: one per core
+    need = estimate_bytes(jobs[0].run.config, 10)
+    with mock.patch.object(sweep, "available_bytes", lambda: 3 * need + 1):
+        assert _affordable_workers(jobs, 64) == 3  # as many as fit at once
+    with mock.patch.object(sweep, "available_bytes", lambda: need // 2):
+        assert _affordable_workers(jobs, 64) == 1
+    command = tyro.cli(cli.ReproduceCommand, args=["--workers", "auto"])
+    assert command.workers == "auto"
+    with pytest.raises(SystemExit):
+        cli.main(["reproduce", "fig3", "--scale", "smoke", "--workers", "0", "--out", str(out)])
+    assert "workers must be an int >= 1 or 'auto', got 0" in capsys.readouterr().err
+    assert not out.exists()  # refused before any work

@@ -150,9 +150,9 @@ class ReproduceCommand:
     profile: Literal["paper-text", "authors-code"] = "paper-text"
     """The open choices under every configuration (docs/protocol.md): the paper's text, or
     every choice of the authors' own code; recorded in DIR/sweep.json."""
-    workers: int = 1
-    """local only: jobs run at once, each in its own process (2 uses both cores of a 2-core
-    machine ~1.7x better than one job's threads)."""
+    workers: int | Literal["auto"] = 1
+    """local only: jobs run at once, each in its own process pinned to its own cores; auto =
+    one per core (on 2 cores, 1.7x the throughput of one job's threads)."""
     progress: bool = True
     """Show progress bars."""
 
@@ -235,8 +235,9 @@ class StudyCommand:
     """Where jobs run: local (this machine), or ray (Ray tasks; needs `pip install retain[ray]`)."""
     address: str | None = None
     """ray only: the cluster to join (e.g. ray://head:10001); a local Ray instance when unset."""
-    workers: int = 1
-    """local only: jobs run at once, each in its own process."""
+    workers: int | Literal["auto"] = 1
+    """local only: jobs run at once, each in its own process pinned to its own cores; auto =
+    one per core."""
     progress: bool = True
     """Show progress bars."""
 

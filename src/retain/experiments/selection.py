@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from scipy import stats as scipy_stats
@@ -184,7 +184,7 @@ def execute_selection(
     backend: Backend = "local",
     progress: bool = True,
     address: str | None = None,
-    workers: int = 1,
+    workers: int | Literal["auto"] = 1,
 ) -> dict[str, float]:
     """Run every unfinished job of the table (resumable, as ``retain reproduce``)."""
     out = Path(out)

@@ -23,7 +23,7 @@ import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from retain.engine.profiles import FACTORS, PROFILES, apply_overrides, flatten, profile_config
 from retain.experiments.figures import SCALE_SPECS, Run, ScaleSpec
@@ -311,7 +311,7 @@ def execute(
     backend: Backend = "local",
     progress: bool = True,
     address: str | None = None,
-    workers: int = 1,
+    workers: int | Literal["auto"] = 1,
 ) -> dict[str, float]:
     """Run every unfinished job of ``study`` into ``out`` (resuming); refuses a directory that
     holds another study, scale or seed. Returns {"done", "ran", "seconds"}."""

@@ -25,9 +25,10 @@ from typing import Literal
 import numpy as np
 from tqdm.auto import tqdm
 
+from retain._resources import available_bytes
 from retain.compile_cache import active_compile_cache, enable_compile_cache
 from retain.engine.config import TrainConfig
-from retain.engine.driver import relative_cost, require_fits_in_memory, run
+from retain.engine.driver import estimate_bytes, relative_cost, require_fits_in_memory, run
 from retain.engine.profiles import PROFILES
 from retain.engine.results import RunResult, read_result, write_result
 from retain.experiments.figures import FIGURES, SCALE_SPECS, Run, all_runs, figures
@@ -136,7 +137,8 @@ def _train_job(config, trials: tuple[int, int], cache: str | None = None) -> Run
 
 
 def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> None:
-    """Run jobs as Ray tasks (one CPU each); the driver writes each result as it arrives."""
+    """Run jobs as Ray tasks (one CPU each), longest first; the driver writes each result as it
+    arrives."""
     import ray  # optional dependency: only this backend needs it
 
     started_here = not ray.is_initialized()
@@ -145,7 +147,10 @@ def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> 
     try:
         task = ray.remote(num_cpus=1)(_train_job)
         cache = active_compile_cache()
-        pending = {task.remote(job.run.config, (job.first, job.last), cache): job for job in todo}
+        pending = {
+            task.remote(job.run.config, (job.first, job.last), cache): job
+            for job in longest_first(todo)
+        }
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             job = pending.pop(ready[0])
@@ -155,6 +160,33 @@ def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> 
     finally:
         if started_here:
             ray.shutdown()
+
+
+def usable_cores() -> int:
+    """The number of CPU cores this process may run on (its affinity where the platform has
+    one, else the machine's count)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def resolve_workers(workers: int | str) -> int:
+    """``workers`` as a count: an int >= 1 as given, "auto" = :func:`usable_cores`.
+    ValueError naming the value otherwise."""
+    if workers == "auto":
+        return usable_cores()
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1 or 'auto', got {workers!r}")
+    return workers
+
+
+def _affordable_workers(todo: list[Job], workers: int) -> int:
+    """The most workers, up to ``workers``, whose largest jobs fit in memory at once."""
+    need = max((estimate_bytes(job.run.config, job.last - job.first) for job in todo), default=0)
+    available = available_bytes()
+    if available is None or need == 0:
+        return workers
+    return max(1, min(workers, available // need))
 
 
 def worker_cores(workers: int) -> list[tuple[int, ...] | None]:
@@ -220,7 +252,7 @@ def execute_jobs(
     backend: Backend = "local",
     progress: bool = True,
     address: str | None = None,
-    workers: int = 1,
+    workers: int | Literal["auto"] = 1,
     record: Callable[[], None] | None = None,
 ) -> dict[str, float]:
     """Run every job of ``jobs`` not already done in ``out``; see :func:`execute`.
@@ -231,11 +263,13 @@ def execute_jobs(
         raise ValueError(f"unknown backend {backend!r}; available: {BACKENDS}")
     if address is not None and backend != "ray":
         raise ValueError("--address is for --backend ray")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    auto = workers == "auto"
+    workers = 1 if auto and backend != "local" else resolve_workers(workers)
     if workers > 1 and backend != "local":
         raise ValueError("--workers is for --backend local (Ray schedules its own workers)")
     todo = [job for job in jobs if not is_done(job, out)]
+    if auto:  # one per core, as many as there are jobs and as fit in memory together
+        workers = _affordable_workers(todo, min(workers, max(len(todo), 1)))
     if backend == "local":  # the largest jobs running at once must fit (Ray: per worker)
         largest: dict[TrainConfig, int] = {}
         for job in todo:
@@ -278,14 +312,14 @@ def execute(
     backend: Backend = "local",
     progress: bool = True,
     address: str | None = None,
-    workers: int = 1,
+    workers: int | Literal["auto"] = 1,
     profile: str = "paper-text",
 ) -> dict[str, float]:
     """Run every unfinished job; returns {"done": already done, "ran": run now, "seconds": ...}.
 
     ``backend="ray"`` runs the jobs as Ray tasks on the cluster at ``address`` (a local Ray
-    instance when None); ``workers=N`` runs N local jobs at once. Results are the same for every
-    backend and worker count for the same seed.
+    instance when None); ``workers=N`` runs N local jobs at once ("auto": one per core).
+    Results are the same for every backend and worker count for the same seed.
     """
     out = Path(out)
     if profile not in PROFILES:
