@@ -9,7 +9,10 @@ Measured in one run, on the same machine:
     steps calling a jitted actor and a jitted env step, the imperative ReplayMemory, and one
     jitted DDPG update per call; measured on a few episodes of one trial, times 30.
 
-    .venv/bin/python benchmarks/engine.py [--episodes 40] [--trials 30]
+With ``--one-core`` everything runs pinned to one core, as each ``--workers`` job does (the
+straightforward loop is mostly single-threaded Python either way).
+
+    .venv/bin/python benchmarks/engine.py [--episodes 40] [--trials 30] [--one-core]
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import os
 import time
 
 import jax
@@ -111,10 +115,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=40, help="episodes measured per run")
     parser.add_argument("--trials", type=int, default=30)
+    parser.add_argument("--one-core", action="store_true", help="pin everything to one core")
     args = parser.parse_args()
+    if args.one_core:  # before JAX starts its CPU backend, so that it sizes its pool to one core
+        os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:1])
     print(
         f"jax {jax.__version__} on {jax.devices()[0].platform}; {args.trials} trials, "
-        f"{args.episodes} episodes measured per configuration (paper settings otherwise)\n"
+        f"{args.episodes} episodes measured per configuration (paper settings otherwise)"
+        f"{'; pinned to one core' if args.one_core else ''}\n"
     )
     base = TrainConfig(trials=args.trials, episodes=args.episodes)
     kinds = {

@@ -11,7 +11,10 @@ Prints, measured in this run:
   * the per-episode split of that time between rollout, memory inserts, updates and
     evaluation, each phase timed alone as the same vmapped compiled function the engine runs.
 
-    .venv/bin/python benchmarks/roofline.py [--trials 10] [--episodes 40]
+With ``--one-core`` the engine runs pinned to one core, as each ``--workers`` job does, and is
+compared with the one-core peak (one such job per core then uses the machine in proportion).
+
+    .venv/bin/python benchmarks/roofline.py [--trials 10] [--episodes 40] [--one-core]
 """
 
 from __future__ import annotations
@@ -151,12 +154,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--episodes", type=int, default=40)
+    parser.add_argument(
+        "--one-core", action="store_true", help="pin the engine to one core, as a worker runs"
+    )
     args = parser.parse_args()
     from retain.engine.driver import run
 
     cores = sorted(os.sched_getaffinity(0))
     peak_one = measured_peak(cores[:1])
     peak_all = measured_peak(cores)
+    if args.one_core:  # before JAX starts its CPU backend, so that it sizes its pool to one core
+        os.sched_setaffinity(0, cores[:1])
+    peak = peak_one if args.one_core else peak_all
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {len(cores)} core(s)")
     print(
         f"achieved fp32 peak (2048^2 matmul): 1 core {peak_one:,.1f} GFlop/s, "
@@ -181,12 +190,17 @@ def main() -> None:
         split = " / ".join(f"{100 * v / total:.0f}%" for v in p.values())
         print(
             f"{kind:<18}{per_episode:>11.4f}{work / 1e6:>15,.1f}{gflops:>10.2f}"
-            f"{100 * gflops / peak_all:>8.2f}%   {split}"
+            f"{100 * gflops / peak:>8.2f}%   {split}"
         )
     print(
         f"\n({args.trials} vmapped trials, paper settings: 200 steps, 100 updates of 16 per "
         "episode; the split times each phase alone, so it sums to about the episode time)"
     )
+    if args.one_core:
+        print(
+            f"engine pinned to one core, 'of peak' against the one-core peak; one such job per "
+            f"core ({len(cores)} cores) reaches the same fraction of the {len(cores)}-core peak"
+        )
 
 
 if __name__ == "__main__":

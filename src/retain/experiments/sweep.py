@@ -194,9 +194,9 @@ def worker_cores(workers: int) -> list[tuple[int, ...] | None]:
     split into ``workers`` disjoint, equal groups; None for each (no pinning) where the platform
     cannot pin or there are fewer cores than workers.
 
-    Pinned, each worker's XLA sizes its thread pool to its own cores: on 2 cores, two pinned
-    single-thread jobs train 1.1x faster each than two unpinned jobs that share both cores
-    (benchmarks/engine.py), since XLA's threads gain little on these small networks."""
+    Pinned, each worker's XLA sizes its thread pool to its own cores: on 2 cores, four jobs took
+    13.5 s on two pinned workers against 15.4 s on two that share both cores and 23.4 s one at
+    a time (benchmarks/workers.py); XLA's threads gain little on these small networks."""
     if not hasattr(os, "sched_getaffinity"):
         return [None] * workers
     cores = sorted(os.sched_getaffinity(0))
