@@ -295,3 +295,12 @@ def test_workers_auto_is_one_per_core_and_bad_counts_are_refused(tmp_path, capsy
         cli.main(["reproduce", "fig3", "--scale", "smoke", "--workers", "0", "--out", str(out)])
     assert "workers must be an int >= 1 or 'auto', got 0" in capsys.readouterr().err
     assert not out.exists()  # refused before any work
+
+
+def test_worker_core_groups_cover_every_core_in_near_equal_parts(monkeypatch):
+    if not hasattr(os, "sched_getaffinity"):
+        pytest.skip("this platform cannot pin processes")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3, 4, 5, 6})
+    assert worker_cores(3) == [(0, 1, 2), (3, 4), (5, 6)]
+    assert worker_cores(7) == [(c,) for c in range(7)]
+    assert worker_cores(1) == [tuple(range(7))]

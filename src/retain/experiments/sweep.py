@@ -191,8 +191,8 @@ def _affordable_workers(todo: list[Job], workers: int) -> int:
 
 def worker_cores(workers: int) -> list[tuple[int, ...] | None]:
     """The CPU cores each of ``workers`` local processes is pinned to: this process's cores
-    split into ``workers`` disjoint, equal groups; None for each (no pinning) where the platform
-    cannot pin or there are fewer cores than workers.
+    split into ``workers`` disjoint, contiguous groups whose sizes differ by at most one; None
+    for each (no pinning) where the platform cannot pin or there are fewer cores than workers.
 
     Pinned, each worker's XLA sizes its thread pool to its own cores: on 2 cores, four jobs took
     13.5 s on two pinned workers against 15.4 s on two that share both cores and 23.4 s one at
@@ -202,8 +202,9 @@ def worker_cores(workers: int) -> list[tuple[int, ...] | None]:
     cores = sorted(os.sched_getaffinity(0))
     if len(cores) < workers:
         return [None] * workers
-    per = len(cores) // workers
-    return [tuple(cores[i * per : (i + 1) * per]) for i in range(workers)]
+    per, extra = divmod(len(cores), workers)  # the first `extra` groups get one core more
+    starts = [i * per + min(i, extra) for i in range(workers + 1)]
+    return [tuple(cores[starts[i] : starts[i + 1]]) for i in range(workers)]
 
 
 def _pin_worker(cores: multiprocessing.Queue) -> None:
