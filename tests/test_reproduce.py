@@ -304,3 +304,12 @@ def test_worker_core_groups_cover_every_core_in_near_equal_parts(monkeypatch):
     assert worker_cores(3) == [(0, 1, 2), (3, 4), (5, 6)]
     assert worker_cores(7) == [(c,) for c in range(7)]
     assert worker_cores(1) == [tuple(range(7))]
+
+
+def test_workers_report_their_trial_episodes_to_a_second_bar(tmp_path, capsys):
+    jobs = plan("fig3", "smoke")  # 3 jobs of 2 trials x 6 episodes
+    done = sweep.execute_jobs(jobs, tmp_path / "out", progress=True, workers=2)
+    assert done["ran"] == 3
+    err = capsys.readouterr().err
+    assert "trial-episodes" in err and "36.0/36.0" in err  # every trial-episode reported
+    assert "jobs" in err and "3/3" in err

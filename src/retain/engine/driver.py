@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -151,14 +152,16 @@ def run(
     progress: bool = True,
     vmapped: bool = True,
     trials: tuple[int, int] | None = None,
+    report: Callable[[int], None] | None = None,
 ) -> RunResult:
     """Train the trials of ``config`` with a progress bar; returns numpy metrics.
 
     ``trials=(i0, i1)`` trains only trials i0..i1-1 (with the keys they have in the full run),
     so a sweep can split a configuration into jobs. ``vmapped=False`` runs the trials one after
-    the other (the per-trial loop the benchmark compares against).
+    the other (the per-trial loop the benchmark compares against). ``report(n)`` is called
+    after each block with the trial-episodes it trained (a worker's progress, for its driver).
     """
-    return _run_lanes([config], progress, vmapped, trials, fused=False)[0]
+    return _run_lanes([config], progress, vmapped, trials, fused=False, report=report)[0]
 
 
 def fusable(a: TrainConfig, b: TrainConfig) -> bool:
@@ -196,6 +199,7 @@ def _run_lanes(
     vmapped: bool,
     trials: tuple[int, int] | None,
     fused: bool,
+    report: Callable[[int], None] | None = None,
 ) -> list[RunResult]:
     config = configs[0]
     i0, i1 = (0, config.trials) if trials is None else trials
@@ -240,7 +244,10 @@ def _run_lanes(
                 general.append(g)
                 rewards.append(r)
                 saturated.append(sat)
-                bar.update(config.eval_every * (len(batch_keys) if vmapped else 1))
+                done = config.eval_every * (len(batch_keys) if vmapped else 1)
+                bar.update(done)
+                if report is not None:
+                    report(done)
                 bar.set_postfix(task=f"{float(jnp.mean(t)):.2f}", gen=f"{float(jnp.mean(g)):.2f}")
             for i, mem in enumerate(trial.passive):
                 states = np.asarray(mem.storage.state)

@@ -17,10 +17,11 @@ import contextlib
 import dataclasses
 import multiprocessing
 import os
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -126,14 +127,18 @@ def _write_sweep_file(
     write_json(out / "sweep.json", record)
 
 
-def _train_job(config, trials: tuple[int, int], cache: str | None = None) -> RunResult:
+def _train_job(
+    config, trials: tuple[int, int], cache: str | None = None, episodes_done=None
+) -> RunResult:
     """One job's training, as run by a worker (no files: the driver writes the results);
-    ``cache``: the driver's compile cache directory, which the worker shares if it can."""
+    ``cache``: the driver's compile cache directory, which the worker shares if it can;
+    ``episodes_done``: a queue that gets the trial-episodes trained after each block."""
     if cache is not None:
         # A directory this node cannot create (a Ray node elsewhere) only means compiling.
         with contextlib.suppress(ValueError):
             enable_compile_cache(cache)
-    return run(config, progress=False, trials=trials)
+    report = None if episodes_done is None else episodes_done.put
+    return run(config, progress=False, trials=trials, report=report)
 
 
 def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> None:
@@ -228,11 +233,16 @@ def _execute_pool(todo: list[Job], out: Path, workers: int, bar: tqdm) -> None:
     groups = context.Queue()
     for group in worker_cores(workers):
         groups.put(group)
-    with concurrent.futures.ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_pin_worker, initargs=(groups,)
-    ) as pool:
+    with (
+        _episodes_bar(todo, context, bar.disable) as episodes_done,
+        concurrent.futures.ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_pin_worker, initargs=(groups,)
+        ) as pool,
+    ):
         pending = {
-            pool.submit(_train_job, job.run.config, (job.first, job.last), cache): job
+            pool.submit(
+                _train_job, job.run.config, (job.first, job.last), cache, episodes_done
+            ): job
             for job in longest_first(todo)
         }
         try:
@@ -245,6 +255,35 @@ def _execute_pool(todo: list[Job], out: Path, workers: int, bar: tqdm) -> None:
             for future in pending:
                 future.cancel()
             raise
+
+
+@contextlib.contextmanager
+def _episodes_bar(todo: list[Job], context, disable: bool) -> Iterator[Any]:
+    """A second progress bar, of the trial-episodes the workers have trained, fed through the
+    queue this yields (None, and no bar, when progress is off)."""
+    if disable:
+        yield None
+        return
+    total = sum((job.last - job.first) * job.run.config.episodes for job in todo)
+    with (
+        context.Manager() as manager,
+        tqdm(total=total, desc="trial-episodes", unit="ep", unit_scale=True, position=1) as bar,
+    ):
+        queue = manager.Queue()
+
+        def drain() -> None:
+            with contextlib.suppress(EOFError, OSError):  # the manager gone (e.g. Ctrl-C)
+                while (done := queue.get()) is not None:
+                    bar.update(done)
+
+        reader = threading.Thread(target=drain, daemon=True)
+        reader.start()
+        try:
+            yield queue
+        finally:
+            with contextlib.suppress(EOFError, OSError):
+                queue.put(None)
+            reader.join(timeout=10)
 
 
 def execute_jobs(
