@@ -281,14 +281,15 @@ def test_workers_auto_is_one_per_core_and_bad_counts_are_refused(tmp_path, capsy
         with pytest.raises(ValueError, match="workers must be an int >= 1 or 'auto'"):
             resolve_workers(bad)
     jobs = plan("fig3", "paper")  # 10 trials x 2000 episodes each
-    assert _affordable_workers(jobs, 2) <= 2
+    largest = {job.run.config: job.last - job.first for job in jobs}
+    assert _affordable_workers(largest, 2) <= 2
     with mock.patch.object(sweep, "available_bytes", lambda: None):
-        assert _affordable_workers(jobs, 64) == 64  # memory unknown: one per core
+        assert _affordable_workers(largest, 64) == 64  # memory unknown: one per core
     need = estimate_bytes(jobs[0].run.config, 10)
     with mock.patch.object(sweep, "available_bytes", lambda: 3 * need + 1):
-        assert _affordable_workers(jobs, 64) == 3  # as many as fit at once
+        assert _affordable_workers(largest, 64) == 3  # as many as fit at once
     with mock.patch.object(sweep, "available_bytes", lambda: need // 2):
-        assert _affordable_workers(jobs, 64) == 1
+        assert _affordable_workers(largest, 64) == 1
     command = tyro.cli(cli.ReproduceCommand, args=["--workers", "auto"])
     assert command.workers == "auto"
     with pytest.raises(SystemExit):

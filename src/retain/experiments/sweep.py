@@ -167,12 +167,17 @@ def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> 
             ray.shutdown()
 
 
+def _affinity() -> list[int] | None:
+    """The cores this process may run on, sorted; None where the platform cannot tell (nor
+    pin)."""
+    return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+
+
 def usable_cores() -> int:
     """The number of CPU cores this process may run on (its affinity where the platform has
     one, else the machine's count)."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
+    cores = _affinity()
+    return len(cores) if cores is not None else os.cpu_count() or 1
 
 
 def resolve_workers(workers: int | str) -> int:
@@ -185,9 +190,10 @@ def resolve_workers(workers: int | str) -> int:
     return workers
 
 
-def _affordable_workers(todo: list[Job], workers: int) -> int:
-    """The most workers, up to ``workers``, whose largest jobs fit in memory at once."""
-    need = max((estimate_bytes(job.run.config, job.last - job.first) for job in todo), default=0)
+def _affordable_workers(largest: dict[TrainConfig, int], workers: int) -> int:
+    """The most workers, up to ``workers``, whose largest jobs fit in memory at once;
+    ``largest``: each config's largest job, in trials."""
+    need = max((estimate_bytes(config, trials) for config, trials in largest.items()), default=0)
     available = available_bytes()
     if available is None or need == 0:
         return workers
@@ -202,10 +208,8 @@ def worker_cores(workers: int) -> list[tuple[int, ...] | None]:
     Pinned, each worker's XLA sizes its thread pool to its own cores: on 2 cores, four jobs took
     13.5 s on two pinned workers against 15.4 s on two that share both cores and 23.4 s one at
     a time (benchmarks/workers.py); XLA's threads gain little on these small networks."""
-    if not hasattr(os, "sched_getaffinity"):
-        return [None] * workers
-    cores = sorted(os.sched_getaffinity(0))
-    if len(cores) < workers:
+    cores = _affinity()
+    if cores is None or len(cores) < workers:
         return [None] * workers
     per, extra = divmod(len(cores), workers)  # the first `extra` groups get one core more
     starts = [i * per + min(i, extra) for i in range(workers + 1)]
@@ -308,12 +312,12 @@ def execute_jobs(
     if workers > 1 and backend != "local":
         raise ValueError("--workers is for --backend local (Ray schedules its own workers)")
     todo = [job for job in jobs if not is_done(job, out)]
-    if auto:  # one per core, as many as there are jobs and as fit in memory together
-        workers = _affordable_workers(todo, min(workers, max(len(todo), 1)))
     if backend == "local":  # the largest jobs running at once must fit (Ray: per worker)
         largest: dict[TrainConfig, int] = {}
         for job in todo:
             largest[job.run.config] = max(largest.get(job.run.config, 0), job.last - job.first)
+        if auto:  # one per core, as many as there are jobs and as fit in memory together
+            workers = _affordable_workers(largest, min(workers, max(len(todo), 1)))
         for config, trials in largest.items():
             require_fits_in_memory(config, trials * min(workers, len(todo)))
     if record is not None:
