@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
@@ -131,6 +132,58 @@ def test_repeated_sigkills_then_resume_match_uninterrupted(smoke, tmp_path):
     leftovers = [p.name for p in out.glob("runs/*/.*")]
     assert not leftovers, leftovers
     print(f"survived {kills} SIGKILLs; jobs finished before each: {finished_before_each_kill}")
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every live descendant of ``pid`` (Linux /proc)."""
+    found, frontier = set(), [pid]
+    while frontier:
+        parent = frontier.pop()
+        for task in Path(f"/proc/{parent}/task").glob("*"):
+            try:
+                children = (task / "children").read_text().split()
+            except OSError:
+                continue
+            for child in map(int, children):
+                if child not in found:
+                    found.add(child)
+                    frontier.append(child)
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigkilled_driver_leaves_no_worker_running(tmp_path):
+    """A driver killed outright takes its workers (and the progress manager) with it at once;
+    they do not go on compiling and training the jobs they held (cold compile: seconds each)."""
+    command = [sys.executable, "-m", "retain.cli", "reproduce", "fig3", "--scale", "smoke"]
+    command += ["--out", str(tmp_path / "out"), "--workers", "2"]
+    env = {**os.environ, "RETAIN_COMPILE_CACHE": "off"}
+    process = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while len(children := _descendants(process.pid)) < 3:  # 2 workers and the manager
+            assert process.poll() is None and time.monotonic() < deadline, "no workers started"
+            time.sleep(0.05)
+        time.sleep(2.0)  # the workers are importing JAX or compiling their first job
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait()
+        deadline = time.monotonic() + 3
+        while (left := {pid for pid in children if _alive(pid)}) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not left, f"still running after the driver died: {sorted(left)}"
+    finally:
+        for pid in _descendants(process.pid) | children:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
 
 
 def test_report_rerenders_and_refuses_foreign_dirs(smoke, tmp_path, capsys):

@@ -14,9 +14,13 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import ctypes
 import dataclasses
 import multiprocessing
+import multiprocessing.managers
 import os
+import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -216,8 +220,20 @@ def worker_cores(workers: int) -> list[tuple[int, ...] | None]:
     return [tuple(cores[starts[i] : starts[i + 1]]) for i in range(workers)]
 
 
-def _pin_worker(cores: multiprocessing.Queue) -> None:
-    """Pool initializer: pin this worker to the next free group of cores, before JAX starts."""
+def _die_with_parent(parent: int) -> None:
+    """Have Linux send this process SIGTERM when its parent dies, so that a driver killed
+    outright (SIGKILL, a lost terminal) leaves no workers training; elsewhere a no-op."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1: PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the parent died before we asked
+        os._exit(1)
+
+
+def _pin_worker(cores: multiprocessing.Queue, parent: int) -> None:
+    """Pool initializer: die with the driver, and pin this worker to the next free group of
+    cores before JAX starts."""
+    _die_with_parent(parent)
     group = cores.get()
     if group is not None:
         os.sched_setaffinity(0, group)
@@ -240,7 +256,7 @@ def _execute_pool(todo: list[Job], out: Path, workers: int, bar: tqdm) -> None:
     with (
         _episodes_bar(todo, context, bar.disable) as episodes_done,
         concurrent.futures.ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_pin_worker, initargs=(groups,)
+            workers, mp_context=context, initializer=_pin_worker, initargs=(groups, os.getpid())
         ) as pool,
     ):
         pending = {
@@ -269,8 +285,10 @@ def _episodes_bar(todo: list[Job], context, disable: bool) -> Iterator[Any]:
         yield None
         return
     total = sum((job.last - job.first) * job.run.config.episodes for job in todo)
+    manager = multiprocessing.managers.SyncManager(ctx=context)
+    manager.start(_die_with_parent, (os.getpid(),))
     with (
-        context.Manager() as manager,
+        manager,
         tqdm(total=total, desc="trial-episodes", unit="ep", unit_scale=True, position=1) as bar,
     ):
         queue = manager.Queue()
