@@ -46,6 +46,77 @@ def test_driver_equals_pure_single_program():
     np.testing.assert_array_equal(driven.train_reward, np.asarray(pure.train_reward))
 
 
+# Every field a stage could read, off its default: if training.UNREAD_BY wrongly listed one as
+# unread by a stage, the staged driver would train a different config than the single program.
+EVERYTHING_CHANGED = dict(
+    trials=2,
+    episodes=4,
+    eval_every=2,
+    steps=25,
+    n_coils=2,
+    substeps=3,
+    coil_origin=0.0,
+    rail_bounce=0.001,
+    rail_penalty=10.0,
+    reward_scale=0.1,
+    replacement=False,
+    capacity=60,
+    uniform_capacity=40,
+    seed=3,
+    ddpg=DDPGConfig(
+        actor_hidden=(20, 10),
+        critic_state_hidden=15,
+        critic_hidden=(12, 8),
+        actor_lr=3e-4,
+        critic_lr=2e-3,
+        gamma=0.9,
+        tau=0.05,
+        batch_size=8,
+        updates_per_episode=7,
+        last_layer_init="fan_in",
+    ),
+    exploration=ExplorationConfig(
+        process="random_walk",
+        walk_decay=0.01,
+        walk_scale=0.4,
+        schedule="linear",
+        slope=0.2,
+        floor=0.3,
+        stop_episode=3,
+    ),
+)
+
+
+@pytest.mark.parametrize(
+    "layout",
+    [dict(memory="dual", beta=0.4), dict(memory="hypothetical", alpha=0.3, passive=True)],
+    ids=["dual", "hypothetical-passive"],
+)
+def test_staged_driver_equals_single_program_with_every_field_changed(layout):
+    config = TrainConfig(**EVERYTHING_CHANGED, **layout)
+    driven, pure = run(config, progress=False), train_trials(config)
+    for name in ("task", "generalization", "train_reward", "saturation"):
+        np.testing.assert_array_equal(getattr(driven, name), np.asarray(getattr(pure, name)))
+
+
+def test_stages_are_shared_by_configs_that_differ_elsewhere():
+    from retain.engine import driver
+
+    driver.clear_compiled()
+    for config in (SMALL, small(memory="dual"), small(coil_origin=0.0), small(reward_scale=0.5)):
+        run(config, progress=False)
+    info = driver._compiled_stage.cache_info()
+    # act: the default physics, coils, reward scale (dual shares FIFO's); remember: fifo, dual
+    # (without a writer, physics does not matter to them); update: fifo, dual; evaluate:
+    # default, coils (the reward scale is not what it reports)
+    assert (info.misses, info.hits) == (3 + 2 + 2 + 2, 16 - 9)
+    hypothetical = small(memory="hypothetical")
+    for config in (hypothetical, dataclasses.replace(hypothetical, coil_origin=0.0)):
+        run(config, progress=False)
+    # its writer runs the model: one remember per physics; act, update, evaluate shared
+    assert driver._compiled_stage.cache_info().misses == 9 + 2
+
+
 def test_driver_init_equals_init_trial_and_shares_the_networks_program():
     import jax
 

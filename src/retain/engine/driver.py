@@ -1,13 +1,17 @@
 """Drive the engine with progress: :func:`run`.
 
-:func:`run` calls the same compiled block function as :func:`~retain.engine.training.train`,
-one block (``eval_every`` episodes of every trial) per call, so it can show progress; the
-results are bit-identical to the pure, single-program ``train_trials``. Results directories are
-written and read by :mod:`retain.engine.results`.
+:func:`run` trains the episodes of :func:`~retain.engine.training.train` from Python, one
+compiled stage of an episode at a time (act, remember, update; an evaluation after every
+``eval_every`` episodes), so it can show progress and so that configurations share the stages
+they have in common (the rollout of a task, the updates of a memory layout): a study's
+variants compile a fraction of what whole programs would. The results are bit-identical to
+the pure, single-program ``train_trials`` (tested, with every config field changed). Results
+directories are written and read by :mod:`retain.engine.results`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from collections.abc import Callable
@@ -25,16 +29,19 @@ from retain.engine.results import RunResult
 from retain.engine.training import (
     Metrics,
     TrialState,
+    act,
     assemble_trial,
-    block,
     evaluate,
     init_trial,
     knobs,
     observer_names,
+    remember,
     split_trial_key,
+    stage_config,
     structural,
     task_dims,
     trial_keys,
+    update,
 )
 from retain.memory.retention import KDE, RunningKDE
 
@@ -51,7 +58,8 @@ __all__ = [
 
 
 def compiled(config: TrainConfig, vmapped: bool = True, lane_knobs: bool = False):
-    """(init(keys, knobs), evaluate, block) for ``config``, jitted, over trials if ``vmapped``.
+    """(init(keys, knobs), evaluate(actor), block(trial)) for ``config``, over trials if
+    ``vmapped``: block runs training.block one compiled stage at a time.
 
     Configs that differ only in traced values (α, β) share one compiled program. With
     ``lane_knobs`` the knobs carry the trials axis too (one α/β per trial: fused configs).
@@ -64,17 +72,31 @@ def compiled(config: TrainConfig, vmapped: bool = True, lane_knobs: bool = False
 COMPILED_KEPT = 8
 
 
+#: DDPGConfig fields that ddpg.init does not read.
+_NOT_READ_BY_INIT = ("actor_lr", "critic_lr", "gamma", "tau", "batch_size", "updates_per_episode")
+
+
 @functools.lru_cache(maxsize=COMPILED_KEPT)
 def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
-    agent = _compiled_agent_init(config.ddpg, *task_dims(config), vmapped)
+    # the networks' init reads only their sizes and init (Adam's state starts at zero, whatever
+    # the learning rate), so e.g. the updates-per-episode variants share it
+    networks = dataclasses.replace(
+        config.ddpg, **{name: getattr(DDPGConfig(), name) for name in _NOT_READ_BY_INIT}
+    )
+    agent = _compiled_agent_init(networks, *task_dims(config), vmapped)
     assemble = functools.partial(assemble_trial, config)
-    ev = lambda trial: evaluate(config, trial.agent.actor)  # noqa: E731
-    step = functools.partial(block, config)
     split = split_trial_key
     if vmapped:
         assemble = jax.vmap(assemble, in_axes=(0, 0, 0 if lane_knobs else None))
-        ev, step, split = jax.vmap(ev), jax.vmap(step), jax.vmap(split)
+        split = jax.vmap(split)
     assemble, split = jax.jit(assemble), jax.jit(split)
+    # The episode's three stages and the evaluation, each its own program keyed by only the
+    # fields it reads (training.stage_config): configs that differ elsewhere share it, e.g.
+    # one rollout for every memory layout of a task, one update for every physics variant.
+    acting = _compiled_stage("act", stage_config(config, "act"), vmapped)
+    remembering = _compiled_stage("remember", stage_config(config, "remember"), vmapped)
+    updating = _compiled_stage("update", stage_config(config, "update"), vmapped)
+    evaluating = _compiled_stage("evaluate", stage_config(config, "evaluate"), vmapped)
 
     def init(keys: jax.Array, knob) -> TrialState:
         """training.init_trial, in three compiled parts: the networks' part (several seconds
@@ -83,7 +105,65 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         k_agent, k_run = split(keys)
         return assemble(agent(k_agent), k_run, knob)
 
-    return init, jax.jit(ev), jax.jit(step, donate_argnums=0)
+    def step(trial: TrialState) -> tuple[TrialState, Metrics]:
+        """training.block, one stage program at a time (same bits as one program, tested)."""
+        rewards = []
+        for _ in range(config.eval_every):
+            acted = acting(trial.agent.actor, trial.episode, trial.noise, trial.key)
+            memories, passive = remembering(
+                trial.agent,
+                trial.memories,
+                trial.passive,
+                trial.knobs,
+                acted.experiences,
+                acted.k_writer,
+                acted.k_memories,
+            )
+            agent, memories, done = updating(
+                trial.agent, memories, trial.knobs, trial.episode, acted.k_learn
+            )
+            trial = trial._replace(
+                agent=agent,
+                memories=memories,
+                passive=passive,
+                key=acted.key,
+                noise=acted.noise,
+                episode=done,
+            )
+            rewards.append(acted.train_reward)
+        task, general, saturated = evaluating(trial.agent.actor)
+        return trial, Metrics(task, general, jnp.stack(rewards, axis=-1), saturated)
+
+    return init, evaluating, step
+
+
+#: Which arguments each stage's program may overwrite in place: the memories it writes and the
+#: networks it updates.
+_DONATED = {"act": (), "remember": (1, 2), "update": (0, 1), "evaluate": ()}
+_STAGES = {"act": act, "remember": remember, "update": update}
+
+
+@functools.lru_cache(maxsize=4 * COMPILED_KEPT)
+def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
+    """One stage of :func:`training.episode` (or the evaluation) for ``config``, as a jitted
+    one-step loop body (see :func:`_loop_body`), over trials if ``vmapped``."""
+    if name == "evaluate":
+        stage = lambda actor: evaluate(config, actor)  # noqa: E731
+    else:
+        stage = _loop_body(functools.partial(_STAGES[name], config))
+    return jax.jit(jax.vmap(stage) if vmapped else stage, donate_argnums=_DONATED[name])
+
+
+def _loop_body(stage: Callable) -> Callable:
+    """``stage`` run as the body of a one-step ``lax.scan``. XLA then compiles it as it does
+    inside the single program's episode loop, with the same bits; compiled on its own, it may
+    round a few network weights differently (measured)."""
+
+    def looped(*args):
+        _, out = jax.lax.scan(lambda carry, _: (carry, stage(*carry)), args, None, length=1)
+        return jax.tree_util.tree_map(lambda x: x[0], out)
+
+    return looped
 
 
 @functools.lru_cache(maxsize=COMPILED_KEPT)
@@ -101,6 +181,7 @@ def clear_compiled() -> None:
     from retain.envs import magman, pendulum, vector
 
     _compiled.cache_clear()
+    _compiled_stage.cache_clear()
     _compiled_agent_init.cache_clear()
     for cached in (vector._compiled_step, magman._float64_transition, pendulum._float64_transition):
         cached.cache_clear()
@@ -236,7 +317,7 @@ def _run_lanes(
         passive: list[list[np.ndarray]] = [[] for _ in observers]
         for batch_keys, batch_knobs in batches:
             trial = init(batch_keys, batch_knobs)
-            task0, general0, saturation0 = ev(trial)
+            task0, general0, saturation0 = ev(trial.agent.actor)
             task, general, rewards, saturated = [task0], [general0], [], [saturation0]
             for _ in range(blocks):
                 trial, (t, g, r, sat) = step(trial)

@@ -13,9 +13,11 @@ Read top to bottom, one trial is:
         evaluate
 
 ``train`` is ``vmap``ped over trials, so all trials of a configuration are one compiled
-program. :func:`run` drives the same block function from Python, one block per call, to show
-progress; both give bit-identical results. Everything runs in JAX's x64 mode so that KDE
-densities are float64; networks, physics and stored experiences are float32.
+program. An episode is three stages (:func:`act`, :func:`remember`, :func:`update`), each a
+pure function of only what it reads; :func:`~retain.engine.driver.run` compiles each alone
+(keyed by :func:`stage_config`) and calls them from Python, to show progress and to share them
+between configurations; both give bit-identical results. Everything runs in JAX's x64 mode so
+that KDE densities are float64; networks, physics and stored experiences are float32.
 """
 
 from __future__ import annotations
@@ -45,9 +47,11 @@ Array = jax.Array
 F32 = jnp.float32
 
 __all__ = [
+    "Acted",
     "Metrics",
     "Setup",
     "TrialState",
+    "act",
     "assemble_trial",
     "block",
     "episode",
@@ -57,15 +61,18 @@ __all__ = [
     "learn",
     "observer_names",
     "policy",
+    "remember",
     "rollout",
     "saturation",
     "setup",
     "split_trial_key",
+    "stage_config",
     "structural",
     "task_dims",
     "train",
     "train_trials",
     "trial_keys",
+    "update",
 ]
 
 
@@ -219,14 +226,20 @@ def rollout(
     ``steps``, rewards as the learner sees them), the mean eq. 10 reward per step, and the
     noise at the episode's end (A,).
     """
+    return _rollout(config, trial.agent.actor, trial.episode, trial.noise, key)
+
+
+def _rollout(
+    config: TrainConfig, actor: ddpg.Params, episode: Array, noise: Array, key: Array
+) -> tuple[core.Experience, Array, Array]:
     params = setup(config).params
-    epsilon = config.exploration.scale(trial.episode)
+    epsilon = config.exploration.scale(episode)
     keys = jax.random.split(key, config.steps)
 
     def step(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], tuple]:
         state, noise = carry
         noise = config.exploration.step(noise, k)
-        greedy = ddpg.actor_apply(trial.agent.actor, params.state_box.normalize(state))
+        greedy = ddpg.actor_apply(actor, params.state_box.normalize(state))
         action = jnp.clip(greedy + epsilon * noise, -1.0, 1.0)
         current = params.action_box.denormalize(action)
         next_state, reward = params.transition(state, current)
@@ -234,7 +247,7 @@ def rollout(
         explored = jnp.mean(jnp.abs(action - greedy))  # ‖a - μ(s)‖₁ / A, network units
         return (next_state, noise), (state, current, reward, next_state, performance, explored)
 
-    start = (jnp.asarray(params.task_start, F32), config.exploration.start(trial.noise))
+    start = (jnp.asarray(params.task_start, F32), config.exploration.start(noise))
     (_, noise), (states, currents, rewards, next_states, performance, explored) = jax.lax.scan(
         step, start, keys
     )
@@ -259,20 +272,30 @@ def normalized(
 def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
     """The updates after an episode: sample, normalize, DDPG step, TD errors (and replay
     counts, for samplers that read them) back."""
+    agent, memories = _learn(config, trial.agent, trial.memories, trial.knobs, trial.episode, key)
+    return trial._replace(agent=agent, memories=memories)
+
+
+def _learn(
+    config: TrainConfig,
+    agent: ddpg.AgentState,
+    memories: tuple[MemoryState, ...],
+    knob: Knobs,
+    episode: Array,
+    key: Array,
+) -> tuple[ddpg.AgentState, tuple[MemoryState, ...]]:
     s = setup(config)
-    probabilities = s.layout.probabilities(trial.episode, trial.knobs)
+    probabilities = s.layout.probabilities(episode, knob)
     samplers = tuple(m.sampler for m in s.layout.memories)
     updates, batch_size = config.ddpg.updates_per_episode, config.ddpg.batch_size
-    progress = trial.episode.astype(F32) / max(config.episodes - 1, 1)  # 0 first, 1 last
+    progress = episode.astype(F32) / max(config.episodes - 1, 1)  # 0 first, 1 last
     drawn_each_update = config.replacement and not s.layout.plans_episodes
     if drawn_each_update:
         draws = jax.random.split(key, updates)
     elif config.replacement:  # e.g. rank-based PER: ranked once, stratified over the episode
-        draws = plan_episode(
-            trial.memories, samplers, probabilities, key, updates, batch_size, progress
-        )
+        draws = plan_episode(memories, samplers, probabilities, key, updates, batch_size, progress)
     else:  # the episode's batches planned at once, memories fixed during the updates
-        draws = plan_without_replacement(trial.memories, probabilities, key, updates, batch_size)
+        draws = plan_without_replacement(memories, probabilities, key, updates, batch_size)
 
     def one(carry: tuple[ddpg.AgentState, tuple], draw: Array | tuple) -> tuple[tuple, Array]:
         agent, memories = carry
@@ -290,19 +313,25 @@ def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
             memories = core.count_replays(memories, batch.source, batch.indices)
         return (agent, memories), info.critic_loss
 
-    (agent, memories), _ = jax.lax.scan(one, (trial.agent, trial.memories), draws)
-    return trial._replace(agent=agent, memories=memories)
+    (agent, memories), _ = jax.lax.scan(one, (agent, memories), draws)
+    return agent, memories
 
 
 def refresh_td_errors(config: TrainConfig, trial: TrialState) -> tuple[MemoryState, ...]:
     """The passive memories, those whose retention reads |TD errors| (TDE) with them recomputed
     for all their contents by the current networks (they are never replayed, so nothing else
     would update them)."""
+    return _refresh_td_errors(config, trial.agent, trial.passive)
+
+
+def _refresh_td_errors(
+    config: TrainConfig, agent: ddpg.AgentState, passive: tuple[MemoryState, ...]
+) -> tuple[MemoryState, ...]:
     s = setup(config)
     refreshed = []
-    for spec, mem in zip(s.layout.observers, trial.passive, strict=True):
+    for spec, mem in zip(s.layout.observers, passive, strict=True):
         if spec.uses_td_errors:
-            errors = ddpg.td_errors(trial.agent, config.ddpg, *normalized(s.params, mem.storage))
+            errors = ddpg.td_errors(agent, config.ddpg, *normalized(s.params, mem.storage))
             filled = jnp.arange(mem.capacity) < mem.size
             # empty slots keep 0; the fill phase never consults the errors anyway
             mem = mem._replace(td_error=jnp.where(filled, jnp.abs(errors), 0.0).astype(F32))
@@ -310,35 +339,164 @@ def refresh_td_errors(config: TrainConfig, trial: TrialState) -> tuple[MemorySta
     return tuple(refreshed)
 
 
-def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
-    """One whole episode: rollout, memory writes, updates. Returns (trial, mean reward/step)."""
+# The episode in three stages, each a pure function of only what it reads. ``episode``
+# composes them into one program; the driver compiles each alone, so configurations that
+# differ elsewhere share it (the rollout does not depend on the memories, the updates not on
+# the physics' constants).
+
+
+class Acted(NamedTuple):
+    """What :func:`act` returns: the trial's next key, the episode's experiences, its mean eq.
+    10 reward per step, the noise at its end, and the keys of the stages that follow."""
+
+    key: Array
+    experiences: core.Experience
+    train_reward: Array
+    noise: Array
+    k_writer: Array
+    k_memories: Array
+    k_learn: Array
+
+
+def act(config: TrainConfig, actor: ddpg.Params, episode: Array, noise: Array, key: Array) -> Acted:
+    """Stage 1 of an episode: split the trial key, roll out one exploring episode. Reads
+    ``config``'s task, steps and exploration only."""
+    key, k_roll, k_hyp, k_mem, k_learn = jax.random.split(key, 5)
+    experiences, train_reward, noise = _rollout(config, actor, episode, noise, k_roll)
+    return Acted(key, experiences, train_reward, noise, k_hyp, k_mem, k_learn)
+
+
+def remember(
+    config: TrainConfig,
+    agent: ddpg.AgentState,
+    memories: tuple[MemoryState, ...],
+    passive: tuple[MemoryState, ...],
+    knob: Knobs,
+    experiences: core.Experience,
+    k_writer: Array,
+    k_memories: Array,
+) -> tuple[tuple[MemoryState, ...], tuple[MemoryState, ...]]:
+    """Stage 2: the layout's writer (e.g. hypothetical experiences), then the episode written
+    into every memory in order, and into the passive ones (TDE's errors refreshed first)."""
     s = setup(config)
-    key, k_roll, k_hyp, k_mem, k_learn = jax.random.split(trial.key, 5)
-    experiences, train_reward, noise = rollout(config, trial, k_roll)
     layout = s.layout
     if layout.writer is not None:
-        actor = trial.agent.actor
+        actor = agent.actor
         experiences, _ = layout.writer(
-            k_hyp, experiences, alpha=trial.knobs.alpha, policy=lambda x: policy(s.params, actor, x)
+            k_writer, experiences, alpha=knob.alpha, policy=lambda x: policy(s.params, actor, x)
         )
     memories = tuple(
         core.refresh(
             spec.retention,
-            core.add(spec.retention, m, experiences, jax.random.fold_in(k_mem, i))[0],
+            core.add(spec.retention, m, experiences, jax.random.fold_in(k_memories, i))[0],
         )  # refresh: once per episode (e.g. Expl's re-ranking); a no-op for most policies
-        for i, (spec, m) in enumerate(zip(layout.memories, trial.memories, strict=True))
+        for i, (spec, m) in enumerate(zip(layout.memories, memories, strict=True))
     )
-    observed = refresh_td_errors(config, trial)
+    observed = _refresh_td_errors(config, agent, passive)
     passive = tuple(
         core.refresh(
             spec.retention,
-            core.add(spec.retention, m, experiences, jax.random.fold_in(k_mem, 100 + i))[0],
+            core.add(spec.retention, m, experiences, jax.random.fold_in(k_memories, 100 + i))[0],
         )
         for i, (spec, m) in enumerate(zip(layout.observers, observed, strict=True))
     )
-    trial = trial._replace(memories=memories, key=key, passive=passive, noise=noise)
-    trial = learn(config, trial, k_learn)
-    return trial._replace(episode=trial.episode + 1), train_reward
+    return memories, passive
+
+
+def update(
+    config: TrainConfig,
+    agent: ddpg.AgentState,
+    memories: tuple[MemoryState, ...],
+    knob: Knobs,
+    episode: Array,
+    k_learn: Array,
+) -> tuple[ddpg.AgentState, tuple[MemoryState, ...], Array]:
+    """Stage 3: the episode's updates (:func:`learn`); returns the episodes done after it."""
+    agent, memories = _learn(config, agent, memories, knob, episode, k_learn)
+    return agent, memories, episode + 1
+
+
+#: What each stage does not read, by TrainConfig field ("ddpg.x": a DDPGConfig field; "layout":
+#: the memories and their preset fields). :func:`stage_config` resets these to their defaults,
+#: so configurations that differ only there share the stage's compiled program. A field left
+#: out here only costs sharing; one listed wrongly would change results, which the tests of the
+#: staged driver against the single program (``train_trials``) would show.
+UNREAD_BY: dict[str, frozenset[str]] = {
+    "act": frozenset(
+        {"layout", "replacement", "trials", "seed", "episodes", "eval_every"}
+        | {f"ddpg.{f.name}" for f in dataclasses.fields(ddpg.DDPGConfig)}
+    ),
+    "remember": frozenset(
+        {"exploration", "replacement", "trials", "seed", "episodes", "eval_every"}
+        | {"ddpg.actor_lr", "ddpg.critic_lr", "ddpg.tau", "ddpg.batch_size"}
+        | {"ddpg.updates_per_episode", "ddpg.last_layer_init"}
+    ),
+    # the updates learn from the memories: the writer and the passive observers are not read
+    "update": frozenset(
+        {"writer", "observers", "exploration", "steps"}
+        | {"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"}
+        | {"trials", "seed", "eval_every", "ddpg.last_layer_init"}
+    ),
+    # the evaluation reports eq. 10, whatever the learner's reward (scale, rail penalty)
+    "evaluate": frozenset(
+        {"layout", "exploration", "replacement", "trials", "seed", "episodes", "eval_every"}
+        | {"reward_scale", "rail_penalty"}
+        | {f"ddpg.{f.name}" for f in dataclasses.fields(ddpg.DDPGConfig)}
+    ),
+}
+
+
+#: Magman's constants that change neither the state nor the action box (only the dynamics and
+#: the reward).
+_PHYSICS_CONSTANTS = frozenset({"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"})
+
+
+def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
+    """``config`` with the fields that ``stage`` ("act", "remember", "update" or "evaluate")
+    does not read reset to their defaults (see :data:`UNREAD_BY`): the key of its program."""
+    unread = UNREAD_BY[stage]
+    if stage == "remember" and config.layout.writer is None:
+        unread = unread | _PHYSICS_CONSTANTS  # only a writer (hypothetical) runs the model
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    defaults = TrainConfig()
+    changes = {name: getattr(defaults, name) for name in unread if name in fields}
+    if "eval_every" in changes and "episodes" not in unread:
+        changes["eval_every"] = 1  # divides any kept number of episodes
+    presets = {name: f.default for name, f in fields.items() if f.metadata.get("preset")}
+    if "layout" in unread:
+        changes.update(presets, memories=None)
+    elif {"writer", "observers"} <= unread:
+        learned = dataclasses.replace(config.layout, writer=None, observers=())
+        changes.update(presets, memory="custom", memories=learned)
+    ddpg_unread = {name.split(".", 1)[1] for name in unread if name.startswith("ddpg.")}
+    if ddpg_unread:
+        base = ddpg.DDPGConfig()
+        changes["ddpg"] = dataclasses.replace(
+            config.ddpg, **{name: getattr(base, name) for name in ddpg_unread}
+        )
+    return dataclasses.replace(config, **changes)
+
+
+def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
+    """One whole episode: rollout, memory writes, updates. Returns (trial, mean reward/step)."""
+    acted = act(config, trial.agent.actor, trial.episode, trial.noise, trial.key)
+    memories, passive = remember(
+        config,
+        trial.agent,
+        trial.memories,
+        trial.passive,
+        trial.knobs,
+        acted.experiences,
+        acted.k_writer,
+        acted.k_memories,
+    )
+    agent, memories, done = update(
+        config, trial.agent, memories, trial.knobs, trial.episode, acted.k_learn
+    )
+    trial = trial._replace(
+        agent=agent, memories=memories, passive=passive, key=acted.key, noise=acted.noise
+    )
+    return trial._replace(episode=done), acted.train_reward
 
 
 def block(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Metrics]:
