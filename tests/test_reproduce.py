@@ -360,6 +360,21 @@ def test_worker_core_groups_cover_every_core_in_near_equal_parts(monkeypatch):
     assert worker_cores(1) == [tuple(range(7))]
 
 
+def test_worker_pool_computes_the_reports_reference_beside_the_jobs(tmp_path):
+    from retain.experiments import optimal
+
+    out = tmp_path / "out"
+    sweep.execute("fig3", "smoke", out, progress=False, workers=2)
+    config = plan("fig3", "smoke")[0].run.config
+    path = optimal.reference_path(config, out)
+    assert path.exists() and len(list((out / "reference").glob("*.json"))) == 1
+    assert sweep.reference_tasks([config], out, 0) == ()  # held: nothing left to do
+    held = optimal.cached_reference(config, out)
+    path.unlink()  # computed again here, in this process: the same figures
+    again = optimal.cached_reference(config, out)
+    assert again._replace(seconds=0.0) == held._replace(seconds=0.0)
+
+
 def test_workers_report_their_trial_episodes_to_a_second_bar(tmp_path, capsys):
     jobs = plan("fig3", "smoke")  # 3 jobs of 2 trials x 6 episodes
     done = sweep.execute_jobs(jobs, tmp_path / "out", progress=True, workers=2)

@@ -165,20 +165,24 @@ def test_dynamic_programming_backup_is_exact_on_the_grid():
 
 
 @pytest.mark.slow
-def test_open_choices_smoke_every_variant_two_workers_match_one_process(tmp_path):
-    """Every variant of the built-in study runs (FIFO only, to stay in budget), in two worker
-    processes, and gives exactly what a direct run in this process gives."""
+def test_open_choices_smoke_every_cell_two_workers_match_one_process(tmp_path):
+    """`retain study open-choices --scale smoke`, every variant x method, in two worker
+    processes: the report decides every claim for every variant, and cells give exactly what a
+    direct run in this process gives."""
     out = tmp_path / "open"
-    argv = ["study", "open-choices", "--scale", "smoke", "--methods", "fifo", "--workers", "2"]
-    cli.main([*argv, "--out", str(out), "--no-progress"])
+    cli.main(["study", "open-choices", "--scale", "smoke", "--workers", "2", "--out", str(out)])
     report = (out / "study.md").read_text()
-    study = studies.select(studies.open_choices(), ("fifo",))
+    study = studies.open_choices()
+    claims = report.split("## Claims per variant")[1].split("##")[0]
     for variant in study.variants:
-        assert f"| {variant.name} | " in report, variant.name
+        row = next(line for line in claims.splitlines() if line.startswith(f"| {variant.name} |"))
+        verdicts = row.strip("|").split("|")[1:]
+        assert len(verdicts) == 2 and all(re.search(r"(yes|no) \(p = ", v) for v in verdicts), row
     cells = studies.runs(study, "smoke")
-    for variant, _, r in (cells[0], cells[-1]):  # default, authors-code
+    assert len(cells) == 42 and len(list(out.glob("runs/*/*/*/metrics.npz"))) == 42
+    for *_, r in (cells[0], cells[-1]):  # default/fifo, authors-code/dual
         direct = run(r.config, progress=False)
-        np.testing.assert_array_equal(collect(r, out).task, direct.task, err_msg=variant.name)
+        np.testing.assert_array_equal(collect(r, out).task, direct.task, err_msg=r.name)
 
 
 def test_train_profile_gives_defaults_and_explicit_flags_win(monkeypatch):

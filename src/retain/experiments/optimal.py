@@ -15,6 +15,7 @@ from pathlib import Path
 
 from retain.engine.config import TrainConfig
 from retain.envs.planner import PENDULUM_MPC, GridConfig, MPCConfig, ReferenceResult, reference
+from retain.envs.task import ControlTask
 from retain.persist import read_checked, write_json
 
 REFERENCE_FORMAT = "retain.reference"
@@ -38,19 +39,32 @@ def mpc_for(config: TrainConfig) -> MPCConfig:
     return dataclasses.replace(base, steps=config.steps)
 
 
-def cached_reference(config: TrainConfig, out: str | os.PathLike, seed: int = 0) -> ReferenceResult:
-    """The reference for ``config``'s simulator, from ``out/reference/`` or computed and stored."""
+def _reference_params(config: TrainConfig) -> ControlTask:
     params = config.params
     if config.task == "magman":
         # the reference plans and scores eq. 10 on the dynamics: the learner's reward shaping
         # (scale, rail penalty) changes neither, so variants that differ only there share it
         params = dataclasses.replace(params, reward_scale=1.0, rail_penalty=0.0)
-    mpc = mpc_for(config)
-    key = json.dumps(
+    return params
+
+
+def _reference_key(config: TrainConfig, seed: int) -> str:
+    params, mpc = _reference_params(config), mpc_for(config)
+    return json.dumps(
         {"params": dataclasses.asdict(params), "mpc": dataclasses.asdict(mpc), "seed": seed},
         sort_keys=True,
     )
-    path = Path(out) / "reference" / f"{hashlib.sha256(key.encode()).hexdigest()[:16]}.json"
+
+
+def reference_path(config: TrainConfig, out: str | os.PathLike, seed: int = 0) -> Path:
+    """Where :func:`cached_reference` keeps the reference for ``config``'s simulator."""
+    key = _reference_key(config, seed)
+    return Path(out) / "reference" / f"{hashlib.sha256(key.encode()).hexdigest()[:16]}.json"
+
+
+def cached_reference(config: TrainConfig, out: str | os.PathLike, seed: int = 0) -> ReferenceResult:
+    """The reference for ``config``'s simulator, from ``out/reference/`` or computed and stored."""
+    key, path = _reference_key(config, seed), reference_path(config, out, seed)
     try:
         held = read_checked(path, REFERENCE_FORMAT, REFERENCE_VERSION, "reference")
         if held.get("key") == key:
@@ -59,7 +73,7 @@ def cached_reference(config: TrainConfig, out: str | os.PathLike, seed: int = 0)
             )
     except (ValueError, TypeError, KeyError):
         pass  # absent or damaged: compute it again
-    result = reference(params, mpc, seed)
+    result = reference(_reference_params(config), mpc_for(config), seed)
     record = {
         "format": REFERENCE_FORMAT,
         "version": REFERENCE_VERSION,

@@ -29,7 +29,7 @@ from retain.engine.config import TrainConfig
 from retain.engine.results import RunResult
 from retain.experiments.figures import Run
 from retain.experiments.stats import greater
-from retain.experiments.sweep import Backend, Job, collect, execute_jobs
+from retain.experiments.sweep import Backend, Job, collect, execute_jobs, reference_tasks
 from retain.persist import read_checked, write_atomic, write_json
 
 SELECTION_FORMAT = "retain.selection"
@@ -196,14 +196,16 @@ def execute_selection(
         "scale": scale,
         "seed": seed,
     }
+    jobs = jobs_of(runs, scale)
     return execute_jobs(
-        jobs_of(runs, scale),
+        jobs,
         out,
         backend,
         progress,
         address,
         workers,
         lambda: write_json(out / "selection.json", record),
+        reference_tasks([job.run.config for job in jobs], out, seed),
     )
 
 

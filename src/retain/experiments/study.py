@@ -27,7 +27,7 @@ from typing import Any, Literal
 
 from retain.engine.profiles import FACTORS, PROFILES, apply_overrides, flatten, profile_config
 from retain.experiments.figures import SCALE_SPECS, Run, ScaleSpec
-from retain.experiments.sweep import Backend, Job, execute_jobs
+from retain.experiments.sweep import Backend, Job, execute_jobs, reference_tasks
 from retain.persist import read_checked, write_json
 
 STUDY_FORMAT = "retain.study"
@@ -342,4 +342,5 @@ def execute(
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "study.json", record)
 
-    return execute_jobs(jobs, out, backend, progress, address, workers, write_record)
+    side = reference_tasks([job.run.config for job in jobs], out, seed)
+    return execute_jobs(jobs, out, backend, progress, address, workers, write_record, side)

@@ -16,6 +16,7 @@ import concurrent.futures
 import contextlib
 import ctypes
 import dataclasses
+import functools
 import multiprocessing
 import multiprocessing.managers
 import os
@@ -145,6 +146,15 @@ def _train_job(
     return run(config, progress=False, trials=trials, report=report)
 
 
+def _side_task(task: Callable[[], Any], cache: str | None = None) -> None:
+    """A side task (e.g. a report's reference) as run by a worker, with the driver's compile
+    cache."""
+    if cache is not None:
+        with contextlib.suppress(ValueError):
+            enable_compile_cache(cache)
+    task()
+
+
 def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> None:
     """Run jobs as Ray tasks (one CPU each), longest first; the driver writes each result as it
     arrives."""
@@ -245,9 +255,12 @@ def longest_first(jobs: list[Job]) -> list[Job]:
     return sorted(jobs, key=lambda job: -(job.last - job.first) * relative_cost(job.run.config))
 
 
-def _execute_pool(todo: list[Job], out: Path, workers: int, bar: tqdm) -> None:
+def _execute_pool(
+    todo: list[Job], out: Path, workers: int, bar: tqdm, side: tuple[Callable[[], Any], ...] = ()
+) -> None:
     """Run jobs in ``workers`` local processes, each pinned to its own cores (see
-    :func:`worker_cores`), longest first; the driver writes each result as it arrives."""
+    :func:`worker_cores`), longest first; the driver writes each result as it arrives. The
+    ``side`` tasks go after the jobs, so that they fill the cores the last jobs leave idle."""
     context = multiprocessing.get_context("spawn")  # fork after JAX started threads is unsafe
     cache = active_compile_cache()
     groups = context.Queue()
@@ -265,9 +278,13 @@ def _execute_pool(todo: list[Job], out: Path, workers: int, bar: tqdm) -> None:
             ): job
             for job in longest_first(todo)
         }
+        pending.update({pool.submit(_side_task, task, cache): None for task in side})
         try:
             for future in concurrent.futures.as_completed(pending):
                 job = pending[future]
+                if job is None:  # a side task: it wrote what it made
+                    future.result()
+                    continue
                 write_result(future.result(), job.path(out))
                 bar.set_postfix_str(f"{job.run.name} trials {job.first}-{job.last - 1} done")
                 bar.update()
@@ -316,11 +333,14 @@ def execute_jobs(
     address: str | None = None,
     workers: int | Literal["auto"] = 1,
     record: Callable[[], None] | None = None,
+    side: tuple[Callable[[], Any], ...] = (),
 ) -> dict[str, float]:
     """Run every job of ``jobs`` not already done in ``out``; see :func:`execute`.
 
     ``record`` (e.g. writing the directory's description) is called once every argument and
-    memory check has passed, before any work: a refused sweep writes nothing."""
+    memory check has passed, before any work: a refused sweep writes nothing. ``side``:
+    picklable tasks that the local worker pool runs after the jobs (the report's references,
+    which then need no time of their own); elsewhere they are left to whoever needs them."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; available: {BACKENDS}")
     if address is not None and backend != "ray":
@@ -355,7 +375,7 @@ def execute_jobs(
     if backend == "ray" and todo:
         _execute_ray(todo, out, address, bar)
     elif workers > 1 and len(todo) > 1:
-        _execute_pool(todo, out, workers, bar)
+        _execute_pool(todo, out, workers, bar, side)
     else:
         for job in todo:
             bar.set_postfix_str(f"{job.run.name} trials {job.first}-{job.last - 1}")
@@ -389,7 +409,23 @@ def execute(
     figures_held = _check_sweep_file(out, which, scale, seed, profile)
     jobs = plan(which, scale, seed, profile)
     record = lambda: _write_sweep_file(out, scale, seed, figures_held, profile)  # noqa: E731
-    return execute_jobs(jobs, out, backend, progress, address, workers, record)
+    side = reference_tasks([job.run.config for job in jobs], out, seed)
+    return execute_jobs(jobs, out, backend, progress, address, workers, record, side)
+
+
+def reference_tasks(
+    configs: list[TrainConfig], out: str | os.PathLike, seed: int
+) -> tuple[Callable[[], Any], ...]:
+    """One task per near-optimal reference that the report of ``configs`` will need and
+    ``out`` does not hold yet (:func:`retain.experiments.optimal.cached_reference`)."""
+    from retain.experiments.optimal import cached_reference, reference_path
+
+    tasks: dict[Path, Callable[[], Any]] = {}
+    for config in configs:
+        path = reference_path(config, out, seed)
+        if path not in tasks and not path.exists():
+            tasks[path] = functools.partial(cached_reference, config, out, seed)
+    return tuple(tasks.values())
 
 
 def collect(r: Run, out: str | os.PathLike) -> RunResult:
