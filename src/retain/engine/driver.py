@@ -31,6 +31,7 @@ from retain.engine.training import (
     TrialState,
     act,
     assemble_trial,
+    episode_of,
     evaluate,
     init_trial,
     knobs,
@@ -109,28 +110,8 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         """training.block, one stage program at a time (same bits as one program, tested)."""
         rewards = []
         for _ in range(config.eval_every):
-            acted = acting(trial.agent.actor, trial.episode, trial.noise, trial.key)
-            memories, passive = remembering(
-                trial.agent,
-                trial.memories,
-                trial.passive,
-                trial.knobs,
-                acted.experiences,
-                acted.k_writer,
-                acted.k_memories,
-            )
-            agent, memories, done = updating(
-                trial.agent, memories, trial.knobs, trial.episode, acted.k_learn
-            )
-            trial = trial._replace(
-                agent=agent,
-                memories=memories,
-                passive=passive,
-                key=acted.key,
-                noise=acted.noise,
-                episode=done,
-            )
-            rewards.append(acted.train_reward)
+            trial, reward = episode_of(trial, acting, remembering, updating)
+            rewards.append(reward)
         task, general, saturated = evaluating(trial.agent.actor)
         return trial, Metrics(task, general, jnp.stack(rewards, axis=-1), saturated)
 

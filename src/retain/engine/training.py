@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -55,6 +56,7 @@ __all__ = [
     "assemble_trial",
     "block",
     "episode",
+    "episode_of",
     "evaluate",
     "init_trial",
     "knobs",
@@ -479,9 +481,17 @@ def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
 
 def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
     """One whole episode: rollout, memory writes, updates. Returns (trial, mean reward/step)."""
-    acted = act(config, trial.agent.actor, trial.episode, trial.noise, trial.key)
+    stages = (functools.partial(f, config) for f in (act, remember, update))
+    return episode_of(trial, *stages)
+
+
+def episode_of(
+    trial: TrialState, act: Callable, remember: Callable, update: Callable
+) -> tuple[TrialState, Array]:
+    """One episode from the three stages, given as functions without the config (e.g. the
+    driver's compiled ones). Returns (trial, mean reward/step)."""
+    acted = act(trial.agent.actor, trial.episode, trial.noise, trial.key)
     memories, passive = remember(
-        config,
         trial.agent,
         trial.memories,
         trial.passive,
@@ -490,9 +500,7 @@ def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
         acted.k_writer,
         acted.k_memories,
     )
-    agent, memories, done = update(
-        config, trial.agent, memories, trial.knobs, trial.episode, acted.k_learn
-    )
+    agent, memories, done = update(trial.agent, memories, trial.knobs, trial.episode, acted.k_learn)
     trial = trial._replace(
         agent=agent, memories=memories, passive=passive, key=acted.key, noise=acted.noise
     )
