@@ -85,12 +85,8 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         config.ddpg, **{name: getattr(DDPGConfig(), name) for name in _NOT_READ_BY_INIT}
     )
     agent = _compiled_agent_init(networks, *task_dims(config), vmapped)
-    assemble = functools.partial(assemble_trial, config)
-    split = split_trial_key
-    if vmapped:
-        assemble = jax.vmap(assemble, in_axes=(0, 0, 0 if lane_knobs else None))
-        split = jax.vmap(split)
-    assemble, split = jax.jit(assemble), jax.jit(split)
+    assemble = _compiled_assemble(stage_config(config, "assemble"), vmapped, lane_knobs)
+    split = _compiled_split(vmapped)
     # The episode's three stages and the evaluation, each its own program keyed by only the
     # fields it reads (training.stage_config): configs that differ elsewhere share it, e.g.
     # one rollout for every memory layout of a task, one update for every physics variant.
@@ -148,6 +144,21 @@ def _loop_body(stage: Callable) -> Callable:
 
 
 @functools.lru_cache(maxsize=COMPILED_KEPT)
+def _compiled_assemble(config: TrainConfig, vmapped: bool, lane_knobs: bool) -> Callable:
+    """training.assemble_trial for ``config``, jitted, over trials if ``vmapped``."""
+    assemble = functools.partial(assemble_trial, config)
+    if vmapped:
+        assemble = jax.vmap(assemble, in_axes=(0, 0, 0 if lane_knobs else None))
+    return jax.jit(assemble)
+
+
+@functools.cache
+def _compiled_split(vmapped: bool) -> Callable:
+    """training.split_trial_key, jitted, over trials if ``vmapped`` (the same for every config)."""
+    return jax.jit(jax.vmap(split_trial_key) if vmapped else split_trial_key)
+
+
+@functools.lru_cache(maxsize=COMPILED_KEPT)
 def _compiled_agent_init(config: DDPGConfig, state_dim: int, action_dim: int, vmapped: bool):
     """init_trial's ``ddpg.init`` call, for every config with these DDPG settings and
     dimensions (see :func:`~retain.engine.training.task_dims`)."""
@@ -163,6 +174,8 @@ def clear_compiled() -> None:
 
     _compiled.cache_clear()
     _compiled_stage.cache_clear()
+    _compiled_assemble.cache_clear()
+    _compiled_split.cache_clear()
     _compiled_agent_init.cache_clear()
     for cached in (vector._compiled_step, magman._float64_transition, pendulum._float64_transition):
         cached.cache_clear()

@@ -439,6 +439,12 @@ UNREAD_BY: dict[str, frozenset[str]] = {
         | {"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"}
         | {"trials", "seed", "eval_every", "ddpg.last_layer_init"}
     ),
+    # a fresh trial: empty memories around given networks, key and knobs
+    "assemble": frozenset(
+        {"exploration", "replacement", "steps", "trials", "seed", "episodes", "eval_every"}
+        | {"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"}
+        | {f"ddpg.{f.name}" for f in dataclasses.fields(ddpg.DDPGConfig)}
+    ),
     # the evaluation reports eq. 10, whatever the learner's reward (scale, rail penalty)
     "evaluate": frozenset(
         {"layout", "exploration", "replacement", "trials", "seed", "episodes", "eval_every"}
@@ -454,8 +460,9 @@ _PHYSICS_CONSTANTS = frozenset({"coil_origin", "rail_bounce", "rail_penalty", "r
 
 
 def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
-    """``config`` with the fields that ``stage`` ("act", "remember", "update" or "evaluate")
-    does not read reset to their defaults (see :data:`UNREAD_BY`): the key of its program."""
+    """``config`` with the fields that ``stage`` ("act", "remember", "update", "evaluate" or
+    "assemble") does not read reset to their defaults (see :data:`UNREAD_BY`): the key of its
+    program."""
     unread = UNREAD_BY[stage]
     if stage == "remember" and config.layout.writer is None:
         unread = unread | _PHYSICS_CONSTANTS  # only a writer (hypothetical) runs the model
