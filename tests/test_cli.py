@@ -31,3 +31,15 @@ def test_bad_arguments_exit_2(argv, capsys):
     assert exit_info.value.code == 2
     captured = capsys.readouterr()
     assert captured.err or captured.out
+
+
+def test_ctrl_c_exits_130_with_a_message_not_a_traceback(monkeypatch, capsys):
+    def interrupted(command):
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(cli.COMMANDS, "train", (cli.TrainCommand, interrupted))
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["train"])
+    assert exit_info.value.code == 130
+    err = capsys.readouterr().err
+    assert "retain: interrupted" in err and "Traceback" not in err

@@ -439,6 +439,13 @@ def main(argv: list[str] | None = None) -> None:
     except (ValueError, MemoryError) as error:  # found past parsing (e.g. a directory's contents)
         print(f"retain: error: {error}", file=sys.stderr)
         raise SystemExit(2) from error
+    except KeyboardInterrupt:  # Ctrl-C: a message and the shell's code, not a traceback
+        print(
+            "retain: interrupted; results already written are kept (reproduce, study and "
+            "selection resume where they stopped when run again)",
+            file=sys.stderr,
+        )
+        raise SystemExit(130) from None
 
 
 if __name__ == "__main__":
