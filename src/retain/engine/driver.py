@@ -43,6 +43,7 @@ from retain.engine.training import (
     task_dims,
     trial_keys,
     update,
+    updates_write_memories,
 )
 from retain.memory.retention import KDE, RunningKDE
 
@@ -118,6 +119,9 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
 #: networks it updates.
 _DONATED = {"act": (), "remember": (1, 2), "update": (0, 1), "evaluate": ()}
 _STAGES = {"act": act, "remember": remember, "update": update}
+#: The stages compiled as a one-step loop body (see :func:`_loop_body`): the updates. The others
+#: give the single program's bits on their own, and in place (the memories' writes).
+_LOOP_BODIES = frozenset({"update"})
 
 
 @functools.lru_cache(maxsize=4 * COMPILED_KEPT)
@@ -126,9 +130,14 @@ def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
     one-step loop body (see :func:`_loop_body`), over trials if ``vmapped``."""
     if name == "evaluate":
         stage = lambda actor: evaluate(config, actor)  # noqa: E731
-    else:
+    elif name in _LOOP_BODIES:
         stage = _loop_body(functools.partial(_STAGES[name], config))
-    return jax.jit(jax.vmap(stage) if vmapped else stage, donate_argnums=_DONATED[name])
+    else:
+        stage = functools.partial(_STAGES[name], config)
+    donated = _DONATED[name]
+    if name == "update" and not updates_write_memories(config):
+        donated = (0,)  # the memories are only read: they stay the caller's
+    return jax.jit(jax.vmap(stage) if vmapped else stage, donate_argnums=donated)
 
 
 def _loop_body(stage: Callable) -> Callable:

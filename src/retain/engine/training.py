@@ -75,6 +75,7 @@ __all__ = [
     "train_trials",
     "trial_keys",
     "update",
+    "updates_write_memories",
 ]
 
 
@@ -412,10 +413,18 @@ def update(
     knob: Knobs,
     episode: Array,
     k_learn: Array,
-) -> tuple[ddpg.AgentState, tuple[MemoryState, ...], Array]:
-    """Stage 3: the episode's updates (:func:`learn`); returns the episodes done after it."""
+) -> tuple[ddpg.AgentState, tuple[MemoryState, ...] | None, Array]:
+    """Stage 3: the episode's updates (:func:`learn`). Returns (agent, memories, episodes done
+    after it); memories is None when the updates do not write to them (no |TD errors| or
+    replay counts to keep), so a compiled stage need not pass them through."""
     agent, memories = _learn(config, agent, memories, knob, episode, k_learn)
-    return agent, memories, episode + 1
+    return agent, memories if updates_write_memories(config) else None, episode + 1
+
+
+def updates_write_memories(config: TrainConfig) -> bool:
+    """Whether :func:`update` writes to the memories (|TD errors| back, replay counts)."""
+    layout = setup(config).layout
+    return layout.uses_td_errors or layout.counts_replays
 
 
 #: What each stage does not read, by TrainConfig field ("ddpg.x": a DDPGConfig field; "layout":
@@ -507,7 +516,8 @@ def episode_of(
         acted.k_writer,
         acted.k_memories,
     )
-    agent, memories, done = update(trial.agent, memories, trial.knobs, trial.episode, acted.k_learn)
+    agent, updated, done = update(trial.agent, memories, trial.knobs, trial.episode, acted.k_learn)
+    memories = memories if updated is None else updated
     trial = trial._replace(
         agent=agent, memories=memories, passive=passive, key=acted.key, noise=acted.noise
     )
