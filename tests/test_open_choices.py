@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from pathlib import Path
 
 import jax
@@ -17,7 +18,7 @@ from retain.agents.ddpg import DDPGConfig, ExplorationConfig
 from retain.engine import training as engine
 from retain.engine.config import TrainConfig
 from retain.engine.driver import run
-from retain.engine.profiles import FACTORS, PROFILES, apply_overrides, profile_config
+from retain.engine.profiles import FACTORS, PROFILES, ProfileName, apply_overrides, profile_config
 from retain.envs import magman
 from retain.envs.magman import MagmanParams
 from retain.memory import core
@@ -223,7 +224,10 @@ def test_every_factor_and_the_authors_profile_build_valid_configs():
     assert authors.ddpg.last_layer_init == "fan_in" and not authors.replacement
     assert authors.rail_penalty == 10.0 and authors.rail_bounce == 0.001
     assert profile_config(base, "paper-text") == base
-    assert set(PROFILES) == {"paper-text", "authors-code"}
+    assert set(PROFILES) == set(typing.get_args(ProfileName))  # the CLI's choices
+    assert profile_config(base, "updates-400") == apply_overrides(
+        base, {"ddpg.updates_per_episode": 400}, "updates-400"
+    )
 
 
 @pytest.mark.parametrize(

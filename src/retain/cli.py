@@ -21,7 +21,7 @@ from tqdm.auto import tqdm
 
 from retain.compile_cache import enable_compile_cache
 from retain.engine.config import TrainConfig
-from retain.engine.profiles import PROFILES, profile_config
+from retain.engine.profiles import PROFILES, ProfileName, profile_config
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
 from retain.envs.planner import MPCConfig
 from retain.memory.layout import MemoryLayout
@@ -97,7 +97,7 @@ class TrainCommand(TrainConfig):
     atomically."""
     progress: bool = True
     """Show a progress bar."""
-    profile: Literal["paper-text", "authors-code"] = "paper-text"
+    profile: ProfileName = "paper-text"
     """Start from this profile's values (docs/protocol.md); flags given explicitly win."""
 
 
@@ -147,7 +147,7 @@ class ReproduceCommand:
     """ray only: the cluster to join (e.g. ray://head:10001); a local Ray instance when unset."""
     band: Literal["t", "iqm"] = "t"
     """Confidence bands: mean and 90% t-interval, or IQM and a 90% bootstrap interval."""
-    profile: Literal["paper-text", "authors-code"] = "paper-text"
+    profile: ProfileName = "paper-text"
     """The open choices under every configuration (docs/protocol.md): the paper's text, or
     every choice of the authors' own code; recorded in DIR/sweep.json."""
     workers: int | Literal["auto"] = 1
@@ -225,7 +225,7 @@ class StudyCommand:
     configuration of Figures 3-5)."""
     variants: tuple[str, ...] | None = None
     """Run only these variants of the study (by name)."""
-    profile: Literal["paper-text", "authors-code"] | None = None
+    profile: ProfileName | None = None
     """Profile under every run, instead of the study's own."""
     out: Path = Path("runs/study")
     """Directory for the results of every job, the figures and study.md."""
@@ -304,7 +304,7 @@ class OptimalCommand:
 
     task: Literal["magman", "pendulum"] = "magman"
     """The task: magman, or pendulum (the swing-up; the Magman options below do not apply)."""
-    profile: Literal["paper-text", "authors-code"] = "paper-text"
+    profile: ProfileName = "paper-text"
     """The simulator's open choices (coil positions, rail ends) of this profile."""
     n_coils: int = 3
     """Coils of the magnetic manipulator (1..4)."""

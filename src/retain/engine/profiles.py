@@ -3,15 +3,16 @@
 An override is a flat dict of config paths, ``{"coil_origin": 0.0, "exploration.process":
 "random_walk"}`` (nested tables are flattened). :data:`FACTORS` lists every choice the paper's
 text leaves open where the authors' code (or a reader) would choose differently
-(docs/protocol.md); :data:`PROFILES` names sets of them: ``paper-text`` (the defaults) and
-``authors-code`` (every factor the authors' own code uses, together).
+(docs/protocol.md); :data:`PROFILES` names sets of them: ``paper-text`` (the defaults),
+``authors-code`` (every factor the authors' own code uses, together) and ``updates-400`` (the
+variant that supported the most claims at confirm scale).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Literal
 
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
 from retain.engine.config import TrainConfig
@@ -64,12 +65,18 @@ FACTORS: tuple[Factor, ...] = (
     Factor("updates-400", "400 updates per episode", {"ddpg.updates_per_episode": 400}, False),
 )
 
-#: Named sets of overrides applied under every run: the paper's text (the defaults) or the
-#: authors' own code (every factor marked ``authors_code`` together).
+#: Named sets of overrides applied under every run: the paper's text (the defaults), the
+#: authors' own code (every factor marked ``authors_code`` together), or the variant that
+#: supported the most of the paper's claims at confirm scale (4 of 6: 400 updates per episode;
+#: docs/study.md).
 PROFILES: dict[str, dict[str, Any]] = {
     "paper-text": {},
     "authors-code": {k: v for f in FACTORS if f.authors_code for k, v in f.overrides.items()},
+    "updates-400": {"ddpg.updates_per_episode": 400},
 }
+
+#: The profile names, for command-line choices (equal to PROFILES' keys, tested).
+ProfileName = Literal["paper-text", "authors-code", "updates-400"]
 
 
 def flatten(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
