@@ -12,7 +12,7 @@ LINTED := src tests benchmarks examples docs/make_api.py
 # Test processes (pytest-xdist), each test module in one process: most of the suite's time is
 # single-threaded XLA compilation, so two processes use both cores of a 2-core machine.
 TEST_WORKERS ?= 2
-PYTEST := -m pytest -n $(TEST_WORKERS) --dist loadfile
+PYTEST := -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=12
 
 .PHONY: demo test test-other-python lint format bench lock clean
 

@@ -301,7 +301,7 @@ def test_workers_get_disjoint_core_groups_and_pin_to_them():
     for group in worker_cores(2):
         queue.put(group)
     with concurrent.futures.ProcessPoolExecutor(
-        2, mp_context=context, initializer=_pin_worker, initargs=(queue,)
+        2, mp_context=context, initializer=_pin_worker, initargs=(queue, os.getpid())
     ) as pool:
         seen = set()
         for _ in range(20):  # until both workers have answered
