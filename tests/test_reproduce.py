@@ -368,7 +368,7 @@ def test_worker_pool_computes_the_reports_reference_beside_the_jobs(tmp_path):
     config = plan("fig3", "smoke")[0].run.config
     path = optimal.reference_path(config, out)
     assert path.exists() and len(list((out / "reference").glob("*.json"))) == 1
-    assert sweep.reference_tasks([config], out, 0) == ()  # held: nothing left to do
+    assert sweep.reference_tasks(plan("fig3", "smoke"), out, 0) == ()  # held: nothing left to do
     held = optimal.cached_reference(config, out)
     path.unlink()  # computed again here, in this process: the same figures
     again = optimal.cached_reference(config, out)

@@ -11,7 +11,6 @@ directories are written and read by :mod:`retain.engine.results`.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import time
 from collections.abc import Callable
@@ -74,17 +73,10 @@ def compiled(config: TrainConfig, vmapped: bool = True, lane_knobs: bool = False
 COMPILED_KEPT = 8
 
 
-#: DDPGConfig fields that ddpg.init does not read.
-_NOT_READ_BY_INIT = ("actor_lr", "critic_lr", "gamma", "tau", "batch_size", "updates_per_episode")
-
-
 @functools.lru_cache(maxsize=COMPILED_KEPT)
 def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
-    # the networks' init reads only their sizes and init (Adam's state starts at zero, whatever
-    # the learning rate), so e.g. the updates-per-episode variants share it
-    networks = dataclasses.replace(
-        config.ddpg, **{name: getattr(DDPGConfig(), name) for name in _NOT_READ_BY_INIT}
-    )
+    # e.g. the updates-per-episode variants share the networks' init
+    networks = stage_config(config, "init").ddpg
     agent = _compiled_agent_init(networks, *task_dims(config), vmapped)
     assemble = _compiled_assemble(stage_config(config, "assemble"), vmapped, lane_knobs)
     split = _compiled_split(vmapped)
@@ -126,8 +118,8 @@ _LOOP_BODIES = frozenset({"update"})
 
 @functools.lru_cache(maxsize=4 * COMPILED_KEPT)
 def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
-    """One stage of :func:`training.episode` (or the evaluation) for ``config``, as a jitted
-    one-step loop body (see :func:`_loop_body`), over trials if ``vmapped``."""
+    """One stage of :func:`training.episode` (or the evaluation) for ``config``, jitted (the
+    update as a one-step loop body, see :func:`_loop_body`), over trials if ``vmapped``."""
     if name == "evaluate":
         stage = lambda actor: evaluate(config, actor)  # noqa: E731
     elif name in _LOOP_BODIES:

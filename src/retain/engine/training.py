@@ -427,6 +427,11 @@ def updates_write_memories(config: TrainConfig) -> bool:
     return layout.uses_td_errors or layout.counts_replays
 
 
+#: Magman's constants that change neither the state nor the action box (only the dynamics and
+#: the reward).
+_PHYSICS_CONSTANTS = frozenset({"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"})
+
+
 #: What each stage does not read, by TrainConfig field ("ddpg.x": a DDPGConfig field; "layout":
 #: the memories and their preset fields). :func:`stage_config` resets these to their defaults,
 #: so configurations that differ only there share the stage's compiled program. A field left
@@ -445,14 +450,20 @@ UNREAD_BY: dict[str, frozenset[str]] = {
     # the updates learn from the memories: the writer and the passive observers are not read
     "update": frozenset(
         {"writer", "observers", "exploration", "steps"}
-        | {"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"}
+        | _PHYSICS_CONSTANTS
         | {"trials", "seed", "eval_every", "ddpg.last_layer_init"}
     ),
     # a fresh trial: empty memories around given networks, key and knobs
     "assemble": frozenset(
         {"exploration", "replacement", "steps", "trials", "seed", "episodes", "eval_every"}
-        | {"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"}
+        | _PHYSICS_CONSTANTS
         | {f"ddpg.{f.name}" for f in dataclasses.fields(ddpg.DDPGConfig)}
+    ),
+    # the networks' init (its ``ddpg`` is the key): only their sizes and init are read; Adam's
+    # state starts at zero whatever the learning rate
+    "init": frozenset(
+        {"ddpg.actor_lr", "ddpg.critic_lr", "ddpg.gamma", "ddpg.tau", "ddpg.batch_size"}
+        | {"ddpg.updates_per_episode"}
     ),
     # the evaluation reports eq. 10, whatever the learner's reward (scale, rail penalty)
     "evaluate": frozenset(
@@ -463,15 +474,10 @@ UNREAD_BY: dict[str, frozenset[str]] = {
 }
 
 
-#: Magman's constants that change neither the state nor the action box (only the dynamics and
-#: the reward).
-_PHYSICS_CONSTANTS = frozenset({"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"})
-
-
 def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
-    """``config`` with the fields that ``stage`` ("act", "remember", "update", "evaluate" or
-    "assemble") does not read reset to their defaults (see :data:`UNREAD_BY`): the key of its
-    program."""
+    """``config`` with the fields that ``stage`` ("act", "remember", "update", "evaluate",
+    "assemble" or "init") does not read reset to their defaults (see :data:`UNREAD_BY`): the
+    key of its program."""
     unread = UNREAD_BY[stage]
     if stage == "remember" and config.layout.writer is None:
         unread = unread | _PHYSICS_CONSTANTS  # only a writer (hypothetical) runs the model

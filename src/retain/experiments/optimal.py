@@ -56,15 +56,19 @@ def _reference_key(config: TrainConfig, seed: int) -> str:
     )
 
 
+def _path_of(key: str, out: str | os.PathLike) -> Path:
+    return Path(out) / "reference" / f"{hashlib.sha256(key.encode()).hexdigest()[:16]}.json"
+
+
 def reference_path(config: TrainConfig, out: str | os.PathLike, seed: int = 0) -> Path:
     """Where :func:`cached_reference` keeps the reference for ``config``'s simulator."""
-    key = _reference_key(config, seed)
-    return Path(out) / "reference" / f"{hashlib.sha256(key.encode()).hexdigest()[:16]}.json"
+    return _path_of(_reference_key(config, seed), out)
 
 
 def cached_reference(config: TrainConfig, out: str | os.PathLike, seed: int = 0) -> ReferenceResult:
     """The reference for ``config``'s simulator, from ``out/reference/`` or computed and stored."""
-    key, path = _reference_key(config, seed), reference_path(config, out, seed)
+    key = _reference_key(config, seed)
+    path = _path_of(key, out)
     try:
         held = read_checked(path, REFERENCE_FORMAT, REFERENCE_VERSION, "reference")
         if held.get("key") == key:

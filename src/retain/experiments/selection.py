@@ -205,7 +205,7 @@ def execute_selection(
         address,
         workers,
         lambda: write_json(out / "selection.json", record),
-        reference_tasks([job.run.config for job in jobs], out, seed),
+        reference_tasks(jobs, out, seed),
     )
 
 

@@ -342,5 +342,5 @@ def execute(
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "study.json", record)
 
-    side = reference_tasks([job.run.config for job in jobs], out, seed)
+    side = reference_tasks(jobs, out, seed)
     return execute_jobs(jobs, out, backend, progress, address, workers, write_record, side)

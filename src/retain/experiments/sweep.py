@@ -138,10 +138,7 @@ def _train_job(
     """One job's training, as run by a worker (no files: the driver writes the results);
     ``cache``: the driver's compile cache directory, which the worker shares if it can;
     ``episodes_done``: a queue that gets the trial-episodes trained after each block."""
-    if cache is not None:
-        # A directory this node cannot create (a Ray node elsewhere) only means compiling.
-        with contextlib.suppress(ValueError):
-            enable_compile_cache(cache)
+    _share_compile_cache(cache)
     report = None if episodes_done is None else episodes_done.put
     return run(config, progress=False, trials=trials, report=report)
 
@@ -149,10 +146,16 @@ def _train_job(
 def _side_task(task: Callable[[], Any], cache: str | None = None) -> None:
     """A side task (e.g. a report's reference) as run by a worker, with the driver's compile
     cache."""
+    _share_compile_cache(cache)
+    task()
+
+
+def _share_compile_cache(cache: str | None) -> None:
+    """Use the driver's compile cache directory ``cache`` in this worker, if it can."""
     if cache is not None:
+        # A directory this node cannot create (a Ray node elsewhere) only means compiling.
         with contextlib.suppress(ValueError):
             enable_compile_cache(cache)
-    task()
 
 
 def _execute_ray(todo: list[Job], out: Path, address: str | None, bar: tqdm) -> None:
@@ -409,19 +412,19 @@ def execute(
     figures_held = _check_sweep_file(out, which, scale, seed, profile)
     jobs = plan(which, scale, seed, profile)
     record = lambda: _write_sweep_file(out, scale, seed, figures_held, profile)  # noqa: E731
-    side = reference_tasks([job.run.config for job in jobs], out, seed)
+    side = reference_tasks(jobs, out, seed)
     return execute_jobs(jobs, out, backend, progress, address, workers, record, side)
 
 
 def reference_tasks(
-    configs: list[TrainConfig], out: str | os.PathLike, seed: int
+    jobs: list[Job], out: str | os.PathLike, seed: int
 ) -> tuple[Callable[[], Any], ...]:
-    """One task per near-optimal reference that the report of ``configs`` will need and
-    ``out`` does not hold yet (:func:`retain.experiments.optimal.cached_reference`)."""
+    """One task per near-optimal reference that the report of ``jobs`` will need and ``out``
+    does not hold yet (:func:`retain.experiments.optimal.cached_reference`)."""
     from retain.experiments.optimal import cached_reference, reference_path
 
     tasks: dict[Path, Callable[[], Any]] = {}
-    for config in configs:
+    for config in {job.run.config: None for job in jobs}:  # each config once, in order
         path = reference_path(config, out, seed)
         if path not in tasks and not path.exists():
             tasks[path] = functools.partial(cached_reference, config, out, seed)
