@@ -124,7 +124,8 @@ def test_driver_init_equals_init_trial_and_shares_the_networks_program():
     from retain.engine.training import init_trial, knobs, trial_keys
 
     driver.clear_compiled()
-    for config in (SMALL, small(memory="dual", beta=0.5), small(memory="kde")):
+    fan_in = small(ddpg=dataclasses.replace(SMALL.ddpg, last_layer_init="fan_in"))
+    for config in (SMALL, small(memory="dual", beta=0.5), small(memory="kde"), fan_in):
         with jax.enable_x64(True):
             keys = trial_keys(config)
             parts = driver.compiled(config)[0](keys, knobs(config))
@@ -142,7 +143,7 @@ def test_driver_init_equals_init_trial_and_shares_the_networks_program():
 
         for got, want in zip(raw(parts), raw(whole), strict=True):
             np.testing.assert_array_equal(got, want)
-    # three memory layouts, one DDPG setting: the networks' init compiled once
+    # three memory layouts and two last-layer inits: the networks' init compiled once
     assert driver._compiled_agent_init.cache_info().misses == 1
 
 

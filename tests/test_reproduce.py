@@ -326,6 +326,40 @@ def test_longest_jobs_are_scheduled_first():
     assert cost["fifo"] < cost["dual-b0.25"] < cost["fig4-passive"]
 
 
+def test_compile_aware_queue_keeps_two_workers_off_one_program():
+    from retain.engine.driver import program_keys
+    from retain.experiments.sweep import COMPILE_SECONDS, CompileAwareQueue
+
+    fifo, *alphas = plan("fig3", "smoke")  # α = 0.5 and 1: the same program for every stage
+    assert program_keys(alphas[0].run.config) == program_keys(alphas[1].run.config)
+    compiling = sum(COMPILE_SECONDS[k] for k in program_keys(fifo.run.config))
+    side = (lambda: None, lambda: None)
+    queue = CompileAwareQueue(alphas, side)
+    assert queue.next(now=0.0) is alphas[0]
+    # the other job would compile what the first is compiling: the next workers take the side
+    # tasks; with nothing else left, the job that clashes least goes
+    assert queue.next(now=0.1) is side[0] and queue.next(now=0.2) is side[1]
+    assert queue.next(now=0.3) is alphas[1] and queue.next(now=0.3) is None and len(queue) == 0
+    assert 0.3 < compiling
+
+    # while the first compiles, a job that needs fewer of its programs goes first (FIFO
+    # shares the networks' init, the rollout, the updates and the evaluation, not the writes)
+    queue = CompileAwareQueue([*alphas, fifo])
+    assert queue.next(0.0) is alphas[0] and queue.next(0.1) is fifo
+    # once they are compiled (it finished), nothing clashes: the longest task goes first, and
+    # a job with programs still to compile is longer than one without
+    queue = CompileAwareQueue([*alphas, fifo])
+    assert queue.next(0.0) is alphas[0]
+    queue.finished(alphas[0], now=1.0)
+    assert queue.next(1.0) is fifo and queue.next(1.0) is alphas[1]
+
+    # every task is handed out exactly once
+    jobs = plan("all", "smoke")
+    queue = CompileAwareQueue(jobs, side)
+    handed = [queue.next(0.5 * t) for t in range(len(jobs) + len(side))]
+    assert sorted(map(id, handed)) == sorted(map(id, [*jobs, *side])) and queue.next(99) is None
+
+
 def test_workers_auto_is_one_per_core_and_bad_counts_are_refused(tmp_path, capsys):
     out = tmp_path / "refused"
     assert resolve_workers("auto") == usable_cores() >= 1

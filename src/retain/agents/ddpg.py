@@ -112,34 +112,63 @@ class UpdateInfo(NamedTuple):
     td_error: Array
 
 
-def _dense(key: Array, n_in: int, n_out: int, small: bool) -> tuple[Array, Array]:
-    """Fan-in uniform initialization U(±1/√n_in), or U(±3e-3) if ``small``."""
-    bound = 3e-3 if small else 1.0 / math.sqrt(n_in)
+class InitBounds(NamedTuple):
+    """U(±bound) of each layer's weights and biases, input layer first: actor (L_a,), critic
+    (L_c,). Python floats, or float32 arrays when the init is compiled with them as inputs
+    (configs that differ only in ``last_layer_init`` then share one program; same bits)."""
+
+    actor: tuple
+    critic: tuple
+
+
+def init_bounds(config: DDPGConfig, state_dim: int, action_dim: int) -> InitBounds:
+    """Fan-in bounds 1/√n_in on every layer, U(±3e-3) on the output layers if
+    ``config.last_layer_init == "small"``."""
+    small = config.last_layer_init == "small"
+
+    def bounds(fan_ins: tuple[int, ...]) -> tuple[float, ...]:
+        fan_in = tuple(1.0 / math.sqrt(n) for n in fan_ins)
+        return (*fan_in[:-1], 3e-3) if small else fan_in
+
+    actor_in = (state_dim, *config.actor_hidden)
+    critic_in = (state_dim, config.critic_state_hidden + action_dim, *config.critic_hidden)
+    return InitBounds(bounds(actor_in), bounds(critic_in))
+
+
+def _dense(key: Array, n_in: int, n_out: int, bound: float | Array) -> tuple[Array, Array]:
+    """Weights (n_in, n_out) and biases (n_out,) drawn from U(±bound)."""
+    bound = jnp.asarray(bound, F32)
     k_w, k_b = jax.random.split(key)
     w = jax.random.uniform(k_w, (n_in, n_out), F32, -bound, bound)
     b = jax.random.uniform(k_b, (n_out,), F32, -bound, bound)
     return w, b
 
 
-def init_actor(key: Array, config: DDPGConfig, state_dim: int, action_dim: int) -> Params:
-    """Actor parameters for states (S,) -> normalized actions (A,)."""
+def init_actor(
+    key: Array, config: DDPGConfig, state_dim: int, action_dim: int, bounds: tuple | None = None
+) -> Params:
+    """Actor parameters for states (S,) -> normalized actions (A,); ``bounds`` default to
+    :func:`init_bounds`' actor bounds."""
     sizes = (state_dim, *config.actor_hidden, action_dim)
+    bounds = init_bounds(config, state_dim, action_dim).actor if bounds is None else bounds
     keys = jax.random.split(key, len(sizes) - 1)
-    small = config.last_layer_init == "small"
     return [
-        _dense(k, n_in, n_out, small and i == len(sizes) - 2)
-        for i, (k, n_in, n_out) in enumerate(zip(keys, sizes[:-1], sizes[1:], strict=True))
+        _dense(k, n_in, n_out, bound)
+        for k, n_in, n_out, bound in zip(keys, sizes[:-1], sizes[1:], bounds, strict=True)
     ]
 
 
-def init_critic(key: Array, config: DDPGConfig, state_dim: int, action_dim: int) -> Params:
-    """Critic parameters for (state (S,), action (A,)) -> Q ()."""
+def init_critic(
+    key: Array, config: DDPGConfig, state_dim: int, action_dim: int, bounds: tuple | None = None
+) -> Params:
+    """Critic parameters for (state (S,), action (A,)) -> Q (); ``bounds`` default to
+    :func:`init_bounds`' critic bounds."""
+    bounds = init_bounds(config, state_dim, action_dim).critic if bounds is None else bounds
     keys = jax.random.split(key, len(config.critic_hidden) + 2)
-    small = config.last_layer_init == "small"
-    layers = [_dense(keys[0], state_dim, config.critic_state_hidden, False)]
+    layers = [_dense(keys[0], state_dim, config.critic_state_hidden, bounds[0])]
     sizes = (config.critic_state_hidden + action_dim, *config.critic_hidden, 1)
     for i, (n_in, n_out) in enumerate(itertools.pairwise(sizes)):
-        layers.append(_dense(keys[i + 1], n_in, n_out, small and i == len(sizes) - 2))
+        layers.append(_dense(keys[i + 1], n_in, n_out, bounds[i + 1]))
     return layers
 
 
@@ -173,11 +202,20 @@ def optimizers(config: DDPGConfig) -> tuple[optax.GradientTransformation, ...]:
     return optax.adam(config.actor_lr), optax.adam(config.critic_lr)
 
 
-def init(key: Array, config: DDPGConfig, state_dim: int, action_dim: int) -> AgentState:
-    """Fresh networks (targets equal to them) and optimizer states."""
+def init(
+    key: Array,
+    config: DDPGConfig,
+    state_dim: int,
+    action_dim: int,
+    bounds: InitBounds | None = None,
+) -> AgentState:
+    """Fresh networks (targets equal to them) and optimizer states; ``bounds`` default to
+    :func:`init_bounds` (pass them as arrays to share one compiled init across
+    ``last_layer_init`` values)."""
+    bounds = init_bounds(config, state_dim, action_dim) if bounds is None else bounds
     k_actor, k_critic = jax.random.split(key)
-    actor = init_actor(k_actor, config, state_dim, action_dim)
-    critic = init_critic(k_critic, config, state_dim, action_dim)
+    actor = init_actor(k_actor, config, state_dim, action_dim, bounds.actor)
+    critic = init_critic(k_critic, config, state_dim, action_dim, bounds.critic)
     actor_opt, critic_opt = optimizers(config)
     return AgentState(
         actor=actor,

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 
 import jax
 import jax.numpy as jnp
@@ -51,6 +51,7 @@ __all__ = [
     "compiled",
     "estimate_bytes",
     "fusable",
+    "program_keys",
     "relative_cost",
     "require_fits_in_memory",
     "run",
@@ -73,27 +74,45 @@ def compiled(config: TrainConfig, vmapped: bool = True, lane_knobs: bool = False
 COMPILED_KEPT = 8
 
 
+def program_keys(config: TrainConfig) -> dict[str, Hashable]:
+    """The key of each program :func:`run` compiles for ``config``, by stage ("init",
+    "assemble", "act", "remember", "update", "evaluate"): configs with equal keys share that
+    program, compiled once per process and then read from the compile cache (if one is on).
+    Schedulers use them to keep two workers from compiling one program at the same time."""
+    config = structural(config)
+    return {
+        # e.g. the updates-per-episode variants share the networks' init, and the last-layer
+        # inits too: the layers' bounds are the program's inputs
+        "init": (stage_config(config, "init").ddpg, *task_dims(config)),
+        "assemble": stage_config(config, "assemble"),
+        # The episode's three stages and the evaluation, each its own program keyed by only
+        # the fields it reads (training.stage_config): configs that differ elsewhere share it,
+        # e.g. one rollout for every memory layout of a task, one update for every physics
+        # variant.
+        **{name: stage_config(config, name) for name in (*_STAGES, "evaluate")},
+    }
+
+
 @functools.lru_cache(maxsize=COMPILED_KEPT)
 def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
-    # e.g. the updates-per-episode variants share the networks' init
-    networks = stage_config(config, "init").ddpg
-    agent = _compiled_agent_init(networks, *task_dims(config), vmapped)
-    assemble = _compiled_assemble(stage_config(config, "assemble"), vmapped, lane_knobs)
+    keys = program_keys(config)
+    agent = _compiled_agent_init(*keys["init"], vmapped)
+    bounds = jax.tree_util.tree_map(
+        lambda b: np.float32(b), ddpg.init_bounds(config.ddpg, *task_dims(config))
+    )
+    assemble = _compiled_assemble(keys["assemble"], vmapped, lane_knobs)
     split = _compiled_split(vmapped)
-    # The episode's three stages and the evaluation, each its own program keyed by only the
-    # fields it reads (training.stage_config): configs that differ elsewhere share it, e.g.
-    # one rollout for every memory layout of a task, one update for every physics variant.
-    acting = _compiled_stage("act", stage_config(config, "act"), vmapped)
-    remembering = _compiled_stage("remember", stage_config(config, "remember"), vmapped)
-    updating = _compiled_stage("update", stage_config(config, "update"), vmapped)
-    evaluating = _compiled_stage("evaluate", stage_config(config, "evaluate"), vmapped)
+    acting, remembering, updating, evaluating = (
+        _compiled_stage(name, keys[name], vmapped)
+        for name in ("act", "remember", "update", "evaluate")
+    )
 
     def init(keys: jax.Array, knob) -> TrialState:
         """training.init_trial, in three compiled parts: the networks' part (several seconds
         of compiling, for its many random draws) is shared by every config with these DDPG
         settings and dimensions. Same bits as one program (tested)."""
         k_agent, k_run = split(keys)
-        return assemble(agent(k_agent), k_run, knob)
+        return assemble(agent(k_agent, bounds), k_run, knob)
 
     def step(trial: TrialState) -> tuple[TrialState, Metrics]:
         """training.block, one stage program at a time (same bits as one program, tested)."""
@@ -162,9 +181,18 @@ def _compiled_split(vmapped: bool) -> Callable:
 @functools.lru_cache(maxsize=COMPILED_KEPT)
 def _compiled_agent_init(config: DDPGConfig, state_dim: int, action_dim: int, vmapped: bool):
     """init_trial's ``ddpg.init`` call, for every config with these DDPG settings and
-    dimensions (see :func:`~retain.engine.training.task_dims`)."""
-    init = functools.partial(ddpg.init, config=config, state_dim=state_dim, action_dim=action_dim)
-    return jax.jit(jax.vmap(init) if vmapped else init)
+    dimensions (see :func:`~retain.engine.training.task_dims`): (keys, bounds) -> agents, the
+    layers' :func:`~retain.agents.ddpg.init_bounds` given as float32 inputs."""
+
+    def init(key: jax.Array, bounds: ddpg.InitBounds) -> ddpg.AgentState:
+        return ddpg.init(key, config, state_dim, action_dim, bounds)
+
+    # It runs once per run, and compiling it takes seconds (its threefry draws): LLVM's
+    # optimization level 1 halves that, with the same bits (tested against init_trial).
+    return jax.jit(
+        jax.vmap(init, in_axes=(0, None)) if vmapped else init,
+        compiler_options={"xla_backend_optimization_level": 1},
+    )
 
 
 def clear_compiled() -> None:

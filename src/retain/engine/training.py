@@ -459,11 +459,11 @@ UNREAD_BY: dict[str, frozenset[str]] = {
         | _PHYSICS_CONSTANTS
         | {f"ddpg.{f.name}" for f in dataclasses.fields(ddpg.DDPGConfig)}
     ),
-    # the networks' init (its ``ddpg`` is the key): only their sizes and init are read; Adam's
-    # state starts at zero whatever the learning rate
+    # the networks' init (its ``ddpg`` is the key): only their sizes are read (the layers'
+    # bounds are the program's inputs); Adam's state starts at zero whatever the learning rate
     "init": frozenset(
         {"ddpg.actor_lr", "ddpg.critic_lr", "ddpg.gamma", "ddpg.tau", "ddpg.batch_size"}
-        | {"ddpg.updates_per_episode"}
+        | {"ddpg.updates_per_episode", "ddpg.last_layer_init"}
     ),
     # the evaluation reports eq. 10, whatever the learner's reward (scale, rail penalty)
     "evaluate": frozenset(

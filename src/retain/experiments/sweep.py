@@ -34,7 +34,13 @@ from tqdm.auto import tqdm
 from retain._resources import available_bytes
 from retain.compile_cache import active_compile_cache, enable_compile_cache
 from retain.engine.config import TrainConfig
-from retain.engine.driver import estimate_bytes, relative_cost, require_fits_in_memory, run
+from retain.engine.driver import (
+    estimate_bytes,
+    program_keys,
+    relative_cost,
+    require_fits_in_memory,
+    run,
+)
 from retain.engine.profiles import PROFILES
 from retain.engine.results import RunResult, read_result, write_result
 from retain.experiments.figures import FIGURES, SCALE_SPECS, Run, all_runs, figures
@@ -258,39 +264,124 @@ def longest_first(jobs: list[Job]) -> list[Job]:
     return sorted(jobs, key=lambda job: -(job.last - job.first) * relative_cost(job.run.config))
 
 
+#: Seconds a worker's core takes to compile each kind of program (Magman at smoke scale,
+#: measured with JAX_LOG_COMPILES on this project's 2-core machine; "side": a report's
+#: reference), and to train one trial for one unit of :func:`relative_cost` (paper scale).
+#: Only the scheduler reads them, to guess how long a task will take and how long a started job
+#: keeps a program in flight, during which another worker starting it would compile it again.
+COMPILE_SECONDS = {
+    "init": 4.7,
+    "assemble": 0.2,
+    "act": 1.2,
+    "remember": 1.5,
+    "update": 2.6,
+    "evaluate": 0.6,
+    "side": 4.5,
+}
+SECONDS_PER_COST = 3e-6
+
+
+class CompileAwareQueue:
+    """Hands out the jobs and side tasks one at a time, as workers come free: first those that
+    compile no program another worker is compiling now, then the longest (estimated: training
+    plus the programs not compiled yet), then in the given order. So the second worker does
+    not start by compiling the networks' init a second time, and at smoke scale (where compiling
+    is the work) the references run beside the jobs instead of after them. The result of every
+    task is the same whatever the order; only the time spent waiting and compiling changes.
+
+    Args:
+        jobs: the jobs, e.g. in :func:`longest_first` order.
+        side: tasks with no programs in common with any job or each other.
+    """
+
+    def __init__(self, jobs: list[Job], side: tuple[Callable[[], Any], ...] = ()) -> None:
+        # (task, {program: compile seconds}, training seconds)
+        self._waiting: list[tuple[Job | Callable[[], Any], dict[Any, float], float]] = []
+        for job in jobs:
+            keys = program_keys(job.run.config)
+            programs = {(k, v): COMPILE_SECONDS[k] for k, v in keys.items()}
+            training = (job.last - job.first) * relative_cost(job.run.config) * SECONDS_PER_COST
+            self._waiting.append((job, programs, training))
+        for i, task in enumerate(side):
+            self._waiting.append((task, {("side", i): COMPILE_SECONDS["side"]}, 0.0))
+        self._ready_at: dict[Any, float] = {}  # program -> when it is (expected to be) compiled
+        self._started: dict[int, dict[Any, float]] = {}  # id(task) -> its programs
+
+    def __len__(self) -> int:
+        return len(self._waiting)
+
+    def next(self, now: float) -> Job | Callable[[], Any] | None:
+        """The task to start at time ``now`` (None when none is left)."""
+        if not self._waiting:
+            return None
+
+        def rank(i: int) -> tuple[float, float, int]:
+            _, programs, training = self._waiting[i]
+            clash = sum(c for p, c in programs.items() if self._ready_at.get(p, now) > now)
+            new = sum(c for p, c in programs.items() if p not in self._ready_at)
+            return clash, -(training + new), i
+
+        task, programs, _ = self._waiting.pop(min(range(len(self._waiting)), key=rank))
+        self._started[id(task)] = programs
+        for program, seconds in programs.items():  # compiled one after another, in order
+            if program not in self._ready_at:
+                now += seconds
+                self._ready_at[program] = now
+        return task
+
+    def finished(self, task: Job | Callable[[], Any], now: float) -> None:
+        """``task``, handed out by :meth:`next`, is done at time ``now``: whatever it
+        compiled is compiled."""
+        for program in self._started.pop(id(task)):
+            self._ready_at[program] = min(self._ready_at[program], now)
+
+
 def _execute_pool(
     todo: list[Job], out: Path, workers: int, bar: tqdm, side: tuple[Callable[[], Any], ...] = ()
 ) -> None:
     """Run jobs in ``workers`` local processes, each pinned to its own cores (see
-    :func:`worker_cores`), longest first; the driver writes each result as it arrives. The
-    ``side`` tasks go after the jobs, so that they fill the cores the last jobs leave idle."""
+    :func:`worker_cores`), longest first, handed out one per free worker by a
+    :class:`CompileAwareQueue`; the driver writes each result as it arrives. The ``side`` tasks
+    go after the jobs, so that they fill the cores the last jobs leave idle, or earlier where
+    a job would compile a program another worker is compiling."""
     context = multiprocessing.get_context("spawn")  # fork after JAX started threads is unsafe
     cache = active_compile_cache()
     groups = context.Queue()
     for group in worker_cores(workers):
         groups.put(group)
+    queue = CompileAwareQueue(longest_first(todo), side)
     with (
         _episodes_bar(todo, context, bar.disable) as episodes_done,
         concurrent.futures.ProcessPoolExecutor(
             workers, mp_context=context, initializer=_pin_worker, initargs=(groups, os.getpid())
         ) as pool,
     ):
-        pending = {
-            pool.submit(
-                _train_job, job.run.config, (job.first, job.last), cache, episodes_done
-            ): job
-            for job in longest_first(todo)
-        }
-        pending.update({pool.submit(_side_task, task, cache): None for task in side})
+        pending: dict[concurrent.futures.Future, Job | Callable[[], Any]] = {}
+
+        def start_next() -> None:
+            task = queue.next(time.monotonic())
+            if isinstance(task, Job):
+                config, trials = task.run.config, (task.first, task.last)
+                pending[pool.submit(_train_job, config, trials, cache, episodes_done)] = task
+            elif task is not None:
+                pending[pool.submit(_side_task, task, cache)] = task
+
+        for _ in range(workers):
+            start_next()
         try:
-            for future in concurrent.futures.as_completed(pending):
-                job = pending[future]
-                if job is None:  # a side task: it wrote what it made
-                    future.result()
-                    continue
-                write_result(future.result(), job.path(out))
-                bar.set_postfix_str(f"{job.run.name} trials {job.first}-{job.last - 1} done")
-                bar.update()
+            while pending:
+                done, _ = concurrent.futures.wait(
+                    pending, return_when=concurrent.futures.FIRST_COMPLETED
+                )
+                for future in done:
+                    task = pending.pop(future)
+                    result = future.result()  # a side task wrote what it made
+                    queue.finished(task, time.monotonic())
+                    start_next()
+                    if isinstance(task, Job):
+                        write_result(result, task.path(out))
+                        bar.set_postfix_str(f"{task.run.name} trials {task.first}-{task.last - 1}")
+                        bar.update()
         except BaseException:
             for future in pending:
                 future.cancel()
