@@ -340,7 +340,7 @@ def test_compile_aware_queue_keeps_two_workers_off_one_program():
     # tasks; with nothing else left, the job that clashes least goes
     assert queue.next(now=0.1) is side[0] and queue.next(now=0.2) is side[1]
     assert queue.next(now=0.3) is alphas[1] and queue.next(now=0.3) is None and len(queue) == 0
-    assert 0.3 < compiling
+    assert compiling > 0.3
 
     # while the first compiles, a job that needs fewer of its programs goes first (FIFO
     # shares the networks' init, the rollout, the updates and the evaluation, not the writes)
