@@ -163,27 +163,26 @@ def test_first_index_helpers_match_numpy():
     assert int(first_index_of_min(jnp.array([jnp.inf, 1.0, jnp.inf]))) == 1
 
 
-@settings(max_examples=60, deadline=None)
-@given(
-    n=st.integers(1, 300),
-    batch=st.integers(1, 3),
-    levels=st.integers(1, 6),
-    seed=st.integers(0, 2**31 - 1),
-)
-def test_first_index_of_max_two_level_search_equals_a_flat_one(n, batch, levels, seed):
-    """Every length (whole rows of 32 or not, a larger value in the short last row or not),
-    batched, with ties (few distinct values) and -inf (KDE's empty slots)."""
-    rng = np.random.default_rng(seed)
-    values = rng.integers(0, levels, size=(batch, n)).astype(np.float64)
-    values[rng.random((batch, n)) < 0.1] = -np.inf
+@pytest.mark.parametrize("n", [1, 5, 31, 32, 33, 64, 65, 100, 2000])
+def test_first_index_of_max_two_level_search_equals_a_flat_one(n):
+    """Lengths below one row of 32, whole rows, a shorter last row (holding a larger value, or
+    a tie, or less); batched; with ties (few distinct values) and -inf (KDE's empty slots)."""
+    rng = np.random.default_rng(n)
     with jax.enable_x64(True):
-        got = np.asarray(first_index_of_max(jnp.asarray(values)))
-        got_32 = np.asarray(first_index_of_max(jnp.asarray(values, jnp.float32)))
-    np.testing.assert_array_equal(got, np.argmax(values, axis=-1))
-    np.testing.assert_array_equal(got_32, np.argmax(values, axis=-1))
-    np.testing.assert_array_equal(
-        np.asarray(first_index_of_min(jnp.asarray(-values))), np.argmax(values, axis=-1)
-    )
+        search = jax.jit(first_index_of_max)
+        search_min = jax.jit(first_index_of_min)
+        for levels in (1, 2, 3, 6, 1000):
+            values = rng.integers(0, levels, size=(3, n)).astype(np.float64)
+            values[rng.random((3, n)) < 0.1] = -np.inf
+            expected = np.argmax(values, axis=-1)
+            np.testing.assert_array_equal(np.asarray(search(jnp.asarray(values))), expected)
+            np.testing.assert_array_equal(np.asarray(search_min(jnp.asarray(-values))), expected)
+            one = np.asarray(first_index_of_max(jnp.asarray(values[0], jnp.float32)))
+            assert int(one) == expected[0]
+        last = np.zeros((2, n))
+        last[:, -1] = 1.0  # the maximum in the last slot (a shorter last row, for some n)
+        last[1, 0] = 1.0  # ... or tied with the first slot
+        np.testing.assert_array_equal(np.asarray(search(jnp.asarray(last))), [n - 1, 0])
 
 
 # ---------------------------------------------------------------------------------- KDE

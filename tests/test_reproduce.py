@@ -407,6 +407,10 @@ def test_worker_pool_computes_the_reports_reference_beside_the_jobs(tmp_path):
     path.unlink()  # computed again here, in this process: the same figures
     again = optimal.cached_reference(config, out)
     assert again._replace(seconds=0.0) == held._replace(seconds=0.0)
+    # and the workers' FIFO results are this process's
+    fifo = plan("fig3", "smoke")[0].run
+    direct = sweep.run(fifo.config, progress=False)
+    np.testing.assert_array_equal(collect(fifo, out).task, direct.task)
 
 
 def test_workers_report_their_trial_episodes_to_a_second_bar(tmp_path, capsys):

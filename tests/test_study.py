@@ -180,9 +180,9 @@ def test_open_choices_smoke_every_cell_two_workers_match_one_process(tmp_path):
         assert len(verdicts) == 2 and all(re.search(r"(yes|no) \(p = ", v) for v in verdicts), row
     cells = studies.runs(study, "smoke")
     assert len(cells) == 42 and len(list(out.glob("runs/*/*/*/metrics.npz"))) == 42
-    for *_, r in (cells[0], cells[-1]):  # default/fifo, authors-code/dual
-        direct = run(r.config, progress=False)
-        np.testing.assert_array_equal(collect(r, out).task, direct.task, err_msg=r.name)
+    *_, r = cells[-1]  # authors-code/dual: every factor changed, two memories
+    direct = run(r.config, progress=False)
+    np.testing.assert_array_equal(collect(r, out).task, direct.task, err_msg=r.name)
 
 
 def test_train_profile_gives_defaults_and_explicit_flags_win(monkeypatch):

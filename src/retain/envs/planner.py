@@ -233,11 +233,18 @@ PENDULUM_MPC = MPCConfig(grid=GridConfig(v_max=40.0))
 
 
 def reference(
-    params: ControlTask | None = None, config: MPCConfig | None = None, seed: int = 0
+    params: ControlTask | None = None,
+    config: MPCConfig | None = None,
+    seed: int = 0,
+    quick_compile: bool = False,
 ) -> ReferenceResult:
     """The reference from the task start and every generalization start (float32 physics, as
     the engine's evaluations), with the zero-action scores beside it. ``params`` defaults to
-    Magman's; ``config`` to :class:`MPCConfig` (:data:`PENDULUM_MPC` for the pendulum)."""
+    Magman's; ``config`` to :class:`MPCConfig` (:data:`PENDULUM_MPC` for the pendulum).
+
+    ``quick_compile``: compile the planner at LLVM's optimization level 1, in about half the
+    time, for cheap settings where compiling is most of the work (smoke-scale tests); its
+    figures then differ from the default compile's in the last digits (float32 rounding)."""
     params = MagmanParams() if params is None else params
     if params.state_box.dim != 2:
         raise ValueError(f"the reference plans on a 2-D state grid; {params.name} has "
@@ -248,8 +255,14 @@ def reference(
     began = time.perf_counter()
     starts = _starts(params)
     keys = jax.random.split(jax.random.key(seed), starts.shape[0])
-    values = jax.jit(lambda: dp_values(params, config.grid, config.steps))()
-    episodes = jax.jit(jax.vmap(lambda s, k: mpc_episode(params, config, values, s, k)))
+    options = {"xla_backend_optimization_level": 1} if quick_compile else None
+    values = jax.jit(
+        lambda: dp_values(params, config.grid, config.steps), compiler_options=options
+    )()
+    episodes = jax.jit(
+        jax.vmap(lambda s, k: mpc_episode(params, config, values, s, k)),
+        compiler_options=options,
+    )
     per_start = np.asarray(jnp.mean(episodes(starts, keys), axis=1), np.float64)
     zero = zero_current_scores(params, config.steps)
     return ReferenceResult(

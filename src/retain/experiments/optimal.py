@@ -27,11 +27,16 @@ SMOKE_MPC = MPCConfig(
 )
 
 
+def _cheap(config: TrainConfig) -> bool:
+    """Episodes shorter than the paper's 200 steps: smoke-scale runs, for tests."""
+    return config.steps < 200
+
+
 def mpc_for(config: TrainConfig) -> MPCConfig:
     """MPC settings for ``config``'s task and evaluation episodes (cheap ones below 200
     steps)."""
     pendulum = config.task == "pendulum"
-    if config.steps >= 200:
+    if not _cheap(config):
         base = PENDULUM_MPC if pendulum else MPCConfig()
     else:
         grid = dataclasses.replace(SMOKE_MPC.grid, v_max=PENDULUM_MPC.grid.v_max)
@@ -77,7 +82,8 @@ def cached_reference(config: TrainConfig, out: str | os.PathLike, seed: int = 0)
             )
     except (ValueError, TypeError, KeyError):
         pass  # absent or damaged: compute it again
-    result = reference(_reference_params(config), mpc_for(config), seed)
+    # cheap settings: compiling is most of the work, so compile for less (planner.reference)
+    result = reference(_reference_params(config), mpc_for(config), seed, _cheap(config))
     record = {
         "format": REFERENCE_FORMAT,
         "version": REFERENCE_VERSION,
