@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import re
@@ -140,6 +141,13 @@ def test_reference_is_reproducible_and_beats_zero_current():
     first, again = reference(config=cheap, seed=1), reference(config=cheap, seed=1)
     assert first.per_start == again.per_start
     assert first.task > first.zero_task and first.generalization > first.zero_generalization
+    # no CEM search (smoke scale): the grid policy alone, reproducible, better than no current
+    grid_only = dataclasses.replace(cheap, iterations=0)
+    coarse = reference(config=grid_only, seed=1)
+    assert coarse.per_start == reference(config=grid_only, seed=2).per_start  # no randomness
+    assert coarse.task > coarse.zero_task and coarse.per_start != first.per_start
+    with pytest.raises(ValueError, match="MPC iterations"):
+        MPCConfig(iterations=-1)
     with pytest.raises(ValueError, match="elites"):
         MPCConfig(population=4, elites=8)
     with pytest.raises(ValueError, match="grid y_points"):

@@ -85,7 +85,8 @@ class MPCConfig:
     elites: int = 50
     """Best sequences that refit the sampling distribution."""
     iterations: int = 10
-    """CEM iterations per control step."""
+    """CEM iterations per control step; 0: no search, the grid policy's plan is applied (a
+    coarser controller that compiles in half the time, for smoke-scale tests)."""
     init_std: float = 0.6
     """Spread (normalized action units) of the first iteration around the shifted plan."""
     steps: int = 200
@@ -96,8 +97,9 @@ class MPCConfig:
     """The dynamic programming grid."""
 
     def __post_init__(self) -> None:
-        for name in ("horizon", "population", "elites", "iterations", "steps"):
+        for name in ("horizon", "population", "elites", "steps"):
             require_int(f"MPC {name}", getattr(self, name), 1)
+        require_int("MPC iterations", self.iterations, 0)
         require_int("MPC policy_levels", self.policy_levels, 2)
         if self.population < 2:
             raise ValueError(f"MPC population must be >= 2, got {self.population}")
@@ -198,7 +200,10 @@ def mpc_episode(
     def control(carry: tuple[Array, Array, Array], k: Array) -> tuple[tuple, Array]:
         state, plan, t = carry
         terminal = lambda s: value(t + config.horizon, s)  # noqa: E731
-        plan = _cem(params, config, state, plan, k, terminal, greedy(state, t))
+        if config.iterations:
+            plan = _cem(params, config, state, plan, k, terminal, greedy(state, t))
+        else:
+            plan = greedy(state, t)
         state, score = _move(params, state, params.action_box.denormalize(plan[0]))
         shifted = jnp.concatenate([plan[1:], plan[-1:]], axis=0)
         return (state, shifted, t + 1), score

@@ -21,9 +21,10 @@ from retain.persist import read_checked, write_json
 REFERENCE_FORMAT = "retain.reference"
 REFERENCE_VERSION = 1
 
-#: Cheap settings for smoke-scale runs (tests): same algorithm, far fewer samples.
+#: Cheap settings for smoke-scale runs (tests): a coarse grid and its lookahead policy alone
+#: (no CEM search, which would double the compile time of each reference).
 SMOKE_MPC = MPCConfig(
-    horizon=5, population=64, elites=8, iterations=3, grid=GridConfig(41, 41, levels=3)
+    horizon=5, population=64, elites=8, iterations=0, grid=GridConfig(41, 41, levels=3)
 )
 
 
