@@ -270,13 +270,13 @@ def longest_first(jobs: list[Job]) -> list[Job]:
 #: Only the scheduler reads them, to guess how long a task will take and how long a started job
 #: keeps a program in flight, during which another worker starting it would compile it again.
 COMPILE_SECONDS = {
-    "init": 4.7,
+    "init": 2.2,
     "assemble": 0.2,
     "act": 1.2,
     "remember": 1.5,
     "update": 2.6,
     "evaluate": 0.6,
-    "side": 4.5,
+    "side": 3.1,
 }
 SECONDS_PER_COST = 3e-6
 
