@@ -247,9 +247,10 @@ def reference(
     the engine's evaluations), with the zero-action scores beside it. ``params`` defaults to
     Magman's; ``config`` to :class:`MPCConfig` (:data:`PENDULUM_MPC` for the pendulum).
 
-    ``quick_compile``: compile the planner at LLVM's optimization level 1, in about half the
-    time, for cheap settings where compiling is most of the work (smoke-scale tests); its
-    figures then differ from the default compile's in the last digits (float32 rounding)."""
+    ``quick_compile``: compile the planner at LLVM's optimization level 1, in about two thirds
+    of the time, for cheap settings where compiling is most of the work (smoke-scale tests).
+    Its figures may differ from the default compile's in the last digits (float32 rounding);
+    for the four smoke-scale simulators of ``open-choices`` they were the same."""
     params = MagmanParams() if params is None else params
     if params.state_box.dim != 2:
         raise ValueError(f"the reference plans on a 2-D state grid; {params.name} has "
