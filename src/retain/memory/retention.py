@@ -341,8 +341,8 @@ class RunningKDE:
         return (raw - centre.reshape(shape)) * scale.reshape(shape)
 
     def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
-        valid = jnp.arange(mem.capacity) < mem.size
-        return first_index_of_max(jnp.where(valid, mem.aux.kernel_sums, -jnp.inf)), jnp.bool_(True)
+        # as KDE.select: only a full memory's choice is used, so no mask over the slots
+        return first_index_of_max(mem.aux.kernel_sums), jnp.bool_(True)
 
     def update_aux(
         self, mem: MemoryState, slot: Array, write: Array, item: Experience
