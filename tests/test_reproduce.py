@@ -18,7 +18,7 @@ import pytest
 import tyro
 
 from retain import cli
-from retain.engine.driver import estimate_bytes, relative_cost
+from retain.engine.driver import estimate_bytes, relative_cost, run
 from retain.engine.results import read_result
 from retain.experiments import stats, sweep
 from retain.experiments.figures import all_runs, runs
@@ -409,7 +409,7 @@ def test_worker_pool_computes_the_reports_reference_beside_the_jobs(tmp_path):
     assert again._replace(seconds=0.0) == held._replace(seconds=0.0)
     # and the workers' FIFO results are this process's
     fifo = plan("fig3", "smoke")[0].run
-    direct = sweep.run(fifo.config, progress=False)
+    direct = run(fifo.config, progress=False)
     np.testing.assert_array_equal(collect(fifo, out).task, direct.task)
 
 
