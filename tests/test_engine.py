@@ -103,18 +103,41 @@ def test_stages_are_shared_by_configs_that_differ_elsewhere():
     from retain.engine import driver
 
     driver.clear_compiled()
-    for config in (SMALL, small(memory="dual"), small(coil_origin=0.0), small(reward_scale=0.5)):
+    linear = ExplorationConfig(schedule="linear", stop_episode=1)
+    configs = (SMALL, small(memory="dual"), small(coil_origin=0.0), small(reward_scale=0.5))
+    for config in (*configs, small(rail_bounce=0.001, exploration=linear)):
         run(config, progress=False)
     info = driver._compiled_stage.cache_info()
-    # act: the default physics, coils, reward scale (dual shares FIFO's); remember: fifo, dual
-    # (without a writer, physics does not matter to them); update: fifo, dual; evaluate:
-    # default, coils (the reward scale is not what it reports)
-    assert (info.misses, info.hits) == (3 + 2 + 2 + 2, 16 - 9)
+    # act: two (the coils, reward scale and schedule are its inputs; the rail bounce is built
+    # in); remember: fifo, dual; update: fifo, dual; evaluate: one (all its task constants
+    # are inputs)
+    assert (info.misses, info.hits) == (2 + 2 + 2 + 1, 20 - 7)
     hypothetical = small(memory="hypothetical")
     for config in (hypothetical, dataclasses.replace(hypothetical, coil_origin=0.0)):
         run(config, progress=False)
-    # its writer runs the model: one remember per physics; act, update, evaluate shared
-    assert driver._compiled_stage.cache_info().misses == 9 + 2
+    # its writer runs the model, with the task's constants as inputs: one more remember
+    assert driver._compiled_stage.cache_info().misses == 7 + 1
+
+
+def test_a_writer_with_a_simulator_of_its_own_keeps_it():
+    """The hypothetical writer takes the task's constants as inputs only when it simulates the
+    config's own task; a user's simulator (here other coils, every experience synthetic) is
+    left as it is: the staged driver trains what the single program trains."""
+    import functools
+
+    from retain.envs import magman
+
+    layout = small(memory="hypothetical", alpha=1.0).layout
+    elsewhere = functools.partial(magman.transition, magman.MagmanParams(coil_origin=0.0))
+    custom = dataclasses.replace(
+        layout, writer=dataclasses.replace(layout.writer, simulate=elsewhere)
+    )
+    config = small(memory="custom", memories=custom)
+    driven, pure = run(config, progress=False), train_trials(config)
+    for name in ("task", "generalization", "train_reward"):
+        np.testing.assert_array_equal(getattr(driven, name), np.asarray(getattr(pure, name)))
+    own = run(small(memory="hypothetical", alpha=1.0), progress=False)
+    assert not np.array_equal(own.task, driven.task)  # the other coils do matter
 
 
 def test_driver_init_equals_init_trial_and_shares_the_networks_program():

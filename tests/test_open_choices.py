@@ -107,6 +107,49 @@ def test_linear_schedule_with_floor_and_stop_episode():
     assert float(ExplorationConfig(decay=0.995).scale(600)) == pytest.approx(0.995**600, 1e-4)
 
 
+@pytest.mark.parametrize(
+    "exploration",
+    [
+        ExplorationConfig(),
+        ExplorationConfig(decay=0.995, epsilon0=0.7),
+        ExplorationConfig(schedule="linear"),
+        ExplorationConfig(stop_episode=1000),
+        ExplorationConfig(schedule="linear", slope=0.01, floor=0.05, stop_episode=37),
+    ],
+    ids=["paper", "decay-eps0", "linear", "stop", "linear-stop"],
+)
+def test_schedule_as_inputs_gives_the_schedules_bits(exploration):
+    """The rollout takes ε_k's schedule as inputs (one program for every schedule): in a
+    compiled program they give exactly what the schedule built in as constants gives."""
+    k = jnp.arange(2001, dtype=jnp.int32)
+    with jax.enable_x64(True):
+        built_in = jax.jit(jax.vmap(exploration.scale))(k)
+        as_inputs = jax.jit(jax.vmap(ddpg.scheduled_scale, in_axes=(None, 0)))(
+            exploration.schedule_values(), k
+        )
+    np.testing.assert_array_equal(np.asarray(as_inputs), np.asarray(built_in))
+
+
+def test_task_constants_as_inputs_give_the_constants_bits():
+    """A program that takes MagmanParams.INPUTS as inputs computes the same transitions as
+    the params with them built in, rail hits included; other names are refused."""
+    params = MagmanParams(coil_origin=0.0, rail_bounce=0.001, rail_penalty=10.0, reward_scale=0.1)
+    rng = np.random.default_rng(0)
+    states = rng.uniform([-0.04, -0.5], [0.11, 0.5], (4096, 2)).astype(np.float32)
+    currents = rng.uniform(0.0, 0.6, (4096, 3)).astype(np.float32)
+    with jax.enable_x64(True):
+        built_in = jax.jit(params.transition)(states, currents)
+        traced = jax.jit(lambda v, s, a: MagmanParams().with_inputs(v).transition(s, a))
+        as_inputs = traced(params.inputs(), states, currents)
+    hits = magman.off_rail(params, magman.integrate(params, states, currents))
+    assert 0 < int(np.sum(hits)) < len(states)  # both kinds of step are compared
+    for got, want in zip(as_inputs, built_in, strict=True):
+        assert got.dtype == want.dtype == jnp.float32
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    with pytest.raises(ValueError, match=r"MagmanParams inputs are .*\['mass'\]"):
+        MagmanParams().with_inputs({"mass": 1.0})
+
+
 def test_random_walk_is_clipped_and_carried_across_episodes_while_ou_is_reset():
     walk = ExplorationConfig(process="random_walk")
     noise = jnp.zeros(3)

@@ -22,6 +22,7 @@ from typing import Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from retain._checks import require_int, require_number, require_positive
@@ -34,6 +35,7 @@ __all__ = [
     "AgentState",
     "DDPGConfig",
     "ExplorationConfig",
+    "Schedule",
     "UpdateInfo",
     "actor_apply",
     "actor_preactivation",
@@ -42,6 +44,7 @@ __all__ = [
     "init_actor",
     "init_critic",
     "optimizers",
+    "scheduled_scale",
     "td_errors",
     "update",
 ]
@@ -300,6 +303,30 @@ def update(
 # ----------------------------------------------------------------------------- exploration
 
 
+class Schedule(NamedTuple):
+    """An :class:`ExplorationConfig`'s schedule of ε_k as values (scalars; float32 but
+    ``linear``): a program that takes it as an input serves every schedule
+    (:meth:`ExplorationConfig.schedule_values`)."""
+
+    linear: Array  # bool: linear, else exponential
+    epsilon0: Array
+    decay: Array
+    slope: Array
+    floor: Array
+    stop: Array  # ε = 0 from this episode on (inf: never)
+
+
+def scheduled_scale(schedule: Schedule, episode: Array) -> Array:
+    """ε_k at episode k (0-based; float32) under ``schedule``: the same arithmetic as
+    :meth:`ExplorationConfig.scale`, so the same bits (tested), with the schedule's values as
+    inputs instead of constants."""
+    k = jnp.asarray(episode, F32)
+    exponential = schedule.epsilon0 * jnp.power(schedule.decay, k)
+    linear = jnp.maximum(schedule.floor, schedule.epsilon0 - schedule.slope * k)
+    epsilon = jnp.where(schedule.linear, linear, exponential)
+    return jnp.where(k >= schedule.stop, 0.0, epsilon).astype(F32)
+
+
 @dataclasses.dataclass(frozen=True)
 class ExplorationConfig:
     """Exploration noise in normalized action units and its per-episode scale ε_k.
@@ -363,6 +390,19 @@ class ExplorationConfig:
         if self.stop_episode is not None:
             epsilon = jnp.where(k >= self.stop_episode, 0.0, epsilon)
         return epsilon.astype(F32)
+
+    def schedule_values(self) -> Schedule:
+        """ε_k's schedule as values, for a program that takes it as an input
+        (:func:`scheduled_scale`, the same ε_k as :meth:`scale`)."""
+        stop = math.inf if self.stop_episode is None else float(self.stop_episode)
+        return Schedule(
+            linear=np.bool_(self.schedule == "linear"),
+            epsilon0=np.float32(self.epsilon0),
+            decay=np.float32(self.decay),
+            slope=np.float32(self.slope),
+            floor=np.float32(self.floor),
+            stop=np.float32(stop),
+        )
 
     def start(self, noise: Array) -> Array:
         """The noise at the start of an episode, given the last episode's final noise: 0 for OU

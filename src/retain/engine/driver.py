@@ -38,6 +38,7 @@ from retain.engine.training import (
     remember,
     split_trial_key,
     stage_config,
+    stage_inputs,
     structural,
     task_dims,
     trial_keys,
@@ -106,6 +107,11 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         _compiled_stage(name, keys[name], vmapped)
         for name in ("act", "remember", "update", "evaluate")
     )
+    # this config's values in the programs that take them as inputs (keyed without them)
+    inputs = stage_inputs(config)  # numpy scalars: converted at each call, in x64 mode
+    acting, remembering, evaluating = (
+        functools.partial(stage, inputs) for stage in (acting, remembering, evaluating)
+    )
 
     def init(keys: jax.Array, knob) -> TrialState:
         """training.init_trial, in three compiled parts: the networks' part (several seconds
@@ -127,8 +133,11 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
 
 
 #: Which arguments each stage's program may overwrite in place: the memories it writes and the
-#: networks it updates.
+#: networks it updates (counted after the inputs, see :data:`_TAKE_INPUTS`).
 _DONATED = {"act": (), "remember": (1, 2), "update": (0, 1), "evaluate": ()}
+#: The stages whose programs take the config's :class:`~retain.engine.training.StageInputs`
+#: as their first argument (the same for every trial).
+_TAKE_INPUTS = frozenset({"act", "remember", "evaluate"})
 _STAGES = {"act": act, "remember": remember, "update": update}
 #: The stages compiled as a one-step loop body (see :func:`_loop_body`): the updates. The others
 #: give the single program's bits on their own, and in place (the memories' writes).
@@ -138,9 +147,10 @@ _LOOP_BODIES = frozenset({"update"})
 @functools.lru_cache(maxsize=4 * COMPILED_KEPT)
 def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
     """One stage of :func:`training.episode` (or the evaluation) for ``config``, jitted (the
-    update as a one-step loop body, see :func:`_loop_body`), over trials if ``vmapped``."""
+    update as a one-step loop body, see :func:`_loop_body`), over trials if ``vmapped``. The
+    stages of :data:`_TAKE_INPUTS` take the config's stage inputs first, shared by the trials."""
     if name == "evaluate":
-        stage = lambda actor: evaluate(config, actor)  # noqa: E731
+        stage = functools.partial(evaluate, config)
     elif name in _LOOP_BODIES:
         stage = _loop_body(functools.partial(_STAGES[name], config))
     else:
@@ -148,7 +158,16 @@ def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
     donated = _DONATED[name]
     if name == "update" and not updates_write_memories(config):
         donated = (0,)  # the memories are only read: they stay the caller's
-    return jax.jit(jax.vmap(stage) if vmapped else stage, donate_argnums=donated)
+    if name not in _TAKE_INPUTS:
+        return jax.jit(jax.vmap(stage) if vmapped else stage, donate_argnums=donated)
+
+    def taking_inputs(inputs, *args):
+        if not vmapped:
+            return stage(*args, inputs)
+        return jax.vmap(lambda *trial: stage(*trial, inputs))(*args)
+
+    taking_inputs.__name__ = name  # the name JAX logs and caches the program under
+    return jax.jit(taking_inputs, donate_argnums=tuple(i + 1 for i in donated))
 
 
 def _loop_body(stage: Callable) -> Callable:

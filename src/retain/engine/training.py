@@ -32,7 +32,7 @@ import jax.numpy as jnp
 
 from retain.agents import ddpg
 from retain.engine.config import TrainConfig
-from retain.envs.task import ControlTask
+from retain.envs.task import ControlTask, simulator, task_inputs, with_task_inputs
 from retain.memory import core
 from retain.memory.layout import Knobs, MemoryLayout
 from retain.memory.sampling import (
@@ -51,6 +51,7 @@ __all__ = [
     "Acted",
     "Metrics",
     "Setup",
+    "StageInputs",
     "TrialState",
     "act",
     "assemble_trial",
@@ -69,6 +70,7 @@ __all__ = [
     "setup",
     "split_trial_key",
     "stage_config",
+    "stage_inputs",
     "structural",
     "task_dims",
     "train",
@@ -134,6 +136,32 @@ class Setup(NamedTuple):
 def setup(config: TrainConfig) -> Setup:
     """The simulator and the memory layout that ``config`` describes."""
     return Setup(config.params, config.layout)
+
+
+class StageInputs(NamedTuple):
+    """The values of a config that the compiled rollout, writes and evaluation take as inputs
+    rather than build in (:func:`stage_inputs`): configs that differ only in them share those
+    programs, with the same bits as building them in (tested)."""
+
+    task: dict[str, Array]  # the task's constants (Magman: coils, rail ends, reward)
+    schedule: ddpg.Schedule  # the exploration schedule ε_k
+
+
+def stage_inputs(config: TrainConfig) -> StageInputs:
+    """``config``'s :class:`StageInputs`: its task's ``inputs()`` (see
+    :attr:`~retain.envs.magman.MagmanParams.INPUTS`) and its exploration schedule."""
+    return StageInputs(task_inputs(config.params), config.exploration.schedule_values())
+
+
+def _task(
+    config: TrainConfig, inputs: StageInputs | None, built_in: frozenset[str] = frozenset()
+) -> ControlTask:
+    """The task a stage computes with: ``config``'s, with ``inputs`` (if given) in place of
+    its constants, but those in ``built_in``."""
+    params = setup(config).params
+    if inputs is None:
+        return params
+    return with_task_inputs(params, {k: v for k, v in inputs.task.items() if k not in built_in})
 
 
 def observer_names(config: TrainConfig) -> tuple[str, ...]:
@@ -203,11 +231,14 @@ def saturation(actor: ddpg.Params, state_dim: int = 2) -> Array:
     return jnp.mean((jnp.abs(pre) > SATURATION_THRESHOLD).astype(F32))
 
 
-def evaluate(config: TrainConfig, actor: ddpg.Params) -> tuple[Array, Array, Array]:
+def evaluate(
+    config: TrainConfig, actor: ddpg.Params, inputs: StageInputs | None = None
+) -> tuple[Array, Array, Array]:
     """(task, generalization, saturation): the task's score per step (Magman: eq. 10 reward)
     of noise-free episodes from the task start and averaged over the generalization starts,
-    and :func:`saturation`. Scalars."""
-    params = setup(config).params
+    and :func:`saturation`. Scalars. ``inputs`` (:func:`stage_inputs`) replace the config's
+    own values, if given."""
+    params = _task(config, inputs)
     starts = jnp.asarray((params.task_start, *params.generalization_starts), F32)
 
     def step(states: Array, _: None) -> tuple[Array, Array]:
@@ -233,10 +264,18 @@ def rollout(
 
 
 def _rollout(
-    config: TrainConfig, actor: ddpg.Params, episode: Array, noise: Array, key: Array
+    config: TrainConfig,
+    actor: ddpg.Params,
+    episode: Array,
+    noise: Array,
+    key: Array,
+    inputs: StageInputs | None = None,
 ) -> tuple[core.Experience, Array, Array]:
-    params = setup(config).params
-    epsilon = config.exploration.scale(episode)
+    params = _task(config, inputs, _BUILT_INTO_ROLLOUT)
+    if inputs is None:
+        epsilon = config.exploration.scale(episode)
+    else:
+        epsilon = ddpg.scheduled_scale(inputs.schedule, episode)
     keys = jax.random.split(key, config.steps)
 
     def step(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], tuple]:
@@ -361,11 +400,19 @@ class Acted(NamedTuple):
     k_learn: Array
 
 
-def act(config: TrainConfig, actor: ddpg.Params, episode: Array, noise: Array, key: Array) -> Acted:
+def act(
+    config: TrainConfig,
+    actor: ddpg.Params,
+    episode: Array,
+    noise: Array,
+    key: Array,
+    inputs: StageInputs | None = None,
+) -> Acted:
     """Stage 1 of an episode: split the trial key, roll out one exploring episode. Reads
-    ``config``'s task, steps and exploration only."""
+    ``config``'s task, steps and exploration only; ``inputs`` (:func:`stage_inputs`) replace
+    its task constants and schedule, if given."""
     key, k_roll, k_hyp, k_mem, k_learn = jax.random.split(key, 5)
-    experiences, train_reward, noise = _rollout(config, actor, episode, noise, k_roll)
+    experiences, train_reward, noise = _rollout(config, actor, episode, noise, k_roll, inputs)
     return Acted(key, experiences, train_reward, noise, k_hyp, k_mem, k_learn)
 
 
@@ -378,14 +425,20 @@ def remember(
     experiences: core.Experience,
     k_writer: Array,
     k_memories: Array,
+    inputs: StageInputs | None = None,
 ) -> tuple[tuple[MemoryState, ...], tuple[MemoryState, ...]]:
     """Stage 2: the layout's writer (e.g. hypothetical experiences), then the episode written
-    into every memory in order, and into the passive ones (TDE's errors refreshed first)."""
+    into every memory in order, and into the passive ones (TDE's errors refreshed first).
+    ``inputs`` (:func:`stage_inputs`) replace the task's constants in a writer that runs the
+    config's own task, if given."""
     s = setup(config)
     layout = s.layout
     if layout.writer is not None:
         actor = agent.actor
-        experiences, _ = layout.writer(
+        writer = layout.writer
+        if inputs is not None and _runs_own_task(config):
+            writer = dataclasses.replace(writer, simulate=_task(config, inputs).transition)
+        experiences, _ = writer(
             k_writer, experiences, alpha=knob.alpha, policy=lambda x: policy(s.params, actor, x)
         )
     memories = tuple(
@@ -404,6 +457,13 @@ def remember(
         for i, (spec, m) in enumerate(zip(layout.observers, observed, strict=True))
     )
     return memories, passive
+
+
+def _runs_own_task(config: TrainConfig) -> bool:
+    """Whether ``config``'s writer simulates ``config``'s own task (e.g. the hypothetical
+    preset's), rather than a simulator of its user's."""
+    writer = setup(config).layout.writer
+    return getattr(writer, "simulate", None) == simulator(setup(config).params)
 
 
 def update(
@@ -474,16 +534,45 @@ UNREAD_BY: dict[str, frozenset[str]] = {
 }
 
 
+#: The fields of ε_k's schedule, which the rollout takes as inputs (:class:`StageInputs`).
+_SCHEDULE = frozenset(
+    f"exploration.{name}"
+    for name in ("schedule", "epsilon0", "decay", "slope", "floor", "stop_episode")
+)
+#: The task constants the rollout builds in rather than takes as inputs: with the rail ends'
+#: bounce speed as an input, XLA rounded the rollout's mean reward differently (measured on
+#: the open-choices smoke cells); the evaluation and the writes keep their bits with it.
+_BUILT_INTO_ROLLOUT = frozenset({"rail_bounce"})
+#: What each stage's program takes as inputs (:class:`StageInputs`) instead of building it in:
+#: its key (:func:`stage_config`) resets these too. The writes take the task's constants only
+#: where a writer runs the config's own task (see :func:`stage_config`).
+TAKEN_AS_INPUTS: dict[str, frozenset[str]] = {
+    "act": (_PHYSICS_CONSTANTS - _BUILT_INTO_ROLLOUT) | _SCHEDULE,
+    "evaluate": _PHYSICS_CONSTANTS,
+}
+
+
 def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
     """``config`` with the fields that ``stage`` ("act", "remember", "update", "evaluate",
-    "assemble" or "init") does not read reset to their defaults (see :data:`UNREAD_BY`): the
-    key of its program."""
-    unread = UNREAD_BY[stage]
-    if stage == "remember" and config.layout.writer is None:
-        unread = unread | _PHYSICS_CONSTANTS  # only a writer (hypothetical) runs the model
+    "assemble" or "init") does not read (see :data:`UNREAD_BY`), or takes as inputs (see
+    :data:`TAKEN_AS_INPUTS`), reset to their defaults: the key of its program."""
+    unread = UNREAD_BY[stage] | TAKEN_AS_INPUTS.get(stage, frozenset())
+    writer = setup(config).layout.writer
+    own_task = writer is not None and _runs_own_task(config)
+    if stage == "remember" and (writer is None or own_task):
+        # the writes run the model only in a writer (hypothetical); one that runs the config's
+        # own task takes its constants as inputs
+        unread = unread | _PHYSICS_CONSTANTS
     fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
     defaults = TrainConfig()
     changes = {name: getattr(defaults, name) for name in unread if name in fields}
+    if stage == "remember" and own_task and config.memories is not None:
+        # an explicit layout holds the writer: its simulator becomes the reset task's
+        reset = dataclasses.replace(config, **{n: changes[n] for n in _PHYSICS_CONSTANTS})
+        simulate = simulator(reset.params)
+        changes["memories"] = dataclasses.replace(
+            config.memories, writer=dataclasses.replace(writer, simulate=simulate)
+        )
     if "eval_every" in changes and "episodes" not in unread:
         changes["eval_every"] = 1  # divides any kept number of episodes
     presets = {name: f.default for name, f in fields.items() if f.metadata.get("preset")}
@@ -492,12 +581,12 @@ def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
     elif {"writer", "observers"} <= unread:
         learned = dataclasses.replace(config.layout, writer=None, observers=())
         changes.update(presets, memory="custom", memories=learned)
-    ddpg_unread = {name.split(".", 1)[1] for name in unread if name.startswith("ddpg.")}
-    if ddpg_unread:
-        base = ddpg.DDPGConfig()
-        changes["ddpg"] = dataclasses.replace(
-            config.ddpg, **{name: getattr(base, name) for name in ddpg_unread}
-        )
+    for group, base in (("ddpg", ddpg.DDPGConfig()), ("exploration", ddpg.ExplorationConfig())):
+        nested = {name.split(".", 1)[1] for name in unread if name.startswith(f"{group}.")}
+        if nested and group not in unread:
+            changes[group] = dataclasses.replace(
+                getattr(config, group), **{name: getattr(base, name) for name in nested}
+            )
     return dataclasses.replace(config, **changes)
 
 

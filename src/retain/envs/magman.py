@@ -213,6 +213,35 @@ class MagmanParams:
         """:func:`start_states` of these params."""
         return start_states(self, value, what, batch)
 
+    #: The constants a compiled program may take as inputs instead of building them in (the
+    #: open choices that change neither box: docs/protocol.md), so configurations that differ
+    #: only in them share one program. Each has the dtype its constant takes where it is used,
+    #: so a program computes with it what it computes with the constant: coil_origin float64
+    #: (:attr:`coil_positions` adds in Python floats, then the forces round to the state's
+    #: dtype), the others float32, the engine's.
+    INPUTS: ClassVar[dict[str, type]] = {
+        "coil_origin": np.float64,
+        "rail_bounce": np.float32,
+        "rail_penalty": np.float32,
+        "reward_scale": np.float32,
+    }
+
+    def inputs(self) -> dict[str, np.ndarray]:
+        """The :attr:`INPUTS` of these params, as numpy scalars of their dtypes."""
+        return {name: dtype(getattr(self, name)) for name, dtype in self.INPUTS.items()}
+
+    def with_inputs(self, values: Mapping[str, Any]) -> MagmanParams:
+        """These params with some :attr:`INPUTS` set to ``values`` (e.g. a compiled program's
+        tracers). The copy is neither checked nor hashable: it is for the pure functions
+        inside a program, whose values were checked where they came from (:meth:`inputs`)."""
+        unknown = sorted(set(values) - set(self.INPUTS))
+        if unknown:
+            raise ValueError(f"MagmanParams inputs are {sorted(self.INPUTS)}, got {unknown}")
+        view = object.__new__(MagmanParams)
+        for f in dataclasses.fields(self):
+            object.__setattr__(view, f.name, values.get(f.name, getattr(self, f.name)))
+        return view
+
 
 # --------------------------------------------------------------------------- pure dynamics
 

@@ -5,7 +5,7 @@ dynamics. :class:`~retain.envs.magman.MagmanParams` and
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import jax
@@ -15,7 +15,7 @@ from retain.box import Box
 
 Array = jax.Array
 
-__all__ = ["ControlTask", "simulator", "task_params"]
+__all__ = ["ControlTask", "simulator", "task_inputs", "task_params", "with_task_inputs"]
 
 
 @runtime_checkable
@@ -75,6 +75,20 @@ def task_params(name: str) -> ControlTask:
     if name not in tasks:
         raise ValueError(f"unknown task {name!r}; choose one of {sorted(tasks)}")
     return tasks[name]()
+
+
+def task_inputs(params: ControlTask) -> dict[str, np.ndarray]:
+    """The constants of ``params`` that compiled programs may take as inputs, by name (numpy
+    scalars): those of its ``inputs()`` method, none if the task has no such method (see
+    :attr:`~retain.envs.magman.MagmanParams.INPUTS`)."""
+    inputs = getattr(params, "inputs", None)
+    return {} if inputs is None else dict(inputs())
+
+
+def with_task_inputs(params: ControlTask, values: Mapping[str, Any]) -> ControlTask:
+    """``params`` with its :func:`task_inputs` set to ``values`` (e.g. tracers), for the pure
+    functions inside a compiled program; ``params`` itself if ``values`` is empty."""
+    return params.with_inputs(values) if values else params
 
 
 @functools.cache
