@@ -317,9 +317,9 @@ class Schedule(NamedTuple):
 
 
 def scheduled_scale(schedule: Schedule, episode: Array) -> Array:
-    """ε_k at episode k (0-based; float32) under ``schedule``: the same arithmetic as
-    :meth:`ExplorationConfig.scale`, so the same bits (tested), with the schedule's values as
-    inputs instead of constants."""
+    """ε_k at episode k (0-based; float32) under ``schedule``, whether its values are a
+    program's inputs or constants built in (:meth:`ExplorationConfig.scale`): the same bits
+    either way (tested)."""
     k = jnp.asarray(episode, F32)
     exponential = schedule.epsilon0 * jnp.power(schedule.decay, k)
     linear = jnp.maximum(schedule.floor, schedule.epsilon0 - schedule.slope * k)
@@ -381,15 +381,9 @@ class ExplorationConfig:
             require_int("exploration stop_episode", self.stop_episode, 0)
 
     def scale(self, episode: Array) -> Array:
-        """ε_k at episode k (0-based; float32)."""
-        k = jnp.asarray(episode, F32)
-        if self.schedule == "exponential":
-            epsilon = self.epsilon0 * jnp.power(F32(self.decay), k)
-        else:
-            epsilon = jnp.maximum(F32(self.floor), self.epsilon0 - F32(self.slope) * k)
-        if self.stop_episode is not None:
-            epsilon = jnp.where(k >= self.stop_episode, 0.0, epsilon)
-        return epsilon.astype(F32)
+        """ε_k at episode k (0-based; float32): :func:`scheduled_scale` of
+        :meth:`schedule_values`, built into the program as constants."""
+        return scheduled_scale(self.schedule_values(), episode)
 
     def schedule_values(self) -> Schedule:
         """ε_k's schedule as values, for a program that takes it as an input

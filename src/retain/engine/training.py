@@ -558,7 +558,7 @@ def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
     :data:`TAKEN_AS_INPUTS`), reset to their defaults: the key of its program."""
     unread = UNREAD_BY[stage] | TAKEN_AS_INPUTS.get(stage, frozenset())
     writer = setup(config).layout.writer
-    own_task = writer is not None and _runs_own_task(config)
+    own_task = _runs_own_task(config)
     if stage == "remember" and (writer is None or own_task):
         # the writes run the model only in a writer (hypothetical); one that runs the config's
         # own task takes its constants as inputs
