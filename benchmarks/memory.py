@@ -6,6 +6,8 @@ N = 1e3, 1e4, 1e5 for:
   * one memory inside jit (lax.scan over a batch of inserts);
   * 30 memories inside jit + vmap (as the training engine runs its trials), both per memory
     and summed over the 30;
+  (both compiled with ``core.WRITE_COMPILER_OPTIONS``, as the library compiles its writes, and
+  again with XLA's default options, in the same run;)
   * a naive insert that re-evaluates eq. 7 from scratch (all N² kernel terms) each time,
     and the speed-up of the incremental one over it.
 
@@ -83,12 +85,18 @@ def bench_size(capacity: int, memories: int, seed: int = 0) -> dict[str, float]:
     mem = full_memory(capacity, k_fill)
     inserts = int(np.clip(2e6 / capacity, 20, 2000))  # keep each measurement ~1-3 s
     stream = random_experiences(k_stream, inserts)
-    add = jax.jit(functools.partial(core.add, RETENTION))
+    # compiled as the library compiles its writes (the facade, the engine's remember stage)
+    options = core.WRITE_COMPILER_OPTIONS
+    add = jax.jit(functools.partial(core.add, RETENTION), compiler_options=options)
 
     results = {}
     # one memory in jit: lax.scan over `inserts` experiences (the memory is not donated, so
     # every call starts from the same full memory)
     results["jit, 1 memory"] = inserts / timed(add, mem, stream, k_stream, repeats=3)
+    plain = jax.jit(functools.partial(core.add, RETENTION))
+    results["  same, XLA's default options"] = inserts / timed(
+        plain, mem, stream, k_stream, repeats=3
+    )
 
     # `memories` memories, vmapped, each fed its own stream
     batched = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (memories, *x.shape)), mem)
@@ -96,10 +104,13 @@ def bench_size(capacity: int, memories: int, seed: int = 0) -> dict[str, float]:
         jax.random.split(k_stream, memories), inserts
     )
     keys = jax.random.split(key, memories)
-    vmapped = jax.jit(jax.vmap(functools.partial(core.add, RETENTION)))
+    vmapped = jax.jit(jax.vmap(functools.partial(core.add, RETENTION)), compiler_options=options)
     seconds = timed(vmapped, batched, streams, keys, repeats=2)
     results[f"jit+vmap, per memory (x{memories})"] = inserts / seconds
     results[f"jit+vmap, all {memories} memories"] = memories * inserts / seconds
+    plain = jax.jit(jax.vmap(functools.partial(core.add, RETENTION)))
+    seconds = timed(plain, batched, streams, keys, repeats=2)
+    results["  same, all, XLA's default options"] = memories * inserts / seconds
     del batched, streams
 
     # the imperative facade, one add per call

@@ -355,6 +355,32 @@ def test_vmapped_memories_equal_separate_runs():
             np.testing.assert_array_equal(together.aux.kernel_sums[i], alone.aux.kernel_sums)
 
 
+@pytest.mark.parametrize("name", ["fifo", "reservoir", "tde", "kde", "running-kde"])
+def test_write_compiler_options_keep_the_bits(name):
+    """core.WRITE_COMPILER_OPTIONS (wider vectors) gives the default compilation's bits, for
+    10 vmapped memories of 700 slots over 2,000 inserts each (the memories fill, then retain;
+    RunningKDE, O(N²) per insert under vmap: 100 slots, 400 inserts)."""
+    from retain.memory.retention import RunningKDE
+
+    retention = {"kde": KDE5, "running-kde": RunningKDE(), **POLICIES}[name]
+    capacity, inserts = (100, 400) if name == "running-kde" else (700, 2000)
+    streams = [drifting_stream(inserts, seed=s) for s in range(10)]
+    if name in POLICIES:  # the 3-dimensional policies of this module take one action dimension
+        streams = [s._replace(action=s.action[:, :1]) for s in streams]
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *streams)
+    keys = jax.random.split(jax.random.key(3), 10)
+    with jax.enable_x64(True):
+        empty = core.init(retention, capacity, 2, stacked.action.shape[-1])
+        batched = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 10), empty)
+        write = jax.vmap(functools.partial(core.add, retention))
+        default = jax.jit(write)(batched, stacked, keys)
+        wide = jax.jit(write, compiler_options=core.WRITE_COMPILER_OPTIONS)(batched, stacked, keys)
+    for got, want in zip(
+        jax.tree_util.tree_leaves(wide), jax.tree_util.tree_leaves(default), strict=True
+    ):
+        np.testing.assert_array_equal(got, want)
+
+
 # ------------------------------------------------------------------------------ sampling
 
 

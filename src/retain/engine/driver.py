@@ -45,6 +45,7 @@ from retain.engine.training import (
     update,
     updates_write_memories,
 )
+from retain.memory import core
 from retain.memory.retention import KDE, RunningKDE
 
 __all__ = [
@@ -139,6 +140,9 @@ _DONATED = {"act": (), "remember": (1, 2), "update": (0, 1), "evaluate": ()}
 #: as their first argument (the same for every trial).
 _TAKE_INPUTS = frozenset({"act", "remember", "evaluate"})
 _STAGES = {"act": act, "remember": remember, "update": update}
+#: XLA options of each stage's program: the memories' writes as the memories compile theirs
+#: (the updates keep XLA's defaults: 512-bit vectors change their bits, measured).
+_COMPILER_OPTIONS = {"remember": core.WRITE_COMPILER_OPTIONS}
 #: The stages compiled as a one-step loop body (see :func:`_loop_body`): the updates. The others
 #: give the single program's bits on their own, and in place (the memories' writes).
 _LOOP_BODIES = frozenset({"update"})
@@ -158,8 +162,11 @@ def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
     donated = _DONATED[name]
     if name == "update" and not updates_write_memories(config):
         donated = (0,)  # the memories are only read: they stay the caller's
+    options = _COMPILER_OPTIONS.get(name)
     if name not in _TAKE_INPUTS:
-        return jax.jit(jax.vmap(stage) if vmapped else stage, donate_argnums=donated)
+        return jax.jit(
+            jax.vmap(stage) if vmapped else stage, donate_argnums=donated, compiler_options=options
+        )
 
     def taking_inputs(inputs, *args):
         if not vmapped:
@@ -167,7 +174,9 @@ def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
         return jax.vmap(lambda *trial: stage(*trial, inputs))(*args)
 
     taking_inputs.__name__ = name  # the name JAX logs and caches the program under
-    return jax.jit(taking_inputs, donate_argnums=tuple(i + 1 for i in donated))
+    return jax.jit(
+        taking_inputs, donate_argnums=tuple(i + 1 for i in donated), compiler_options=options
+    )
 
 
 def _loop_body(stage: Callable) -> Callable:

@@ -38,7 +38,16 @@ Array = jax.Array
 #: Slots are int32 indices.
 MAX_CAPACITY = 2**31 - 1
 
+#: XLA options for a compiled program that writes memories (``jax.jit(...,
+#: compiler_options=WRITE_COMPILER_OPTIONS)``), as the imperative facade and the training
+#: engine compile theirs. A write is long element-wise sweeps over the slots (a KDE insert's
+#: two float64 kernel rows); 512-bit vectors, where the CPU has them (AVX-512), run those 1.4x
+#: faster at 10 memories x 2,000 slots with the same bits (measured). It is no general switch:
+#: in a program of float32 reductions (e.g. network updates) it changed the rounding (measured).
+WRITE_COMPILER_OPTIONS: dict[str, int] = {"xla_cpu_prefer_vector_width": 512}
+
 __all__ = [
+    "WRITE_COMPILER_OPTIONS",
     "Batch",
     "Experience",
     "MemoryState",

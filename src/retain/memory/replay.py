@@ -108,7 +108,9 @@ def _key(seed: int | jax.Array, domain: int, counter: int | jax.Array) -> jax.Ar
 
 
 # Keys are derived inside the compiled calls, so one add or sample is one dispatch.
-@functools.partial(jax.jit, static_argnums=0, donate_argnums=1)
+@functools.partial(
+    jax.jit, static_argnums=0, donate_argnums=1, compiler_options=core.WRITE_COMPILER_OPTIONS
+)
 def _add(retention: RetentionPolicy, mem: MemoryState, item: Experience, seed, counter):
     return core.add(retention, mem, item, _key(seed, _ADD, counter))
 
