@@ -103,7 +103,7 @@ def profile(config) -> dict[str, float]:
             for spec, m in zip(s.layout.memories, t.memories, strict=True)
         )
 
-    inserts = jax.jit(jax.vmap(insert))
+    inserts = jax.jit(jax.vmap(insert), compiler_options=core.WRITE_COMPILER_OPTIONS)  # as run
     learn = jax.jit(jax.vmap(lambda t, k: training.learn(config, t, k).agent))
     evaluate = jax.jit(jax.vmap(lambda a: training.evaluate(config, a)))
     seconds = {

@@ -364,3 +364,27 @@ def test_synthetic_state_experiences_use_the_current_policy_and_round_trip(tmp_p
     assert read_result(tmp_path / "s").config == config
     layout = config.layout
     assert type(layout).from_dict(layout.to_dict(), layout.writer.simulate) == layout
+
+
+def test_stages_that_run_networks_keep_xla_defaults(monkeypatch):
+    """The remember stage of a config with passive memories computes the critic's TD errors for
+    the passive TDE memory: it must keep XLA's default compilation (wider vectors changed which
+    experiences that memory keeps, measured), so its contents equal a build with no options;
+    a dual config's writes get the memories' write options."""
+    from retain.engine import driver
+    from retain.memory import core
+
+    # big enough (full 2,000-slot memories) for wider vectors to change the TDE memory's choice
+    passive = small(passive=True, trials=2, episodes=20, eval_every=20, steps=200, capacity=2000)
+    assert driver._compiler_options("remember", passive) is None
+    assert driver._compiler_options("remember", small(memory="hypothetical")) is None
+    assert driver._compiler_options("remember", SMALL) == core.WRITE_COMPILER_OPTIONS
+    assert driver._compiler_options("update", small(memory="dual")) is None
+    chosen = run(passive, progress=False)
+    driver.clear_compiled()
+    monkeypatch.setattr(driver, "_COMPILER_OPTIONS", {})
+    plain = run(passive, progress=False)
+    driver.clear_compiled()
+    assert set(chosen.passive) == {"fifo", "tde", "kde"}
+    for name, states in plain.passive.items():
+        np.testing.assert_array_equal(chosen.passive[name], states)

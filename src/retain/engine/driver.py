@@ -36,6 +36,7 @@ from retain.engine.training import (
     knobs,
     observer_names,
     remember,
+    setup,
     split_trial_key,
     stage_config,
     stage_inputs,
@@ -140,8 +141,8 @@ _DONATED = {"act": (), "remember": (1, 2), "update": (0, 1), "evaluate": ()}
 #: as their first argument (the same for every trial).
 _TAKE_INPUTS = frozenset({"act", "remember", "evaluate"})
 _STAGES = {"act": act, "remember": remember, "update": update}
-#: XLA options of each stage's program: the memories' writes as the memories compile theirs
-#: (the updates keep XLA's defaults: 512-bit vectors change their bits, measured).
+#: XLA options of the stages whose programs only write memories: as the memories compile
+#: their writes (see :func:`_compiler_options`).
 _COMPILER_OPTIONS = {"remember": core.WRITE_COMPILER_OPTIONS}
 #: The stages compiled as a one-step loop body (see :func:`_loop_body`): the updates. The others
 #: give the single program's bits on their own, and in place (the memories' writes).
@@ -162,7 +163,7 @@ def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
     donated = _DONATED[name]
     if name == "update" and not updates_write_memories(config):
         donated = (0,)  # the memories are only read: they stay the caller's
-    options = _COMPILER_OPTIONS.get(name)
+    options = _compiler_options(name, config)
     if name not in _TAKE_INPUTS:
         return jax.jit(
             jax.vmap(stage) if vmapped else stage, donate_argnums=donated, compiler_options=options
@@ -177,6 +178,17 @@ def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
     return jax.jit(
         taking_inputs, donate_argnums=tuple(i + 1 for i in donated), compiler_options=options
     )
+
+
+def _compiler_options(name: str, config: TrainConfig) -> dict | None:
+    """XLA options of stage ``name``'s program for ``config``: :data:`_COMPILER_OPTIONS` for a
+    remember stage that only writes memories; XLA's defaults (None) for every stage that runs
+    the networks, including a remember stage with a writer (its policy) or passive memories
+    that keep TD errors (the critic): wider vectors change the networks' rounding (measured,
+    in the updates and in a passive TDE memory's contents)."""
+    layout = setup(config).layout
+    runs_networks = layout.writer is not None or any(s.uses_td_errors for s in layout.observers)
+    return None if name == "remember" and runs_networks else _COMPILER_OPTIONS.get(name)
 
 
 def _loop_body(stage: Callable) -> Callable:
