@@ -382,7 +382,7 @@ def test_stages_that_run_networks_keep_xla_defaults(monkeypatch):
     assert driver._compiler_options("update", small(memory="dual")) is None
     chosen = run(passive, progress=False)
     driver.clear_compiled()
-    monkeypatch.setattr(driver, "_COMPILER_OPTIONS", {})
+    monkeypatch.setattr(driver, "_compiler_options", lambda name, config: None)
     plain = run(passive, progress=False)
     driver.clear_compiled()
     assert set(chosen.passive) == {"fifo", "tde", "kde"}

@@ -362,15 +362,13 @@ def test_write_compiler_options_keep_the_bits(name):
     RunningKDE, O(N²) per insert under vmap: 100 slots, 400 inserts)."""
     from retain.memory.retention import RunningKDE
 
-    retention = {"kde": KDE5, "running-kde": RunningKDE(), **POLICIES}[name]
+    retention = {**POLICIES, "kde": KDE5, "running-kde": RunningKDE()}[name]
     capacity, inserts = (100, 400) if name == "running-kde" else (700, 2000)
     streams = [drifting_stream(inserts, seed=s) for s in range(10)]
-    if name in POLICIES:  # the 3-dimensional policies of this module take one action dimension
-        streams = [s._replace(action=s.action[:, :1]) for s in streams]
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *streams)
     keys = jax.random.split(jax.random.key(3), 10)
     with jax.enable_x64(True):
-        empty = core.init(retention, capacity, 2, stacked.action.shape[-1])
+        empty = core.init(retention, capacity, 2, 3)
         batched = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 10), empty)
         write = jax.vmap(functools.partial(core.add, retention))
         default = jax.jit(write)(batched, stacked, keys)

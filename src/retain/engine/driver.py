@@ -141,9 +141,6 @@ _DONATED = {"act": (), "remember": (1, 2), "update": (0, 1), "evaluate": ()}
 #: as their first argument (the same for every trial).
 _TAKE_INPUTS = frozenset({"act", "remember", "evaluate"})
 _STAGES = {"act": act, "remember": remember, "update": update}
-#: XLA options of the stages whose programs only write memories: as the memories compile
-#: their writes (see :func:`_compiler_options`).
-_COMPILER_OPTIONS = {"remember": core.WRITE_COMPILER_OPTIONS}
 #: The stages compiled as a one-step loop body (see :func:`_loop_body`): the updates. The others
 #: give the single program's bits on their own, and in place (the memories' writes).
 _LOOP_BODIES = frozenset({"update"})
@@ -181,14 +178,17 @@ def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
 
 
 def _compiler_options(name: str, config: TrainConfig) -> dict | None:
-    """XLA options of stage ``name``'s program for ``config``: :data:`_COMPILER_OPTIONS` for a
-    remember stage that only writes memories; XLA's defaults (None) for every stage that runs
-    the networks, including a remember stage with a writer (its policy) or passive memories
-    that keep TD errors (the critic): wider vectors change the networks' rounding (measured,
-    in the updates and in a passive TDE memory's contents)."""
+    """XLA options of stage ``name``'s program for ``config``: a remember stage that only
+    writes memories is compiled as the memories compile their writes
+    (:data:`~retain.memory.core.WRITE_COMPILER_OPTIONS`); every stage that runs the networks
+    keeps XLA's defaults (None), including a remember stage with a writer (its policy) or with
+    passive memories that keep TD errors (the critic): wider vectors change the networks'
+    rounding (measured, in the updates and in a passive TDE memory's contents)."""
+    if name != "remember":
+        return None
     layout = setup(config).layout
     runs_networks = layout.writer is not None or any(s.uses_td_errors for s in layout.observers)
-    return None if name == "remember" and runs_networks else _COMPILER_OPTIONS.get(name)
+    return None if runs_networks else core.WRITE_COMPILER_OPTIONS
 
 
 def _loop_body(stage: Callable) -> Callable:
