@@ -120,6 +120,7 @@ LONGEST_MODULES = (
     "test_selection_sampling.py",
     "test_verify.py",
     "test_goldens.py",
+    "test_learning.py",
 )
 
 

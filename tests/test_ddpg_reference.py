@@ -18,6 +18,8 @@ import numpy as np
 import pytest
 
 from retain.agents import ddpg
+from retain.engine import training
+from retain.engine.config import TrainConfig
 
 S, A, B = 2, 3, 16
 CONFIG = ddpg.DDPGConfig(critic_lr=3e-3, actor_lr=2e-3, gamma=0.9, tau=0.05)
@@ -195,3 +197,94 @@ def test_the_actor_maps_states_to_tanh_of_its_network():
     got = np.asarray(ddpg.actor_apply(agent.actor, jnp.asarray(s, jnp.float32)))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
     assert np.abs(got).max() < 1.0 and got.std() > 0.01  # a real, unsaturated policy
+
+
+# ---------------------------------------------------------------------------- the action path
+
+
+def _to_unit(box, x):
+    """The state box mapped to [-1, 1], written out: 2 (x - low) / (high - low) - 1."""
+    low, high = np.asarray(box.low), np.asarray(box.high)
+    return 2.0 * (np.asarray(x, np.float64) - low) / (high - low) - 1.0
+
+
+def _from_unit(box, u):
+    low, high = np.asarray(box.low), np.asarray(box.high)
+    return low + (np.asarray(u, np.float64) + 1.0) * (high - low) / 2.0
+
+
+@pytest.mark.parametrize("task", ["magman", "pendulum"])
+def test_the_noise_free_policy_is_the_actor_between_the_task_boxes(task):
+    """Physical states in, physical actions out: normalize by the state box, the actor, then
+    the action box's affine image (what evaluation and ``retain rollout`` act with)."""
+    params = TrainConfig(task=task).params
+    dims = params.state_box.dim, params.action_box.dim
+    agent = ddpg.init(jax.random.key(8), ddpg.DDPGConfig(last_layer_init="fan_in"), *dims)
+    states = np.asarray(params.state_box.uniform(jax.random.key(9), (B,)), np.float64)
+    with jax.enable_x64(True):
+        unit = np.asarray(actor(_np(agent.actor), _to_unit(params.state_box, states)))
+    want = _from_unit(params.action_box, unit)
+    got = np.asarray(training.policy(params, agent.actor, jnp.asarray(states, jnp.float32)))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6 * np.ptp(want))
+
+
+def _reference_rollout(config, actor_params, epsilon, noise, key):
+    """One exploring episode written out: n_t from the noise process (OU or the clipped random
+    walk) with ξ_t ~ N(0, I) drawn from the t-th of ``steps`` keys, a_t = clip(π(s_t) + ε n_t,
+    -1, 1) in network units, the task's own transition. Returns (states, unit actions, greedy
+    unit actions, final noise)."""
+    params, e = config.params, config.exploration
+    keys = jax.random.split(key, config.steps)
+    s = np.asarray(params.task_start, np.float64)
+    n = np.zeros_like(noise) if e.process == "ou" else np.asarray(noise, np.float64)
+    states, actions, greedy = [], [], []
+    for t in range(config.steps):
+        xi = np.asarray(jax.random.normal(keys[t], n.shape, jnp.float32), np.float64)
+        if e.process == "ou":
+            n = n - e.theta * n * e.dt + e.sigma * np.sqrt(e.dt) * xi
+        else:
+            n = np.clip(n - e.walk_decay * n + e.walk_scale * xi, -1.0, 1.0)
+        with jax.enable_x64(True):
+            mu = np.asarray(actor(actor_params, _to_unit(params.state_box, s[None])))[0]
+        a = np.clip(mu + epsilon * n, -1.0, 1.0)
+        states.append(s)
+        actions.append(a)
+        greedy.append(mu)
+        current = jnp.asarray(_from_unit(params.action_box, a), jnp.float32)
+        s = np.asarray(params.transition(jnp.asarray(s, jnp.float32), current)[0], np.float64)
+    return np.asarray(states), np.asarray(actions), np.asarray(greedy), n
+
+
+@pytest.mark.parametrize(
+    ("exploration", "episode"),
+    [
+        (ddpg.ExplorationConfig(), 3),  # the paper: OU reset per episode, ε_3 = 0.998³
+        (ddpg.ExplorationConfig(process="random_walk", epsilon0=3.0), 0),  # actions clip
+        (ddpg.ExplorationConfig(schedule="linear", slope=0.1, floor=0.2), 9),  # at the floor
+    ],
+    ids=["ou", "random-walk-clipped", "linear-floor"],
+)
+def test_the_exploring_rollout_is_the_noise_process_added_and_clipped(exploration, episode):
+    config = TrainConfig(trials=1, episodes=10, eval_every=10, steps=25, exploration=exploration)
+    params = config.params
+    trial = training.init_trial(config, jax.random.key(11))
+    carried = jnp.asarray([0.3, -0.6, 0.9], jnp.float32)  # the last episode's final noise
+    trial = trial._replace(episode=jnp.asarray(episode, jnp.int32), noise=carried)
+    if exploration.schedule == "linear":
+        epsilon = max(exploration.floor, exploration.epsilon0 - exploration.slope * episode)
+    else:
+        epsilon = exploration.epsilon0 * exploration.decay**episode
+    key = jax.random.key(12)
+    experiences, _, end = jax.jit(training.rollout, static_argnums=0)(config, trial, key)
+    states, actions, greedy, n = _reference_rollout(
+        config, _np(trial.agent.actor), epsilon, np.asarray(carried, np.float64), key
+    )
+    got_actions = _to_unit(params.action_box, experiences.action)
+    np.testing.assert_allclose(np.asarray(experiences.state), states, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(got_actions, actions, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(end), n, rtol=1e-5, atol=1e-6)
+    explored = np.abs(actions - greedy).mean(axis=1)  # ‖a - π(s)‖₁ / A per step
+    np.testing.assert_allclose(np.asarray(experiences.exploration), explored, atol=1e-5)
+    assert explored.min() > 0.0  # every step explored
+    if exploration.process == "random_walk":
+        assert np.isclose(np.abs(actions), 1.0).any()  # the clip was exercised
