@@ -8,14 +8,14 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PIP    := pip install --quiet --disable-pip-version-check -c constraints.txt
-LINTED := src tests benchmarks examples docs/make_api.py
+LINTED := src tests benchmarks examples tools docs/make_api.py
 # Test processes (pytest-xdist), each test module in one process: most of the suite's time is
 # single-threaded XLA compilation, so two processes use both cores of a 2-core machine; the
 # longest modules go first (tests/conftest.py LONGEST_MODULES).
 TEST_WORKERS ?= 2
 PYTEST := -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=12
 
-.PHONY: demo test test-other-python lint format bench lock clean
+.PHONY: demo test test-other-python lint format bench mutation lock clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@PYTHON="$(PYTHON)" .ci/find-python >/dev/null  # says what is missing, and stops
@@ -45,6 +45,12 @@ test-other-python: $(STAMP)
 		.venv-$$v/bin/$(PIP) -e ".[test]" && \
 		.venv-$$v/bin/python $(PYTEST) -q -p no:cacheprovider; \
 	fi
+
+# The mutation pass over the core modules (docs/testing.md): hours on 2 cores, resumable
+# (results stay in .cache/mutation), not part of make test. GROUPS=retention runs one module.
+mutation: $(STAMP)
+	$(BIN)/$(PIP) -e ".[$(EXTRAS),mutation]"
+	$(BIN)/python tools/mutation.py $(GROUPS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check $(LINTED)

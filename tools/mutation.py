@@ -1,0 +1,228 @@
+"""The mutation pass behind ``make mutation``: mutmut over the core modules, each module run
+against the fast tests that cover it (docs/testing.md has the scores and the survivors).
+
+    python tools/mutation.py                      # every group, resuming where it stopped
+    python tools/mutation.py retention --workers 1
+    python tools/mutation.py --summary            # the table of what has run, nothing more
+    python tools/mutation.py retention --survivors  # each surviving mutant's diff
+
+Each group works in ``.cache/mutation/<group>/`` (mutmut's own ``mutants/`` tree and results),
+so a pass that is stopped resumes: a mutant with a result is not run again. mutmut notices a
+changed function or test file and runs what it affects again. Mutants in validation
+(``__post_init__``) and serialization (``*_dict``) and string mutations (error messages) are
+left out: the bad-input tests guard those, and they are not among the fast tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+WORK = ROOT / ".cache" / "mutation"
+MUTMUT = Path(sys.executable).with_name("mutmut")
+#: Functions whose mutants are not run (see the module docstring).
+LEFT_OUT = ("__post_init__", "retention_to_dict", "retention_from_dict", "to_dict", "from_dict")
+#: mutmut's result codes, as its own ``mutmut results`` names them.
+STATUS = {0: "survived", 1: "killed", 3: "killed", 33: "no tests", 5: "no tests", 36: "timeout"}
+STATUS.update({24: "timeout", -24: "timeout", 152: "timeout", 255: "timeout", -11: "crashed"})
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """One module and the fast tests that cover it; ``functions``: only these (all if empty)."""
+
+    name: str
+    source: str
+    tests: tuple[str, ...]
+    functions: tuple[str, ...] = ()
+
+    @property
+    def module(self) -> str:
+        return ".".join(Path(self.source).with_suffix("").parts[1:])
+
+
+MEMORY_TESTS = (
+    "tests/test_memory_core.py",
+    "tests/test_replay_memory.py",
+    "tests/test_selection_sampling.py",
+    # the two long drift checks (31 s and 16 s) repeat what the small exact ones check
+    "--deselect=tests/test_memory_core.py::test_kde_slots_equal_naive_eq7_on_20000_inserts_at_n_1000",
+    "--deselect=tests/test_memory_core.py::test_kde_densities_stay_exact_after_250000_inserts",
+)
+LEARNER_TESTS = ("tests/test_ddpg_reference.py", "tests/test_learning.py", "tests/test_engine.py")
+#: training.py's rollout and update, not its set-up, stage plumbing or the pure API's wrappers
+ROLLOUT_AND_UPDATE = ("policy", "saturation", "evaluate", "rollout", "_rollout", "normalized")
+ROLLOUT_AND_UPDATE += ("act", "learn", "_learn", "update")
+GROUPS = (
+    Group("retention", "src/retain/memory/retention.py", MEMORY_TESTS),
+    Group("sampling", "src/retain/memory/sampling.py", MEMORY_TESTS),
+    Group("core", "src/retain/memory/core.py", MEMORY_TESTS),
+    Group("ddpg", "src/retain/agents/ddpg.py", LEARNER_TESTS),
+    Group(
+        "training",
+        "src/retain/engine/training.py",
+        LEARNER_TESTS,
+        ROLLOUT_AND_UPDATE,
+    ),
+)
+
+
+def _functions(source: Path) -> list[tuple[str | None, str]]:
+    """(class or None, name) of every function and method at the top of ``source``."""
+    found = []
+    for node in ast.parse(source.read_text()).body:
+        if isinstance(node, ast.FunctionDef):
+            found.append((None, node.name))
+        elif isinstance(node, ast.ClassDef):
+            for item in node.body:
+                if isinstance(item, ast.FunctionDef):
+                    found.append((node.name, item.name))
+    return found
+
+
+def _mangled(cls: str | None, name: str) -> str:
+    """mutmut's name for a function's mutants, before ``__mutmut_<n>``."""
+    return f"x_{name}" if cls is None else f"xǁ{cls}ǁ{name}"
+
+
+def _prepare(group: Group) -> Path:
+    """The group's work directory: the checkout's src and tests, and a pyproject.toml that is
+    the project's own plus mutmut's settings for this group."""
+    work = WORK / group.name
+    work.mkdir(parents=True, exist_ok=True)
+    for name in ("src", "tests"):
+        link = work / name
+        if not link.is_symlink():
+            link.symlink_to(ROOT / name, target_is_directory=True)
+    settings = {
+        "source_paths": ["src"],
+        "only_mutate": [group.source],
+        "pytest_add_cli_args_test_selection": list(group.tests),
+        "pytest_add_cli_args": ["-p", "no:cacheprovider", "-W", "ignore"],
+        "disable_mutation_types": ["string"],
+        # JAX is imported (not used) before forking: forking a process that has started XLA's
+        # threads can deadlock
+        "process_isolation": "forkserver",
+        "forkserver_warmup": "import",
+        "preload_modules": ["jax", "numpy", "optax"],
+    }
+    lines = ["", "[tool.mutmut]"] + [f"{k} = {json.dumps(v)}" for k, v in settings.items()]
+    text = (ROOT / "pyproject.toml").read_text() + "\n".join(lines) + "\n"
+    if not (work / "pyproject.toml").exists() or (work / "pyproject.toml").read_text() != text:
+        (work / "pyproject.toml").write_text(text)
+    return work
+
+
+def _mutant_names(group: Group, work: Path) -> list[str]:
+    """Every mutant of ``group`` that the pass runs, as mutmut names them."""
+    from mutmut.mutation.file_mutation import mutate_file_contents
+
+    cwd = Path.cwd()
+    os.chdir(work)  # mutmut reads its settings from the working directory
+    try:
+        names = mutate_file_contents(group.source, (ROOT / group.source).read_text()).mutant_names
+    finally:
+        os.chdir(cwd)
+    wanted = {
+        _mangled(cls, name)
+        for cls, name in _functions(ROOT / group.source)
+        if name not in LEFT_OUT and (not group.functions or name in group.functions)
+    }
+    return [f"{group.module}.{n}" for n in names if n.rsplit("__mutmut_", 1)[0] in wanted]
+
+
+def _results(group: Group, work: Path) -> dict[str, int | None]:
+    meta = work / "mutants" / f"{group.source}.meta"
+    if not meta.exists():
+        return {}
+    return json.loads(meta.read_text())["exit_code_by_key"]
+
+
+def run_group(group: Group, workers: int) -> None:
+    """Run every mutant of ``group`` that has no result yet (mutmut prints its progress)."""
+    work = _prepare(group)
+    names = _mutant_names(group, work)
+    done = _results(group, work)
+    pending = [n for n in names if done.get(n) is None]
+    print(f"{group.name}: {len(names)} mutants, {len(pending)} to run", flush=True)
+    if not pending:
+        return
+    env = dict(os.environ, RETAIN_COMPILE_CACHE=str(WORK / "jax"))
+    subprocess.run(
+        [str(MUTMUT), "run", "--max-children", str(workers), *pending],
+        cwd=work,
+        env=env,
+        check=False,
+    )
+
+
+def summary(groups: tuple[Group, ...]) -> list[dict]:
+    """Per group: mutants in scope, each status's count, and the score killed / (killed +
+    survived + timeout), over the mutants that have run."""
+    rows = []
+    for group in groups:
+        work = _prepare(group)
+        names = _mutant_names(group, work)
+        results = _results(group, work)
+        counts: dict[str, int] = {}
+        for name in names:
+            code = results.get(name)
+            status = "not run" if code is None else STATUS.get(code, f"exit {code}")
+            counts[status] = counts.get(status, 0) + 1
+        judged = sum(counts.get(k, 0) for k in ("killed", "survived", "timeout"))
+        score = counts.get("killed", 0) / judged if judged else float("nan")
+        rows.append({"group": group.name, "mutants": len(names), **counts, "score": score})
+    return rows
+
+
+def survivors(group: Group) -> None:
+    work = _prepare(group)
+    results = _results(group, work)
+    for name in _mutant_names(group, work):
+        if results.get(name) == 0:
+            subprocess.run([str(MUTMUT), "show", name], cwd=work, check=False)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("groups", nargs="*", help=f"of {[g.name for g in GROUPS]} (all if none)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--summary", action="store_true", help="print the table only")
+    parser.add_argument("--survivors", action="store_true", help="print surviving mutants")
+    args = parser.parse_args()
+    by_name = {g.name: g for g in GROUPS}
+    unknown = sorted(set(args.groups) - set(by_name))
+    if unknown:
+        parser.error(f"unknown group(s) {unknown}; choose from {sorted(by_name)}")
+    if not MUTMUT.exists() or shutil.which(str(MUTMUT)) is None:
+        sys.exit("mutmut is not installed: `make mutation` installs it (the mutation extra)")
+    groups = tuple(by_name[n] for n in args.groups) or GROUPS
+    if args.survivors:
+        for group in groups:
+            survivors(group)
+        return
+    if not args.summary:
+        start = time.monotonic()
+        for group in groups:
+            run_group(group, args.workers)
+        print(f"mutation pass: {time.monotonic() - start:.0f} s")
+    rows = summary(groups)
+    columns = ["group", "mutants", "killed", "survived", "timeout", "no tests", "not run", "score"]
+    print(" | ".join(columns))
+    for row in rows:
+        cells = [row.get(c, 0) for c in columns]
+        print(" | ".join(f"{c:.3f}" if isinstance(c, float) else str(c) for c in cells))
+    (WORK / "summary.json").write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
