@@ -283,6 +283,30 @@ def test_kde_densities_stay_exact_after_250000_inserts():
     np.testing.assert_array_equal(resynced, exact)
 
 
+@pytest.mark.parametrize("filled_slots", [1, 3])
+def test_kde_densities_of_a_partly_filled_memory_are_eq7_over_what_it_holds(filled_slots):
+    """Before the memory is full: eq. 7 averages over the stored experiences only (one alone
+    has density k(x, x) = 1), empty slots read 0, and the exact recomputation agrees with the
+    incremental sums (it must not count an empty slot)."""
+    retention = POLICIES["kde"]
+    with jax.enable_x64(True):
+        mem = core.init(retention, 8, S, A)
+        stored = []
+        for value in (3.0, -40.0, 71.0)[:filled_slots]:
+            item = experience(value)
+            mem, _ = add_one_jit(retention)(mem, item, jax.random.key(0))
+            stored.append(np.concatenate([np.asarray(item.state), np.asarray(item.action)]))
+        densities = np.asarray(retention.densities(mem))
+        exact = np.asarray(retention.exact_kernel_sums(mem))
+    np.testing.assert_allclose(
+        densities[:filled_slots], naive_eq7_densities(np.array(stored), retention), rtol=1e-12
+    )
+    np.testing.assert_array_equal(densities[filled_slots:], 0.0)
+    np.testing.assert_allclose(exact, np.asarray(mem.aux.kernel_sums), rtol=1e-12)
+    if filled_slots == 1:
+        assert densities[0] == 1.0
+
+
 def test_kde_spreads_contents_more_than_fifo():
     stream = drifting_stream(6000, seed=2)
     with jax.enable_x64(True):
@@ -595,4 +619,25 @@ def test_running_kde_retains_what_naive_eq7_retains_under_the_running_range(drif
     np.testing.assert_array_equal(kept, np.array(stored, np.float32))
     x = _running_normalized(np.array(stored), low, high)
     naive = np.exp(-5.0 * ((x[:, None] - x[None]) ** 2).sum(-1)).sum(1) / capacity
+    np.testing.assert_allclose(memory.densities, naive, rtol=1e-9)
+
+
+def test_running_kde_maps_a_dimension_that_never_varied_to_zero():
+    """A dimension with no spread yet (one experience, or an action that is always the same)
+    separates no points: it is mapped to 0, never divided by its zero width, and a single
+    experience has density k(x, x) = 1."""
+    from retain.memory import ReplayMemory, RunningKDE
+
+    memory = ReplayMemory(4, 2, 1, retention=RunningKDE(C=10.0), seed=0)
+    memory.add([0.1, 0.2], [0.5], 0.0, [0.1, 0.2])
+    np.testing.assert_array_equal(memory.densities, [1.0])
+    rng = np.random.default_rng(2)
+    points = np.concatenate([rng.normal(size=(3, 2)), np.full((3, 1), 0.5)], axis=1)
+    for point in points.astype(np.float32).astype(np.float64):
+        memory.add(point[:2], point[2:], 0.0, point[:2])
+    kept = np.concatenate([memory.states, memory.actions], axis=1).astype(np.float64)
+    low, high = kept.min(0), kept.max(0)
+    x = _running_normalized(kept, low, high)
+    assert np.all(x[:, 2] == 0.0)  # the constant action
+    naive = np.exp(-5.0 * ((x[:, None] - x[None]) ** 2).sum(-1)).mean(1)
     np.testing.assert_allclose(memory.densities, naive, rtol=1e-9)
