@@ -122,6 +122,23 @@ def _prepare(group: Group) -> Path:
     return work
 
 
+def _sync_unmutated(group: Group, work: Path) -> None:
+    """Bring the group's copy of every *other* source file up to date. mutmut copies src once
+    and regenerates only the mutated file, but copies the tests at every run: without this,
+    a pass resumed after a change elsewhere in src would run new tests on old code."""
+    copy = work / "mutants" / "src"
+    if not copy.exists():
+        return  # mutmut's first run copies everything
+    for source in (ROOT / "src").rglob("*.py"):
+        relative = source.relative_to(ROOT)
+        target = work / "mutants" / relative
+        if str(relative) == group.source:
+            continue
+        if not target.exists() or target.read_bytes() != source.read_bytes():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target)
+
+
 def _mutant_names(group: Group, work: Path) -> list[str]:
     """Every mutant of ``group`` that the pass runs, as mutmut names them."""
     from mutmut.mutation.file_mutation import mutate_file_contents
@@ -156,6 +173,7 @@ def run_group(group: Group, workers: int) -> None:
     print(f"{group.name}: {len(names)} mutants, {len(pending)} to run", flush=True)
     if not pending:
         return
+    _sync_unmutated(group, work)
     env = dict(os.environ, RETAIN_COMPILE_CACHE=str(WORK / "jax"))
     subprocess.run(
         [str(MUTMUT), "run", "--max-children", str(workers), *pending],
