@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import ClassVar
 
 import gymnasium as gym
 import jax
@@ -193,6 +195,32 @@ def test_params_implement_the_control_task_protocol():
     assert retain.envs.task_params("pendulum") == PendulumParams()
     with pytest.raises(ValueError, match="unknown task"):
         retain.envs.task_params("cartpole")
+
+
+def test_a_registered_task_is_a_name_like_the_built_in_ones(monkeypatch):
+    from retain.envs import registry
+
+    monkeypatch.setattr(registry, "_TASKS", dict(registry._TASKS))  # leave the registry as it was
+
+    @dataclasses.dataclass(frozen=True)
+    class SlowPendulum(PendulumParams):
+        name: ClassVar[str] = "slow-pendulum"
+        dt: float = 0.1
+
+    assert retain.envs.register_task(SlowPendulum) is SlowPendulum
+    assert retain.envs.register_task(SlowPendulum) is SlowPendulum  # again: no change
+    assert retain.envs.task_params("slow-pendulum") == SlowPendulum()
+    assert retain.envs.task_names() == ("magman", "pendulum", "slow-pendulum")
+
+    @dataclasses.dataclass(frozen=True)
+    class Impostor(PendulumParams):
+        name: ClassVar[str] = "magman"
+
+    with pytest.raises(ValueError, match="task name 'magman' is taken by MagmanParams"):
+        retain.envs.register_task(Impostor)
+    with pytest.raises(ValueError, match="needs a non-empty str `name`"):
+        retain.envs.register_task(type("Nameless", (), {}))
+    assert retain.envs.task_params("magman") == retain.envs.MagmanParams()
 
 
 def test_the_reference_swings_up_and_is_reproducible():

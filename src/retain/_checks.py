@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -76,3 +77,16 @@ def require_flags(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
     if array.dtype.kind != "b" and not np.all((array == 0) | (array == 1)):
         raise ValueError(f"{name} must be booleans (0/1), got {array!r}")
     return array.astype(bool)
+
+
+def reset_options(options: Any, supported: tuple[str, ...]) -> dict[str, Any]:
+    """``reset(options=...)`` as a dict, or ValueError if it is not a mapping of known keys."""
+    if options is not None and not isinstance(options, Mapping):
+        raise ValueError(f"options must be a mapping or None, got {type(options).__name__}")
+    options = dict(options or {})
+    unknown = set(options) - set(supported)
+    if unknown:
+        raise ValueError(
+            f"unknown reset option(s) {sorted(unknown)}; supported: {sorted(supported)}"
+        )
+    return options

@@ -7,7 +7,8 @@ from retain.envs import magman, pendulum
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv, MagmanParams
 from retain.envs.pendulum import PendulumParams, PendulumSwingupEnv
 from retain.envs.planner import MPCConfig, ReferenceResult, reference
-from retain.envs.task import ControlTask, task_params
+from retain.envs.registry import register_task, task_names, task_params
+from retain.envs.task import ControlTask
 from retain.envs.vector import (
     EnvState,
     FunctionalEnv,
@@ -61,5 +62,7 @@ __all__ = [
     "magman",
     "pendulum",
     "reference",
+    "register_task",
+    "task_names",
     "task_params",
 ]

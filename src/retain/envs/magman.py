@@ -42,9 +42,10 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from retain._checks import require_int, require_number, require_positive
+from retain._checks import require_int, require_number, require_positive, reset_options
 from retain.box import Box
 from retain.envs import task
+from retain.envs.rk4 import rk4
 
 Array = jax.Array
 
@@ -63,7 +64,6 @@ __all__ = [
     "normalize_state",
     "off_rail",
     "performance",
-    "reset_options",
     "reward",
     "simulator",
     "start_states",
@@ -285,16 +285,8 @@ def integrate(params: MagmanParams, state: Array, action: Array) -> Array:
     Returns:
         shape (..., 2).
     """
-    state = jnp.asarray(state)
-    h = params.dt / params.substeps
     f = functools.partial(derivative, params, action=action)
-    for _ in range(params.substeps):  # static and small: unrolled on purpose
-        k1 = f(state)
-        k2 = f(state + 0.5 * h * k1)
-        k3 = f(state + 0.5 * h * k2)
-        k4 = f(state + h * k3)
-        state = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return state
+    return rk4(f, state, params.dt, params.substeps)
 
 
 def off_rail(params: MagmanParams, state: Array) -> Array:
@@ -407,19 +399,6 @@ def check_currents(params: MagmanParams, action: Any, shape: tuple[int, ...]) ->
     if np.any(array < 0.0) or np.any(array > high):
         raise ValueError(f"action currents must lie in [0, {params.u_max}] A, got {array.tolist()}")
     return array
-
-
-def reset_options(options: Any, supported: tuple[str, ...]) -> dict[str, Any]:
-    """``reset(options=...)`` as a dict, or ValueError if it is not a mapping of known keys."""
-    if options is not None and not isinstance(options, Mapping):
-        raise ValueError(f"options must be a mapping or None, got {type(options).__name__}")
-    options = dict(options or {})
-    unknown = set(options) - set(supported)
-    if unknown:
-        raise ValueError(
-            f"unknown reset option(s) {sorted(unknown)}; supported: {sorted(supported)}"
-        )
-    return options
 
 
 def start_states(

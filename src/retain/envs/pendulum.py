@@ -27,10 +27,10 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from retain._checks import require_int, require_number, require_positive
+from retain._checks import require_int, require_number, require_positive, reset_options
 from retain.box import Box
 from retain.envs import task
-from retain.envs.magman import reset_options
+from retain.envs.rk4 import rk4
 
 Array = jax.Array
 
@@ -170,16 +170,8 @@ def derivative(params: PendulumParams, state: Array, action: Array) -> Array:
 def integrate(params: PendulumParams, state: Array, action: Array) -> Array:
     """One control period of classical RK4 with ``params.substeps`` sub-steps, θ not wrapped.
     Shapes (..., 2), (..., 1) -> (..., 2)."""
-    state = jnp.asarray(state)
-    h = params.dt / params.substeps
     f = functools.partial(derivative, params, action=action)
-    for _ in range(params.substeps):  # static and small: unrolled on purpose
-        k1 = f(state)
-        k2 = f(state + 0.5 * h * k1)
-        k3 = f(state + 0.5 * h * k2)
-        k4 = f(state + h * k3)
-        state = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return state
+    return rk4(f, state, params.dt, params.substeps)
 
 
 def wrap_angle(angle: Array) -> Array:

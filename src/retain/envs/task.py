@@ -15,7 +15,7 @@ from retain.box import Box
 
 Array = jax.Array
 
-__all__ = ["ControlTask", "simulator", "task_inputs", "task_params", "with_task_inputs"]
+__all__ = ["ControlTask", "simulator", "task_inputs", "with_task_inputs"]
 
 
 @runtime_checkable
@@ -64,17 +64,6 @@ class ControlTask(Protocol):
     def start_states(self, value: Any, what: str, batch: int | None = None) -> np.ndarray:
         """Start state(s) as float64, (S,) or (batch, S), or ValueError."""
         ...
-
-
-def task_params(name: str) -> ControlTask:
-    """The default params of a built-in task: "magman" or "pendulum"."""
-    from retain.envs.magman import MagmanParams
-    from retain.envs.pendulum import PendulumParams
-
-    tasks = {"magman": MagmanParams, "pendulum": PendulumParams}
-    if name not in tasks:
-        raise ValueError(f"unknown task {name!r}; choose one of {sorted(tasks)}")
-    return tasks[name]()
 
 
 def task_inputs(params: ControlTask) -> dict[str, np.ndarray]:

@@ -29,8 +29,8 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from retain._checks import require_int
-from retain.envs.magman import MagmanEnv, MagmanParams, reset_options
+from retain._checks import require_int, reset_options
+from retain.envs.magman import MagmanEnv, MagmanParams
 from retain.envs.pendulum import PendulumSwingupEnv
 from retain.envs.task import ControlTask
 
