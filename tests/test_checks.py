@@ -99,3 +99,96 @@ def test_registration_refuses_what_could_not_be_saved_or_jitted():
         ReplayMemory(4, 1, 1, retention=unregistered()).to_bytes()
     with pytest.raises(ValueError, match="RetentionPolicy instance"):
         ReplayMemory(4, 1, 1, retention=FIFO)
+
+
+# field: (a value away from its default, a config that reads it, one that never does)
+IGNORED_FIELDS = {
+    "capacity": (500, {}, {"memory": "custom"}),
+    "uniform_capacity": (500, {"memory": "dual"}, {"memory": "kde"}),
+    "beta": (0.5, {"memory": "dual"}, {"memory": "fifo"}),
+    "beta_final": (0.5, {"memory": "dual"}, {"memory": "hypothetical"}),
+    "beta_ramp_episodes": (10, {"memory": "dual", "beta_final": 0.5}, {"memory": "dual"}),
+    "alpha": (0.2, {"memory": "hypothetical"}, {"memory": "dual"}),
+    "synthetic": ("S", {"memory": "hypothetical"}, {"memory": "fifo"}),
+    "kde_c": (3.0, {"memory": "fifo", "passive": True}, {"memory": "tde"}),
+    "rank_alpha": (2.0, {"memory": "expl"}, {"memory": "tde"}),
+    "sampling": ("prioritized", {}, {"memory": "custom"}),
+    "per_alpha": (0.3, {"sampling": "prioritized"}, {"sampling": "rank"}),
+    "per_beta": (0.3, {"sampling": "prioritized"}, {}),
+    "per_rank_alpha": (0.3, {"sampling": "rank"}, {"sampling": "prioritized"}),
+    "is_beta": (0.3, {"sampling": "fis"}, {"sampling": "rank"}),
+    "is_beta_final": (0.3, {"sampling": "rank-is"}, {}),
+    "fis_reuse": (2.0, {"sampling": "fis"}, {"sampling": "rank-is"}),
+    "passive": (True, {}, {"memory": "custom"}),
+}
+
+
+def _config(**fields):
+    from retain.engine.config import TrainConfig
+    from retain.memory.layout import MemoryLayout, MemorySpec
+
+    if fields.get("memory") == "custom":
+        fields.setdefault("memories", MemoryLayout((MemorySpec(FIFO(), 100),)))
+    return TrainConfig(**fields)
+
+
+@pytest.mark.parametrize("name", sorted(IGNORED_FIELDS))
+def test_a_config_field_its_memory_or_sampler_never_reads_is_refused(name):
+    # `retain train --memory fifo --beta 0.5` trained FIFO and said nothing: another
+    # experiment than the one asked for
+    value, reader, ignorer = IGNORED_FIELDS[name]
+    read = _config(**reader, **{name: value})
+    # the table is right: the reader's layout changes with the field ...
+    assert read.layout != _config(**reader).layout
+    # ... and the ignorer's would not, so it is refused, naming the field and the choice
+    with pytest.raises(
+        ValueError, match=rf"memory='[a-z-]+', sampling='[a-z-]+' would ignore {name} \("
+    ) as error:
+        _config(**ignorer, **{name: value})
+    assert f"memory={ignorer.get('memory', 'fifo')!r}" in str(error.value)
+
+
+def test_every_preset_field_has_a_rule_for_when_it_is_read():
+    import dataclasses
+
+    from retain.engine.config import _READ_WHEN, TrainConfig
+
+    presets = {f.name for f in dataclasses.fields(TrainConfig) if f.metadata.get("preset")}
+    assert presets - {"memory"} == set(_READ_WHEN) == set(IGNORED_FIELDS)
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "reader", "ignorer"),
+    [
+        ("theta", 0.3, {}, {"process": "random_walk"}),
+        ("sigma", 0.3, {}, {"process": "random_walk"}),
+        ("dt", 0.5, {}, {"process": "random_walk"}),
+        ("walk_decay", 0.1, {"process": "random_walk"}, {}),
+        ("walk_scale", 0.1, {"process": "random_walk"}, {}),
+        ("decay", 0.99, {}, {"schedule": "linear"}),
+        ("slope", 0.01, {"schedule": "linear"}, {}),
+        ("floor", 0.2, {"schedule": "linear"}, {}),
+    ],
+)
+def test_an_exploration_parameter_its_process_or_schedule_never_reads_is_refused(
+    name, value, reader, ignorer
+):
+    import jax
+    import jax.numpy as jnp
+
+    from retain.agents.ddpg import ExplorationConfig
+
+    def trace(config):  # noise and ε over a few steps and episodes: what the engine reads
+        noise, key = jnp.full(2, 0.5), jax.random.key(0)
+        noise = config.start(noise)
+        steps = [noise := config.step(noise, k) for k in jax.random.split(key, 3)]
+        return jnp.stack(steps), jnp.stack([config.scale(k) for k in (0, 100, 800)])
+
+    read = ExplorationConfig(**reader, **{name: value})
+    changed = [
+        bool(jnp.any(a != b))
+        for a, b in zip(trace(read), trace(ExplorationConfig(**reader)), strict=True)
+    ]
+    assert any(changed)
+    with pytest.raises(ValueError, match=rf"would ignore {name} \("):
+        ExplorationConfig(**ignorer, **{name: value})

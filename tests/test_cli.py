@@ -33,6 +33,43 @@ def test_bad_arguments_exit_2(argv, capsys):
     assert captured.err or captured.out
 
 
+@pytest.mark.parametrize(
+    ("argv", "what", "hint"),
+    [
+        # a typo: tyro's 21-line box before; the closest option as the hint now
+        (["train", "--memry", "fifo"], "Unrecognized options: --memry", "did you mean --memory?"),
+        (["train", "--episodes", "abc"], "Error parsing --episodes", ""),
+        # a value the config refuses, found while parsing
+        (["train", "--memory", "fifo", "--beta", "0.5"], "would ignore beta", ""),
+        (["train", "--profile", "authors-code", "--capacty", "9"], "--capacty", "--capacity"),
+        (["trian"], "Unrecognized options: trian", "available subcommands: train,"),
+        # found past parsing: the same style, under the command's own name
+        (["report", "/nonexistent/reproduction"], "holds no retain reproduction", ""),
+        (["export", "/nonexistent/result", "--out", "/tmp/x.csv"], "/nonexistent/result", ""),
+    ],
+)
+def test_every_usage_error_is_one_line_and_a_hint_under_the_commands_name(argv, what, hint, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    lines = err.rstrip("\n").split("\n")
+    prog = "retain train" if argv[0] == "train" else "retain" if argv[0] == "trian" else None
+    prog = prog or f"retain {argv[0]}"
+    assert len(lines) == 2, err
+    assert lines[0].startswith(f"{prog}: ") and what in lines[0], err
+    assert hint in lines[1] and lines[1].endswith(f"see {prog} --help"), err
+    assert not any(c in err for c in "╭│╰"), err
+
+
+def test_help_is_still_tyros_full_help(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["train", "--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert "--memory" in out and "--beta" in out
+
+
 def test_ctrl_c_exits_130_with_a_message_not_a_traceback(monkeypatch, capsys):
     def interrupted(command):
         raise KeyboardInterrupt

@@ -24,7 +24,8 @@ from retain.persist import check_record, read_checked, write_atomic, write_atomi
 
 def test_an_explicit_layout_equals_its_preset_bit_for_bit():
     preset = TrainConfig(memory="dual", beta=0.5, trials=2, episodes=4, eval_every=2, steps=30)
-    custom = dataclasses.replace(preset, memory="custom", memories=preset.layout)
+    custom = preset.explicit()
+    assert custom.memory == "custom" and custom.beta == TrainConfig().beta
     a, b = run(preset, progress=False), run(custom, progress=False)
     np.testing.assert_array_equal(a.task, b.task)
     np.testing.assert_array_equal(a.train_reward, b.train_reward)
@@ -135,7 +136,7 @@ def test_a_three_memory_layout_trains_and_round_trips_through_config_json(tmp_pa
     result = run(config, progress=False)
     assert np.all(np.isfinite(result.task))
     hyp = TrainConfig(memory="hypothetical", alpha=0.5)
-    custom = dataclasses.replace(hyp, memory="custom", memories=hyp.layout)
+    custom = hyp.explicit()
     assert TrainConfig.from_dict(json.loads(json.dumps(custom.to_dict()))) == custom
 
 

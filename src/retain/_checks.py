@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -90,3 +91,22 @@ def reset_options(options: Any, supported: tuple[str, ...]) -> dict[str, Any]:
             f"unknown reset option(s) {sorted(unknown)}; supported: {sorted(supported)}"
         )
     return options
+
+
+def refuse_ignored(config: Any, read_when: Mapping[str, tuple[str, Any]], choice: str) -> None:
+    """ValueError naming every field of the dataclass ``config`` that is set away from its
+    default although ``config`` never reads it: ``read_when`` maps a field to (which configs
+    read it, a test of ``config``); ``choice`` says what ``config`` chose (for the message).
+    Such a field would be silently ignored, and the run would be another experiment."""
+    defaults = {f.name: f.default for f in dataclasses.fields(config)}
+    ignored = [
+        f"{name} (read only with {where}; its default is {defaults[name]!r})"
+        for name, (where, reads) in read_when.items()
+        if getattr(config, name) != defaults[name] and not reads(config)
+    ]
+    if ignored:
+        raise ValueError(
+            f"{choice} would ignore {', '.join(ignored)}: leave "
+            f"{'it' if len(ignored) == 1 else 'them'} at the default, or choose what reads "
+            f"{'it' if len(ignored) == 1 else 'them'}"
+        )

@@ -9,6 +9,7 @@ Each subcommand is a documented config dataclass that tyro turns into flags.
 from __future__ import annotations
 
 import dataclasses
+import re
 import sys
 import time
 from collections.abc import Callable
@@ -90,7 +91,8 @@ def rollout(config: RolloutConfig) -> dict[str, tuple[float, float]]:
 
 @dataclasses.dataclass(frozen=True)
 class TrainCommand(TrainConfig):
-    """Train DDPG on the magnetic manipulator: all trials of one configuration, vmapped."""
+    """Train DDPG on a control task (the magnetic manipulator or the pendulum): all trials of
+    one configuration, vmapped."""
 
     memories: tyro.conf.Suppress[MemoryLayout | None] = None  # a layout is Python API only
     out: Path | None = None
@@ -493,27 +495,91 @@ def _profile_argument(args: list[str]) -> str | None:
     return value
 
 
+def _box_sections(box: str) -> list[str]:
+    """The text of each section of one of tyro's error boxes (title first), each section's
+    wrapped lines joined again. tyro draws the box in UTF-8 or, where stdout is not UTF-8, as
+    a title over a rule of dashes; colours are ANSI codes."""
+    sections: list[list[str]] = [[]]
+    for raw in re.sub(r"\x1b\[[0-9;]*m", "", box).splitlines():
+        text = raw.strip().strip("│╭╮╰╯").strip()
+        if not text:
+            continue
+        if not text.strip("─-"):  # a rule between sections (or the box's bottom)
+            sections.append([])
+        elif raw.strip().startswith("╭"):  # the title, drawn into the top of the box
+            sections[-1].append(text.strip("─ "))
+            sections.append([])
+        else:
+            sections[-1].append(text)
+    return [" ".join(lines) for lines in sections if lines]
+
+
+def _usage_error(box: str, command: str) -> str:
+    """tyro's multi-line error box as the house style: ``retain <command>: <what is wrong>``,
+    then one hint line (the closest option, or the subcommands) pointing to ``--help``."""
+    sections = _box_sections(box)
+    if len(sections) < 2:
+        return box.rstrip()  # not a box: as tyro printed it
+    what = sections[1]
+    head, sep, rest = what.partition(": ")
+    if sep and head.startswith("Error parsing ") and " --" not in head:
+        what = rest  # "Error parsing TrainCommand: ...": the config refused a value
+    hint = ""
+    for section in sections[2:]:
+        if section.startswith("Perhaps you meant:"):
+            options = [w for w in section.split() if w.startswith("--")]
+            hint = f"did you mean {options[0]}? " if options else ""
+            break
+        if section.startswith("Available subcommands:"):
+            hint = f"{section[:1].lower()}{section[1:]}; "
+            break
+    prog = f"retain {command}" if command else "retain"
+    return f"{prog}: {what}\n  {hint}see {prog} --help"
+
+
+def _parse(args: list[str]) -> Any:
+    """The command's config from ``args`` (tyro), a usage error as one line and a hint (exit
+    2) rather than tyro's box; --help as tyro prints it."""
+    import contextlib
+    import io
+
+    command = args[0] if args and args[0] in COMMANDS else ""
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            return _tyro_parse(args)
+    except SystemExit as stop:
+        if stop.code in (0, None):
+            sys.stderr.write(captured.getvalue())
+            raise
+        print(_usage_error(captured.getvalue(), command), file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def _tyro_parse(args: list[str]) -> Any:
+    profile = _profile_argument(args[1:]) if args[:1] == ["train"] else None
+    if profile is not None and profile in PROFILES:
+        # train --profile P: P's values become the defaults, so explicit flags still win
+        base = profile_config(TrainConfig(), profile)
+        default = TrainCommand(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
+        return tyro.cli(
+            TrainCommand, args=args[1:], default=default, prog="retain train", description=None
+        )
+    return tyro.extras.subcommand_cli_from_dict(
+        {name: config_type for name, (config_type, _) in COMMANDS.items()},
+        args=args,
+        prog="retain",
+        description="retain: experience retention for deep RL (de Bruin et al., IROS 2016).",
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``retain`` command."""
     args = sys.argv[1:] if argv is None else argv
     if args in (["--version"], ["-V"]):
         info()
         return
-    profile = _profile_argument(args[1:]) if args[:1] == ["train"] else None
-    if profile is not None and profile in PROFILES:
-        # train --profile P: P's values become the defaults, so explicit flags still win
-        base = profile_config(TrainConfig(), profile)
-        default = TrainCommand(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
-        config = tyro.cli(
-            TrainCommand, args=args[1:], default=default, prog="retain train", description=None
-        )
-    else:
-        config = tyro.extras.subcommand_cli_from_dict(
-            {name: config_type for name, (config_type, _) in COMMANDS.items()},
-            args=args,
-            prog="retain",
-            description="retain: experience retention for deep RL (de Bruin et al., IROS 2016).",
-        )
+    config = _parse(list(args))
     name, run = next(
         (name, run) for name, (kind, run) in COMMANDS.items() if isinstance(config, kind)
     )
@@ -523,8 +589,8 @@ def main(argv: list[str] | None = None) -> None:
     except OutputError as error:  # no room or no permission: one line, no traceback
         print(f"retain {name}: {error}", file=sys.stderr)
         raise SystemExit(1) from None
-    except (ValueError, MemoryError) as error:  # found past parsing (e.g. a directory's contents)
-        print(f"retain: error: {error}", file=sys.stderr)
+    except (ValueError, MemoryError) as error:  # found past parsing, or a config refused
+        print(f"retain {name}: {error}\n  see retain {name} --help", file=sys.stderr)
         raise SystemExit(2) from error
     except KeyboardInterrupt:  # Ctrl-C: a message and the shell's code, not a traceback
         print(

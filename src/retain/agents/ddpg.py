@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from retain._checks import require_int, require_number, require_positive
+from retain._checks import refuse_ignored, require_int, require_number, require_positive
 
 Array = jax.Array
 Params = list[tuple[Array, Array]]  # [(weights (in, out), bias (out,)), ...]
@@ -327,6 +327,36 @@ def scheduled_scale(schedule: Schedule, episode: Array) -> Array:
     return jnp.where(k >= schedule.stop, 0.0, epsilon).astype(F32)
 
 
+def _ou(config: ExplorationConfig) -> bool:
+    return config.process == "ou"
+
+
+def _walk(config: ExplorationConfig) -> bool:
+    return config.process == "random_walk"
+
+
+def _exponential(config: ExplorationConfig) -> bool:
+    return config.schedule == "exponential"
+
+
+def _linear(config: ExplorationConfig) -> bool:
+    return config.schedule == "linear"
+
+
+#: Which process or schedule reads each of their parameters: one set away from its default
+#: where it is never read is refused (the run would be another experiment than asked for).
+_EXPLORATION_READ_WHEN = {
+    "theta": ("process='ou'", _ou),
+    "sigma": ("process='ou'", _ou),
+    "dt": ("process='ou'", _ou),
+    "walk_decay": ("process='random_walk'", _walk),
+    "walk_scale": ("process='random_walk'", _walk),
+    "decay": ("schedule='exponential'", _exponential),
+    "slope": ("schedule='linear'", _linear),
+    "floor": ("schedule='linear'", _linear),
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class ExplorationConfig:
     """Exploration noise in normalized action units and its per-episode scale ε_k.
@@ -379,6 +409,8 @@ class ExplorationConfig:
         require_number("exploration decay", self.decay, 0.0, 1.0, open_low=True)
         if self.stop_episode is not None:
             require_int("exploration stop_episode", self.stop_episode, 0)
+        choice = f"exploration process={self.process!r}, schedule={self.schedule!r}"
+        refuse_ignored(self, _EXPLORATION_READ_WHEN, choice)
 
     def scale(self, episode: Array) -> Array:
         """ε_k at episode k (0-based; float32): :func:`scheduled_scale` of

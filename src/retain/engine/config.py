@@ -10,7 +10,7 @@ import dataclasses
 from collections.abc import Callable
 from typing import Any, Literal
 
-from retain._checks import require_int, require_number, require_positive
+from retain._checks import refuse_ignored, require_int, require_number, require_positive
 from retain.agents.ddpg import DDPGConfig, ExplorationConfig
 from retain.envs.magman import MagmanParams
 from retain.envs.pendulum import PendulumParams
@@ -41,6 +41,49 @@ SAMPLING_KINDS: tuple[str, ...] = SamplingKind.__args__
 
 #: TrainConfig fields that only the Magman task has.
 _MAGMAN_FIELDS = ("n_coils", "coil_origin", "rail_bounce", "rail_penalty", "reward_scale")
+
+
+def _named(config: TrainConfig) -> bool:
+    return config.memory != "custom"
+
+
+#: When each preset field is read, as (which configs, a test of the config): a field set away
+#: from its default on a config that never reads it is refused, because the run would silently
+#: be another experiment than the one asked for (``--memory fifo --beta 0.5`` trains FIFO).
+_READ_WHEN: dict[str, tuple[str, Callable[[TrainConfig], bool]]] = {
+    "capacity": ("a named memory (not memory='custom')", _named),
+    "uniform_capacity": ("memory='dual'", lambda c: c.memory == "dual"),
+    "beta": ("memory='dual'", lambda c: c.memory == "dual"),
+    "beta_final": ("memory='dual'", lambda c: c.memory == "dual"),
+    "beta_ramp_episodes": (
+        "memory='dual' with beta_final set",
+        lambda c: c.memory == "dual" and c.beta_final is not None,
+    ),
+    "alpha": ("memory='hypothetical'", lambda c: c.memory == "hypothetical"),
+    "synthetic": ("memory='hypothetical'", lambda c: c.memory == "hypothetical"),
+    "kde_c": (
+        "memory='kde' or 'dual', or passive=True",
+        lambda c: c.memory in ("kde", "dual") or (c.passive and _named(c)),
+    ),
+    "rank_alpha": ("memory='expl' or 'tde-rank'", lambda c: c.memory in ("expl", "tde-rank")),
+    "sampling": ("a named memory (not memory='custom')", _named),
+    "per_alpha": ("sampling='prioritized'", lambda c: _named(c) and c.sampling == "prioritized"),
+    "per_beta": ("sampling='prioritized'", lambda c: _named(c) and c.sampling == "prioritized"),
+    "per_rank_alpha": (
+        "sampling='rank' or 'rank-is'",
+        lambda c: _named(c) and c.sampling in ("rank", "rank-is"),
+    ),
+    "is_beta": (
+        "sampling='rank-is' or 'fis'",
+        lambda c: _named(c) and c.sampling in ("rank-is", "fis"),
+    ),
+    "is_beta_final": (
+        "sampling='rank-is' or 'fis'",
+        lambda c: _named(c) and c.sampling in ("rank-is", "fis"),
+    ),
+    "fis_reuse": ("sampling='fis'", lambda c: _named(c) and c.sampling == "fis"),
+    "passive": ("a named memory (not memory='custom': its layout has its observers)", _named),
+}
 
 #: Field metadata of the inputs of the named layouts (``memory`` presets): once the layout is
 #: built, the engine reads it and none of these.
@@ -102,7 +145,7 @@ class TrainConfig:
     never learns from (Fig. 4); the passive TDE's errors are recomputed once per episode."""
     memories: MemoryLayout | None = None
     """custom only: the memories, their mixture and writer (a retain.memory.MemoryLayout); the
-    fields above marked "only" are then unused."""
+    preset fields above (memory to passive) are then refused away from their defaults."""
     trials: int = 30
     """Independent trials (vmapped: all run in one compiled program)."""
     episodes: int = 2000
@@ -167,6 +210,7 @@ class TrainConfig:
                     f"{', '.join(changed)} belong to the Magman task; task={self.task!r} needs "
                     "their defaults"
                 )
+        refuse_ignored(self, _READ_WHEN, f"memory={self.memory!r}, sampling={self.sampling!r}")
         if self.episodes % self.eval_every:
             raise ValueError(
                 f"episodes ({self.episodes}) must be a multiple of eval_every ({self.eval_every})"
@@ -227,6 +271,14 @@ class TrainConfig:
         if self.memories is not None:
             return self.memories
         return MEMORY_PRESETS[self.memory](self)
+
+    def explicit(self, layout: MemoryLayout | None = None) -> TrainConfig:
+        """This config with ``layout`` (default: its own :attr:`layout`) given explicitly
+        (memory="custom") and the preset fields that built it back at their defaults (a
+        custom config refuses them): the same run, as a layout."""
+        presets = {f.name: f.default for f in dataclasses.fields(self) if f.metadata.get("preset")}
+        layout = self.layout if layout is None else layout
+        return dataclasses.replace(self, **{**presets, "memory": "custom", "memories": layout})
 
     @property
     def evaluations(self) -> int:

@@ -91,11 +91,7 @@ def structural(config: TrainConfig) -> TrainConfig:
     """``config`` with its layout's traced values set to placeholders: the key under which its
     compiled program is cached. Its layout is explicit (memory="custom") and the preset fields
     that built it are reset, so configs that differ only in traced values map to one key."""
-    presets = {
-        f.name: f.default for f in dataclasses.fields(TrainConfig) if f.metadata.get("preset")
-    }
-    layout = config.layout.structural()
-    return dataclasses.replace(config, **{**presets, "memory": "custom", "memories": layout})
+    return config.explicit(config.layout.structural())
 
 
 class TrialState(NamedTuple):
