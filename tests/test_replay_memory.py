@@ -295,3 +295,14 @@ def test_add_batch_without_waiting_gives_the_same_memory():
     assert len(background) == len(waited) == 20 and background.offered == 50
     assert_same_snapshot(memory_snapshot(waited), memory_snapshot(background))
     np.testing.assert_array_equal(waited.sample(8).indices, background.sample(8).indices)
+
+
+def test_a_mixture_says_what_it_mixes():
+    # before: the default <retain.memory.replay.MixtureMemory object at 0x...>
+    fifo, kde_memory = ReplayMemory(10, 2, 3, seed=0), ReplayMemory(10, 2, 3, retention=kde())
+    mixed = MixtureMemory([fifo, kde_memory], [0.75, 0.25], seed=3)
+    assert repr(mixed) == (
+        f"MixtureMemory([{fifo!r}, {kde_memory!r}], probabilities=[0.75, 0.25], seed=3)"
+    )
+    ramp = MixtureMemory([fifo, kde_memory], Linear(0.25, 0.5, 100))
+    assert "schedule=Linear(start=0.25, end=0.5, steps=100" in repr(ramp)

@@ -13,10 +13,13 @@ Run KDE memories in x64 mode (``with jax.enable_x64(True)``) for exact float64 d
 
 from __future__ import annotations
 
+import functools
+import os
 from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from retain._checks import require_int
 from retain._resources import require_fits, tree_bytes
@@ -98,15 +101,75 @@ def _empty(
     )
 
 
+#: Environment variable: set (not "0"), a policy from outside retain has its chosen slots
+#: checked inside compiled programs too (the engine's debug mode; a host callback per write).
+CHECK_POLICIES = "RETAIN_CHECK_POLICIES"
+
+
+def _built_in(policy: object) -> bool:
+    return type(policy).__module__.startswith("retain.")
+
+
+def refuse_slot(policy: object, capacity: int, bad: np.ndarray, slot: np.ndarray) -> None:
+    """ValueError naming ``policy`` if any ``bad`` (bool, the shape of ``slot``): its select
+    chose a slot outside [0, capacity)."""
+    if np.any(bad):
+        raise ValueError(
+            f"retention policy {_policy_name(policy)} selected slot "
+            f"{int(np.asarray(slot)[np.asarray(bad)].reshape(-1)[0])} of a {capacity}-slot "
+            f"memory: select must return a slot in [0, {capacity}); nothing was written"
+        )
+
+
+def _policy_name(policy: object) -> str:
+    name = getattr(type(policy), "name", type(policy).__name__)
+    return f"{type(policy).__name__} ({name!r}, module {type(policy).__module__})"
+
+
+def _traced(policy: object, method: str, *args: object) -> object:
+    """``policy.method(*args)``, a Python branch on a traced value re-raised with the policy
+    named and the way out (the method runs under jit: values are tracers)."""
+    try:
+        return getattr(policy, method)(*args)
+    except jax.errors.TracerBoolConversionError as error:
+        raise TypeError(
+            f"retention policy {_policy_name(policy)}: {method} branched in Python on a traced "
+            "value (an `if`, `and`/`or` or `bool()` on an array). It runs under jit: use "
+            f"jnp.where or lax.cond inside {method}"
+        ) from error
+
+
+def require_same_structure(policy: object, method: str, before: object, after: object) -> None:
+    """TypeError, naming the policy, if ``after`` is not a pytree of ``before``'s structure,
+    shapes and dtypes: a policy's state must keep them (it is a scan carry and is saved leaf
+    by leaf). A static check, made while tracing."""
+
+    def spec(tree: object) -> object:
+        leaves, treedef = jax.tree.flatten(tree)
+        return treedef, [(jnp.shape(x), jnp.result_type(x)) for x in leaves]
+
+    if spec(before) != spec(after):
+        (was_def, was), (now_def, now) = spec(before), spec(after)
+        raise TypeError(
+            f"retention policy {_policy_name(policy)}: {method} must return its state with the "
+            f"structure, shapes and dtypes of init_aux's; it was {was_def} {was}, "
+            f"{method} returned {now_def} {now}"
+        )
+
+
 def add_one(
     retention: RetentionPolicy, mem: MemoryState, item: Experience, key: Array
 ) -> tuple[MemoryState, Array]:
     """Offer one experience (fields without a batch axis). Returns (memory, slot written or -1)."""
     full = mem.size >= mem.capacity
-    chosen, chosen_write = retention.select(mem, item, key)
+    chosen, chosen_write = _traced(retention, "select", mem, item, key)
     slot = jnp.where(full, chosen, mem.size).astype(INDEX_DTYPE)
     write = jnp.where(full, chosen_write, True)
-    aux = retention.update_aux(mem, slot, write, item)
+    if os.environ.get(CHECK_POLICIES, "") not in ("", "0") and not _built_in(retention):
+        bad = write & ((slot < 0) | (slot >= mem.capacity))
+        jax.debug.callback(functools.partial(refuse_slot, retention, mem.capacity), bad, slot)
+    aux = _traced(retention, "update_aux", mem, slot, write, item)
+    require_same_structure(retention, "update_aux", mem.aux, aux)
     storage = write_slot(mem.storage, slot, item, write)
     td_error = set_index(mem.td_error, slot, jnp.where(write, jnp.inf, mem.td_error[slot]))
     replays = set_index(mem.replays, slot, jnp.where(write, 0, mem.replays[slot]))
@@ -146,8 +209,11 @@ def refresh(retention: RetentionPolicy, mem: MemoryState) -> MemoryState:
     """The memory after its retention policy's periodic refresh (e.g. the once-per-episode
     re-ranking of :class:`~retain.memory.rank.Expl`), or unchanged for a policy without a
     ``refresh`` method. The engine calls it after each episode's writes."""
-    step = getattr(retention, "refresh", None)
-    return mem if step is None else mem._replace(aux=step(mem))
+    if getattr(retention, "refresh", None) is None:
+        return mem
+    aux = _traced(retention, "refresh", mem)
+    require_same_structure(retention, "refresh", mem.aux, aux)
+    return mem._replace(aux=aux)
 
 
 def update_td_errors(mem: MemoryState, indices: Array, td_errors: Array) -> MemoryState:

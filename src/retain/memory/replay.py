@@ -115,6 +115,13 @@ def _add(retention: RetentionPolicy, mem: MemoryState, item: Experience, seed, c
     return core.add(retention, mem, item, _key(seed, _ADD, counter))
 
 
+# A policy from outside retain writes through this copy-keeping twin: its slots are checked
+# before the new state replaces the old, so a bad slot changes nothing.
+_add_kept = jax.jit(
+    _add.__wrapped__, static_argnums=0, compiler_options=core.WRITE_COMPILER_OPTIONS
+)
+
+
 @functools.partial(jax.jit, static_argnums=0, donate_argnums=1)
 def _refresh(retention: RetentionPolicy, mem: MemoryState) -> MemoryState:
     return core.refresh(retention, mem)
@@ -349,7 +356,14 @@ class ReplayMemory:
 
     def _write_chunk(self, item: Experience) -> jax.Array:
         with jax.enable_x64(True):
-            self._mem, slots = _add(self._retention, self._mem, item, self._seed, self._count)
+            if type(self._retention).__module__.startswith("retain."):
+                self._mem, slots = _add(self._retention, self._mem, item, self._seed, self._count)
+            else:  # a user's policy: checked before the memory changes
+                mem, slots = _add_kept(self._retention, self._mem, item, self._seed, self._count)
+                found = np.asarray(slots)
+                bad = (found < -1) | (found >= self._capacity)
+                core.refuse_slot(self._retention, self._capacity, bad, found)
+                self._mem = mem
         count = int(np.prod(item.reward.shape, dtype=np.int64))
         self._count += count
         # While filling, every policy writes the next free slot; once full, size stays.
@@ -560,6 +574,15 @@ class MixtureMemory:
         self._samples_drawn = 0
 
     memories = property(lambda self: tuple(self._memories), doc="The mixed memories.")
+
+    def __repr__(self) -> str:
+        mixing = (
+            f"schedule={self._schedule!r}"
+            if self._schedule is not None
+            else f"probabilities={[round(float(p), 6) for p in self._probabilities]}"
+        )
+        inner = ", ".join(repr(m) for m in self._memories)
+        return f"MixtureMemory([{inner}], {mixing}, seed={self._seed})"
 
     def probabilities(self, step: int = 0) -> np.ndarray:
         """The mixture probabilities at ``step``, shape (K,)."""

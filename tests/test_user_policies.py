@@ -1,0 +1,217 @@
+"""A user's own policy: its mistakes are named when they are made, not found later."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import assert_same_snapshot, memory_snapshot
+from retain.memory import FIFO, ReplayMemory, core
+
+
+@dataclasses.dataclass(frozen=True)
+class SlotNinetyNine:
+    """Overwrites slot 99, whatever the capacity."""
+
+    name: ClassVar[str] = "slot-99"
+
+    def init_aux(self, capacity, state_dim, action_dim):
+        return ()
+
+    def select(self, mem, item, key):
+        return jnp.asarray(99, jnp.int32), jnp.asarray(True)
+
+    def update_aux(self, mem, slot, write, item):
+        return mem.aux
+
+
+@dataclasses.dataclass(frozen=True)
+class GrowingAux(SlotNinetyNine):
+    """Counts writes in a state whose shape changes: (1,) in, (2,) out."""
+
+    name: ClassVar[str] = "growing-aux"
+
+    def init_aux(self, capacity, state_dim, action_dim):
+        return jnp.zeros(1)
+
+    def update_aux(self, mem, slot, write, item):
+        return jnp.concatenate([mem.aux, jnp.ones(1)])
+
+
+@dataclasses.dataclass(frozen=True)
+class PythonBranch(SlotNinetyNine):
+    """Branches in Python on the stored rewards."""
+
+    name: ClassVar[str] = "python-branch"
+
+    def select(self, mem, item, key):
+        if mem.storage.reward[0] > item.reward:
+            return jnp.asarray(0, jnp.int32), jnp.asarray(True)
+        return jnp.asarray(1, jnp.int32), jnp.asarray(True)
+
+
+def offer(mem: ReplayMemory, reward: float) -> int:
+    return mem.add(np.zeros(2), np.zeros(3), reward, np.zeros(2))
+
+
+def test_a_slot_outside_the_memory_is_refused_naming_the_policy_and_changes_nothing():
+    # before: add returned 99 and the experience landed in slot 1 of a 2-slot memory
+    mem = ReplayMemory(2, 2, 3, retention=SlotNinetyNine(), seed=0)
+    offer(mem, -1.0), offer(mem, -2.0)  # filling: the next free slot, select not used
+    before = memory_snapshot(mem)
+    with pytest.raises(
+        ValueError, match=r"SlotNinetyNine \('slot-99'.*selected slot 99 of a 2-slot"
+    ):
+        offer(mem, -3.0)
+    assert_same_snapshot(memory_snapshot(mem), before)
+    with pytest.raises(ValueError, match="selected slot 99"):
+        mem.add_batch(np.zeros((3, 2)), np.zeros((3, 3)), np.zeros(3), np.zeros((3, 2)))
+    assert_same_snapshot(memory_snapshot(mem), before)
+    assert sorted(mem.rewards) == [-2.0, -1.0]
+
+
+def test_the_engines_debug_mode_catches_a_slot_outside_the_memory(monkeypatch):
+    policy = SlotNinetyNine()
+    mem = core.init(policy, 2, 2, 3)
+    items = core.as_experience(np.zeros((3, 2)), np.zeros((3, 3)), np.zeros(3), np.zeros((3, 2)))
+    add = jax.jit(lambda m, key: core.add(policy, m, items, key))
+    _, slots = add(mem, jax.random.key(0))  # the default: not checked, no cost
+    assert int(slots[-1]) == 99
+    monkeypatch.setenv(core.CHECK_POLICIES, "1")
+    vmapped = jax.jit(jax.vmap(lambda m, key: core.add(policy, m, items, key)))
+    keys = jax.random.split(jax.random.key(0), 4)
+    with pytest.raises(Exception, match=r"SlotNinetyNine.*selected slot 99 of a 2-slot"):
+        jax.block_until_ready(vmapped(jax.tree.map(lambda x: jnp.stack([x] * 4), mem), keys))
+    # a built-in policy is never checked (its slots are tested)
+    fifo = jax.jit(lambda m, key: core.add(FIFO(), m, items, key))
+    assert "callback" not in str(jax.make_jaxpr(fifo)(core.init(FIFO(), 2, 2, 3), keys[0]))
+
+
+def test_a_state_that_changes_shape_is_refused_when_traced_not_when_loaded():
+    # before: accepted; save worked, and load failed later ("does not match the memory its
+    # header describes")
+    with pytest.raises(TypeError, match=r"GrowingAux \('growing-aux'.*update_aux must return"):
+        offer(ReplayMemory(2, 2, 3, retention=GrowingAux(), seed=0), -1.0)
+
+
+def test_a_python_branch_on_a_traced_value_gets_the_policy_named_and_the_way_out():
+    mem = ReplayMemory(2, 2, 3, retention=PythonBranch(), seed=0)
+    with pytest.raises(
+        TypeError, match=r"PythonBranch.*select branched in Python.*jnp\.where"
+    ) as error:
+        offer(mem, -1.0)
+    assert isinstance(error.value.__cause__, jax.errors.TracerBoolConversionError)
+
+
+# ------------------------------------------------------------ a result holding one's own policy
+
+OLDEST_HALF = '''
+import dataclasses
+from typing import ClassVar
+
+import jax.numpy as jnp
+
+from retain.memory import register_retention
+
+
+@register_retention
+@dataclasses.dataclass(frozen=True)
+class OldestHalf:
+    """Once full, overwrite only the first half of the slots, in turn."""
+
+    name: ClassVar[str] = "oldest-half"
+
+    def init_aux(self, capacity, state_dim, action_dim):
+        return ()
+
+    def select(self, mem, item, key):
+        return (mem.count % (mem.capacity // 2)).astype(jnp.int32), jnp.asarray(True)
+
+    def update_aux(self, mem, slot, write, item):
+        return mem.aux
+'''
+
+WRITE_RESULT = """
+import sys
+import numpy as np
+import own_policies.oldest_half as own
+from retain.engine import TrainConfig, write_result
+from retain.engine.results import RunResult
+from retain.memory import MemoryLayout, MemorySpec
+
+layout = MemoryLayout((MemorySpec(own.OldestHalf(), 100),))
+config = TrainConfig(memory="custom", memories=layout, trials=2, episodes=4, eval_every=2, steps=20)
+curves = np.linspace(-2.0, -1.0, 6, dtype=np.float32).reshape(2, 3)
+result = RunResult(config, curves, curves, np.zeros((2, 4), np.float32), seconds=1.0)
+write_result(result, sys.argv[1])
+"""
+
+
+def _package(root, declared: bool):
+    """own_policies (a test-only package) under ``root``; ``declared``: with the dist-info of
+    an installed package declaring it in the retain.policies entry-point group."""
+    (root / "own_policies").mkdir(parents=True)
+    (root / "own_policies" / "__init__.py").write_text("")
+    (root / "own_policies" / "oldest_half.py").write_text(OLDEST_HALF)
+    if declared:
+        info = root / "own_policies-0.1.dist-info"
+        info.mkdir()
+        (info / "METADATA").write_text("Metadata-Version: 2.1\nName: own-policies\nVersion: 0.1\n")
+        (info / "entry_points.txt").write_text(
+            "[retain.policies]\noldest-half = own_policies.oldest_half\n"
+        )
+    return root
+
+
+def _retain(args, path, cwd):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(path), "RETAIN_COMPILE_CACHE": "off"}
+    code = "import sys; from retain.cli import main; main(sys.argv[1:])"
+    return subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, env=env, cwd=cwd
+    )
+
+
+def test_a_result_holding_ones_own_policy_is_read_after_an_import_never_called_damaged(
+    tmp_path,
+):
+    import os
+    import subprocess
+    import sys
+
+    plain = _package(tmp_path / "plain", declared=False)
+    env = {**os.environ, "PYTHONPATH": str(plain)}
+    written = subprocess.run(
+        [sys.executable, "-c", WRITE_RESULT, str(tmp_path / "run")], env=env, capture_output=True
+    )
+    assert written.returncode == 0, written.stderr
+    config = (tmp_path / "run" / "config.json").read_text()
+    assert '"module": "own_policies.oldest_half"' in config  # where the policy comes from
+
+    # a new process that never imported the module: the message says what to do
+    refused = _retain(["export", str(tmp_path / "run")], tmp_path / "elsewhere", tmp_path)
+    assert refused.returncode == 2
+    assert "damaged" not in refused.stderr
+    assert "unknown retention policy 'oldest-half'" in refused.stderr
+    assert "pass `--import own_policies.oldest_half`" in refused.stderr
+
+    # --import MODULE reads it; so does an installed package that declares the module
+    imported = _retain(
+        ["export", str(tmp_path / "run"), "--import", "own_policies.oldest_half"], plain, tmp_path
+    )
+    assert imported.returncode == 0, imported.stderr
+    declared = _package(tmp_path / "declared", declared=True)
+    (tmp_path / "run" / "metrics.csv").unlink()
+    by_entry_point = _retain(["export", str(tmp_path / "run")], declared, tmp_path)
+    assert by_entry_point.returncode == 0, by_entry_point.stderr
+    assert (tmp_path / "run" / "metrics.csv").read_text().count("\n") > 12
+    bad = _retain(["export", str(tmp_path / "run"), "--import", "no_such_module"], plain, tmp_path)
+    assert bad.returncode == 2 and "--import no_such_module: No module named" in bad.stderr
