@@ -80,3 +80,29 @@ def test_ctrl_c_exits_130_with_a_message_not_a_traceback(monkeypatch, capsys):
     assert exit_info.value.code == 130
     err = capsys.readouterr().err
     assert "retain: interrupted" in err and "Traceback" not in err
+
+
+def test_report_draws_one_train_runs_curves_and_summary(tmp_path, capsys):
+    # before: "retain: error: ... holds no retain reproduction (no readable sweep.json ...)"
+    import numpy as np
+
+    from retain.engine import TrainConfig, write_result
+    from retain.engine.results import RunResult
+
+    config = TrainConfig(trials=3, episodes=40, eval_every=2, steps=20)
+    task = np.linspace(-3.0, -1.0, 21, dtype=np.float32) + np.arange(3)[:, None] * 0.1
+    general = task - 0.5
+    result = RunResult(config, task, general, np.zeros((3, 40), np.float32), seconds=2.0)
+    run = write_result(result, tmp_path / "run")
+    cli.main(["report", str(run)])
+    out = capsys.readouterr().out
+    untrained = next(line for line in out.splitlines() if line.startswith("untrained"))
+    final = next(line for line in out.splitlines() if line.startswith("final"))
+    assert "-2.900 ±" in untrained and "-3.400 ±" in untrained  # episode 0, mean of 3 trials
+    last = task[:, -2:].mean()  # the last 10% of 21 evaluations: 2
+    assert f"{last:.3f} ±" in final and f"{last - 0.5:.3f} ±" in final
+    assert (run / "learning_curves.png").stat().st_size > 10_000
+    assert "![learning curves](learning_curves.png)" in (run / "report.md").read_text()
+    from retain.engine import read_result
+
+    assert read_result(run).config == config  # the result itself is untouched

@@ -14,7 +14,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import tyro
@@ -27,6 +27,23 @@ from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
 from retain.envs.planner import MPCConfig
 from retain.memory.layout import MemoryLayout
 from retain.persist import OutputError, require_room, write_json
+
+#: ``--import MODULE ...``: modules that register one's own policies (``register_retention``),
+#: imported before results holding them are read. A package can declare them instead, in the
+#: ``retain.policies`` entry-point group, and nothing need be passed.
+Imports = Annotated[tuple[str, ...], tyro.conf.arg(name="import", metavar="MODULE")]
+
+
+def import_policies(modules: tuple[str, ...]) -> None:
+    """Import each module of ``--import`` (so the policies it registers are known);
+    ValueError naming the module if it cannot be imported."""
+    import importlib
+
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ImportError as error:
+            raise ValueError(f"--import {module}: {error}") from error
 
 
 @dataclasses.dataclass(frozen=True)
@@ -288,18 +305,29 @@ def study(command: StudyCommand) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class ReportCommand:
-    """Re-render the figures and report.md of a reproduction directory from stored results."""
+    """Re-render the figures and report.md of a reproduction directory from stored results, or
+    draw one `retain train --out` run's learning curves and summary."""
 
     out: tyro.conf.Positional[Path]
-    """The directory a `retain reproduce` wrote."""
+    """The directory a `retain reproduce` or a `retain train --out` wrote."""
     band: Literal["t", "iqm"] = "t"
     """Confidence bands: mean and 90% t-interval, or IQM and a 90% bootstrap interval."""
+    imports: Imports = ()
+    """Modules that register your own policies, imported before the results are read."""
 
 
 def report(command: ReportCommand) -> None:
     """Run ``retain report``."""
-    from retain.experiments.report import render
+    from retain.experiments.report import is_result_directory, render, render_result
 
+    import_policies(command.imports)
+    if is_result_directory(command.out):  # one `retain train --out` run
+        path, table = render_result(command.out, band=command.band)
+        print(f"\n{'':<20}{'task':>20}{'generalization':>24}")
+        for what, task, general in table:
+            print(f"{what:<20}{task:>20}{general:>24}")
+        print(f"\nreport: {path} (learning curves: {path.with_name('learning_curves.png')})")
+        return
     _print_report(*render(command.out, band=command.band))
 
 
@@ -404,11 +432,15 @@ class ExportCommand:
     out: Path | None = None
     """What to write; default DIR/metrics.csv, DIR/metrics.parquet or the directory
     DIR/tensorboard."""
+    imports: Imports = ()
+    """Modules that register your own policies, imported before the results are read."""
 
 
 def export(command: ExportCommand) -> None:
     """Run ``retain export``."""
     from retain.experiments.export import export as export_table
+
+    import_policies(command.imports)
 
     path = export_table(command.dir, command.format, command.out)
     print(f"written to {path}")

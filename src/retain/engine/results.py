@@ -27,6 +27,7 @@ import numpy as np
 
 import retain
 from retain.engine.config import TrainConfig
+from retain.memory.policy import UnknownPolicyError
 from retain.numerics import fingerprint
 from retain.persist import check_record, remove_stale_staging, sha256, write_atomic_dir
 
@@ -245,6 +246,10 @@ def read_result(path: str | os.PathLike) -> RunResult:
         expected = (config.trials, config.episodes // config.eval_every + 1)
         if not all(k in arrays for k in ("task", "generalization", "train_reward")):
             raise ValueError("metrics.npz lacks task, generalization or train_reward")
+    except UnknownPolicyError as error:  # the file is fine: a module is not imported
+        raise UnknownPolicyError(
+            error.policy_kind, error.name, error.module, error.known, source=str(path)
+        ) from None
     except (KeyError, IndexError, TypeError, ValueError) as error:
         raise ValueError(f"{path} is damaged: {error}") from error
     if not 1 <= arrays["task"].shape[0] <= expected[0] or arrays["task"].shape[1:] != expected[1:]:

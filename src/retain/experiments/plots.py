@@ -55,12 +55,14 @@ def learning_curves(
     band: str = "t",
     level: float = 0.9,
     reference: tuple[float, float] | None = None,
+    every_trial: bool = False,
 ) -> list[Path]:
     """Task and generalization performance against episodes, mean (or IQM) and a band.
 
     ``band="t"``: mean and ``level`` t-interval over trials; ``band="iqm"``: interquartile mean
     and a bootstrap interval. ``reference``: (task, generalization) of the near-optimal
-    controller, drawn dashed. Writes ``stem``.png and ``stem``.pdf; returns their paths.
+    controller, drawn dashed. ``every_trial``: each trial's curve too, thin. Writes
+    ``stem``.png and ``stem``.pdf; returns their paths.
     """
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharex=True, layout="constrained")
     for ax, measure, heading in (
@@ -73,6 +75,9 @@ def learning_curves(
             x = result.eval_episodes
             style = "--" if run.name == "fifo-4000" else "-"
             color = COLORS.get(run.name)
+            if every_trial:
+                for curve in curves:
+                    ax.plot(x, curve, "-", color=color or "#1f77b4", alpha=0.3, linewidth=0.6)
             ax.plot(x, centre, style, color=color, label=run.label, linewidth=1.6)
             ax.fill_between(x, low, high, color=color, alpha=0.18, linewidth=0)
         if reference is not None:

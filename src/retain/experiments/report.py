@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from retain.engine.results import RunResult
+from retain.engine.results import RunResult, read_result
 from retain.envs.planner import ReferenceResult
 from retain.experiments import plots, stats
 from retain.experiments.figures import Run, runs
@@ -308,3 +308,58 @@ def render(
     path = out / "report.md"
     write_atomic(path, ("\n".join(lines) + "\n").encode())
     return path, found, table
+
+
+def is_result_directory(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is one run's results directory (``retain train --out``), not a
+    reproduction."""
+    path = Path(path)
+    return (path / "manifest.json").is_file() and (path / "config.json").is_file()
+
+
+def render_result(
+    path: str | os.PathLike, band: str = "t"
+) -> tuple[Path, list[tuple[str, str, str]]]:
+    """Learning curves (every trial, and the mean with its band) and a summary table for one
+    run's results directory: writes ``path``/learning_curves.png (and .pdf) and
+    ``path``/report.md beside the result (its manifest does not list them).
+
+    Returns (report path, [(what, task, generalization)]): untrained (the evaluation before
+    training) and final (the last 10% of evaluations), each mean ± 90% t-interval over trials.
+    """
+    path = Path(path)
+    result = read_result(path)
+    config = result.config
+    name = config.memory if config.memory != "custom" else "custom layout"
+    title = (
+        f"{config.task}, memory {name}, {result.task.shape[0]} trials × {config.episodes} episodes"
+    )
+    plots.learning_curves(
+        [(Run(config.memory, name, config), result)],
+        title,
+        path / "learning_curves",
+        band=band,
+        every_trial=True,
+    )
+    table = [
+        ("untrained", _pm(result.task[:, 0]), _pm(result.generalization[:, 0])),
+        ("final (last 10%)", _pm(_final(result, "task")), _pm(_final(result, "generalization"))),
+    ]
+    lines = [
+        f"# retain: {title}",
+        "",
+        f"Seed {config.seed}; training time {_duration(result.seconds)}. Generated "
+        f"{time.strftime('%Y-%m-%d %H:%M')} by `retain report`.",
+        "",
+        "![learning curves](learning_curves.png)",
+        "",
+        "Mean eq. 10 reward per step (the task's own reward for the pendulum), mean ± 90% "
+        "t-interval over trials.",
+        "",
+        "| | task | generalization |",
+        "| --- | --- | --- |",
+        *(f"| {what} | {task} | {general} |" for what, task, general in table),
+    ]
+    report = path / "report.md"
+    write_atomic(report, ("\n".join(lines) + "\n").encode())
+    return report, table

@@ -30,9 +30,12 @@ from retain.memory.storage import Experience, MemoryState
 Array = jax.Array
 
 __all__ = [
+    "ENTRY_POINTS",
     "RetentionPolicy",
     "SamplingPolicy",
+    "UnknownPolicyError",
     "counts_replays",
+    "load_declared_policies",
     "policy_from_dict",
     "policy_to_dict",
     "register_retention",
@@ -171,6 +174,58 @@ def counts_replays(policy: Any) -> bool:
     return bool(getattr(policy, "counts_replays", False))
 
 
+#: The entry-point group in which a package declares the modules that register its policies
+#: (``[project.entry-points."retain.policies"]  oldest-half = "own.oldest_half"``): results
+#: holding them are then read without an import.
+ENTRY_POINTS = "retain.policies"
+_LOADED_ENTRY_POINTS: set[str] = set()
+
+
+def load_declared_policies() -> list[str]:
+    """Import every module declared in the ``retain.policies`` entry-point group (each once),
+    so that the policies they register are known. Returns the modules loaded now. A declared
+    module that fails to import raises ImportError naming its package."""
+    from importlib.metadata import entry_points
+
+    loaded = []
+    for point in entry_points(group=ENTRY_POINTS):
+        if point.value in _LOADED_ENTRY_POINTS:
+            continue
+        try:
+            point.load()
+        except Exception as error:
+            package = point.dist.name if point.dist is not None else "an installed package"
+            raise ImportError(
+                f"{package} declares retain policies in {point.value!r} ({ENTRY_POINTS} entry "
+                f"point {point.name!r}), which failed to import: {error}"
+            ) from error
+        _LOADED_ENTRY_POINTS.add(point.value)
+        loaded.append(point.value)
+    return loaded
+
+
+class UnknownPolicyError(ValueError):
+    """A saved policy's name is not registered in this process: its module was not imported.
+    Not damage: the file is fine, and importing the module (``--import MODULE`` on the
+    command line) or installing the package that declares it reads it."""
+
+    def __init__(
+        self, policy_kind: str, name: Any, module: str | None, known: list[str], source: str = ""
+    ):
+        self.policy_kind, self.name, self.module, self.known = policy_kind, name, module, known
+        where = f" (registered by module `{module}`)" if module else ""
+        if module:
+            how = f"pass `--import {module}` or install the package that declares it"
+            how += f" ({ENTRY_POINTS} entry point); in Python, `import {module}` first"
+        else:
+            how = "import the module that registers it first (`--import MODULE`)"
+        prefix = f"{source} is fine, but holds an " if source else ""
+        super().__init__(
+            f"{prefix}unknown {policy_kind} policy {name!r}{where}: {how}. Known: "
+            f"{', '.join(known)}"
+        )
+
+
 def _registry(policy_kind: str) -> dict[str, type]:
     if policy_kind not in ("retention", "sampling"):
         raise ValueError(f"policy kind must be 'retention' or 'sampling', got {policy_kind!r}")
@@ -186,7 +241,11 @@ def policy_to_dict(policy: Any, policy_kind: str) -> dict[str, Any]:
             f"{policy_kind} policy {policy!r} is not registered, so it cannot be saved; "
             f"decorate its class with retain.memory.register_{policy_kind}"
         )
-    return {"name": name, **dataclasses.asdict(policy)}
+    spec = {"name": name, **dataclasses.asdict(policy)}
+    module = type(policy).__module__
+    if not module.startswith("retain."):  # a user's: say where it comes from
+        spec["module"] = module
+    return spec
 
 
 def policy_from_dict(spec: Any, policy_kind: str) -> Any:
@@ -196,8 +255,11 @@ def policy_from_dict(spec: Any, policy_kind: str) -> Any:
         raise ValueError(f"a {policy_kind} policy must be described by a dict, got {spec!r}")
     fields = dict(spec)
     name = fields.pop("name", None)
+    module = fields.pop("module", None)
     if name not in registry:
-        raise ValueError(f"unknown {policy_kind} policy {name!r}; known: {sorted(registry)}")
+        load_declared_policies()
+    if name not in registry:
+        raise UnknownPolicyError(policy_kind, name, module, sorted(registry))
     # JSON has no tuples: a list field comes back as the tuple it was
     fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
     try:
