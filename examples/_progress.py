@@ -7,7 +7,8 @@ from tqdm import tqdm
 
 
 class Progress(BaseCallback):
-    """Steps done, steps/s and the mean return of the last episodes, updated every 100 steps."""
+    """Steps done, steps/s and the mean return of the last training episodes (exploring, so
+    below what the greedy policy scores at the end), updated every 100 steps."""
 
     def __init__(self, total: int, every: int = 100) -> None:
         super().__init__()
@@ -22,7 +23,7 @@ class Progress(BaseCallback):
             episodes = self.model.ep_info_buffer
             if episodes:
                 mean = sum(e["r"] for e in episodes) / len(episodes)
-                self.bar.set_postfix(episode_return=f"{mean:.1f}")
+                self.bar.set_postfix(return_while_exploring=f"{mean:.1f}")
         return True
 
     def _on_training_end(self) -> None:

@@ -115,16 +115,22 @@ def main(episodes: int = 500, seeds: int = 4, beta: float = 0.25, seed: int = 0)
         greedy = np.asarray(evaluate(learner))
     print(
         f"{episodes} episodes x {seeds} seeds in {time.perf_counter() - start:.1f} s; greedy "
-        f"reward/step per seed: {', '.join(f'{g:.3f}' for g in greedy)} (untrained: about -3.5)"
+        f"reward/step per seed: {', '.join(f'{g:.3f}' for g in greedy)} (zero current: -3.5; "
+        "near-optimal reference: -0.207)"
     )
     return greedy
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=500)
-    parser.add_argument("--seeds", type=int, default=4)
-    parser.add_argument("--beta", type=float, default=0.25)
-    parser.add_argument("--seed", type=int, default=0)
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--episodes", type=int, default=500, help="training episodes per seed")
+    parser.add_argument("--seeds", type=int, default=4, help="learners trained at once (vmap)")
+    parser.add_argument(
+        "--beta", type=float, default=0.25, help="probability a batch element comes from D_U"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the seed every key derives from")
     args = parser.parse_args()
     main(args.episodes, args.seeds, args.beta, args.seed)

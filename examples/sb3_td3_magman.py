@@ -22,7 +22,12 @@ from stable_baselines3 import TD3
 import retain
 from _progress import Progress  # examples/_progress.py
 from retain.envs import GENERALIZATION_STARTS, TASK_START
+from retain.envs.planner import zero_current_scores
 from retain.integrations.sb3 import DualReplayBuffer, greedy_reward_per_step, magman_kde_bounds
+
+#: Reward per step of the near-optimal (MPC) controller on the task and generalization starts
+#: (`retain optimal`; README, "Reproducing the paper").
+REFERENCE = (-0.207, -0.063)
 
 
 def main(
@@ -67,21 +72,33 @@ def main(
         "coverage_kde": retain.memory.coverage(buffer.memory.states, box),
         "coverage_recent": retain.memory.coverage(recent, box),
     }
+    zero = zero_current_scores(params)  # every coil off: what an untrained policy is near
     print(
         f"TD3 + DualReplayBuffer (beta={beta}), {steps} steps in {seconds:.0f} s: reward/step "
-        f"task {result['task']:.3f}, generalization {result['generalization']:.3f}; coverage "
-        f"of the (y, ydot) grid: KDE memory {result['coverage_kde']:.3f}, last {kde_size} "
-        f"experiences {result['coverage_recent']:.3f}"
+        f"task {result['task']:.3f}, generalization {result['generalization']:.3f} (zero current "
+        f"{zero[0]:.3f} / {zero[1:].mean():.3f}; near-optimal reference {REFERENCE[0]} / "
+        f"{REFERENCE[1]}); coverage of the (y, ydot) grid: KDE memory "
+        f"{result['coverage_kde']:.3f}, last {kde_size} experiences {result['coverage_recent']:.3f}"
     )
     return result
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=20_000)
-    parser.add_argument("--beta", type=float, default=0.25)
-    parser.add_argument("--kde-size", type=int, default=2000)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--bounds", choices=("auto", "magman"), default="auto")
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--steps", type=int, default=20_000, help="environment steps of training")
+    parser.add_argument(
+        "--beta", type=float, default=0.25, help="probability a batch element comes from D_U"
+    )
+    parser.add_argument("--kde-size", type=int, default=2000, help="slots of the KDE memory D_U")
+    parser.add_argument("--seed", type=int, default=0, help="SB3's seed (model, env, buffer)")
+    parser.add_argument(
+        "--bounds",
+        choices=("auto", "magman"),
+        default="auto",
+        help="KDE normalization: auto, the running range seen; magman, Magman's state box",
+    )
     args = parser.parse_args()
     main(args.steps, args.beta, args.kde_size, args.seed, args.bounds)

@@ -1,4 +1,6 @@
-"""Every ```python block of the README and docs/ runs as written (blocks of a file share state)."""
+"""Every ```python block of the README and docs/ runs as written: the blocks of one section
+(under one ``## `` heading) share state, so a reader who copies one section needs nothing from
+another."""
 
 from __future__ import annotations
 
@@ -19,19 +21,28 @@ OPTIONAL_EXTRAS = {"stable_baselines3", "torch", "ray"}
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
 def test_python_blocks_run(page, tmp_path, monkeypatch):
-    blocks = re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
+    sections = re.split(r"^## ", page.read_text(), flags=re.M)
     monkeypatch.chdir(tmp_path)  # examples may write files
-    namespace: dict = {}
     missing = set()
-    for block in blocks:
-        try:
-            exec(compile(block, f"{page.name}", "exec"), namespace)
-        except ModuleNotFoundError as error:  # a block that shows an optional extra
-            if error.name.split(".")[0] not in OPTIONAL_EXTRAS:
-                raise
-            missing.add(error.name.split(".")[0])
+    for section in sections:
+        namespace: dict = {}  # each section's blocks stand on their own
+        for block in re.findall(r"```python\n(.*?)```", section, flags=re.S):
+            _run_block(
+                block, f"{page.name}, section {section.splitlines()[0]!r}", namespace, missing
+            )
     if missing:
         pytest.skip(f"blocks needing {sorted(missing)} not run: that extra is not installed")
+
+
+def _run_block(block: str, where: str, namespace: dict, missing: set) -> None:
+    """Run ``block`` in ``namespace``; a block needing an optional extra that is not installed
+    adds it to ``missing`` instead."""
+    try:
+        exec(compile(block, where, "exec"), namespace)
+    except ModuleNotFoundError as error:  # a block that shows an optional extra
+        if error.name.split(".")[0] not in OPTIONAL_EXTRAS:
+            raise
+        missing.add(error.name.split(".")[0])
 
 
 def test_api_reference_is_current():
@@ -75,7 +86,10 @@ def _help(sub: str, capsys) -> str:
 def test_cli_page_uses_only_real_subcommands_and_options(capsys, monkeypatch):
     """Every `retain <subcommand> --option` in docs/cli.md appears in that subcommand's help."""
     monkeypatch.setenv("COLUMNS", "200")
-    lines = re.findall(r"^retain (\w+)(.*)$", (ROOT / "docs" / "cli.md").read_text(), flags=re.M)
+    # a command line, not a printed message ("retain train: ...")
+    lines = re.findall(
+        r"^retain (\w+)(?!\w|:)(.*)$", (ROOT / "docs" / "cli.md").read_text(), flags=re.M
+    )
     assert {sub for sub, _ in lines} == set(cli.COMMANDS)  # every subcommand is shown
     helps: dict[str, str] = {}
     for sub, rest in lines:
