@@ -641,3 +641,9 @@ def test_running_kde_maps_a_dimension_that_never_varied_to_zero():
     assert np.all(x[:, 2] == 0.0)  # the constant action
     naive = np.exp(-5.0 * ((x[:, None] - x[None]) ** 2).sum(-1)).mean(1)
     np.testing.assert_allclose(memory.densities, naive, rtol=1e-9)
+
+
+def test_a_kde_whose_bounds_do_not_fit_the_memory_says_both_sizes():
+    kde = KDE(low=(0.0,) * 5, high=(1.0,) * 5)
+    with pytest.raises(ValueError, match=r"KDE has 5 bounds .* = 2 \+ 2 = 4\b"):
+        core.init(kde, 10, 2, 2)
