@@ -151,10 +151,10 @@ def test_a_config_field_its_memory_or_sampler_never_reads_is_refused(name):
 def test_every_preset_field_has_a_rule_for_when_it_is_read():
     import dataclasses
 
-    from retain.engine.config import _READ_WHEN, TrainConfig
+    from retain.engine.config import READ_WHEN, TrainConfig
 
     presets = {f.name for f in dataclasses.fields(TrainConfig) if f.metadata.get("preset")}
-    assert presets - {"memory"} == set(_READ_WHEN) == set(IGNORED_FIELDS)
+    assert presets - {"memory"} == set(READ_WHEN) == set(IGNORED_FIELDS)
 
 
 @pytest.mark.parametrize(
@@ -192,3 +192,26 @@ def test_an_exploration_parameter_its_process_or_schedule_never_reads_is_refused
     assert any(changed)
     with pytest.raises(ValueError, match=rf"would ignore {name} \("):
         ExplorationConfig(**ignorer, **{name: value})
+
+
+def test_a_choice_laid_over_a_base_resets_what_the_base_set_for_the_old_choice():
+    # a quick scale compresses ε's decay; the authors-code profile switches to a linear
+    # schedule, which never reads the decay: the decay goes back to its default, not refused
+    from retain.agents.ddpg import ExplorationConfig
+    from retain.engine.config import TrainConfig
+    from retain.engine.profiles import apply_overrides, profile_config
+
+    base = TrainConfig(memory="dual", beta=0.5, exploration=ExplorationConfig(decay=0.99))
+    authors = profile_config(base, "authors-code")
+    assert authors.exploration.schedule == "linear"
+    assert authors.exploration.decay == ExplorationConfig().decay
+    assert authors.beta == 0.5  # dual still reads it
+    fifo = apply_overrides(base, {"memory": "fifo"}, "method fifo")
+    assert fifo.beta == TrainConfig().beta
+    # what the overrides set themselves is checked, never reset
+    with pytest.raises(ValueError, match=r"variant x: .*would ignore decay"):
+        apply_overrides(
+            base, {"exploration.schedule": "linear", "exploration.decay": 0.9}, "variant x"
+        )
+    with pytest.raises(ValueError, match=r"method y: .*would ignore beta"):
+        apply_overrides(base, {"memory": "fifo", "beta": 0.3}, "method y")

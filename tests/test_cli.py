@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from retain import cli
@@ -62,12 +64,41 @@ def test_every_usage_error_is_one_line_and_a_hint_under_the_commands_name(argv, 
     assert not any(c in err for c in "╭│╰"), err
 
 
-def test_help_is_still_tyros_full_help(capsys):
+def test_train_help_shows_the_common_options_first_and_the_rest_in_groups(capsys, monkeypatch):
+    # before: 192 lines, the JMLR and simulator options among the common ones
+    monkeypatch.setenv("COLUMNS", "80")  # one column of boxes (wider: side by side)
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["train", "--help"])
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
-    assert "--memory" in out and "--beta" in out
+    # each box's title ("╭─ jmlr options ──╮", or " jmlr options" where stdout is not UTF-8)
+    titles = list(re.finditer(r"^(?:╭─ | )((?:\w+ )?options)\b", out, flags=re.M))
+    ends = [t.start() for t in titles[1:]] + [len(out)]
+    sections = {t.group(1): out[t.start() : end] for t, end in zip(titles, ends, strict=True)}
+    common, jmlr, advanced = (sections[k] for k in ("options", "jmlr options", "advanced options"))
+    for flag in ("--memory", "--beta", "--capacity", "--trials", "--episodes", "--task", "--out"):
+        assert flag in common, flag
+    for flag in ("--rank-alpha", "--is-beta", "--fis-reuse", "--synthetic"):
+        assert flag in jmlr and flag not in common, flag
+    for flag in ("--kde-c", "--coil-origin", "--rail-penalty", "--reward-scale", "--passive"):
+        assert flag in advanced and flag not in common, flag
+    # every TrainConfig field but the Python-only layout has its flag, named as before
+    import dataclasses
+
+    from retain.engine import TrainConfig
+
+    for field in dataclasses.fields(TrainConfig):
+        flag = "--" + field.name.replace("_", "-")
+        assert field.name == "memories" or flag in out, flag
+
+
+def test_a_grouped_flag_reaches_the_config(monkeypatch):
+    seen = {}
+    monkeypatch.setitem(cli.COMMANDS, "train", (cli.TrainCommand, lambda c: seen.update(c=c)))
+    cli.main(["train", "--memory", "expl", "--rank-alpha", "2.5", "--coil-origin", "0.0"])
+    config = cli.train_config(seen["c"])
+    assert (config.memory, config.rank_alpha, config.coil_origin) == ("expl", 2.5, 0.0)
+    assert cli.train_config(cli.train_command(config)) == config
 
 
 def test_ctrl_c_exits_130_with_a_message_not_a_traceback(monkeypatch, capsys):

@@ -61,7 +61,6 @@ EVERYTHING_CHANGED = dict(
     reward_scale=0.1,
     replacement=False,
     capacity=60,
-    uniform_capacity=40,
     seed=3,
     ddpg=DDPGConfig(
         actor_hidden=(20, 10),
@@ -89,7 +88,10 @@ EVERYTHING_CHANGED = dict(
 
 @pytest.mark.parametrize(
     "layout",
-    [dict(memory="dual", beta=0.4), dict(memory="hypothetical", alpha=0.3, passive=True)],
+    [
+        dict(memory="dual", beta=0.4, uniform_capacity=40),
+        dict(memory="hypothetical", alpha=0.3, passive=True),  # uniform_capacity is dual's
+    ],
     ids=["dual", "hypothetical-passive"],
 )
 def test_staged_driver_equals_single_program_with_every_field_changed(layout):

@@ -29,6 +29,8 @@ def run(script: str, *args: str) -> str:
 def test_custom_jax_loop_with_functional_memories():
     out = run("jax_loop.py", "--episodes", "3", "--seeds", "2")
     assert re.search(rf"3 episodes x 2 seeds .* per seed: {NUMBER}, {NUMBER}", out), out
+    # a score means something only beside its baselines
+    assert "(zero current: -3.5; near-optimal reference: -0.207)" in out, out
 
 
 def test_sb3_td3_with_dual_buffer_on_magman():
@@ -36,9 +38,23 @@ def test_sb3_td3_with_dual_buffer_on_magman():
     out = run("sb3_td3_magman.py", "--steps", "400", "--kde-size", "100")
     assert re.search(rf"400 steps .* task {NUMBER}, generalization {NUMBER}", out), out
     assert re.search(rf"KDE memory {NUMBER}, last 100 experiences {NUMBER}", out), out
+    assert "(zero current -3.500 / -5.765; near-optimal reference -0.207 / -0.063)" in out, out
 
 
 def test_pendulum_with_kde_buffer():
     pytest.importorskip("stable_baselines3")
     out = run("pendulum_kde.py", "--steps", "400", "--buffer-size", "200")
     assert re.search(rf"SAC \+ KDEReplayBuffer \(200 slots\), 400 steps .* return {NUMBER}", out)
+    assert re.search(rf"\(untrained {NUMBER}; a solved swing-up scores about -150;", out), out
+
+
+@pytest.mark.parametrize("script", ["jax_loop.py", "sb3_td3_magman.py", "pendulum_kde.py"])
+def test_every_examples_help_says_what_each_flag_does_and_its_default(script):
+    if script != "jax_loop.py":
+        pytest.importorskip("stable_baselines3")
+    out = run(script, "--help")
+    entries = re.split(r"\n  (?=--)", out.split("options:", 1)[1])[1:]  # one per flag
+    assert len(entries) >= 3, out
+    for entry in entries:
+        flag, _, said = entry.partition(" ")
+        assert said.strip() and "(default:" in entry, f"{script} {flag}: {entry!r}"

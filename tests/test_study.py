@@ -199,9 +199,10 @@ def test_train_profile_gives_defaults_and_explicit_flags_win(monkeypatch):
         cli.COMMANDS, "train", (cli.TrainCommand, lambda command: seen.update(c=command))
     )
     cli.main(["train", "--profile", "authors-code", "--reward-scale", "1.0"])
-    command = seen["c"]
-    assert command.coil_origin == 0.0 and command.exploration.process == "random_walk"
-    assert not command.replacement and command.ddpg.last_layer_init == "fan_in"
-    assert command.reward_scale == 1.0  # given explicitly: wins over the profile's 0.1
+    config = cli.train_config(seen["c"])
+    assert config.coil_origin == 0.0 and config.exploration.process == "random_walk"
+    assert not config.replacement and config.ddpg.last_layer_init == "fan_in"
+    assert config.reward_scale == 1.0  # given explicitly: wins over the profile's 0.1
     cli.main(["train", "--reward-scale", "0.5"])
-    assert seen["c"].coil_origin == 0.025 and seen["c"].reward_scale == 0.5
+    config = cli.train_config(seen["c"])
+    assert config.coil_origin == 0.025 and config.reward_scale == 0.5

@@ -110,3 +110,24 @@ def refuse_ignored(config: Any, read_when: Mapping[str, tuple[str, Any]], choice
             f"{'it' if len(ignored) == 1 else 'them'} at the default, or choose what reads "
             f"{'it' if len(ignored) == 1 else 'them'}"
         )
+
+
+def reset_unread(
+    values: dict[str, Any],
+    read_when: Mapping[str, tuple[str, Any]],
+    defaults: Mapping[str, Any],
+    keep: set[str],
+) -> dict[str, Any]:
+    """``values`` (a dataclass's fields as a dict) with every field that its choice never
+    reads (``read_when``, as for :func:`refuse_ignored`) back at its default, except those in
+    ``keep`` (set explicitly: those are refused, not reset). For a base config that another
+    choice is laid over: a quick scale's ε decay does not apply to a linear schedule."""
+    import types
+
+    view = types.SimpleNamespace(**values)
+    return {
+        name: defaults[name]
+        if name in read_when and name not in keep and not read_when[name][1](view)
+        else value
+        for name, value in values.items()
+    }

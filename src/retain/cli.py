@@ -9,9 +9,11 @@ Each subcommand is a documented config dataclass that tyro turns into flags.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import re
 import sys
 import time
+import typing
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -25,7 +27,6 @@ from retain.engine.config import TrainConfig
 from retain.engine.profiles import PROFILES, ProfileName, profile_config
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
 from retain.envs.planner import MPCConfig
-from retain.memory.layout import MemoryLayout
 from retain.persist import OutputError, require_room, write_json
 
 #: ``--import MODULE ...``: modules that register one's own policies (``register_retention``),
@@ -106,26 +107,141 @@ def rollout(config: RolloutConfig) -> dict[str, tuple[float, float]]:
     return results
 
 
-@dataclasses.dataclass(frozen=True)
-class TrainCommand(TrainConfig):
-    """Train DDPG on a control task (the magnetic manipulator or the pendulum): all trials of
-    one configuration, vmapped."""
+def _field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of the dataclass ``cls``, read from its source (what
+    tyro shows for a field of a class it reads itself)."""
+    import ast
+    import inspect
+    import textwrap
 
-    memories: tyro.conf.Suppress[MemoryLayout | None] = None  # a layout is Python API only
-    out: Path | None = None
-    """Results directory (config.json, metrics.npz, metrics.csv.gz, manifest.json); written
-    atomically."""
-    progress: bool = True
-    """Show a progress bar."""
-    profile: ProfileName = "paper-text"
-    """Start from this profile's values (docs/protocol.md); flags given explicitly win."""
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    docs = {}
+    for field, doc in itertools.pairwise(body):
+        if (
+            isinstance(field, ast.AnnAssign)
+            and isinstance(field.target, ast.Name)
+            and isinstance(doc, ast.Expr)
+            and isinstance(doc.value, ast.Constant)
+            and isinstance(doc.value.value, str)
+        ):
+            docs[field.target.id] = inspect.cleandoc(doc.value.value)
+    return docs
 
 
-def train(command: TrainCommand) -> None:
-    """Run ``retain train``: train, print a one-line summary, write the results directory."""
-    config = TrainConfig(
-        **{f.name: getattr(command, f.name) for f in dataclasses.fields(TrainConfig)}
+#: ``retain train --help`` shows the common options first, then these groups; every flag keeps
+#: its name (``--rank-alpha``, not ``--jmlr.rank-alpha``).
+TRAIN_GROUPS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "jmlr": (
+        "The authors' 2018 study (JMLR): stochastic-rank retention (expl, tde-rank), rank-based "
+        "and FIS sampling, the parts of a synthetic experience.",
+        ("rank_alpha", "per_rank_alpha", "is_beta", "is_beta_final", "fis_reuse", "synthetic"),
+    ),
+    "advanced": (
+        "Advanced: the KDE kernel, a rising β, prioritized sampling, passive memories, and the "
+        "simulator's open choices (docs/protocol.md).",
+        (
+            "kde_c",
+            "beta_final",
+            "beta_ramp_episodes",
+            "per_alpha",
+            "per_beta",
+            "passive",
+            "replacement",
+            "substeps",
+            "coil_origin",
+            "rail_bounce",
+            "rail_penalty",
+            "reward_scale",
+        ),
+    ),
+}
+#: TrainConfig fields the command line does not set (a MemoryLayout is Python API only).
+_NOT_ON_THE_COMMAND_LINE = ("memories",)
+
+
+def _option(hints: dict, docs: dict, name: str, default: Any) -> tuple:
+    """A make_dataclass field for TrainConfig's ``name``: its type, help and ``default``."""
+    kind = Annotated[hints[name], tyro.conf.arg(help=docs.get(name))]
+    if dataclasses.is_dataclass(default):
+        return name, hints[name], dataclasses.field(default_factory=lambda: default)
+    return name, kind, dataclasses.field(default=default)
+
+
+def _train_command_class() -> type:
+    """TrainCommand, built from TrainConfig's own fields, types and docstrings (nothing copied
+    by hand): the common options, the groups of :data:`TRAIN_GROUPS`, and out, progress,
+    profile."""
+    hints = typing.get_type_hints(TrainConfig)
+    docs = _field_docs(TrainConfig)
+    defaults = TrainConfig()
+    grouped = {name for _, names in TRAIN_GROUPS.values() for name in names}
+    fields = [
+        _option(hints, docs, f.name, getattr(defaults, f.name))
+        for f in dataclasses.fields(TrainConfig)
+        if f.name not in grouped and f.name not in _NOT_ON_THE_COMMAND_LINE
+    ]
+    for group, (doc, names) in TRAIN_GROUPS.items():
+        options = dataclasses.make_dataclass(
+            f"{group.capitalize()}Options",
+            [_option(hints, docs, n, getattr(defaults, n)) for n in names],
+            frozen=True,
+        )
+        options.__module__ = __name__
+        options.__doc__ = doc
+        kind = Annotated[options, tyro.conf.OmitArgPrefixes]
+        fields.append((group, kind, dataclasses.field(default_factory=options)))
+    for name, kind, default in (
+        ("out", Path | None, None),
+        ("progress", bool, True),
+        ("profile", ProfileName, "paper-text"),
+    ):
+        option = Annotated[kind, tyro.conf.arg(help=_TRAIN_EXTRAS[name])]
+        fields.append((name, option, dataclasses.field(default=default)))
+    command = dataclasses.make_dataclass("TrainCommand", fields, frozen=True)
+    command.__module__ = __name__
+    command.__doc__ = (
+        "Train DDPG on a control task (the magnetic manipulator or the pendulum): all trials of "
+        "one configuration, vmapped."
     )
+    return command
+
+
+_TRAIN_EXTRAS = {
+    "out": "Results directory (config.json, metrics.npz, metrics.csv.gz, manifest.json); "
+    "written atomically.",
+    "progress": "Show a progress bar.",
+    "profile": "Start from this profile's values (docs/protocol.md); flags given explicitly win.",
+}
+TrainCommand = _train_command_class()
+
+
+def train_config(command: Any) -> TrainConfig:
+    """The TrainConfig a :data:`TrainCommand` asks for (ValueError if it refuses a value)."""
+    values = {
+        f.name: getattr(command, f.name)
+        for f in dataclasses.fields(TrainConfig)
+        if hasattr(command, f.name)
+    }
+    for group in TRAIN_GROUPS:
+        options = getattr(command, group)
+        values.update({f.name: getattr(options, f.name) for f in dataclasses.fields(options)})
+    return TrainConfig(**values)
+
+
+def train_command(config: TrainConfig) -> Any:
+    """The :data:`TrainCommand` whose options are ``config``'s (its defaults for a profile)."""
+    fields = {f.name for f in dataclasses.fields(TrainCommand)}
+    values = {name: getattr(config, name) for name in fields if hasattr(config, name)}
+    for group, (_, names) in TRAIN_GROUPS.items():
+        kind = next(f.type for f in dataclasses.fields(TrainCommand) if f.name == group)
+        values[group] = typing.get_args(kind)[0](**{n: getattr(config, n) for n in names})
+    return TrainCommand(**values)
+
+
+def train(command: Any) -> None:
+    """Run ``retain train`` (a :data:`TrainCommand`): train, print a one-line summary, write
+    the results directory."""
+    config = train_config(command)
     from retain.engine.driver import run
     from retain.engine.results import estimate_result_bytes, write_result
 
@@ -593,7 +709,7 @@ def _tyro_parse(args: list[str]) -> Any:
     if profile is not None and profile in PROFILES:
         # train --profile P: P's values become the defaults, so explicit flags still win
         base = profile_config(TrainConfig(), profile)
-        default = TrainCommand(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
+        default = train_command(base)
         return tyro.cli(
             TrainCommand, args=args[1:], default=default, prog="retain train", description=None
         )

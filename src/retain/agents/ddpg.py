@@ -345,7 +345,7 @@ def _linear(config: ExplorationConfig) -> bool:
 
 #: Which process or schedule reads each of their parameters: one set away from its default
 #: where it is never read is refused (the run would be another experiment than asked for).
-_EXPLORATION_READ_WHEN = {
+EXPLORATION_READ_WHEN = {
     "theta": ("process='ou'", _ou),
     "sigma": ("process='ou'", _ou),
     "dt": ("process='ou'", _ou),
@@ -410,7 +410,7 @@ class ExplorationConfig:
         if self.stop_episode is not None:
             require_int("exploration stop_episode", self.stop_episode, 0)
         choice = f"exploration process={self.process!r}, schedule={self.schedule!r}"
-        refuse_ignored(self, _EXPLORATION_READ_WHEN, choice)
+        refuse_ignored(self, EXPLORATION_READ_WHEN, choice)
 
     def scale(self, episode: Array) -> Array:
         """ε_k at episode k (0-based; float32): :func:`scheduled_scale` of

@@ -50,7 +50,7 @@ def _named(config: TrainConfig) -> bool:
 #: When each preset field is read, as (which configs, a test of the config): a field set away
 #: from its default on a config that never reads it is refused, because the run would silently
 #: be another experiment than the one asked for (``--memory fifo --beta 0.5`` trains FIFO).
-_READ_WHEN: dict[str, tuple[str, Callable[[TrainConfig], bool]]] = {
+READ_WHEN: dict[str, tuple[str, Callable[[TrainConfig], bool]]] = {
     "capacity": ("a named memory (not memory='custom')", _named),
     "uniform_capacity": ("memory='dual'", lambda c: c.memory == "dual"),
     "beta": ("memory='dual'", lambda c: c.memory == "dual"),
@@ -210,7 +210,6 @@ class TrainConfig:
                     f"{', '.join(changed)} belong to the Magman task; task={self.task!r} needs "
                     "their defaults"
                 )
-        refuse_ignored(self, _READ_WHEN, f"memory={self.memory!r}, sampling={self.sampling!r}")
         if self.episodes % self.eval_every:
             raise ValueError(
                 f"episodes ({self.episodes}) must be a multiple of eval_every ({self.eval_every})"
@@ -229,6 +228,8 @@ class TrainConfig:
         for name in ("passive", "replacement"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        # after the values' own checks: a bad value is named as bad, not as ignored
+        refuse_ignored(self, READ_WHEN, f"memory={self.memory!r}, sampling={self.sampling!r}")
         _ = self.params  # the physics fields (coil_origin, rail_*, reward_scale) are its checks
         if self.memory == "custom" and self.memories is None:
             raise ValueError(

@@ -14,8 +14,9 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any, Literal
 
-from retain.agents.ddpg import DDPGConfig, ExplorationConfig
-from retain.engine.config import TrainConfig
+from retain._checks import reset_unread
+from retain.agents.ddpg import EXPLORATION_READ_WHEN, DDPGConfig, ExplorationConfig
+from retain.engine.config import READ_WHEN, TrainConfig
 
 #: Fields an override may not set: a run's scale and seed own them.
 RESERVED: frozenset[str] = frozenset({"trials", "seed", "episodes", "eval_every"})
@@ -118,6 +119,18 @@ def apply_overrides(config: TrainConfig, overrides: Mapping[str, Any], what: str
             data[parts[0]][parts[1]] = value
         else:
             data[parts[0]] = value
+    # what the base set for a choice the overrides replaced goes back to its default (a quick
+    # scale's ε decay under a linear schedule); what the overrides set themselves is checked
+    given = set(flatten(overrides))
+    data["exploration"] = reset_unread(
+        data["exploration"],
+        EXPLORATION_READ_WHEN,
+        {f.name: f.default for f in dataclasses.fields(ExplorationConfig)},
+        {p.split(".", 1)[1] for p in given if p.startswith("exploration.")},
+    )
+    data = reset_unread(
+        data, READ_WHEN, {f.name: f.default for f in dataclasses.fields(TrainConfig)}, given
+    )
     try:
         return TrainConfig.from_dict(data)
     except (TypeError, ValueError) as error:
