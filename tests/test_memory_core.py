@@ -647,3 +647,66 @@ def test_a_kde_whose_bounds_do_not_fit_the_memory_says_both_sizes():
     kde = KDE(low=(0.0,) * 5, high=(1.0,) * 5)
     with pytest.raises(ValueError, match=r"KDE has 5 bounds .* = 2 \+ 2 = 4\b"):
         core.init(kde, 10, 2, 2)
+
+
+# ------------------------------------------------------------ found by the mutation pass
+
+
+def _with_td(td_errors, capacity: int = 4):
+    """A FIFO memory of ``capacity`` holding len(td_errors) experiences with these |TD|."""
+    n = len(td_errors)
+    mem = core.init(FIFO(), capacity, 1, 1)
+    items = core.as_experience(np.zeros((n, 1)), np.zeros((n, 1)), np.arange(n), np.zeros((n, 1)))
+    mem, _ = core.add(FIFO(), mem, items, jax.random.key(0))
+    td = jnp.full(capacity, jnp.inf).at[:n].set(jnp.asarray(td_errors, jnp.float32))
+    return mem._replace(td_error=td)
+
+
+def test_prioritized_gives_a_new_experience_the_largest_known_priority_and_zero_td_eps():
+    # |TD| all below 1: a never-replayed experience gets the largest known, 0.5 (not 1);
+    # a zero |TD| keeps eps, so it can still be drawn
+    per = Prioritized(alpha=0.6, eps=1e-3)
+    got = np.asarray(per.priorities(_with_td([0.2, 0.5, np.inf, 0.0])))
+    want = np.array([0.2 + 1e-3, 0.5 + 1e-3, 0.5 + 1e-3, 1e-3]) ** 0.6
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+
+
+def test_a_mixture_batch_holds_each_elements_own_memorys_experience():
+    # two memories with different rewards: every element's reward is its source's, at its slot
+    first, second = (core.init(FIFO(), 5, 1, 1) for _ in range(2))
+    items = lambda r: core.as_experience(np.zeros((5, 1)), np.zeros((5, 1)), r, np.zeros((5, 1)))  # noqa: E731
+    first, _ = core.add(FIFO(), first, items(np.arange(5.0)), jax.random.key(0))
+    second, _ = core.add(FIFO(), second, items(100.0 + np.arange(5.0)), jax.random.key(0))
+    batch = sample_mixture(
+        (first, second), (Uniform(), Uniform()), jnp.array([0.5, 0.5]), jax.random.key(1), 64
+    )
+    source, indices = np.asarray(batch.source), np.asarray(batch.indices)
+    assert 0 < source.sum() < 64  # both memories drawn from
+    np.testing.assert_array_equal(np.asarray(batch.reward), 100.0 * source + indices)
+    from retain.memory.sampling import gather_mixture
+
+    again = gather_mixture((first, second), batch.source, batch.indices)
+    np.testing.assert_array_equal(np.asarray(again.reward), np.asarray(batch.reward))
+    np.testing.assert_array_equal(np.asarray(again.weights), np.ones(64))
+    np.testing.assert_array_equal(np.asarray(again.source), source)
+
+
+def test_a_mixture_passes_training_progress_to_every_sampler():
+    # an annealing sampler inside a mixture gets the same exponent as on its own
+    from retain.memory.sampling import RankPrioritized
+
+    rank = RankPrioritized(alpha=0.7, importance=True, beta=0.2, beta_final=1.0)
+    mem = _with_td([0.1, 0.9, 0.4, 2.0])
+    key = jax.random.key(3)
+    alone = sample(mem, rank, jax.random.split(key, 2)[1], 32, 1.0)
+    mixed = sample_mixture((mem,), (rank,), jnp.array([1.0]), key, 32, 1.0)
+    np.testing.assert_array_equal(np.asarray(mixed.weights), np.asarray(alone.weights))
+    start = sample(mem, rank, jax.random.split(key, 2)[1], 32)  # default: the start
+    np.testing.assert_array_equal(
+        np.asarray(start.weights),
+        np.asarray(sample(mem, rank, jax.random.split(key, 2)[1], 32, 0.0).weights),
+    )
+    assert not np.array_equal(np.asarray(start.weights), np.asarray(alone.weights))
+    default, first = rank.draw(mem, key, 32), rank.draw(mem, key, 32, 0.0)  # draw's own default
+    np.testing.assert_array_equal(np.asarray(default[1]), np.asarray(first[1]))
+    assert not np.array_equal(np.asarray(default[1]), np.asarray(rank.draw(mem, key, 32, 1.0)[1]))
