@@ -58,7 +58,10 @@ MEMORY_TESTS = (
     "--deselect=tests/test_memory_core.py::test_kde_slots_equal_naive_eq7_on_20000_inserts_at_n_1000",
     "--deselect=tests/test_memory_core.py::test_kde_densities_stay_exact_after_250000_inserts",
 )
-LEARNER_TESTS = ("tests/test_ddpg_reference.py", "tests/test_learning.py", "tests/test_engine.py")
+#: The learner's fast tests: the reference update and action path, and the learning check.
+#: test_engine.py is left out: its whole-run comparisons took minutes per surviving mutant
+#: (2 mutants in 4 minutes, measured), and the reference tests check the same update.
+LEARNER_TESTS = ("tests/test_ddpg_reference.py", "tests/test_learning.py")
 #: training.py's rollout and update, not its set-up, stage plumbing or the pure API's wrappers
 ROLLOUT_AND_UPDATE = ("policy", "saturation", "evaluate", "rollout", "_rollout", "normalized")
 ROLLOUT_AND_UPDATE += ("act", "learn", "_learn", "update")
