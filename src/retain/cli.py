@@ -230,11 +230,11 @@ def train_config(command: Any) -> TrainConfig:
 
 def train_command(config: TrainConfig) -> Any:
     """The :data:`TrainCommand` whose options are ``config``'s (its defaults for a profile)."""
-    fields = {f.name for f in dataclasses.fields(TrainCommand)}
+    fields = {f.name: f for f in dataclasses.fields(TrainCommand)}
     values = {name: getattr(config, name) for name in fields if hasattr(config, name)}
     for group, (_, names) in TRAIN_GROUPS.items():
-        kind = next(f.type for f in dataclasses.fields(TrainCommand) if f.name == group)
-        values[group] = typing.get_args(kind)[0](**{n: getattr(config, n) for n in names})
+        options = fields[group].default_factory  # the group's dataclass
+        values[group] = options(**{n: getattr(config, n) for n in names})
     return TrainCommand(**values)
 
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from retain._checks import require_int
 from retain._resources import require_fits, tree_bytes
-from retain.memory.policy import RetentionPolicy
+from retain.memory.policy import RetentionPolicy, is_built_in
 from retain.memory.sampling import Batch, sample, sample_mixture
 from retain.memory.storage import (
     INDEX_DTYPE,
@@ -106,10 +106,6 @@ def _empty(
 CHECK_POLICIES = "RETAIN_CHECK_POLICIES"
 
 
-def _built_in(policy: object) -> bool:
-    return type(policy).__module__.startswith("retain.")
-
-
 def refuse_slot(policy: object, capacity: int, bad: np.ndarray, slot: np.ndarray) -> None:
     """ValueError naming ``policy`` if any ``bad`` (bool, the shape of ``slot``): its select
     chose a slot outside [0, capacity)."""
@@ -165,7 +161,7 @@ def add_one(
     chosen, chosen_write = _traced(retention, "select", mem, item, key)
     slot = jnp.where(full, chosen, mem.size).astype(INDEX_DTYPE)
     write = jnp.where(full, chosen_write, True)
-    if os.environ.get(CHECK_POLICIES, "") not in ("", "0") and not _built_in(retention):
+    if os.environ.get(CHECK_POLICIES, "") not in ("", "0") and not is_built_in(retention):
         bad = write & ((slot < 0) | (slot >= mem.capacity))
         jax.debug.callback(functools.partial(refuse_slot, retention, mem.capacity), bad, slot)
     aux = _traced(retention, "update_aux", mem, slot, write, item)

@@ -35,6 +35,7 @@ __all__ = [
     "SamplingPolicy",
     "UnknownPolicyError",
     "counts_replays",
+    "is_built_in",
     "load_declared_policies",
     "policy_from_dict",
     "policy_to_dict",
@@ -226,6 +227,12 @@ class UnknownPolicyError(ValueError):
         )
 
 
+def is_built_in(policy: Any) -> bool:
+    """Whether ``policy`` is one of retain's own (its class is defined in the package): saved
+    without its module, and trusted to choose valid slots (a user's policy is checked)."""
+    return type(policy).__module__.startswith("retain.")
+
+
 def _registry(policy_kind: str) -> dict[str, type]:
     if policy_kind not in ("retention", "sampling"):
         raise ValueError(f"policy kind must be 'retention' or 'sampling', got {policy_kind!r}")
@@ -242,9 +249,8 @@ def policy_to_dict(policy: Any, policy_kind: str) -> dict[str, Any]:
             f"decorate its class with retain.memory.register_{policy_kind}"
         )
     spec = {"name": name, **dataclasses.asdict(policy)}
-    module = type(policy).__module__
-    if not module.startswith("retain."):  # a user's: say where it comes from
-        spec["module"] = module
+    if not is_built_in(policy):  # a user's: say where it comes from
+        spec["module"] = type(policy).__module__
     return spec
 
 

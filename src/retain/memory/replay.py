@@ -34,6 +34,7 @@ from retain.memory.policy import (
     RetentionPolicy,
     SamplingPolicy,
     counts_replays,
+    is_built_in,
     require_policy,
 )
 from retain.memory.retention import (
@@ -356,7 +357,7 @@ class ReplayMemory:
 
     def _write_chunk(self, item: Experience) -> jax.Array:
         with jax.enable_x64(True):
-            if type(self._retention).__module__.startswith("retain."):
+            if is_built_in(self._retention):
                 self._mem, slots = _add(self._retention, self._mem, item, self._seed, self._count)
             else:  # a user's policy: checked before the memory changes
                 mem, slots = _add_kept(self._retention, self._mem, item, self._seed, self._count)
