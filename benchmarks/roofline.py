@@ -131,7 +131,7 @@ def profile(config) -> dict[str, float]:
     )
 
     def step(actor, state):
-        action = training.policy(s.params, actor, state)
+        action = training.policy(s.agent, s.params, actor, state)
         return s.params.transition(state, action)
 
     f_step = flops(step, one.agent.actor, zeros(sd))

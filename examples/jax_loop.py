@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from retain import FIFO, KDE, Uniform
 from retain.agents import ddpg
+from retain.engine.exploration import ExplorationConfig
 from retain.envs import FunctionalMagman, MagmanParams, magman
 from retain.memory import core
 
@@ -28,7 +29,7 @@ PARAMS = MagmanParams()
 ENV = FunctionalMagman(PARAMS, max_steps=200)
 STATE_DIM, ACTION_DIM = 2, PARAMS.n_coils
 AGENT = ddpg.DDPGConfig()
-NOISE = ddpg.ExplorationConfig(decay=0.99)  # faster decay than the paper: short runs
+NOISE = ExplorationConfig(decay=0.99)  # faster decay than the paper: short runs
 # Experiences are stored normalized (states and actions in [-1, 1]), as the networks see them.
 FIFO_MEMORY, KDE_MEMORY = FIFO(), KDE(low=(-1.0,) * 5, high=(1.0,) * 5, C=10.0)
 CAPACITY = 2000

@@ -176,7 +176,7 @@ def test_an_exploration_parameter_its_process_or_schedule_never_reads_is_refused
     import jax
     import jax.numpy as jnp
 
-    from retain.agents.ddpg import ExplorationConfig
+    from retain.engine.exploration import ExplorationConfig
 
     def trace(config):  # noise and ε over a few steps and episodes: what the engine reads
         noise, key = jnp.full(2, 0.5), jax.random.key(0)
@@ -197,8 +197,8 @@ def test_an_exploration_parameter_its_process_or_schedule_never_reads_is_refused
 def test_a_choice_laid_over_a_base_resets_what_the_base_set_for_the_old_choice():
     # a quick scale compresses ε's decay; the authors-code profile switches to a linear
     # schedule, which never reads the decay: the decay goes back to its default, not refused
-    from retain.agents.ddpg import ExplorationConfig
     from retain.engine.config import TrainConfig
+    from retain.engine.exploration import ExplorationConfig
     from retain.engine.profiles import apply_overrides, profile_config
 
     base = TrainConfig(memory="dual", beta=0.5, exploration=ExplorationConfig(decay=0.99))

@@ -20,6 +20,7 @@ import pytest
 from retain.agents import ddpg
 from retain.engine import training
 from retain.engine.config import TrainConfig
+from retain.engine.exploration import ExplorationConfig
 
 S, A, B = 2, 3, 16
 CONFIG = ddpg.DDPGConfig(critic_lr=3e-3, actor_lr=2e-3, gamma=0.9, tau=0.05)
@@ -224,7 +225,8 @@ def test_the_noise_free_policy_is_the_actor_between_the_task_boxes(task):
     with jax.enable_x64(True):
         unit = np.asarray(actor(_np(agent.actor), _to_unit(params.state_box, states)))
     want = _from_unit(params.action_box, unit)
-    got = np.asarray(training.policy(params, agent.actor, jnp.asarray(states, jnp.float32)))
+    state = jnp.asarray(states, jnp.float32)
+    got = np.asarray(training.policy(ddpg.DDPG(), params, agent.actor, state))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6 * np.ptp(want))
 
 
@@ -258,9 +260,9 @@ def _reference_rollout(config, actor_params, epsilon, noise, key):
 @pytest.mark.parametrize(
     ("exploration", "episode"),
     [
-        (ddpg.ExplorationConfig(), 3),  # the paper: OU reset per episode, ε_3 = 0.998³
-        (ddpg.ExplorationConfig(process="random_walk", epsilon0=3.0), 0),  # actions clip
-        (ddpg.ExplorationConfig(schedule="linear", slope=0.1, floor=0.2), 9),  # at the floor
+        (ExplorationConfig(), 3),  # the paper: OU reset per episode, ε_3 = 0.998³
+        (ExplorationConfig(process="random_walk", epsilon0=3.0), 0),  # actions clip
+        (ExplorationConfig(schedule="linear", slope=0.1, floor=0.2), 9),  # at the floor
     ],
     ids=["ou", "random-walk-clipped", "linear-floor"],
 )

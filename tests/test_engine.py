@@ -11,9 +11,10 @@ import pytest
 
 import retain
 from retain import cli
-from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.agents.ddpg import DDPGConfig
 from retain.engine.config import MEMORY_PRESETS, TrainConfig
 from retain.engine.driver import run
+from retain.engine.exploration import ExplorationConfig
 from retain.engine.results import read_result, write_result
 from retain.engine.training import train_trials
 

@@ -34,7 +34,7 @@ def test_dependencies_are_ranges_and_the_lock_satisfies_them():
             name, _, version = line.partition("==")
             locked[name.lower().replace("_", "-")] = version
     declared = list(project["dependencies"])
-    for extra in ("ray", "sb3", "test"):
+    for extra in ("gymnax", "ray", "sb3", "test"):
         declared += project["optional-dependencies"][extra]
     for text in declared:
         requirement = requirements.Requirement(text)

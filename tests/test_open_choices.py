@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 from retain.agents import ddpg
-from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.agents.ddpg import DDPGConfig
 from retain.engine import training as engine
 from retain.engine.config import TrainConfig
 from retain.engine.driver import run
+from retain.engine.exploration import ExplorationConfig, scheduled_scale
 from retain.engine.profiles import FACTORS, PROFILES, ProfileName, apply_overrides, profile_config
 from retain.envs import magman
 from retain.envs.magman import MagmanParams
@@ -105,7 +106,7 @@ def test_schedule_as_inputs_gives_the_schedules_bits(exploration):
     k = jnp.arange(2001, dtype=jnp.int32)
     with jax.enable_x64(True):
         built_in = jax.jit(jax.vmap(exploration.scale))(k)
-        as_inputs = jax.jit(jax.vmap(ddpg.scheduled_scale, in_axes=(None, 0)))(
+        as_inputs = jax.jit(jax.vmap(scheduled_scale, in_axes=(None, 0)))(
             exploration.schedule_values(), k
         )
     np.testing.assert_array_equal(np.asarray(as_inputs), np.asarray(built_in))
@@ -229,8 +230,8 @@ def test_saturation_is_recorded_per_evaluation():
     # a huge output layer saturates everywhere; a zero one nowhere
     actor = ddpg.init_actor(jax.random.key(0), DDPGConfig(), 2, 3)
     w, b = actor[-1]
-    assert float(engine.saturation([*actor[:-1], (w * 0, b * 0)])) == 0.0
-    assert float(engine.saturation([*actor[:-1], (w * 0, b * 0 + 10.0)])) == 1.0
+    assert float(engine.saturation(ddpg.DDPG(), [*actor[:-1], (w * 0, b * 0)])) == 0.0
+    assert float(engine.saturation(ddpg.DDPG(), [*actor[:-1], (w * 0, b * 0 + 10.0)])) == 1.0
 
 
 # ------------------------------------------------------------------------------ profiles

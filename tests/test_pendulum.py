@@ -201,6 +201,7 @@ def test_a_registered_task_is_a_name_like_the_built_in_ones(monkeypatch):
     from retain.envs import registry
 
     monkeypatch.setattr(registry, "_TASKS", dict(registry._TASKS))  # leave the registry as it was
+    before = retain.envs.task_names()
 
     @dataclasses.dataclass(frozen=True)
     class SlowPendulum(PendulumParams):
@@ -210,7 +211,8 @@ def test_a_registered_task_is_a_name_like_the_built_in_ones(monkeypatch):
     assert retain.envs.register_task(SlowPendulum) is SlowPendulum
     assert retain.envs.register_task(SlowPendulum) is SlowPendulum  # again: no change
     assert retain.envs.task_params("slow-pendulum") == SlowPendulum()
-    assert retain.envs.task_names() == ("magman", "pendulum", "slow-pendulum")
+    assert retain.envs.task_names() == tuple(sorted((*before, "slow-pendulum")))
+    assert {"magman", "pendulum", "gymnax/Pendulum-v1"} <= set(before)
 
     @dataclasses.dataclass(frozen=True)
     class Impostor(PendulumParams):

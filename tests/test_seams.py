@@ -10,6 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from retain.agents.ddpg import DDPG
+from retain.agents.registry import register_agent
 from retain.box import Box
 from retain.engine import training
 from retain.engine.config import MEMORY_PRESETS, TrainConfig
@@ -34,7 +36,19 @@ def test_an_explicit_layout_equals_its_preset_bit_for_bit():
 # ------------------------------------------------------------------------ TD-error routing
 
 
-def test_td_errors_reach_the_memory_each_element_came_from_when_slots_collide(monkeypatch):
+@dataclasses.dataclass(frozen=True)
+class _RewardAsTD(DDPG):
+    """DDPG reporting 10 × reward as each element's |TD error|."""
+
+    def update(self, state, batch, weights):
+        state, _, metrics = super().update(state, batch, weights)
+        return state, 10.0 * batch.reward, metrics
+
+
+register_agent("test-reward-as-td", lambda c: _RewardAsTD(c.ddpg))
+
+
+def test_td_errors_reach_the_memory_each_element_came_from_when_slots_collide():
     """Two one-slot memories: every batch element has slot 0, whichever memory it came from.
 
     The engine used to write, per memory, "this element's error if it is mine, else the stored
@@ -55,6 +69,8 @@ def test_td_errors_reach_the_memory_each_element_came_from_when_slots_collide(mo
     config = dataclasses.replace(
         config, ddpg=dataclasses.replace(config.ddpg, updates_per_episode=1, batch_size=32)
     )
+    # the seam: an agent whose |TD error| names the memory each element came from
+    config = dataclasses.replace(config, agent="test-reward-as-td")
     # each memory holds one experience, with reward 1 (FIFO) and 2 (KDE)
     trial = training.init_trial(config, jax.random.key(0))
     memories = []
@@ -63,13 +79,6 @@ def test_td_errors_reach_the_memory_each_element_came_from_when_slots_collide(mo
         memories.append(core.add_one(FIFO(), mem, item, jax.random.key(1))[0])
     trial = trial._replace(memories=tuple(memories))
 
-    real_update = training.ddpg.update
-
-    def update(agent, ddpg_config, state, action, reward, *rest):
-        agent, info = real_update(agent, ddpg_config, state, action, reward, *rest)
-        return agent, info._replace(td_error=10.0 * reward)  # an error that names its memory
-
-    monkeypatch.setattr(training.ddpg, "update", update)
     with jax.enable_x64(True):
         learned = training.learn(config, trial, jax.random.key(2))
     assert float(learned.memories[0].td_error[0]) == 10.0

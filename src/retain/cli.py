@@ -39,7 +39,10 @@ def import_policies(modules: tuple[str, ...]) -> None:
     """Import each module of ``--import`` (so the policies it registers are known);
     ValueError naming the module if it cannot be imported."""
     import importlib
+    import os
 
+    if modules and "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())  # as `python -m` does: a module beside the user's files
     for module in modules:
         try:
             importlib.import_module(module)
@@ -197,11 +200,13 @@ def _train_command_class() -> type:
     ):
         option = Annotated[kind, tyro.conf.arg(help=_TRAIN_EXTRAS[name])]
         fields.append((name, option, dataclasses.field(default=default)))
+    imports = tyro.conf.arg(name="import", metavar="MODULE", help=_TRAIN_EXTRAS["imports"])
+    fields.append(("imports", Annotated[tuple[str, ...], imports], dataclasses.field(default=())))
     command = dataclasses.make_dataclass("TrainCommand", fields, frozen=True)
     command.__module__ = __name__
     command.__doc__ = (
-        "Train DDPG on a control task (the magnetic manipulator or the pendulum): all trials of "
-        "one configuration, vmapped."
+        "Train an agent (DDPG, TD3, SAC) on a control task (the magnetic manipulator or the "
+        "pendulum): all trials of one configuration, vmapped."
     )
     return command
 
@@ -211,6 +216,8 @@ _TRAIN_EXTRAS = {
     "written atomically.",
     "progress": "Show a progress bar.",
     "profile": "Start from this profile's values (docs/protocol.md); flags given explicitly win.",
+    "imports": "Import these modules first, so that the agents (and memory policies) they "
+    "register are names of --agent.",
 }
 TrainCommand = _train_command_class()
 
@@ -241,6 +248,7 @@ def train_command(config: TrainConfig) -> Any:
 def train(command: Any) -> None:
     """Run ``retain train`` (a :data:`TrainCommand`): train, print a one-line summary, write
     the results directory."""
+    import_policies(command.imports)  # before the config: it may name an agent they register
     config = train_config(command)
     from retain.engine.driver import run
     from retain.engine.results import estimate_result_bytes, write_result
@@ -468,8 +476,9 @@ class OptimalCommand:
     """The near-optimal reference: MPC on the true model from the task start and every
     generalization start; mean eq. 10 reward per step per start (the pendulum: its reward)."""
 
-    task: Literal["magman", "pendulum"] = "magman"
-    """The task: magman, or pendulum (the swing-up; the Magman options below do not apply)."""
+    task: str = "magman"
+    """The task: magman, or pendulum (the swing-up; the Magman options below do not apply).
+    Only these two have the model the planner needs."""
     profile: ProfileName = "paper-text"
     """The simulator's open choices (coil positions, rail ends) of this profile."""
     n_coils: int = 3
@@ -492,6 +501,11 @@ def optimal(command: OptimalCommand) -> None:
 
     if command.out is not None:
         require_room(Path(command.out).parent, 64 * 1024, "the reference")
+    if command.task not in ("magman", "pendulum"):
+        raise ValueError(
+            f"the reference plans on the task's model; task {command.task!r} has none (magman "
+            "and pendulum do): its runs have no near-optimal score to compare against"
+        )
     mpc = command.mpc
     if command.task == "pendulum":
         magman_options = [

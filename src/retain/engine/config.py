@@ -11,10 +11,16 @@ from collections.abc import Callable
 from typing import Any, Literal
 
 from retain._checks import refuse_ignored, require_int, require_number, require_positive
-from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.agents.ddpg import DDPGConfig
+from retain.agents.protocol import Agent
+from retain.agents.registry import agent_names, build_agent
+from retain.agents.sac import SACConfig
+from retain.agents.td3 import TD3Config
+from retain.engine.exploration import ExplorationConfig
 from retain.envs.magman import MagmanParams
 from retain.envs.pendulum import PendulumParams
-from retain.envs.task import ControlTask, simulator
+from retain.envs.registry import task_names, task_params
+from retain.envs.task import ControlTask, EpisodicTask, has_model, simulator
 from retain.memory.core import MAX_CAPACITY
 from retain.memory.hypothetical import Hypothetical
 from retain.memory.layout import MemoryLayout, MemorySpec
@@ -34,8 +40,8 @@ MemoryKind = Literal[
     "fifo", "kde", "tde", "expl", "tde-rank", "reservoir", "full", "dual", "hypothetical", "custom"
 ]
 SamplingKind = Literal["uniform", "prioritized", "rank", "rank-is", "fis"]
-TaskName = Literal["magman", "pendulum"]
-TASKS: tuple[str, ...] = TaskName.__args__
+#: The tasks with a model whose constants are TrainConfig fields (the others: task_params).
+MODEL_TASKS: tuple[str, ...] = ("magman", "pendulum")
 MEMORY_KINDS: tuple[str, ...] = MemoryKind.__args__
 SAMPLING_KINDS: tuple[str, ...] = SamplingKind.__args__
 
@@ -92,8 +98,8 @@ PRESET = {"preset": True}
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """DDPG on a control task (the magnetic manipulator by default), all trials of one
-    configuration in one program."""
+    """An agent (DDPG by default) on a control task (the magnetic manipulator by default),
+    all trials of one configuration in one program."""
 
     memory: MemoryKind = dataclasses.field(default="fifo", metadata=PRESET)
     """A named memory layout. fifo, kde, tde, reservoir, full: one memory of `capacity`; expl,
@@ -156,10 +162,12 @@ class TrainConfig:
     """Episodes between evaluations (task and generalization performance)."""
     seed: int = 0
     """The one seed every trial's randomness derives from."""
-    task: TaskName = "magman"
-    """The control task: magman (the paper's magnetic manipulator) or pendulum (the swing-up of
-    the authors' 2018 study). With pendulum, the Magman fields below (n_coils, coil_origin,
-    rail_bounce, rail_penalty, reward_scale) keep their defaults."""
+    task: str = "magman"
+    """The task: magman (the paper's magnetic manipulator), pendulum (the swing-up of the
+    authors' 2018 study), gymnax/Pendulum-v1 or gymnax/MountainCarContinuous-v0 (needs
+    retain[gymnax]), or a name registered with retain.envs.register_task. Only magman reads the
+    Magman fields below (n_coils, coil_origin, rail_bounce, rail_penalty, reward_scale); only
+    magman and pendulum read substeps."""
     n_coils: int = 3
     """Coils of the magnetic manipulator (1..4)."""
     substeps: int = 2
@@ -179,10 +187,18 @@ class TrainConfig:
     """True: every batch is drawn with replacement. False: an episode's batches are drawn
     without replacement (each memory's filled slots in a random order, reshuffled only when
     exhausted), as in the authors' code. Uniform sampling only."""
+    agent: str = "ddpg"
+    """The learning agent: ddpg (the paper's), td3 or sac, or a name registered with
+    retain.agents.registry.register_agent."""
     ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
-    """DDPG hyper-parameters."""
+    """The learner's hyper-parameters: DDPG's, and the networks, learning rates, γ, τ and
+    batches that every agent shares."""
+    td3: TD3Config = dataclasses.field(default_factory=TD3Config)
+    """agent td3 only: what TD3 adds (policy delay, target smoothing)."""
+    sac: SACConfig = dataclasses.field(default_factory=SACConfig)
+    """agent sac only: what SAC adds (the learned temperature)."""
     exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
-    """Exploration noise and its decay."""
+    """Exploration noise and its decay ε_k (SAC reads only ε_k: the scale of its sampling)."""
 
     def __post_init__(self) -> None:
         if self.memory not in MEMORY_KINDS:
@@ -197,8 +213,13 @@ class TrainConfig:
             require_int(name, getattr(self, name), 1)
         require_int("seed", self.seed, 0)
         require_int("n_coils", self.n_coils, 1, 4)
-        if self.task not in TASKS:
-            raise ValueError(f"unknown task {self.task!r}; choose one of {TASKS}")
+        if not isinstance(self.task, str) or self.task not in task_names():
+            raise ValueError(f"unknown task {self.task!r}; choose one of {list(task_names())}")
+        if self.task not in MODEL_TASKS and self.substeps != 2:
+            raise ValueError(
+                f"substeps belongs to the magman and pendulum simulators; task={self.task!r} "
+                "needs its default (2)"
+            )
         if self.task != "magman":
             changed = [
                 f.name
@@ -231,6 +252,11 @@ class TrainConfig:
         # after the values' own checks: a bad value is named as bad, not as ignored
         refuse_ignored(self, READ_WHEN, f"memory={self.memory!r}, sampling={self.sampling!r}")
         _ = self.params  # the physics fields (coil_origin, rail_*, reward_scale) are its checks
+        if self.memory == "hypothetical" and not has_model(self.params):
+            raise ValueError(
+                f"memory='hypothetical' simulates synthetic experiences with the task's model; "
+                f"task={self.task!r} has none (magman and pendulum do)"
+            )
         if self.memory == "custom" and self.memories is None:
             raise ValueError(
                 "memory='custom' needs memories= (a retain.memory.MemoryLayout; Python API only)"
@@ -246,14 +272,38 @@ class TrainConfig:
             isinstance(m.sampler, Uniform) for m in layout.memories
         ):
             raise ValueError("replacement=False draws uniformly; it needs sampling='uniform'")
-        if not isinstance(self.ddpg, DDPGConfig):
-            raise ValueError("ddpg must be a DDPGConfig")
-        if not isinstance(self.exploration, ExplorationConfig):
-            raise ValueError("exploration must be an ExplorationConfig")
+        for name, kind in _NESTED.items():
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"{name} must be a {kind.__name__}")
+        if not isinstance(self.agent, str) or self.agent not in agent_names():
+            raise ValueError(f"unknown agent {self.agent!r}; choose one of {list(agent_names())}")
+        for name in ("td3", "sac"):
+            if self.agent != name and getattr(self, name) != _NESTED[name]():
+                raise ValueError(
+                    f"{name} options are read only with agent={name!r}; agent={self.agent!r} "
+                    f"would ignore them (leave {name} at its defaults)"
+                )
+        if not self.learner.deterministic:
+            process = {"process", "theta", "sigma", "dt", "walk_decay", "walk_scale"}
+            base = ExplorationConfig()
+            changed = sorted(n for n in process if getattr(self.exploration, n) != getattr(base, n))
+            if changed:
+                raise ValueError(
+                    f"agent={self.agent!r} samples its own exploring actions and reads only "
+                    f"the schedule ε_k; it would ignore exploration {', '.join(changed)}"
+                )
 
     @property
-    def params(self) -> ControlTask:
-        """The simulator this config trains on: MagmanParams or PendulumParams."""
+    def learner(self) -> Agent:
+        """The agent this config trains: ``agent``'s registered builder applied to it."""
+        return build_agent(self.agent, self)
+
+    @property
+    def params(self) -> ControlTask | EpisodicTask:
+        """The task this config trains on: MagmanParams and PendulumParams from this config's
+        fields, any other registered task with its default params."""
+        if self.task not in MODEL_TASKS:
+            return task_params(self.task)
         if self.task == "pendulum":
             return PendulumParams(substeps=self.substeps)
         return MagmanParams(
@@ -292,6 +342,8 @@ class TrainConfig:
         data: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
+            if f.name in _WRITTEN_UNLESS_DEFAULT and value == _default(f):
+                continue  # a DDPG config keeps the config.json (and job ids) it always had
             if f.name == "memories":
                 if value is not None:  # preset configs keep the config.json they always had
                     data[f.name] = value.to_dict()
@@ -311,7 +363,7 @@ class TrainConfig:
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown TrainConfig field(s): {sorted(unknown)}")
-        for name, kind in (("ddpg", DDPGConfig), ("exploration", ExplorationConfig)):
+        for name, kind in _NESTED.items():
             if name not in data:
                 continue
             if not isinstance(data[name], dict):
@@ -327,9 +379,30 @@ class TrainConfig:
         if data.get("memories") is not None:
             # the writer's simulator is this config's simulator: build the rest first
             physics = cls(**{**data, "memory": "fifo", "memories": None})
-            simulate = simulator(physics.params)
+            simulate = simulator(physics.params) if has_model(physics.params) else None
             data["memories"] = MemoryLayout.from_dict(data["memories"], simulate)
         return cls(**data)
+
+
+#: Fields that :meth:`TrainConfig.to_dict` leaves out at their defaults: those added with the
+#: agents, so that configs from before them keep their dicts.
+_WRITTEN_UNLESS_DEFAULT = frozenset({"agent", "td3", "sac"})
+
+
+def _default(field: dataclasses.Field) -> Any:
+    """A dataclass field's default value."""
+    if field.default_factory is not dataclasses.MISSING:
+        return field.default_factory()
+    return field.default
+
+
+#: TrainConfig's nested option groups and their classes.
+_NESTED: dict[str, type] = {
+    "ddpg": DDPGConfig,
+    "td3": TD3Config,
+    "sac": SACConfig,
+    "exploration": ExplorationConfig,
+}
 
 
 # ----------------------------------------------------------------------- named layouts

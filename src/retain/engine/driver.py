@@ -21,8 +21,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from retain._resources import require_fits, tree_bytes
-from retain.agents import ddpg
-from retain.agents.ddpg import DDPGConfig
+from retain.agents.protocol import Agent
 from retain.engine.config import TrainConfig
 from retain.engine.results import RunResult
 from retain.engine.training import (
@@ -32,6 +31,7 @@ from retain.engine.training import (
     assemble_trial,
     episode_of,
     evaluate,
+    evaluation_episodes,
     init_trial,
     knobs,
     observer_names,
@@ -63,7 +63,7 @@ __all__ = [
 
 
 def compiled(config: TrainConfig, vmapped: bool = True, lane_knobs: bool = False):
-    """(init(keys, knobs), evaluate(actor), block(trial)) for ``config``, over trials if
+    """(init(keys, knobs), evaluate(trial), block(trial)) for ``config``, over trials if
     ``vmapped``: block runs training.block one compiled stage at a time.
 
     Configs that differ only in traced values (α, β) share one compiled program. With
@@ -86,7 +86,7 @@ def program_keys(config: TrainConfig) -> dict[str, Hashable]:
     return {
         # e.g. the updates-per-episode variants share the networks' init, and the last-layer
         # inits too: the layers' bounds are the program's inputs
-        "init": (stage_config(config, "init").ddpg, *task_dims(config)),
+        "init": (stage_config(config, "init").learner, *task_dims(config)),
         "assemble": stage_config(config, "assemble"),
         # The episode's three stages and the evaluation, each its own program keyed by only
         # the fields it reads (training.stage_config): configs that differ elsewhere share it,
@@ -100,8 +100,9 @@ def program_keys(config: TrainConfig) -> dict[str, Hashable]:
 def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
     keys = program_keys(config)
     agent = _compiled_agent_init(*keys["init"], vmapped)
-    bounds = jax.tree_util.tree_map(
-        lambda b: np.float32(b), ddpg.init_bounds(config.ddpg, *task_dims(config))
+    learner = setup(config).agent
+    init_inputs = jax.tree_util.tree_map(
+        lambda b: np.float32(b), learner.init_inputs(*task_dims(config))
     )
     assemble = _compiled_assemble(keys["assemble"], vmapped, lane_knobs)
     split = _compiled_split(vmapped)
@@ -120,18 +121,22 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         of compiling, for its many random draws) is shared by every config with these DDPG
         settings and dimensions. Same bits as one program (tested)."""
         k_agent, k_run = split(keys)
-        return assemble(agent(k_agent, bounds), k_run, knob)
+        return assemble(agent(k_agent, init_inputs), k_run, knob)
 
     def step(trial: TrialState) -> tuple[TrialState, Metrics]:
         """training.block, one stage program at a time (same bits as one program, tested)."""
         rewards = []
         for _ in range(config.eval_every):
-            trial, reward = episode_of(trial, acting, remembering, updating)
+            trial, reward = episode_of(trial, acting, remembering, updating, learner.acting)
             rewards.append(reward)
-        task, general, saturated = evaluating(trial.agent.actor)
+        task, general, saturated = evaluating(learner.acting(trial.agent))
         return trial, Metrics(task, general, jnp.stack(rewards, axis=-1), saturated)
 
-    return init, evaluating, step
+    def evaluate_trial(trial: TrialState) -> tuple:
+        """The evaluation of ``trial``'s agent (training.evaluate)."""
+        return evaluating(learner.acting(trial.agent))
+
+    return init, evaluate_trial, step
 
 
 #: Which arguments each stage's program may overwrite in place: the memories it writes and the
@@ -219,13 +224,14 @@ def _compiled_split(vmapped: bool) -> Callable:
 
 
 @functools.lru_cache(maxsize=COMPILED_KEPT)
-def _compiled_agent_init(config: DDPGConfig, state_dim: int, action_dim: int, vmapped: bool):
-    """init_trial's ``ddpg.init`` call, for every config with these DDPG settings and
-    dimensions (see :func:`~retain.engine.training.task_dims`): (keys, bounds) -> agents, the
-    layers' :func:`~retain.agents.ddpg.init_bounds` given as float32 inputs."""
+def _compiled_agent_init(agent: Agent, state_dim: int, action_dim: int, vmapped: bool):
+    """init_trial's ``agent.init`` call, for every config with this agent (its init's fields)
+    and these dimensions (see :func:`~retain.engine.training.task_dims`): (keys, inputs) ->
+    agent states, the agent's :meth:`~retain.agents.protocol.Agent.init_inputs` (DDPG: the
+    layers' bounds) given as float32 inputs."""
 
-    def init(key: jax.Array, bounds: ddpg.InitBounds) -> ddpg.AgentState:
-        return ddpg.init(key, config, state_dim, action_dim, bounds)
+    def init(key: jax.Array, inputs):
+        return agent.init(key, state_dim, action_dim, inputs)
 
     # It runs once per run, and compiling it takes seconds (its threefry draws): LLVM's
     # optimization level 1 halves that, with the same bits (tested against init_trial).
@@ -260,7 +266,7 @@ def estimate_bytes(config: TrainConfig, trials: int | None = None) -> int:
             functools.partial(init_trial, structural(config)), jax.random.key(0), knobs(config)
         )
     evaluations = config.episodes // config.eval_every + 1
-    starts = 1 + len(config.params.generalization_starts)
+    starts = evaluation_episodes(config.params)
     metrics = 4 * (config.episodes + 2 * evaluations * starts)
     return trials * (tree_bytes(one) + metrics)
 
@@ -358,6 +364,8 @@ def _run_lanes(
         init, ev, step = compiled(config, vmapped, lane_knobs=fused)
         shared = knobs(config)
         names = "+".join(sorted({c.memory for c in configs}))
+        if config.agent != "ddpg":
+            names = f"{config.agent} {names}"
         bar = tqdm(
             total=config.episodes * len(keys),
             desc=f"train {names} ({len(keys)} trials)",
@@ -380,7 +388,7 @@ def _run_lanes(
         passive: list[list[np.ndarray]] = [[] for _ in observers]
         for batch_keys, batch_knobs in batches:
             trial = init(batch_keys, batch_knobs)
-            task0, general0, saturation0 = ev(trial.agent.actor)
+            task0, general0, saturation0 = ev(trial)
             task, general, rewards, saturated = [task0], [general0], [], [saturation0]
             for _ in range(blocks):
                 trial, (t, g, r, sat) = step(trial)

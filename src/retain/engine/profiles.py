@@ -15,8 +15,9 @@ from collections.abc import Mapping
 from typing import Any, Literal
 
 from retain._checks import reset_unread
-from retain.agents.ddpg import EXPLORATION_READ_WHEN, DDPGConfig, ExplorationConfig
+from retain.agents.ddpg import DDPGConfig
 from retain.engine.config import READ_WHEN, TrainConfig
+from retain.engine.exploration import EXPLORATION_READ_WHEN, ExplorationConfig
 
 #: Fields an override may not set: a run's scale and seed own them.
 RESERVED: frozenset[str] = frozenset({"trials", "seed", "episodes", "eval_every"})

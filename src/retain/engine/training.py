@@ -9,7 +9,11 @@ Read top to bottom, one trial is:
             rollout 200 steps with OU noise scaled by ε_k      (lax.scan)
             [hypothetical: replace experiences with prob. α]
             write the episode into every memory, in order      (lax.scan inside core.add)
-            100 updates: sample, DDPG step, TD errors back     (lax.scan)
+            100 updates: sample, agent step, TD errors back    (lax.scan)
+
+The agent (DDPG by default; TD3, SAC) is a :class:`~retain.agents.protocol.Agent`: the engine
+calls its methods and carries its state, and owns the exploration noise of deterministic ones
+(:mod:`retain.engine.exploration`).
         evaluate
 
 ``train`` is ``vmap``ped over trials, so all trials of a configuration are one compiled
@@ -25,14 +29,27 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from retain.agents import ddpg
+from retain.agents.ddpg import DDPGConfig
+from retain.agents.protocol import Agent, Transitions
+from retain.agents.sac import SACConfig
+from retain.agents.td3 import TD3Config
 from retain.engine.config import TrainConfig
-from retain.envs.task import ControlTask, simulator, task_inputs, with_task_inputs
+from retain.engine.exploration import ExplorationConfig, Schedule, scheduled_scale
+from retain.envs.task import (
+    EVALUATION_RESETS,
+    EVALUATION_SEEDS,
+    ControlTask,
+    EpisodicTask,
+    has_model,
+    simulator,
+    task_inputs,
+    with_task_inputs,
+)
 from retain.memory import core
 from retain.memory.layout import Knobs, MemoryLayout
 from retain.memory.sampling import (
@@ -59,6 +76,7 @@ __all__ = [
     "episode",
     "episode_of",
     "evaluate",
+    "evaluation_episodes",
     "init_trial",
     "knobs",
     "learn",
@@ -67,6 +85,7 @@ __all__ = [
     "remember",
     "rollout",
     "saturation",
+    "saturation_states",
     "setup",
     "split_trial_key",
     "stage_config",
@@ -97,7 +116,7 @@ def structural(config: TrainConfig) -> TrainConfig:
 class TrialState(NamedTuple):
     """Everything one trial carries from one episode to the next."""
 
-    agent: ddpg.AgentState
+    agent: Any  # the agent's state (a pytree; DDPG: an AgentState)
     memories: tuple[MemoryState, ...]
     episode: Array  # int32 (), episodes done
     key: Array
@@ -110,7 +129,8 @@ class Metrics(NamedTuple):
     """Per-trial results, all in eq. 10 reward per step whatever the learner's reward.
     task, generalization: (evaluations,) of noise-free episodes; train_reward: (episodes,) of
     training episodes; saturation: (evaluations,) fraction of the actor's outputs over a 20x20
-    state grid whose pre-tanh value exceeds 3 in magnitude."""
+    state grid (400 fixed random states if S > 2) whose pre-tanh value exceeds 3 in magnitude,
+    NaN for agents without one (SAC)."""
 
     task: Array
     generalization: Array
@@ -126,12 +146,13 @@ class Setup(NamedTuple):
 
     params: ControlTask
     layout: MemoryLayout
+    agent: Agent
 
 
 @functools.cache
 def setup(config: TrainConfig) -> Setup:
-    """The simulator and the memory layout that ``config`` describes."""
-    return Setup(config.params, config.layout)
+    """The simulator, the memory layout and the agent that ``config`` describes."""
+    return Setup(config.params, config.layout, config.learner)
 
 
 class StageInputs(NamedTuple):
@@ -140,7 +161,7 @@ class StageInputs(NamedTuple):
     programs, with the same bits as building them in (tested)."""
 
     task: dict[str, Array]  # the task's constants (Magman: coils, rail ends, reward)
-    schedule: ddpg.Schedule  # the exploration schedule ε_k
+    schedule: Schedule  # the exploration schedule ε_k
 
 
 def stage_inputs(config: TrainConfig) -> StageInputs:
@@ -169,8 +190,9 @@ def observer_names(config: TrainConfig) -> tuple[str, ...]:
 def init_trial(config: TrainConfig, key: Array, knob: Knobs | None = None) -> TrialState:
     """A fresh trial: new networks, empty memories; ``knob`` defaults to ``knobs(config)``."""
     k_agent, k_run = split_trial_key(key)
-    agent = ddpg.init(k_agent, config.ddpg, *task_dims(config))
-    return assemble_trial(config, agent, k_run, knob)
+    agent = setup(config).agent
+    dims = task_dims(config)
+    return assemble_trial(config, agent.init(k_agent, *dims, agent.init_inputs(*dims)), k_run, knob)
 
 
 def split_trial_key(key: Array) -> tuple[Array, Array]:
@@ -181,13 +203,13 @@ def split_trial_key(key: Array) -> tuple[Array, Array]:
 
 def task_dims(config: TrainConfig) -> tuple[int, int]:
     """(S, A): the task's state and action dimensions. The networks' init reads only these and
-    ``config.ddpg``, so the driver compiles it once for every config that shares them."""
+    the agent, so the driver compiles it once for every config that shares them."""
     params = setup(config).params
     return params.state_box.dim, params.action_box.dim
 
 
 def assemble_trial(
-    config: TrainConfig, agent: ddpg.AgentState, key: Array, knob: Knobs | None = None
+    config: TrainConfig, agent: Any, key: Array, knob: Knobs | None = None
 ) -> TrialState:
     """A fresh trial around the fresh networks ``agent``: empty memories, the run key ``key``
     (the second half of :func:`split_trial_key`), ``knob`` (default ``knobs(config)``)."""
@@ -203,10 +225,11 @@ def assemble_trial(
 # ------------------------------------------------------------------------ episodes
 
 
-def policy(params: ControlTask, actor: ddpg.Params, state: Array) -> Array:
-    """Noise-free actions (Magman: currents [A]) for physical states. (..., S) -> (..., A)."""
+def policy(agent: Agent, params: ControlTask, actor: Any, state: Array) -> Array:
+    """Noise-free actions (Magman: currents [A]) of ``agent`` with acting parameters ``actor``
+    (:meth:`~retain.agents.protocol.Agent.acting`) for physical states. (..., S) -> (..., A)."""
     return params.action_box.denormalize(
-        ddpg.actor_apply(actor, params.state_box.normalize(jnp.asarray(state)))
+        agent.policy(actor, params.state_box.normalize(jnp.asarray(state)))
     )
 
 
@@ -217,51 +240,105 @@ SATURATION_GRID = 20
 SATURATION_THRESHOLD = 3.0
 
 
-def saturation(actor: ddpg.Params, state_dim: int = 2) -> Array:
-    """Fraction of actor outputs (grid states x action dims) with |pre-tanh| > 3, over a
-    SATURATION_GRID^state_dim grid of normalized states. Scalar."""
+def saturation_states(state_dim: int) -> Array:
+    """The normalized states saturation is measured at: the centres of a SATURATION_GRID^S
+    grid for S <= 2, else SATURATION_GRID² states drawn once, uniformly, from a fixed key (a
+    grid would grow as 20^S). (N, S)."""
+    if state_dim > 2:
+        return jax.random.uniform(
+            jax.random.key(0), (SATURATION_GRID**2, state_dim), F32, -1.0, 1.0
+        )
     centres = (jnp.arange(SATURATION_GRID, dtype=F32) + 0.5) / SATURATION_GRID * 2.0 - 1.0
     axes = jnp.meshgrid(*[centres] * state_dim, indexing="ij")
-    grid = jnp.stack(axes, axis=-1).reshape(-1, state_dim)
-    pre = ddpg.actor_preactivation(actor, grid)
+    return jnp.stack(axes, axis=-1).reshape(-1, state_dim)
+
+
+def saturation(agent: Agent, actor: Any, state_dim: int = 2) -> Array:
+    """Fraction of ``agent``'s actor outputs (states x action dims) with |pre-tanh| > 3 over
+    :func:`saturation_states`; NaN for an agent without a pre-tanh output. Scalar."""
+    pre = agent.preactivation(actor, saturation_states(state_dim))
+    if pre is None:
+        return jnp.asarray(jnp.nan, F32)
     return jnp.mean((jnp.abs(pre) > SATURATION_THRESHOLD).astype(F32))
 
 
 def evaluate(
-    config: TrainConfig, actor: ddpg.Params, inputs: StageInputs | None = None
+    config: TrainConfig, actor: Any, inputs: StageInputs | None = None
 ) -> tuple[Array, Array, Array]:
     """(task, generalization, saturation): the task's score per step (Magman: eq. 10 reward)
     of noise-free episodes from the task start and averaged over the generalization starts,
     and :func:`saturation`. Scalars. ``inputs`` (:func:`stage_inputs`) replace the config's
     own values, if given."""
     params = _task(config, inputs)
+    agent = setup(config).agent
+    if not has_model(params):
+        task, general = (
+            _evaluate_resets(config, params, agent, actor, seed, n)
+            for seed, n in zip(EVALUATION_SEEDS, EVALUATION_RESETS, strict=True)
+        )
+        return task, general, saturation(agent, actor, params.state_box.dim)
     starts = jnp.asarray((params.task_start, *params.generalization_starts), F32)
 
     def step(states: Array, _: None) -> tuple[Array, Array]:
-        actions = policy(params, actor, states)
+        actions = policy(agent, params, actor, states)
         next_states, _ = params.transition(states, actions)
         return next_states, params.score(states, actions, next_states)
 
     _, rewards = jax.lax.scan(step, starts, None, length=config.steps)  # (steps, starts)
     per_start = jnp.mean(rewards, axis=0)
-    return per_start[0], jnp.mean(per_start[1:]), saturation(actor, params.state_box.dim)
+    return per_start[0], jnp.mean(per_start[1:]), saturation(agent, actor, params.state_box.dim)
+
+
+def _evaluate_resets(
+    config: TrainConfig, params: EpisodicTask, agent: Agent, actor: Any, seed: int, n: int
+) -> Array:
+    """Mean over the resets of ``n`` keys from ``seed`` of the noise-free episode's reward per
+    step: its return over ``config.steps`` steps, the steps after it ends counting 0. Scalar."""
+
+    def one(key: Array) -> Array:
+        k_reset, k_steps = jax.random.split(key)
+        env_state, obs = params.reset(k_reset)
+
+        def step(carry: tuple, k: Array) -> tuple[tuple, Array]:
+            env_state, obs, running = carry
+            action = policy(agent, params, actor, obs)
+            env_state, obs, reward, terminated, truncated = params.step(k, env_state, action)
+            scored = jnp.where(running, reward, 0.0)
+            running = running & ~(terminated | truncated)
+            return (env_state, obs, running), scored
+
+        start = (env_state, obs, jnp.asarray(True))
+        _, rewards = jax.lax.scan(step, start, jax.random.split(k_steps, config.steps))
+        return jnp.sum(rewards) / config.steps
+
+    return jnp.mean(jax.vmap(one)(jax.random.split(jax.random.key(seed), n))).astype(F32)
+
+
+def evaluation_episodes(params: ControlTask | EpisodicTask) -> int:
+    """Episodes of one evaluation: the task start and the generalization starts, or the
+    held-out resets (:data:`~retain.envs.task.EVALUATION_RESETS`)."""
+    if has_model(params):
+        return 1 + len(params.generalization_starts)
+    return sum(EVALUATION_RESETS)
 
 
 def rollout(
     config: TrainConfig, trial: TrialState, key: Array
 ) -> tuple[core.Experience, Array, Array]:
-    """One training episode from the task start with exploration noise scaled by ε_k.
+    """One training episode from the task start, exploring at scale ε_k.
 
     Returns the episode's experiences in physical units (fields with a leading axis of
     ``steps``, rewards as the learner sees them), the mean eq. 10 reward per step, and the
     noise at the episode's end (A,).
     """
-    return _rollout(config, trial.agent.actor, trial.episode, trial.noise, key)
+    return _rollout(
+        config, setup(config).agent.acting(trial.agent), trial.episode, trial.noise, key
+    )
 
 
 def _rollout(
     config: TrainConfig,
-    actor: ddpg.Params,
+    actor: Any,
     episode: Array,
     noise: Array,
     key: Array,
@@ -271,14 +348,14 @@ def _rollout(
     if inputs is None:
         epsilon = config.exploration.scale(episode)
     else:
-        epsilon = ddpg.scheduled_scale(inputs.schedule, episode)
+        epsilon = scheduled_scale(inputs.schedule, episode)
+    if not has_model(params):
+        return _episodic_rollout(config, params, actor, epsilon, noise, key)
     keys = jax.random.split(key, config.steps)
 
     def step(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], tuple]:
         state, noise = carry
-        noise = config.exploration.step(noise, k)
-        greedy = ddpg.actor_apply(actor, params.state_box.normalize(state))
-        action = jnp.clip(greedy + epsilon * noise, -1.0, 1.0)
+        action, greedy, noise = _exploring(config, actor, state, noise, epsilon, k, params)
         current = params.action_box.denormalize(action)
         next_state, reward = params.transition(state, current)
         performance = params.score(state, current, next_state)
@@ -291,6 +368,65 @@ def _rollout(
     )
     episode = core.as_experience(states, currents, rewards, next_states, False, explored)
     return episode, jnp.mean(performance), noise
+
+
+def _exploring(
+    config: TrainConfig,
+    actor: Any,
+    state: Array,
+    noise: Array,
+    epsilon: Array,
+    key: Array,
+    params: ControlTask | EpisodicTask,
+) -> tuple[Array, Array, Array]:
+    """(exploring action, greedy action (both normalized, (A,)), next noise) at the physical
+    state or observation ``state``: the engine's noise process scaled by ε_k for a
+    deterministic agent, the agent's own sampling at scale ε_k otherwise."""
+    agent = setup(config).agent
+    obs = params.state_box.normalize(state)
+    greedy = agent.policy(actor, obs)
+    if agent.deterministic:
+        noise = config.exploration.step(noise, key)
+        return jnp.clip(greedy + epsilon * noise, -1.0, 1.0), greedy, noise
+    return agent.explore(actor, obs, key, epsilon), greedy, noise
+
+
+def _episodic_rollout(
+    config: TrainConfig,
+    params: EpisodicTask,
+    actor: Any,
+    epsilon: Array,
+    noise: Array,
+    key: Array,
+) -> tuple[core.Experience, Array, Array]:
+    """:func:`rollout` of an episodic task: ``config.steps`` steps from a reset, the task
+    reset again whenever it terminates or truncates within them (the engine's episode ends in
+    a truncation of its own). Experiences keep the true next observation and the task's
+    termination; the reward per step is the task's reward."""
+    k_start, k_steps = jax.random.split(key)
+    env_state, obs = params.reset(k_start)
+
+    def step(carry: tuple, k: Array) -> tuple[tuple, tuple]:
+        env_state, obs, noise = carry
+        k_act, k_env, k_reset = jax.random.split(k, 3)
+        action, greedy, noise = _exploring(config, actor, obs, noise, epsilon, k_act, params)
+        physical = params.action_box.denormalize(action)
+        stepped, next_obs, reward, terminated, truncated = params.step(k_env, env_state, physical)
+        reset_state, reset_obs = params.reset(k_reset)
+        ended = jnp.logical_or(terminated, truncated)
+        env_state = jax.tree_util.tree_map(
+            lambda fresh, old: jnp.where(ended, fresh, old), reset_state, stepped
+        )
+        carried = jnp.where(ended, reset_obs, next_obs)
+        explored = jnp.mean(jnp.abs(action - greedy))
+        return (env_state, carried, noise), (obs, physical, reward, next_obs, terminated, explored)
+
+    start = (env_state, obs, config.exploration.start(noise))
+    (_, _, noise), (obs, actions, rewards, next_obs, terminated, explored) = jax.lax.scan(
+        step, start, jax.random.split(k_steps, config.steps)
+    )
+    episode = core.as_experience(obs, actions, rewards, next_obs, terminated, explored)
+    return episode, jnp.mean(rewards).astype(F32), noise
 
 
 def normalized(
@@ -308,7 +444,7 @@ def normalized(
 
 
 def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
-    """The updates after an episode: sample, normalize, DDPG step, TD errors (and replay
+    """The updates after an episode: sample, normalize, agent step, TD errors (and replay
     counts, for samplers that read them) back."""
     agent, memories = _learn(config, trial.agent, trial.memories, trial.knobs, trial.episode, key)
     return trial._replace(agent=agent, memories=memories)
@@ -316,12 +452,12 @@ def learn(config: TrainConfig, trial: TrialState, key: Array) -> TrialState:
 
 def _learn(
     config: TrainConfig,
-    agent: ddpg.AgentState,
+    agent: Any,
     memories: tuple[MemoryState, ...],
     knob: Knobs,
     episode: Array,
     key: Array,
-) -> tuple[ddpg.AgentState, tuple[MemoryState, ...]]:
+) -> tuple[Any, tuple[MemoryState, ...]]:
     s = setup(config)
     probabilities = s.layout.probabilities(episode, knob)
     samplers = tuple(m.sampler for m in s.layout.memories)
@@ -335,7 +471,7 @@ def _learn(
     else:  # the episode's batches planned at once, memories fixed during the updates
         draws = plan_without_replacement(memories, probabilities, key, updates, batch_size)
 
-    def one(carry: tuple[ddpg.AgentState, tuple], draw: Array | tuple) -> tuple[tuple, Array]:
+    def one(carry: tuple[Any, tuple], draw: Array | tuple) -> tuple[tuple, None]:
         agent, memories = carry
         if drawn_each_update:
             batch = sample_mixture(memories, samplers, probabilities, draw, batch_size, progress)
@@ -344,32 +480,29 @@ def _learn(
             batch = gather_mixture(memories, source, indices)._replace(weights=weights)
         else:
             batch = gather_mixture(memories, *draw)
-        agent, info = ddpg.update(agent, config.ddpg, *normalized(s.params, batch), batch.weights)
+        transitions = Transitions(*normalized(s.params, batch))
+        agent, td_error, _ = s.agent.update(agent, transitions, batch.weights)
         if s.layout.uses_td_errors:
-            memories = core.route_td_errors(memories, batch.source, batch.indices, info.td_error)
+            memories = core.route_td_errors(memories, batch.source, batch.indices, td_error)
         if s.layout.counts_replays:
             memories = core.count_replays(memories, batch.source, batch.indices)
-        return (agent, memories), info.critic_loss
+        return (agent, memories), None
 
     (agent, memories), _ = jax.lax.scan(one, (agent, memories), draws)
     return agent, memories
 
 
-def refresh_td_errors(config: TrainConfig, trial: TrialState) -> tuple[MemoryState, ...]:
+def _refresh_td_errors(
+    config: TrainConfig, agent: Any, passive: tuple[MemoryState, ...]
+) -> tuple[MemoryState, ...]:
     """The passive memories, those whose retention reads |TD errors| (TDE) with them recomputed
     for all their contents by the current networks (they are never replayed, so nothing else
     would update them)."""
-    return _refresh_td_errors(config, trial.agent, trial.passive)
-
-
-def _refresh_td_errors(
-    config: TrainConfig, agent: ddpg.AgentState, passive: tuple[MemoryState, ...]
-) -> tuple[MemoryState, ...]:
     s = setup(config)
     refreshed = []
     for spec, mem in zip(s.layout.observers, passive, strict=True):
         if spec.uses_td_errors:
-            errors = ddpg.td_errors(agent, config.ddpg, *normalized(s.params, mem.storage))
+            errors = s.agent.td_errors(agent, Transitions(*normalized(s.params, mem.storage)))
             filled = jnp.arange(mem.capacity) < mem.size
             # empty slots keep 0; the fill phase never consults the errors anyway
             mem = mem._replace(td_error=jnp.where(filled, jnp.abs(errors), 0.0).astype(F32))
@@ -398,14 +531,15 @@ class Acted(NamedTuple):
 
 def act(
     config: TrainConfig,
-    actor: ddpg.Params,
+    actor: Any,
     episode: Array,
     noise: Array,
     key: Array,
     inputs: StageInputs | None = None,
 ) -> Acted:
-    """Stage 1 of an episode: split the trial key, roll out one exploring episode. Reads
-    ``config``'s task, steps and exploration only; ``inputs`` (:func:`stage_inputs`) replace
+    """Stage 1 of an episode: split the trial key, roll out one exploring episode with the
+    agent's acting parameters ``actor``. Reads ``config``'s task, agent, steps and exploration
+    only; ``inputs`` (:func:`stage_inputs`) replace
     its task constants and schedule, if given."""
     key, k_roll, k_hyp, k_mem, k_learn = jax.random.split(key, 5)
     experiences, train_reward, noise = _rollout(config, actor, episode, noise, k_roll, inputs)
@@ -414,7 +548,7 @@ def act(
 
 def remember(
     config: TrainConfig,
-    agent: ddpg.AgentState,
+    agent: Any,
     memories: tuple[MemoryState, ...],
     passive: tuple[MemoryState, ...],
     knob: Knobs,
@@ -430,12 +564,15 @@ def remember(
     s = setup(config)
     layout = s.layout
     if layout.writer is not None:
-        actor = agent.actor
+        actor = s.agent.acting(agent)
         writer = layout.writer
         if inputs is not None and _runs_own_task(config):
             writer = dataclasses.replace(writer, simulate=_task(config, inputs).transition)
         experiences, _ = writer(
-            k_writer, experiences, alpha=knob.alpha, policy=lambda x: policy(s.params, actor, x)
+            k_writer,
+            experiences,
+            alpha=knob.alpha,
+            policy=lambda x: policy(s.agent, s.params, actor, x),
         )
     memories = tuple(
         core.refresh(
@@ -458,18 +595,18 @@ def remember(
 def _runs_own_task(config: TrainConfig) -> bool:
     """Whether ``config``'s writer simulates ``config``'s own task (e.g. the hypothetical
     preset's), rather than a simulator of its user's."""
-    writer = setup(config).layout.writer
-    return getattr(writer, "simulate", None) == simulator(setup(config).params)
+    writer, params = setup(config).layout.writer, setup(config).params
+    return has_model(params) and getattr(writer, "simulate", None) == simulator(params)
 
 
 def update(
     config: TrainConfig,
-    agent: ddpg.AgentState,
+    agent: Any,
     memories: tuple[MemoryState, ...],
     knob: Knobs,
     episode: Array,
     k_learn: Array,
-) -> tuple[ddpg.AgentState, tuple[MemoryState, ...] | None, Array]:
+) -> tuple[Any, tuple[MemoryState, ...] | None, Array]:
     """Stage 3: the episode's updates (:func:`learn`). Returns (agent, memories, episodes done
     after it); memories is None when the updates do not write to them (no |TD errors| or
     replay counts to keep), so a compiled stage need not pass them through."""
@@ -488,6 +625,17 @@ def updates_write_memories(config: TrainConfig) -> bool:
 _PHYSICS_CONSTANTS = frozenset({"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"})
 
 
+#: The learner fields no stage but the updates (and the passive memories' TD errors) reads.
+_LEARNING = frozenset({"ddpg.actor_lr", "ddpg.critic_lr", "ddpg.tau", "ddpg.batch_size"}) | {
+    "ddpg.updates_per_episode",
+    "ddpg.last_layer_init",
+}
+_ALL_DDPG = frozenset(f"ddpg.{f.name}" for f in dataclasses.fields(DDPGConfig))
+#: The agents' own groups, whole (a config that does not run an agent keeps its group at the
+#: defaults, so listing a group where the stage ignores it costs nothing).
+_AGENT_GROUPS = frozenset({"td3", "sac"})
+
+
 #: What each stage does not read, by TrainConfig field ("ddpg.x": a DDPGConfig field; "layout":
 #: the memories and their preset fields). :func:`stage_config` resets these to their defaults,
 #: so configurations that differ only there share the stage's compiled program. A field left
@@ -496,12 +644,12 @@ _PHYSICS_CONSTANTS = frozenset({"coil_origin", "rail_bounce", "rail_penalty", "r
 UNREAD_BY: dict[str, frozenset[str]] = {
     "act": frozenset(
         {"layout", "replacement", "trials", "seed", "episodes", "eval_every"}
-        | {f"ddpg.{f.name}" for f in dataclasses.fields(ddpg.DDPGConfig)}
+        | _ALL_DDPG
+        | _AGENT_GROUPS
     ),
+    # the passive TDE's errors read the agent's target (its own group included)
     "remember": frozenset(
-        {"exploration", "replacement", "trials", "seed", "episodes", "eval_every"}
-        | {"ddpg.actor_lr", "ddpg.critic_lr", "ddpg.tau", "ddpg.batch_size"}
-        | {"ddpg.updates_per_episode", "ddpg.last_layer_init"}
+        {"exploration", "replacement", "trials", "seed", "episodes", "eval_every"} | _LEARNING
     ),
     # the updates learn from the memories: the writer and the passive observers are not read
     "update": frozenset(
@@ -513,19 +661,21 @@ UNREAD_BY: dict[str, frozenset[str]] = {
     "assemble": frozenset(
         {"exploration", "replacement", "steps", "trials", "seed", "episodes", "eval_every"}
         | _PHYSICS_CONSTANTS
-        | {f"ddpg.{f.name}" for f in dataclasses.fields(ddpg.DDPGConfig)}
+        | _ALL_DDPG
+        | _AGENT_GROUPS
     ),
-    # the networks' init (its ``ddpg`` is the key): only their sizes are read (the layers'
+    # the networks' init (its agent is the key): only their sizes are read (the layers'
     # bounds are the program's inputs); Adam's state starts at zero whatever the learning rate
+    # (SAC's initial temperature is read)
     "init": frozenset(
-        {"ddpg.actor_lr", "ddpg.critic_lr", "ddpg.gamma", "ddpg.tau", "ddpg.batch_size"}
-        | {"ddpg.updates_per_episode", "ddpg.last_layer_init"}
+        {"ddpg.gamma", "td3", "sac.temperature_lr", "sac.target_entropy"} | _LEARNING
     ),
     # the evaluation reports eq. 10, whatever the learner's reward (scale, rail penalty)
     "evaluate": frozenset(
         {"layout", "exploration", "replacement", "trials", "seed", "episodes", "eval_every"}
         | {"reward_scale", "rail_penalty"}
-        | {f"ddpg.{f.name}" for f in dataclasses.fields(ddpg.DDPGConfig)}
+        | _ALL_DDPG
+        | _AGENT_GROUPS
     ),
 }
 
@@ -577,7 +727,13 @@ def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
     elif {"writer", "observers"} <= unread:
         learned = dataclasses.replace(config.layout, writer=None, observers=())
         changes.update(presets, memory="custom", memories=learned)
-    for group, base in (("ddpg", ddpg.DDPGConfig()), ("exploration", ddpg.ExplorationConfig())):
+    groups = (
+        ("ddpg", DDPGConfig()),
+        ("td3", TD3Config()),
+        ("sac", SACConfig()),
+        ("exploration", ExplorationConfig()),
+    )
+    for group, base in groups:
         nested = {name.split(".", 1)[1] for name in unread if name.startswith(f"{group}.")}
         if nested and group not in unread:
             changes[group] = dataclasses.replace(
@@ -589,15 +745,16 @@ def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
 def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:
     """One whole episode: rollout, memory writes, updates. Returns (trial, mean reward/step)."""
     stages = (functools.partial(f, config) for f in (act, remember, update))
-    return episode_of(trial, *stages)
+    return episode_of(trial, *stages, setup(config).agent.acting)
 
 
 def episode_of(
-    trial: TrialState, act: Callable, remember: Callable, update: Callable
+    trial: TrialState, act: Callable, remember: Callable, update: Callable, acting: Callable
 ) -> tuple[TrialState, Array]:
     """One episode from the three stages, given as functions without the config (e.g. the
-    driver's compiled ones). Returns (trial, mean reward/step)."""
-    acted = act(trial.agent.actor, trial.episode, trial.noise, trial.key)
+    driver's compiled ones), and the agent's :meth:`~retain.agents.protocol.Agent.acting`.
+    Returns (trial, mean reward/step)."""
+    acted = act(acting(trial.agent), trial.episode, trial.noise, trial.key)
     memories, passive = remember(
         trial.agent,
         trial.memories,
@@ -621,7 +778,7 @@ def block(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Metrics]:
     trial, rewards = jax.lax.scan(
         lambda t, _: episode(config, t), trial, None, length=config.eval_every
     )
-    task, general, saturated = evaluate(config, trial.agent.actor)
+    task, general, saturated = evaluate(config, setup(config).agent.acting(trial.agent))
     return trial, Metrics(task, general, rewards, saturated)
 
 
@@ -631,7 +788,7 @@ def block(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Metrics]:
 def train(config: TrainConfig, key: Array) -> Metrics:
     """One whole trial as a pure function of (config, key). Call inside ``jax.enable_x64``."""
     trial = init_trial(config, key)
-    first = evaluate(config, trial.agent.actor)
+    first = evaluate(config, setup(config).agent.acting(trial.agent))
     _, m = jax.lax.scan(
         lambda t, _: block(config, t), trial, None, length=config.episodes // config.eval_every
     )

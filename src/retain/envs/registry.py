@@ -1,28 +1,38 @@
 """Tasks by name: the one place that knows every task, so that no task needs to know another.
 
-The built-in tasks are registered here; a user's task registers itself with
-:func:`register_task` (by its class's ``name``) and is then a name like the built-in ones.
+The built-in tasks are registered here: magman, pendulum, and gymnax's ``gymnax/Pendulum-v1``
+and ``gymnax/MountainCarContinuous-v0`` (their module needs gymnax only when one is used). A
+user's task registers itself with :func:`register_task` and is then a name like them
+(``TrainConfig(task=...)``, ``retain train --task ...``).
 """
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+from typing import Any
+
+from retain.envs.gymnax_tasks import GYMNAX_TASKS, GymnaxTask
 from retain.envs.magman import MagmanParams
 from retain.envs.pendulum import PendulumParams
-from retain.envs.task import ControlTask
 
 __all__ = ["register_task", "task_names", "task_params"]
 
-_TASKS: dict[str, type] = {}
+_TASKS: dict[str, Callable[[], Any]] = {}
 
 
-def register_task(cls: type) -> type:
-    """Register a task's params class under its ``name`` (a class attribute); returns ``cls``
-    so it can decorate the class. ValueError if the name is taken by another class."""
-    name = getattr(cls, "name", None)
+def register_task(cls: Callable[[], Any], name: str | None = None) -> Callable[[], Any]:
+    """Register a task under ``name`` (default: ``cls.name``, a class attribute): ``cls()``
+    builds its default params, a :class:`~retain.envs.task.ControlTask` or an
+    :class:`~retain.envs.task.EpisodicTask`. Returns ``cls``, so it can decorate a class.
+    ValueError if the name is empty or taken by another class (the same one again: a no-op)."""
+    name = getattr(cls, "name", None) if name is None else name
     if not isinstance(name, str) or not name:
-        raise ValueError(f"a task class needs a non-empty str `name`, {cls.__name__} has {name!r}")
-    if _TASKS.get(name, cls) is not cls:
-        raise ValueError(f"task name {name!r} is taken by {_TASKS[name].__qualname__}")
+        what = getattr(cls, "__name__", repr(cls))
+        raise ValueError(f"a task needs a non-empty str `name`, {what} has {name!r}")
+    if _TASKS.get(name, cls) != cls:
+        taken = _TASKS[name]
+        raise ValueError(f"task name {name!r} is taken by {getattr(taken, '__qualname__', taken)}")
     _TASKS[name] = cls
     return cls
 
@@ -32,8 +42,9 @@ def task_names() -> tuple[str, ...]:
     return tuple(sorted(_TASKS))
 
 
-def task_params(name: str) -> ControlTask:
-    """The default params of the task registered as ``name`` (e.g. "magman", "pendulum")."""
+def task_params(name: str) -> Any:
+    """The default params of the task registered as ``name`` (e.g. "magman", "pendulum",
+    "gymnax/Pendulum-v1")."""
     if name not in _TASKS:
         raise ValueError(f"unknown task {name!r}; choose one of {list(task_names())}")
     return _TASKS[name]()
@@ -41,3 +52,5 @@ def task_params(name: str) -> ControlTask:
 
 register_task(MagmanParams)
 register_task(PendulumParams)
+for _env_id in GYMNAX_TASKS:
+    register_task(functools.partial(GymnaxTask, _env_id), name=f"gymnax/{_env_id}")

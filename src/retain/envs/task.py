@@ -1,6 +1,17 @@
-"""What the training engine needs of a control task: a frozen params object with pure JAX
-dynamics. :class:`~retain.envs.magman.MagmanParams` and
-:class:`~retain.envs.pendulum.PendulumParams` are the two built in."""
+"""What the training engine needs of a task: a frozen params object with pure JAX functions,
+of one of two kinds.
+
+* :class:`ControlTask`: a model with fixed starts, ``transition(state, action)``, never
+  terminating; the engine trains from its task start and evaluates from its task and
+  generalization starts. :class:`~retain.envs.magman.MagmanParams` and
+  :class:`~retain.envs.pendulum.PendulumParams`; only these can have a near-optimal reference
+  and a hypothetical writer (both need the model).
+* :class:`EpisodicTask`: what any JAX environment can meet, ``reset(key)`` and ``step(key,
+  state, action)`` with terminations and truncations, the state any pytree and the observation
+  a vector. The engine resets it at each episode's start and whenever it ends within one, never
+  bootstraps through a termination, and evaluates on held-out reset keys
+  (:data:`EVALUATION_SEEDS`). :class:`~retain.envs.gymnax_tasks.GymnaxTask` is one.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +26,16 @@ from retain.box import Box
 
 Array = jax.Array
 
-__all__ = ["ControlTask", "simulator", "task_inputs", "with_task_inputs"]
+__all__ = [
+    "EVALUATION_RESETS",
+    "EVALUATION_SEEDS",
+    "ControlTask",
+    "EpisodicTask",
+    "has_model",
+    "simulator",
+    "task_inputs",
+    "with_task_inputs",
+]
 
 
 @runtime_checkable
@@ -64,6 +84,54 @@ class ControlTask(Protocol):
     def start_states(self, value: Any, what: str, batch: int | None = None) -> np.ndarray:
         """Start state(s) as float64, (S,) or (batch, S), or ValueError."""
         ...
+
+
+@runtime_checkable
+class EpisodicTask(Protocol):
+    """An episodic task as the engine uses it: any JAX environment. Implementations are
+    frozen, hashable dataclasses; the functions are pure (one environment: vmap them). S =
+    state_box.dim (the observation's size), A = action_box.dim."""
+
+    @property
+    def name(self) -> str:
+        """The task's registered name, e.g. "gymnax/Pendulum-v1"."""
+        ...
+
+    @property
+    def state_box(self) -> Box:
+        """The observations' box, S dimensions: what the networks see mapped to [-1, 1], and
+        the feature box of KDE retention and the coverage metrics."""
+        ...
+
+    @property
+    def action_box(self) -> Box:
+        """The actions' box, A dimensions."""
+        ...
+
+    def reset(self, key: Array) -> tuple[Any, Array]:
+        """(state, observation (S,)) of a fresh episode."""
+        ...
+
+    def step(self, key: Array, state: Any, action: Array) -> tuple[Any, Array, Array, Array, Array]:
+        """(state, observation (S,), reward (), terminated (), truncated ()) after ``action``
+        (A,) in the action box. The observation is the true next one, never a reset's."""
+        ...
+
+
+#: Evaluation of an :class:`EpisodicTask`: noise-free episodes from the resets of these seeds
+#: ((task, generalization); the training's resets come from the trial's keys instead).
+EVALUATION_SEEDS = (2**31 - 1, 2**31 - 2)
+#: How many reset keys each evaluation averages over: (task, generalization).
+EVALUATION_RESETS = (8, 16)
+
+
+def has_model(params: ControlTask | EpisodicTask) -> bool:
+    """Whether ``params`` is a :class:`ControlTask` (fixed starts, a model), rather than only
+    an :class:`EpisodicTask`. Read off the class, so no property is evaluated (an adapter's
+    properties may import its extra)."""
+    return all(
+        hasattr(type(params), m) for m in ("transition", "task_start", "generalization_starts")
+    )
 
 
 def task_inputs(params: ControlTask) -> dict[str, np.ndarray]:

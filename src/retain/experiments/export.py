@@ -86,6 +86,7 @@ def export(
     if format == "parquet":
         try:
             import pandas as pd  # optional: only Parquet needs it
+            import pyarrow  # noqa: F401  (pandas writes Parquet through it)
         except ImportError as error:
             raise ValueError(
                 "Parquet export needs pandas and pyarrow: pip install pandas pyarrow "

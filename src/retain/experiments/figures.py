@@ -16,8 +16,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.agents.ddpg import DDPGConfig
 from retain.engine.config import TrainConfig
+from retain.engine.exploration import ExplorationConfig
 from retain.engine.profiles import profile_config
 
 Scale = Literal["smoke", "quick", "paper"]

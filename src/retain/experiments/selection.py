@@ -24,8 +24,9 @@ from typing import Any, Literal
 import numpy as np
 from scipy import stats as scipy_stats
 
-from retain.agents.ddpg import DDPGConfig, ExplorationConfig
+from retain.agents.ddpg import DDPGConfig
 from retain.engine.config import TrainConfig
+from retain.engine.exploration import ExplorationConfig
 from retain.engine.results import RunResult
 from retain.experiments.figures import Run
 from retain.experiments.stats import greater

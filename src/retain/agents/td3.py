@@ -1,0 +1,205 @@
+"""TD3 (Fujimoto, van Hoof, Meger 2018): DDPG with twin critics, target policy smoothing and
+a delayed actor, as pure JAX functions over plain pytrees.
+
+Networks, optimizers, γ, τ and the batches are the learner's shared ones
+(:class:`~retain.agents.ddpg.DDPGConfig`); :class:`TD3Config` holds what TD3 adds, with the
+paper's (and SB3's) defaults. One update (:func:`update`), following SB3's ``TD3.train``:
+
+    n ← n + 1
+    ã' = clip(π⁻(s') + clip(N(0, σ̃²), -c, c), -1, 1)
+    y  = r + γ (1 - terminated) min(Q₁⁻(s', ã'), Q₂⁻(s', ã'))
+    both critics step on Σᵢ mean(w (y - Qᵢ(s, a))²)
+    if n mod d = 0: the actor steps along ∇ mean Q₁(s, π(s)), then every target tracks by τ
+
+The |TD error| it reports (for prioritized sampling and TD-error retention) is the larger of the
+two critics', as in LAP (Fujimoto et al. 2020). Actions are normalized: [-1, 1].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from retain._checks import require_int, require_number
+from retain.agents import ddpg
+from retain.agents.ddpg import DDPGConfig, InitBounds, Params
+from retain.agents.protocol import Transitions
+
+Array = jax.Array
+F32 = jnp.float32
+
+__all__ = ["TD3", "TD3Config", "TD3State", "init", "target", "td_errors", "update"]
+
+
+@dataclasses.dataclass(frozen=True)
+class TD3Config:
+    """What TD3 adds to DDPG. Defaults: the TD3 paper's, which SB3's ``TD3`` keeps."""
+
+    policy_delay: int = 2
+    """The actor and the targets step once every this many critic steps (d)."""
+    target_noise: float = 0.2
+    """Standard deviation σ̃ of the target policy smoothing noise, normalized action units."""
+    target_noise_clip: float = 0.5
+    """The smoothing noise is clipped to ±c."""
+
+    def __post_init__(self) -> None:
+        require_int("td3 policy_delay", self.policy_delay, 1)
+        require_number("td3 target_noise", self.target_noise, 0.0)
+        require_number("td3 target_noise_clip", self.target_noise_clip, 0.0)
+
+
+class TD3State(NamedTuple):
+    """Networks (two critics), their targets, optimizer states, updates done, and the key of
+    the smoothing noise."""
+
+    actor: Params
+    critics: tuple[Params, Params]
+    actor_target: Params
+    critic_targets: tuple[Params, Params]
+    actor_opt: Any
+    critic_opt: Any
+    updates: Array  # int32 (), critic steps done
+    key: Array
+
+
+def init(
+    key: Array, config: DDPGConfig, state_dim: int, action_dim: int, bounds: InitBounds
+) -> TD3State:
+    """Fresh networks (targets equal to them), optimizer states, a zero update count. The
+    layers' ``bounds`` are :func:`~retain.agents.ddpg.init_bounds`."""
+    k_actor, k_q1, k_q2, k_noise = jax.random.split(key, 4)
+    actor = ddpg.init_actor(k_actor, config, state_dim, action_dim, bounds.actor)
+    critics = tuple(
+        ddpg.init_critic(k, config, state_dim, action_dim, bounds.critic) for k in (k_q1, k_q2)
+    )
+    actor_opt, critic_opt = ddpg.optimizers(config)
+    return TD3State(
+        actor=actor,
+        critics=critics,
+        actor_target=actor,
+        critic_targets=critics,
+        actor_opt=actor_opt.init(actor),
+        critic_opt=critic_opt.init(critics),
+        updates=jnp.asarray(0, jnp.int32),
+        key=k_noise,
+    )
+
+
+def target(state: TD3State, config: DDPGConfig, batch: Transitions, next_action: Array) -> Array:
+    """y = r + γ (1 - terminated) min_i Qᵢ⁻(s', ``next_action``), (B,)."""
+    q1, q2 = (ddpg.critic_apply(c, batch.next_state, next_action) for c in state.critic_targets)
+    bootstrap = config.gamma * (1.0 - batch.terminated.astype(F32)) * jnp.minimum(q1, q2)
+    return jax.lax.stop_gradient(batch.reward.astype(F32) + bootstrap)
+
+
+def td_errors(state: TD3State, config: DDPGConfig, batch: Transitions) -> Array:
+    """Signed TD errors of critic 1 against the noise-free target y (ã' = π⁻(s')), (B,): what a
+    passive memory's |TD| is refreshed with (no smoothing noise, so it is a function of the
+    networks alone)."""
+    y = target(state, config, batch, ddpg.actor_apply(state.actor_target, batch.next_state))
+    return y - ddpg.critic_apply(state.critics[0], batch.state, batch.action)
+
+
+def update(
+    state: TD3State, config: DDPGConfig, td3: TD3Config, batch: Transitions, weights: Array
+) -> tuple[TD3State, Array, dict[str, Array]]:
+    """One TD3 step on a normalized batch (see the module docstring). Returns (state,
+    max_i |y - Qᵢ(s, a)| (B,), {critic_loss, actor_objective})."""
+    actor_optimizer, critic_optimizer = ddpg.optimizers(config)
+    weights = weights.astype(F32)
+    key, k_smooth = jax.random.split(state.key)
+    updates = state.updates + 1
+
+    noise = td3.target_noise * jax.random.normal(k_smooth, batch.action.shape, F32)
+    noise = jnp.clip(noise, -td3.target_noise_clip, td3.target_noise_clip)
+    next_action = jnp.clip(ddpg.actor_apply(state.actor_target, batch.next_state) + noise, -1, 1)
+    y = target(state, config, batch, next_action)
+
+    def critic_loss(critics: tuple[Params, Params]) -> tuple[Array, Array]:
+        errors = jnp.stack([y - ddpg.critic_apply(c, batch.state, batch.action) for c in critics])
+        return jnp.sum(jnp.mean(weights * errors**2, axis=-1)), errors
+
+    (loss, errors), grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critics)
+    steps, critic_opt = critic_optimizer.update(grads, state.critic_opt, state.critics)
+    critics = optax.apply_updates(state.critics, steps)
+
+    def actor_objective(actor: Params) -> Array:
+        return jnp.mean(
+            ddpg.critic_apply(critics[0], batch.state, ddpg.actor_apply(actor, batch.state))
+        )
+
+    objective, grads = jax.value_and_grad(actor_objective)(state.actor)
+    grads = jax.tree_util.tree_map(jnp.negative, grads)  # ascend Q₁
+    steps, actor_opt = actor_optimizer.update(grads, state.actor_opt, state.actor)
+    actor = optax.apply_updates(state.actor, steps)
+    track = lambda online, old: jax.tree_util.tree_map(  # noqa: E731
+        lambda o, t: config.tau * o + (1.0 - config.tau) * t, online, old
+    )
+
+    # the delayed part: computed every update, kept on every d-th (a select, as vmap makes it)
+    delayed = updates % td3.policy_delay == 0
+    keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
+        lambda n, o: jnp.where(delayed, n, o), new, old
+    )
+    new = TD3State(
+        actor=keep(actor, state.actor),
+        critics=critics,
+        actor_target=keep(track(actor, state.actor_target), state.actor_target),
+        critic_targets=keep(track(critics, state.critic_targets), state.critic_targets),
+        actor_opt=keep(actor_opt, state.actor_opt),
+        critic_opt=critic_opt,
+        updates=updates,
+        key=key,
+    )
+    metrics = {"critic_loss": loss, "actor_objective": objective}
+    return new, jnp.max(jnp.abs(errors), axis=0), metrics
+
+
+@dataclasses.dataclass(frozen=True)
+class TD3:
+    """TD3 as an :class:`~retain.agents.protocol.Agent`: deterministic, so the engine's
+    exploration noise (e.g. ``process="gaussian"``) drives it."""
+
+    config: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
+    td3: TD3Config = dataclasses.field(default_factory=TD3Config)
+
+    name: ClassVar[str] = "td3"
+    deterministic: ClassVar[bool] = True
+
+    def init(self, key: Array, state_dim: int, action_dim: int, inputs: InitBounds) -> TD3State:
+        """:func:`init`."""
+        return init(key, self.config, state_dim, action_dim, inputs)
+
+    def init_inputs(self, state_dim: int, action_dim: int) -> InitBounds:
+        """DDPG's layer bounds (:func:`~retain.agents.ddpg.init_bounds`)."""
+        return ddpg.init_bounds(self.config, state_dim, action_dim)
+
+    def acting(self, state: TD3State) -> Params:
+        """The actor's parameters."""
+        return state.actor
+
+    def policy(self, params: Params, obs: Array) -> Array:
+        """π(s) in [-1, 1]. (..., S) -> (..., A)."""
+        return ddpg.actor_apply(params, obs)
+
+    def explore(self, params: Params, obs: Array, key: Array, scale: Array) -> Array:
+        """The policy's action: the engine adds the exploration noise. (S,) -> (A,)."""
+        return ddpg.actor_apply(params, obs)
+
+    def update(
+        self, state: TD3State, batch: Transitions, weights: Array
+    ) -> tuple[TD3State, Array, dict[str, Array]]:
+        """:func:`update`."""
+        return update(state, self.config, self.td3, batch, weights)
+
+    def td_errors(self, state: TD3State, batch: Transitions) -> Array:
+        """:func:`td_errors`, (B,)."""
+        return td_errors(state, self.config, batch)
+
+    def preactivation(self, params: Params, obs: Array) -> Array:
+        """The actor's output before tanh. (..., S) -> (..., A)."""
+        return ddpg.actor_preactivation(params, obs)

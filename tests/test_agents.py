@@ -1,0 +1,440 @@
+"""TD3 and SAC against independent references written plainly here, in float64, and every
+agent through the engine's seam (the Agent protocol, the registry, the config).
+
+The references share no code with ``retain.agents``: their own networks, critic targets with
+termination masking, losses (gradients by ``jax.grad`` of the losses written here), Adam
+(test_ddpg_reference's) and target updates. What they share is the random draws: the same
+normal variates from the same keys (the key's split is the agent's documented stream), so the
+comparison is of the arithmetic. Tolerances as in test_ddpg_reference: float32 rounding.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from retain.agents import ddpg, sac, td3
+from retain.agents.protocol import Agent, Transitions
+from retain.agents.registry import agent_names, build_agent, register_agent
+from retain.engine.config import TrainConfig
+from retain.engine.driver import run
+from retain.engine.exploration import ExplorationConfig
+from retain.engine.training import train_trials
+from test_ddpg_reference import _assert_close, _np, _zeros_like, actor, adam_step, critic
+
+S, A, B = 2, 3, 16
+CONFIG = ddpg.DDPGConfig(critic_lr=3e-3, actor_lr=2e-3, gamma=0.9, tau=0.05)
+
+
+def _batch(key, terminated_fraction=0.5):
+    keys = jax.random.split(key, 6)
+    s = np.asarray(jax.random.uniform(keys[0], (B, S), minval=-1, maxval=1), np.float64)
+    a = np.asarray(jax.random.uniform(keys[1], (B, A), minval=-0.9, maxval=0.9), np.float64)
+    r = np.asarray(jax.random.normal(keys[2], (B,)), np.float64)
+    s2 = np.asarray(jax.random.uniform(keys[3], (B, S), minval=-1, maxval=1), np.float64)
+    done = np.asarray(jax.random.uniform(keys[4], (B,)) < terminated_fraction, np.float64)
+    w = np.asarray(jax.random.uniform(keys[5], (B,), minval=0.5, maxval=1.5), np.float64)
+    assert 0 < done.sum() < B or terminated_fraction == 0
+    return s, a, r, s2, done, w
+
+
+def _f32(batch):
+    s, a, r, s2, done, w = (jnp.asarray(x, jnp.float32) for x in batch)
+    return Transitions(s, a, r, s2, done), w
+
+
+def _distinct(key, n_out=A):
+    """Networks other than the online ones, as targets after training would be."""
+    fan_in = ddpg.DDPGConfig(last_layer_init="fan_in")
+    k_a, k_1, k_2 = jax.random.split(key, 3)
+    return (
+        ddpg.init_actor(k_a, fan_in, S, n_out),
+        tuple(ddpg.init_critic(k, fan_in, S, A) for k in (k_1, k_2)),
+    )
+
+
+def _track(tau, new, old):
+    return [
+        (tau * nw + (1 - tau) * ow, tau * nb + (1 - tau) * ob)
+        for (nw, nb), (ow, ob) in zip(new, old, strict=True)
+    ]
+
+
+# ------------------------------------------------------------------------------------- TD3
+
+
+def _td3_state(key):
+    state = td3.init(key, CONFIG, S, A, ddpg.init_bounds(CONFIG, S, A))
+    actor_t, critics_t = _distinct(jax.random.fold_in(key, 1))
+    return state._replace(actor_target=actor_t, critic_targets=critics_t)
+
+
+def _td3_reference(state, batch, options, t, moments):
+    """One TD3 update in float64 (module docstring of retain.agents.td3). ``moments``: Adam's
+    (m, v) of the actor and of each critic; returns (actor, critics, actor target, critic
+    targets, moments, max |TD|)."""
+    s, a, r, s2, done, w = batch
+    actor_p, (c1, c2) = _np(state.actor), (_np(state.critics[0]), _np(state.critics[1]))
+    actor_t = _np(state.actor_target)
+    ct1, ct2 = _np(state.critic_targets[0]), _np(state.critic_targets[1])
+    _, k_smooth = jax.random.split(state.key)
+    xi = np.asarray(jax.random.normal(k_smooth, (B, A), jnp.float32), np.float64)
+    noise = np.clip(
+        options.target_noise * xi, -options.target_noise_clip, options.target_noise_clip
+    )
+    with jax.enable_x64(True):
+        a2 = np.clip(np.asarray(actor(actor_t, s2)) + noise, -1.0, 1.0)
+        q_next = np.minimum(np.asarray(critic(ct1, s2, a2)), np.asarray(critic(ct2, s2, a2)))
+        y = r + CONFIG.gamma * (1.0 - done) * q_next
+        td = np.maximum(*(np.abs(y - np.asarray(critic(c, s, a))) for c in (c1, c2)))
+
+        def critic_loss(params):
+            return jnp.mean(w * (y - critic(params, s, a)) ** 2)
+
+        new_critics, critic_moments = [], []
+        for c, (m, v) in zip((c1, c2), moments[1:], strict=True):
+            c_new, m, v = adam_step(c, _np(jax.grad(critic_loss)(c)), m, v, CONFIG.critic_lr, t)
+            new_critics.append(c_new)
+            critic_moments.append((m, v))
+        if t % options.policy_delay:  # the actor and the targets wait
+            return actor_p, new_critics, actor_t, [ct1, ct2], (moments[0], *critic_moments), td
+
+        def actor_loss(params):
+            return -jnp.mean(critic(new_critics[0], s, actor(params, s)))
+
+        # Adam's step count is the actor's own: it steps on every d-th update only
+        actor_new, m, v = adam_step(
+            actor_p, _np(jax.grad(actor_loss)(actor_p)), *moments[0], CONFIG.actor_lr,
+            t // options.policy_delay,
+        )  # fmt: skip
+    tau = CONFIG.tau
+    targets = [_track(tau, c, old) for c, old in zip(new_critics, (ct1, ct2), strict=True)]
+    return (
+        actor_new,
+        new_critics,
+        _track(tau, actor_new, actor_t),
+        targets,
+        ((m, v), *critic_moments),
+        td,
+    )
+
+
+@pytest.mark.parametrize("delay", [1, 2])
+def test_td3_updates_match_the_reference(delay):
+    options = td3.TD3Config(policy_delay=delay)
+    state = _td3_state(jax.random.key(7))
+    moments = [(_zeros_like(_np(state.actor)),) * 2] + [
+        (_zeros_like(_np(c)),) * 2 for c in state.critics
+    ]
+    update = jax.jit(td3.update, static_argnums=(1, 2))
+    for t in (1, 2, 3, 4):
+        batch = _batch(jax.random.key(100 + t))
+        want = _td3_reference(state, batch, options, t, moments)
+        actor_w, critics_w, actor_t_w, critics_t_w, moments, td_w = want
+        state, td_got, _ = update(state, CONFIG, options, *_f32(batch))
+        np.testing.assert_allclose(np.asarray(td_got), td_w, rtol=1e-4, atol=1e-6)
+        for i in range(2):
+            _assert_close(state.critics[i], critics_w[i], f"update {t}: critic", CONFIG.critic_lr)
+            _assert_close(
+                state.critic_targets[i], critics_t_w[i], f"update {t}: critic target",
+                CONFIG.tau * CONFIG.critic_lr,
+            )  # fmt: skip
+        _assert_close(state.actor, actor_w, f"update {t}: actor", CONFIG.actor_lr)
+        _assert_close(
+            state.actor_target, actor_t_w, f"update {t}: actor target", CONFIG.tau * CONFIG.actor_lr
+        )
+        assert int(state.updates) == t
+
+
+def test_td3_holds_its_actor_between_delayed_steps():
+    state = _td3_state(jax.random.key(1))
+    first, _, _ = td3.update(state, CONFIG, td3.TD3Config(), *_f32(_batch(jax.random.key(2))))
+    for old, new in zip(jax.tree.leaves(state.actor), jax.tree.leaves(first.actor), strict=True):
+        np.testing.assert_array_equal(old, new)
+    second, _, _ = td3.update(first, CONFIG, td3.TD3Config(), *_f32(_batch(jax.random.key(3))))
+    assert any(
+        not np.array_equal(o, n)
+        for o, n in zip(jax.tree.leaves(first.actor), jax.tree.leaves(second.actor), strict=True)
+    )
+
+
+def test_td3_td_errors_are_critic_ones_against_the_noise_free_twin_minimum():
+    state = _td3_state(jax.random.key(4))
+    s, a, r, s2, done, _ = _batch(jax.random.key(5))
+    got = td3.td_errors(state, CONFIG, _f32((s, a, r, s2, done, done))[0])
+    with jax.enable_x64(True):
+        a2 = np.asarray(actor(_np(state.actor_target), s2))
+        q_next = np.minimum(*(np.asarray(critic(_np(c), s2, a2)) for c in state.critic_targets))
+        want = (
+            r + CONFIG.gamma * (1 - done) * q_next - np.asarray(critic(_np(state.critics[0]), s, a))
+        )
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-6)
+
+
+# ------------------------------------------------------------------------------------- SAC
+
+
+def gaussian_head(params, s):
+    """(μ, log σ clipped to [-20, 2]) of an MLP with a linear 2A output, written out."""
+    h = s
+    for w, b in params[:-1]:
+        h = jnp.maximum(h @ w + b, 0.0)
+    w, b = params[-1]
+    out = h @ w + b
+    return out[:, :A], jnp.clip(out[:, A:], -20.0, 2.0)
+
+
+def tanh_gaussian_log_density(mean, log_std, u):
+    """log of the density of a = tanh(u), u ~ N(μ, σ²), by the change of variables written
+    directly: log Π N(uᵢ; μᵢ, σᵢ) - log Π (1 - tanh(uᵢ)²)."""
+    std = jnp.exp(log_std)
+    normal = jnp.exp(-0.5 * ((u - mean) / std) ** 2) / (std * jnp.sqrt(2 * jnp.pi))
+    return jnp.sum(jnp.log(normal) - jnp.log(1.0 - jnp.tanh(u) ** 2), axis=-1)
+
+
+def test_sac_log_probability_is_the_tanh_gaussian_density():
+    keys = jax.random.split(jax.random.key(0), 3)
+    mean = jax.random.normal(keys[0], (64, A)) * 2
+    log_std = jax.random.uniform(keys[1], (64, A), minval=-2.0, maxval=1.0)
+    u = mean + jnp.exp(log_std) * jax.random.normal(keys[2], (64, A))
+    got = np.asarray(sac.log_prob(mean, log_std, u))
+    with jax.enable_x64(True):
+        want = np.asarray(
+            tanh_gaussian_log_density(*(np.asarray(x, np.float64) for x in (mean, log_std, u)))
+        )
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    # and it integrates to 1 over the action interval (A = 1, by quadrature in a)
+    a = np.linspace(-1 + 1e-7, 1 - 1e-7, 200001)
+    density = np.exp(
+        np.asarray(
+            sac.log_prob(
+                jnp.full((a.size, 1), 0.3), jnp.full((a.size, 1), -0.5), jnp.arctanh(a)[:, None]
+            )
+        )
+    )
+    assert np.trapezoid(density, a) == pytest.approx(1.0, abs=2e-3)
+
+
+def _sac_state(key, options):
+    state = sac.init(key, CONFIG, options, S, A, ddpg.init_bounds(CONFIG, S, A))
+    _, critics_t = _distinct(jax.random.fold_in(key, 1))
+    return state._replace(critic_targets=critics_t, log_temperature=jnp.float32(math.log(0.3)))
+
+
+def _sac_reference(state, batch, options, t, moments):
+    """One SAC update in float64 (module docstring of retain.agents.sac)."""
+    s, a, r, s2, done, w = batch
+    actor_p = _np(state.actor)
+    c1, c2 = _np(state.critics[0]), _np(state.critics[1])
+    ct1, ct2 = _np(state.critic_targets[0]), _np(state.critic_targets[1])
+    log_alpha = float(state.log_temperature)
+    _, k_pi, k_next = jax.random.split(state.key, 3)
+    xi = np.asarray(jax.random.normal(k_pi, (B, A), jnp.float32), np.float64)
+    xi2 = np.asarray(jax.random.normal(k_next, (B, A), jnp.float32), np.float64)
+    entropy = -A if options.target_entropy is None else options.target_entropy
+    alpha = math.exp(log_alpha)
+    with jax.enable_x64(True):
+
+        def draw(params, obs, noise):
+            mean, log_std = gaussian_head(params, obs)
+            u = mean + jnp.exp(log_std) * noise
+            return jnp.tanh(u), tanh_gaussian_log_density(mean, log_std, u)
+
+        _, log_pi = draw(actor_p, s, xi)
+        g_alpha = -float(np.mean(np.asarray(log_pi) + entropy))  # d/d log α of the loss
+        m_a, v_a = moments[3]
+        [(new_log_alpha, _)], [(m_a, _)], [(v_a, _)] = adam_step(
+            [(np.float64(log_alpha), np.float64(0))], [(g_alpha, 0.0)], [(m_a, 0.0)],
+            [(v_a, 0.0)], options.temperature_lr, t,
+        )  # fmt: skip
+        a2, log_pi2 = draw(actor_p, s2, xi2)
+        q_next = np.minimum(np.asarray(critic(ct1, s2, a2)), np.asarray(critic(ct2, s2, a2)))
+        y = r + CONFIG.gamma * (1.0 - done) * (q_next - alpha * np.asarray(log_pi2))
+        td = np.maximum(*(np.abs(y - np.asarray(critic(c, s, a))) for c in (c1, c2)))
+
+        def critic_loss(params):
+            return 0.5 * jnp.mean(w * (y - critic(params, s, a)) ** 2)
+
+        new_critics, critic_moments = [], []
+        for c, (m, v) in zip((c1, c2), moments[1:3], strict=True):
+            c_new, m, v = adam_step(c, _np(jax.grad(critic_loss)(c)), m, v, CONFIG.critic_lr, t)
+            new_critics.append(c_new)
+            critic_moments.append((m, v))
+
+        def actor_loss(params):
+            action, logp = draw(params, s, xi)
+            q = jnp.minimum(critic(new_critics[0], s, action), critic(new_critics[1], s, action))
+            return jnp.mean(alpha * logp - q)
+
+        actor_new, m, v = adam_step(
+            actor_p, _np(jax.grad(actor_loss)(actor_p)), *moments[0], CONFIG.actor_lr, t
+        )
+    targets = [_track(CONFIG.tau, c, old) for c, old in zip(new_critics, (ct1, ct2), strict=True)]
+    return actor_new, new_critics, targets, new_log_alpha, ((m, v), *critic_moments, (m_a, v_a)), td
+
+
+@pytest.mark.parametrize("target_entropy", [None, -0.5])
+def test_sac_updates_match_the_reference(target_entropy):
+    options = sac.SACConfig(temperature_lr=1e-2, target_entropy=target_entropy)
+    state = _sac_state(jax.random.key(7), options)
+    moments = [(_zeros_like(_np(state.actor)),) * 2]
+    moments += [(_zeros_like(_np(c)),) * 2 for c in state.critics] + [(0.0, 0.0)]
+    update = jax.jit(sac.update, static_argnums=(1, 2))
+    for t in (1, 2, 3):
+        batch = _batch(jax.random.key(200 + t))
+        actor_w, critics_w, targets_w, log_alpha_w, moments, td_w = _sac_reference(
+            state, batch, options, t, moments
+        )
+        state, td_got, _ = update(state, CONFIG, options, *_f32(batch))
+        np.testing.assert_allclose(np.asarray(td_got), td_w, rtol=1e-4, atol=1e-5)
+        assert float(state.log_temperature) == pytest.approx(
+            log_alpha_w, abs=0.01 * options.temperature_lr
+        )
+        for i in range(2):
+            _assert_close(state.critics[i], critics_w[i], f"update {t}: critic", CONFIG.critic_lr)
+            _assert_close(
+                state.critic_targets[i], targets_w[i], f"update {t}: critic target",
+                CONFIG.tau * CONFIG.critic_lr,
+            )  # fmt: skip
+        _assert_close(state.actor, actor_w, f"update {t}: actor", CONFIG.actor_lr)
+
+
+def test_sac_explores_around_its_mean_and_narrows_with_the_scale():
+    agent = sac.SAC(CONFIG)
+    state = agent.init(jax.random.key(0), S, A, agent.init_inputs(S, A))
+    obs = jnp.asarray([[0.2, -0.4]], jnp.float32)
+    keys = jax.random.split(jax.random.key(1), 4000)
+    draws = {
+        scale: np.asarray(
+            jax.vmap(lambda k, sc=scale: agent.explore(state.actor, obs[0], k, sc))(keys)
+        )
+        for scale in (0.0, 0.3, 1.0)
+    }
+    mean = np.asarray(agent.policy(state.actor, obs))[0]
+    np.testing.assert_array_equal(draws[0.0], np.broadcast_to(mean, draws[0.0].shape))
+    assert 0 < draws[0.3].std(axis=0).min() < draws[1.0].std(axis=0).min()
+    assert np.all(np.abs(draws[1.0]) < 1)
+    # at scale 1 the draws follow the density log_prob computes (A = 3: one axis's marginal)
+    mu, log_std = (np.asarray(x)[0] for x in sac.gaussian(state.actor, obs))
+    u = np.arctanh(draws[1.0])
+    np.testing.assert_allclose(u.mean(axis=0), mu, atol=4 * np.exp(log_std).max() / np.sqrt(4000))
+
+
+# ------------------------------------------------------------------------ the seam
+
+
+@pytest.mark.parametrize("name", ["ddpg", "td3", "sac"])
+def test_every_built_in_agent_meets_the_protocol(name):
+    agent = build_agent(name, TrainConfig(agent=name))
+    assert isinstance(agent, Agent) and agent.name == name
+    state = agent.init(jax.random.key(0), S, A, agent.init_inputs(S, A))
+    obs = jnp.zeros((5, S), jnp.float32)
+    assert agent.policy(agent.acting(state), obs).shape == (5, A)
+    action = agent.explore(agent.acting(state), obs[0], jax.random.key(1), jnp.float32(1.0))
+    assert action.shape == (A,) and np.all(np.abs(np.asarray(action)) <= 1)
+    batch, w = _f32(_batch(jax.random.key(2)))
+    new, td, metrics = agent.update(state, batch, w)
+    assert td.shape == (B,) and np.all(np.asarray(td) >= 0)
+    assert jax.tree.structure(new) == jax.tree.structure(state)
+    assert agent.td_errors(new, batch).shape == (B,)
+    assert all(np.ndim(v) == 0 for v in metrics.values())
+
+
+def test_agent_configs_refuse_what_they_would_ignore():
+    with pytest.raises(ValueError, match=r"unknown agent 'ppo'.*'ddpg', 'sac', 'td3'"):
+        TrainConfig(agent="ppo")
+    with pytest.raises(ValueError, match="td3 options are read only with agent='td3'"):
+        TrainConfig(agent="ddpg", td3=td3.TD3Config(policy_delay=3))
+    with pytest.raises(ValueError, match="sac options are read only with agent='sac'"):
+        TrainConfig(agent="td3", sac=sac.SACConfig(init_temperature=0.1))
+    with pytest.raises(ValueError, match=r"agent='sac' samples its own.*process, sigma"):
+        TrainConfig(agent="sac", exploration=ExplorationConfig(process="gaussian", sigma=0.1))
+    with pytest.raises(ValueError, match="td3 policy_delay"):
+        td3.TD3Config(policy_delay=0)
+    with pytest.raises(ValueError, match="sac init_temperature"):
+        sac.SACConfig(init_temperature=0.0)
+    TrainConfig(agent="sac", exploration=ExplorationConfig(decay=0.99))  # the schedule is read
+
+
+def test_configs_round_trip_and_ddpg_keeps_its_dict():
+    ddpg_dict = TrainConfig().to_dict()
+    assert not {"agent", "td3", "sac"} & set(ddpg_dict)  # config.json and job ids unchanged
+    for config in (
+        TrainConfig(agent="td3", td3=td3.TD3Config(target_noise=0.1)),
+        TrainConfig(agent="sac", sac=sac.SACConfig(target_entropy=-1.0)),
+    ):
+        assert TrainConfig.from_dict(config.to_dict()) == config
+    assert TrainConfig.from_dict(ddpg_dict) == TrainConfig()
+
+
+@pytest.mark.parametrize(
+    "agent, extra",
+    [
+        ("td3", {"exploration": ExplorationConfig(process="gaussian", sigma=0.1)}),
+        ("sac", {"memory": "tde", "sampling": "prioritized", "passive": True}),
+        ("td3", {"memory": "hypothetical"}),
+    ],
+    ids=["td3-gaussian", "sac-prioritized-passive", "td3-hypothetical"],
+)
+def test_the_staged_driver_runs_the_single_programs_algorithm_for_every_agent(agent, extra):
+    """The driver's stages and the one-program ``train_trials`` compute the same trial. For
+    DDPG they give the same bits (test_engine, the goldens); for TD3 and SAC XLA rounds the
+    two compilations of the updates differently (measured: 1 to 2 values of 14 differ, by one
+    float32 ulp, at 4 episodes), so here they agree to float32 rounding."""
+    config = TrainConfig(agent=agent, trials=2, episodes=4, eval_every=2, steps=30, **extra)
+    staged = run(config, progress=False)
+    single = train_trials(config)
+    for field in ("task", "generalization", "train_reward", "saturation"):
+        np.testing.assert_allclose(
+            getattr(staged, field), np.asarray(getattr(single, field)), rtol=1e-5, atol=1e-6
+        )
+    assert np.isnan(staged.saturation).all() == (agent == "sac")
+
+
+def test_agents_learn_differently_and_reproduce_from_the_seed():
+    results = {
+        a: run(TrainConfig(agent=a, trials=2, episodes=4, eval_every=2, steps=30), progress=False)
+        for a in ("ddpg", "td3", "sac")
+    }
+    assert not np.array_equal(results["ddpg"].task[:, -1], results["td3"].task[:, -1])
+    assert not np.array_equal(results["td3"].task[:, -1], results["sac"].task[:, -1])
+    again = run(
+        TrainConfig(agent="sac", trials=2, episodes=4, eval_every=2, steps=30), progress=False
+    )
+    np.testing.assert_array_equal(again.task, results["sac"].task)
+    np.testing.assert_array_equal(again.train_reward, results["sac"].train_reward)
+
+
+@dataclasses.dataclass(frozen=True)
+class _FrozenDDPG(ddpg.DDPG):
+    """A user's agent variant: DDPG whose updates compute everything and keep nothing,
+    registered by name, with no edit to the engine or the config."""
+
+    def update(self, state, batch, weights):
+        _, td, metrics = super().update(state, batch, weights)
+        return state, td, metrics
+
+
+register_agent("test-frozen-ddpg", lambda config: _FrozenDDPG(config.ddpg))
+
+
+def _not_an_agent(config):
+    return object()
+
+
+def test_a_registered_agent_is_a_name_of_the_config_and_the_engine():
+    assert "test-frozen-ddpg" in agent_names()
+    with pytest.raises(ValueError, match="taken"):
+        register_agent("test-frozen-ddpg", lambda config: ddpg.DDPG(config.ddpg))
+    config = TrainConfig(agent="test-frozen-ddpg", trials=1, episodes=2, eval_every=1, steps=20)
+    result = run(config, progress=False)
+    # it never learns: every evaluation is the untrained policy's
+    np.testing.assert_array_equal(result.task[:, 0], result.task[:, -1])
+    register_agent("test-not-an-agent", _not_an_agent)
+    with pytest.raises(ValueError, match="lacks the Agent protocol"):
+        TrainConfig(agent="test-not-an-agent")

@@ -1,0 +1,112 @@
+"""The gymnax adapter (retain[gymnax]) against gymnax's own step and Gymnasium's, its
+terminations against truncations, and the agents training on it."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from retain.engine.config import TrainConfig
+from retain.engine.driver import run
+
+gymnax = pytest.importorskip("gymnax", reason="the gymnax extra is not installed")
+from retain.envs.gymnax_tasks import GYMNAX_TASKS, GymnaxTask  # noqa: E402
+
+#: Per gymnax task: the Gymnasium id, and how its float64 state is set from the adapter's.
+GYMNASIUM = {
+    "Pendulum-v1": ("Pendulum-v1", lambda s: np.array([s.theta, s.theta_dot], np.float64)),
+    "MountainCarContinuous-v0": (
+        "MountainCarContinuous-v0",
+        lambda s: np.array([s.position, s.velocity], np.float64),
+    ),
+}
+
+
+def _random_steps(task: GymnaxTask, n: int, seed: int = 0):
+    """n steps of the adapter from a reset under random actions (reset again whenever the
+    episode ends), in the engine's x64 mode: states before, actions, and the step's outputs."""
+    box = task.action_box
+    low, high = np.asarray(box.low, np.float32), np.asarray(box.high, np.float32)
+
+    def body(carry, key):
+        state = carry
+        k_act, k_step, k_reset = jax.random.split(key, 3)
+        action = jax.random.uniform(k_act, low.shape, jnp.float32, low, high)
+        out = task.step(k_step, state, action)
+        ended = out[3] | out[4]
+        fresh, _ = task.reset(k_reset)
+        following = jax.tree.map(lambda f, o: jnp.where(ended, f, o), fresh, out[0])
+        return following, (state, action, out)
+
+    with jax.enable_x64(True):
+        start, _ = task.reset(jax.random.key(seed))
+        _, trace = jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(1), n)))(
+            start
+        )
+    return trace
+
+
+@pytest.mark.parametrize("env_id", GYMNAX_TASKS)
+def test_the_gymnax_adapter_steps_as_gymnax_and_gymnasium_do(env_id):
+    task = GymnaxTask(env_id)
+    states, actions, (next_states, obs, rewards, terminated, truncated) = _random_steps(task, 1000)
+    env, params = gymnax.make(env_id)
+    # gymnax's own step_env (float32, no x64), from the same states
+    mine = [*jax.tree.leaves(next_states), obs, rewards]
+    theirs = jax.vmap(lambda s, a: env.step_env(jax.random.key(0), s, a, params))(states, actions)
+    theirs = [*jax.tree.leaves(theirs[1]), theirs[0], theirs[2]]
+    gap_gymnax = max(
+        float(np.max(np.abs(np.asarray(m, np.float64) - np.asarray(t, np.float64))))
+        for m, t in zip(mine, theirs, strict=True)
+    )
+    # Gymnasium's float64 step, from the same states
+    gym_id, set_state = GYMNASIUM[env_id]
+    reference = gym.make(gym_id).unwrapped
+    reference.reset(seed=0)
+    gap_obs = gap_reward = 0.0
+    for i in range(len(rewards)):
+        reference.state = set_state(jax.tree.map(lambda x, i=i: np.asarray(x[i]), states))
+        want_obs, want_reward, want_terminated, _, _ = reference.step(np.asarray(actions[i]))
+        gap_obs = max(gap_obs, float(np.max(np.abs(np.asarray(obs[i]) - want_obs))))
+        gap_reward = max(gap_reward, abs(float(rewards[i]) - float(want_reward)))
+        assert bool(terminated[i]) == bool(want_terminated)
+    print(f"{env_id}: max |diff| vs gymnax {gap_gymnax:.2e}; vs Gymnasium obs {gap_obs:.2e}, "
+          f"reward {gap_reward:.2e}")  # fmt: skip
+    # the engine's x64 mode rounds a few of gymnax's float32 steps by an ulp (its constants,
+    # e.g. π, enter as float64 before the cast): measured 9.5e-7 on values up to 8
+    scale = 1 + max(float(np.max(np.abs(np.asarray(t, np.float64)))) for t in theirs)
+    assert gap_gymnax <= 2 * np.finfo(np.float32).eps * scale
+    assert gap_obs < 1e-5 * (1 + np.max(np.abs(np.asarray(obs))))
+    assert gap_reward < 1e-4
+    # truncation is gymnax's step limit; termination only MountainCar's goal
+    np.testing.assert_array_equal(
+        np.asarray(truncated), np.asarray(next_states.time) >= task.max_steps
+    )
+    assert not np.any(np.asarray(terminated) & np.asarray(truncated))
+
+
+def test_mountain_car_terminates_at_the_goal_even_on_its_last_step():
+    task = GymnaxTask("MountainCarContinuous-v0")
+    with jax.enable_x64(True):
+        state, _ = task.reset(jax.random.key(0))
+        at_goal = state.replace(position=jnp.float32(0.449), velocity=jnp.float32(0.05))
+        for time, want_truncated in ((3, False), (task.max_steps - 1, True)):
+            out = task.step(jax.random.key(1), at_goal.replace(time=jnp.int32(time)), jnp.ones(1))
+            assert bool(out[3]) and bool(out[4]) == want_truncated
+            assert float(out[2]) == pytest.approx(100 - 0.1, abs=1e-4)
+        stuck = state.replace(time=jnp.int32(task.max_steps - 1))
+        out = task.step(jax.random.key(1), stuck, jnp.zeros(1))
+        assert not bool(out[3]) and bool(out[4])
+
+
+@pytest.mark.parametrize("agent", ["td3", "sac"])
+def test_agents_train_on_gymnax_tasks(agent):
+    config = TrainConfig(
+        agent=agent, task="gymnax/Pendulum-v1", trials=2, episodes=2, eval_every=1, steps=50
+    )
+    result = run(config, progress=False)
+    assert result.task.shape == (2, 3) and np.all(np.isfinite(result.task))
+    assert np.all(result.task < 0)  # Pendulum-v1's reward is a cost

@@ -1,0 +1,116 @@
+"""Episodic tasks through the engine: resets, terminations against truncations, evaluation on
+held-out resets, and the gymnax adapter against gymnax's own step and Gymnasium's."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from retain.box import Box
+from retain.engine import training
+from retain.engine.config import TrainConfig
+from retain.engine.driver import run
+from retain.engine.exploration import ExplorationConfig
+from retain.envs.registry import register_task, task_names
+from retain.envs.task import EVALUATION_RESETS, EpisodicTask, has_model
+
+
+@dataclasses.dataclass(frozen=True)
+class Track:
+    """A double integrator on a track: x'' = u, a reset at x ~ U(-0.5, 0.5) at rest, and the
+    episode terminates (reward -10) when the cart leaves |x| < 1."""
+
+    dt: float = 0.1
+
+    name: ClassVar[str] = "test-track"
+
+    @property
+    def state_box(self) -> Box:
+        return Box((-1.0, -2.0), (1.0, 2.0))
+
+    @property
+    def action_box(self) -> Box:
+        return Box((-1.0,), (1.0,))
+
+    def reset(self, key):
+        state = {"x": jax.random.uniform(key, (), jnp.float32, -0.5, 0.5), "v": jnp.float32(0.0)}
+        return state, jnp.stack([state["x"], state["v"]])
+
+    def step(self, key, state, action):
+        v = state["v"] + self.dt * action[0]
+        x = state["x"] + self.dt * v
+        terminated = jnp.abs(x) >= 1.0
+        reward = jnp.where(terminated, -10.0, -(x**2) - 0.1 * action[0] ** 2).astype(jnp.float32)
+        return {"x": x, "v": v}, jnp.stack([x, v]), reward, terminated, jnp.asarray(False)
+
+
+register_task(Track)
+
+
+def _config(**changes) -> TrainConfig:
+    values = {"trials": 2, "episodes": 4, "eval_every": 2, "steps": 100} | changes
+    return TrainConfig(task="test-track", **values)
+
+
+def test_an_episodic_task_is_a_registered_name_without_a_model():
+    assert "test-track" in task_names()
+    task = _config().params
+    assert isinstance(task, EpisodicTask) and not has_model(task)
+    assert training.evaluation_episodes(task) == sum(EVALUATION_RESETS)
+    with pytest.raises(ValueError, match=r"memory='hypothetical'.*task='test-track' has none"):
+        _config(memory="hypothetical")
+    with pytest.raises(ValueError, match="substeps belongs to the magman and pendulum"):
+        _config(substeps=4)
+    with pytest.raises(ValueError, match=r"n_coils.*belong to the Magman task"):
+        _config(n_coils=2)
+    with pytest.raises(ValueError, match=r"unknown task 'cartpole'; choose one of \[.*'magman'"):
+        TrainConfig(task="cartpole")
+
+
+def test_the_rollout_resets_on_termination_and_keeps_the_true_next_observation():
+    # wide Gaussian noise: the cart leaves the track several times in 400 steps
+    noise = ExplorationConfig(process="gaussian", sigma=1.0, decay=1.0)
+    config = _config(steps=400, exploration=noise)
+    with jax.enable_x64(True):
+        trial = training.init_trial(config, jax.random.key(0))
+        episode, reward, _ = jax.jit(lambda t, k: training.rollout(config, t, k))(
+            trial, jax.random.key(1)
+        )
+    state, next_state = np.asarray(episode.state), np.asarray(episode.next_state)
+    terminated, rewards = np.asarray(episode.terminated), np.asarray(episode.reward)
+    assert terminated.sum() >= 2, "the test needs terminations"
+    np.testing.assert_array_equal(np.abs(next_state[terminated, 0]) >= 1.0, True)  # true next
+    np.testing.assert_array_equal(rewards[terminated], -10.0)
+    after = np.flatnonzero(terminated[:-1]) + 1  # a reset follows each termination
+    assert np.all(np.abs(state[after, 0]) <= 0.5) and np.all(state[after, 1] == 0.0)
+    chained = np.flatnonzero(~terminated[:-1])
+    np.testing.assert_array_equal(state[chained + 1], next_state[chained])
+    assert float(reward) == pytest.approx(rewards.mean(), rel=1e-6)
+
+
+def test_training_stores_terminations_and_evaluates_on_held_out_resets():
+    config = _config(memory="dual", exploration=ExplorationConfig(process="gaussian", sigma=1.0))
+    result = run(config, progress=False)
+    assert result.task.shape == (2, 3) and np.all(result.task <= 0)
+    # the untrained evaluation depends on the networks only, not on the trial's resets
+    with jax.enable_x64(True):
+        trial = training.init_trial(config, jax.random.key(5))
+        actor = training.setup(config).agent.acting(trial.agent)
+        first = training.evaluate(config, actor)
+        again = training.evaluate(config, actor)
+    assert [float(x) for x in first[:2]] == [float(x) for x in again[:2]]
+    assert float(first[0]) != float(first[1])  # task and generalization resets differ
+
+
+def test_the_reference_refuses_a_task_without_a_model(capsys):
+    from retain.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["optimal", "--task", "test-track"])
+    assert stop.value.code == 2
+    assert "task 'test-track' has none (magman and pendulum do)" in capsys.readouterr().err
