@@ -26,6 +26,7 @@ SECTIONS = [
     ("retain.envs.pendulum", "The pendulum swing-up: pure JAX dynamics, Gymnasium env."),
     ("retain.envs.task", "ControlTask and EpisodicTask: what the engine needs of a task."),
     ("retain.envs.registry", "Tasks by name: the built-in ones and register_task."),
+    ("retain.envs.env", "TaskEnv: one Gymnasium env over any task."),
     (
         "retain.envs.gymnax_tasks",
         "gymnax's continuous tasks as episodic tasks (extra: retain[gymnax]).",

@@ -110,3 +110,24 @@ def test_agents_train_on_gymnax_tasks(agent):
     result = run(config, progress=False)
     assert result.task.shape == (2, 3) and np.all(np.isfinite(result.task))
     assert np.all(result.task < 0)  # Pendulum-v1's reward is a cost
+
+
+@pytest.mark.parametrize("name", ["gymnax/Pendulum-v1", "gymnax/MountainCarContinuous-v0"])
+def test_task_env_is_a_gymnasium_env_over_a_gymnax_task(name):
+    from gymnasium.utils.env_checker import check_env
+
+    from retain.envs.env import TaskEnv
+    from retain.envs.registry import task_params
+
+    env = TaskEnv(task_params(name), max_steps=50)
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=3)
+    again, _ = TaskEnv(task_params(name), max_steps=50).reset(seed=3)
+    np.testing.assert_array_equal(obs, again)  # seeded resets
+    steps, done = 0, False
+    while not done:
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        steps, done = steps + 1, terminated or truncated
+    assert steps <= 50 and (terminated or steps == 50)
+    with pytest.raises(ValueError, match="outside the action box"):
+        env.step(env.action_space.high * 2)

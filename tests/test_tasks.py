@@ -114,3 +114,24 @@ def test_the_reference_refuses_a_task_without_a_model(capsys):
         main(["optimal", "--task", "test-track"])
     assert stop.value.code == 2
     assert "task 'test-track' has none (magman and pendulum do)" in capsys.readouterr().err
+
+
+def test_task_env_runs_an_episodic_task_and_a_model_task():
+    from gymnasium.utils.env_checker import check_env
+
+    from retain.envs.env import TaskEnv
+    from retain.envs.magman import MagmanParams
+
+    env = TaskEnv(Track(), max_steps=500)
+    check_env(env, skip_render_check=True)
+    env.reset(seed=0)
+    for _ in range(500):  # full thrust one way: the cart leaves the track, a termination
+        _, reward, terminated, truncated, _ = env.step(np.ones(1, np.float32))
+        if terminated or truncated:
+            break
+    assert terminated and not truncated and reward == -10.0
+    magman = TaskEnv(MagmanParams(), max_steps=20)
+    obs, _ = magman.reset(seed=0)
+    np.testing.assert_array_equal(obs, np.asarray(MagmanParams().task_start, np.float32))
+    with pytest.raises(ValueError, match="needs a ControlTask or an EpisodicTask"):
+        TaskEnv(object())

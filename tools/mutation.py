@@ -65,6 +65,7 @@ LEARNER_TESTS = ("tests/test_ddpg_reference.py", "tests/test_learning.py")
 #: training.py's rollout and update, not its set-up, stage plumbing or the pure API's wrappers
 ROLLOUT_AND_UPDATE = ("policy", "saturation", "evaluate", "rollout", "_rollout", "normalized")
 ROLLOUT_AND_UPDATE += ("act", "learn", "_learn", "update")
+ROLLOUT_AND_UPDATE += ("_exploring", "_episodic_rollout", "_evaluate_resets")
 GROUPS = (
     Group("retention", "src/retain/memory/retention.py", MEMORY_TESTS),
     Group("sampling", "src/retain/memory/sampling.py", MEMORY_TESTS),

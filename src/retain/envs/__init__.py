@@ -1,14 +1,15 @@
 """Environments: the magnetic manipulator and the pendulum swing-up, as pure JAX dynamics and as
-Gymnasium (vector) envs."""
+Gymnasium (vector) envs; gymnax's tasks (retain[gymnax]); one Gymnasium env over any task."""
 
 import gymnasium as gym
 
 from retain.envs import magman, pendulum
+from retain.envs.env import TaskEnv
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv, MagmanParams
 from retain.envs.pendulum import PendulumParams, PendulumSwingupEnv
 from retain.envs.planner import MPCConfig, ReferenceResult, reference
 from retain.envs.registry import register_task, task_names, task_params
-from retain.envs.task import ControlTask
+from retain.envs.task import ControlTask, EpisodicTask
 from retain.envs.vector import (
     EnvState,
     FunctionalEnv,
@@ -46,6 +47,7 @@ __all__ = [
     "PENDULUM_ENV_ID",
     "TASK_START",
     "ControlTask",
+    "EpisodicTask",
     "EnvState",
     "FunctionalEnv",
     "FunctionalMagman",
@@ -57,6 +59,7 @@ __all__ = [
     "PendulumSwingupEnv",
     "PendulumSwingupVectorEnv",
     "ReferenceResult",
+    "TaskEnv",
     "TaskVectorEnv",
     "UnboundedObservation",
     "magman",
