@@ -33,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 from scipy import stats
 
+from retain.agents.ddpg import DDPGConfig
 from retain.engine.config import TrainConfig
 from retain.engine.driver import run
 from retain.engine.exploration import ExplorationConfig
@@ -57,7 +58,21 @@ def interval(values: np.ndarray) -> str:
     return f"{values.mean():+.4f} ± {half:.4f}"
 
 
-def engine(task: str, agent: str, episodes: int, trials: int) -> None:
+#: The learner settings of SB3's TD3 and SAC (sizes, rates, τ, one update of 256 per step),
+#: with the engine's γ = 0.95: ``--sb3-settings`` gives the engine SB3's learning budget.
+SB3_SETTINGS = {
+    "td3": DDPGConfig(
+        actor_hidden=(400, 300), critic_state_hidden=400, critic_hidden=(300,), actor_lr=1e-3,
+        critic_lr=1e-3, tau=0.005, batch_size=256, updates_per_episode=STEPS,
+    ),
+    "sac": DDPGConfig(
+        actor_hidden=(256, 256), critic_state_hidden=256, critic_hidden=(256,), actor_lr=3e-4,
+        critic_lr=3e-4, tau=0.005, batch_size=256, updates_per_episode=STEPS,
+    ),
+}  # fmt: skip
+
+
+def engine(task: str, agent: str, episodes: int, trials: int, sb3_settings: bool) -> None:
     """Train ``agent`` in the engine twice (cold, then with its programs compiled)."""
     config = TrainConfig(
         agent=agent,
@@ -67,6 +82,7 @@ def engine(task: str, agent: str, episodes: int, trials: int) -> None:
         eval_every=episodes,
         steps=STEPS,
         exploration=EXPLORATION[agent],
+        ddpg=SB3_SETTINGS[agent] if sb3_settings else DDPGConfig(),
     )
     times = []
     for _ in range(2):
@@ -74,7 +90,8 @@ def engine(task: str, agent: str, episodes: int, trials: int) -> None:
         times.append(result.seconds)
     trial_steps = trials * episodes * STEPS
     print(
-        f"engine {agent:<5} task {interval(result.task[:, -1])}  "
+        f"engine {agent:<5}{' (SB3 settings)' if sb3_settings else ''} "
+        f"task {interval(result.task[:, -1])}  "
         f"generalization {interval(result.generalization[:, -1])}  "
         f"{trials} trials in {times[0]:.0f} s cold / {times[1]:.0f} s warm: "
         f"{trial_steps / times[0]:,.0f} / {trial_steps / times[1]:,.0f} trial-steps/s",
@@ -131,10 +148,19 @@ def main() -> None:
     parser.add_argument("--sb3-seeds", type=int, default=3, help="SB3 runs (0: none)")
     parser.add_argument("--agents", nargs="+", default=["ddpg", "td3", "sac"])
     parser.add_argument("--task", choices=sorted(SB3_ENV), default="gymnax/Pendulum-v1")
+    parser.add_argument(
+        "--sb3-settings",
+        action="store_true",
+        help="also the engine with SB3's sizes and one update of 256 per step: SB3's learning "
+        "budget, 32x the engine's default samples (estimated 1.9e14 FLOPs for TD3's 10 trials: "
+        "hours on a 2-core CPU; meant for a GPU)",
+    )
     args = parser.parse_args()
     print(f"{args.task}, {args.episodes} x {STEPS} steps per trial, reward per step")
     for agent in args.agents:
-        engine(args.task, agent, args.episodes, args.trials)
+        engine(args.task, agent, args.episodes, args.trials, False)
+        if args.sb3_settings and agent in SB3_SETTINGS:
+            engine(args.task, agent, args.episodes, args.trials, True)
     if args.sb3_seeds:
         for agent in ("td3", "sac"):
             if agent in args.agents:
