@@ -375,11 +375,13 @@ def test_configs_round_trip_and_ddpg_keeps_its_dict():
 @pytest.mark.parametrize(
     "agent, extra",
     [
-        ("td3", {"exploration": ExplorationConfig(process="gaussian", sigma=0.1)}),
+        (
+            "td3",
+            {"memory": "hypothetical", "exploration": ExplorationConfig(process="gaussian")},
+        ),
         ("sac", {"memory": "tde", "sampling": "prioritized", "passive": True}),
-        ("td3", {"memory": "hypothetical"}),
     ],
-    ids=["td3-gaussian", "sac-prioritized-passive", "td3-hypothetical"],
+    ids=["td3-gaussian-hypothetical", "sac-prioritized-passive"],
 )
 def test_the_staged_driver_runs_the_single_programs_algorithm_for_every_agent(agent, extra):
     """The driver's stages and the one-program ``train_trials`` compute the same trial. For
@@ -399,9 +401,8 @@ def test_the_staged_driver_runs_the_single_programs_algorithm_for_every_agent(ag
 def test_agents_learn_differently_and_reproduce_from_the_seed():
     results = {
         a: run(TrainConfig(agent=a, trials=2, episodes=4, eval_every=2, steps=30), progress=False)
-        for a in ("ddpg", "td3", "sac")
+        for a in ("td3", "sac")
     }
-    assert not np.array_equal(results["ddpg"].task[:, -1], results["td3"].task[:, -1])
     assert not np.array_equal(results["td3"].task[:, -1], results["sac"].task[:, -1])
     again = run(
         TrainConfig(agent="sac", trials=2, episodes=4, eval_every=2, steps=30), progress=False

@@ -102,11 +102,12 @@ def test_mountain_car_terminates_at_the_goal_even_on_its_last_step():
         assert not bool(out[3]) and bool(out[4])
 
 
-@pytest.mark.parametrize("agent", ["td3", "sac"])
-def test_agents_train_on_gymnax_tasks(agent):
+def test_td3_trains_on_a_gymnax_task_with_both_memories():
+    # SAC trains on gymnax/Pendulum-v1 in test_learning.py
     config = TrainConfig(
-        agent=agent, task="gymnax/Pendulum-v1", trials=2, episodes=2, eval_every=1, steps=50
-    )
+        agent="td3", task="gymnax/Pendulum-v1", memory="dual", trials=2, episodes=2,
+        eval_every=1, steps=50,
+    )  # fmt: skip
     result = run(config, progress=False)
     assert result.task.shape == (2, 3) and np.all(np.isfinite(result.task))
     assert np.all(result.task < 0)  # Pendulum-v1's reward is a cost
