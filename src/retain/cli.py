@@ -23,7 +23,7 @@ import tyro
 from tqdm.auto import tqdm
 
 from retain.compile_cache import enable_compile_cache
-from retain.engine.config import TrainConfig
+from retain.engine.config import MODEL_TASKS, TrainConfig
 from retain.engine.profiles import PROFILES, ProfileName, profile_config
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
 from retain.envs.planner import MPCConfig
@@ -501,7 +501,7 @@ def optimal(command: OptimalCommand) -> None:
 
     if command.out is not None:
         require_room(Path(command.out).parent, 64 * 1024, "the reference")
-    if command.task not in ("magman", "pendulum"):
+    if command.task not in MODEL_TASKS:
         raise ValueError(
             f"the reference plans on the task's model; task {command.task!r} has none (magman "
             "and pendulum do): its runs have no near-optimal score to compare against"

@@ -43,6 +43,7 @@ __all__ = [
     "init_actor",
     "init_critic",
     "optimizers",
+    "soft_update",
     "td_errors",
     "update",
 ]
@@ -249,6 +250,12 @@ def td_errors(
     return jax.lax.stop_gradient(target) - critic_apply(agent.critic, state, action)
 
 
+def soft_update(tau: float, online: Any, target: Any) -> Any:
+    """The target networks tracking the online ones: ξ⁻ ← τ ξ + (1 - τ) ξ⁻, leaf by leaf
+    (eq. 3-4; TD3's and SAC's targets too)."""
+    return jax.tree_util.tree_map(lambda o, t: tau * o + (1.0 - tau) * t, online, target)
+
+
 def update(
     agent: AgentState,
     config: DDPGConfig,
@@ -285,14 +292,11 @@ def update(
     updates, actor_opt = actor_optimizer.update(grads, agent.actor_opt, agent.actor)
     actor = optax.apply_updates(agent.actor, updates)
 
-    track = lambda online, target: jax.tree_util.tree_map(  # noqa: E731
-        lambda o, t: config.tau * o + (1.0 - config.tau) * t, online, target
-    )
     new = AgentState(
         actor=actor,
         critic=critic,
-        actor_target=track(actor, agent.actor_target),
-        critic_target=track(critic, agent.critic_target),
+        actor_target=soft_update(config.tau, actor, agent.actor_target),
+        critic_target=soft_update(config.tau, critic, agent.critic_target),
         actor_opt=actor_opt,
         critic_opt=critic_opt,
     )

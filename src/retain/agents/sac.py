@@ -205,9 +205,7 @@ def update(
     objective, grads = jax.value_and_grad(actor_loss)(state.actor)
     steps, actor_opt = actor_optimizer.update(grads, state.actor_opt, state.actor)
     actor = optax.apply_updates(state.actor, steps)
-    critic_targets = jax.tree_util.tree_map(
-        lambda o, t: config.tau * o + (1.0 - config.tau) * t, critics, state.critic_targets
-    )
+    critic_targets = ddpg.soft_update(config.tau, critics, state.critic_targets)
     new = SACState(
         actor=actor,
         critics=critics,

@@ -136,9 +136,6 @@ def update(
     grads = jax.tree_util.tree_map(jnp.negative, grads)  # ascend Q₁
     steps, actor_opt = actor_optimizer.update(grads, state.actor_opt, state.actor)
     actor = optax.apply_updates(state.actor, steps)
-    track = lambda online, old: jax.tree_util.tree_map(  # noqa: E731
-        lambda o, t: config.tau * o + (1.0 - config.tau) * t, online, old
-    )
 
     # the delayed part: computed every update, kept on every d-th (a select, as vmap makes it)
     delayed = updates % td3.policy_delay == 0
@@ -148,8 +145,12 @@ def update(
     new = TD3State(
         actor=keep(actor, state.actor),
         critics=critics,
-        actor_target=keep(track(actor, state.actor_target), state.actor_target),
-        critic_targets=keep(track(critics, state.critic_targets), state.critic_targets),
+        actor_target=keep(
+            ddpg.soft_update(config.tau, actor, state.actor_target), state.actor_target
+        ),
+        critic_targets=keep(
+            ddpg.soft_update(config.tau, critics, state.critic_targets), state.critic_targets
+        ),
         actor_opt=keep(actor_opt, state.actor_opt),
         critic_opt=critic_opt,
         updates=updates,

@@ -272,13 +272,13 @@ class TrainConfig:
             isinstance(m.sampler, Uniform) for m in layout.memories
         ):
             raise ValueError("replacement=False draws uniformly; it needs sampling='uniform'")
-        for name, kind in _NESTED.items():
+        for name, kind in OPTION_GROUPS.items():
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}")
         if not isinstance(self.agent, str) or self.agent not in agent_names():
             raise ValueError(f"unknown agent {self.agent!r}; choose one of {list(agent_names())}")
         for name in ("td3", "sac"):
-            if self.agent != name and getattr(self, name) != _NESTED[name]():
+            if self.agent != name and getattr(self, name) != OPTION_GROUPS[name]():
                 raise ValueError(
                     f"{name} options are read only with agent={name!r}; agent={self.agent!r} "
                     f"would ignore them (leave {name} at its defaults)"
@@ -292,6 +292,11 @@ class TrainConfig:
                     f"agent={self.agent!r} samples its own exploring actions and reads only "
                     f"the schedule ε_k; it would ignore exploration {', '.join(changed)}"
                 )
+
+    def label(self, memories: str) -> str:
+        """``memories`` (a memory's name) as progress and summaries name a run: with the agent
+        first unless it is the paper's DDPG (e.g. "fifo", "td3 dual")."""
+        return memories if self.agent == "ddpg" else f"{self.agent} {memories}"
 
     @property
     def learner(self) -> Agent:
@@ -363,7 +368,7 @@ class TrainConfig:
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown TrainConfig field(s): {sorted(unknown)}")
-        for name, kind in _NESTED.items():
+        for name, kind in OPTION_GROUPS.items():
             if name not in data:
                 continue
             if not isinstance(data[name], dict):
@@ -396,8 +401,9 @@ def _default(field: dataclasses.Field) -> Any:
     return field.default
 
 
-#: TrainConfig's nested option groups and their classes.
-_NESTED: dict[str, type] = {
+#: TrainConfig's nested option groups and their classes (each field of a group is "group.name"
+#: in the engine's tables of what a stage reads).
+OPTION_GROUPS: dict[str, type] = {
     "ddpg": DDPGConfig,
     "td3": TD3Config,
     "sac": SACConfig,

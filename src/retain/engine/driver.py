@@ -123,18 +123,18 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         k_agent, k_run = split(keys)
         return assemble(agent(k_agent, init_inputs), k_run, knob)
 
+    def evaluate_trial(trial: TrialState) -> tuple:
+        """The evaluation of ``trial``'s agent (training.evaluate)."""
+        return evaluating(learner.acting(trial.agent))
+
     def step(trial: TrialState) -> tuple[TrialState, Metrics]:
         """training.block, one stage program at a time (same bits as one program, tested)."""
         rewards = []
         for _ in range(config.eval_every):
             trial, reward = episode_of(trial, acting, remembering, updating, learner.acting)
             rewards.append(reward)
-        task, general, saturated = evaluating(learner.acting(trial.agent))
+        task, general, saturated = evaluate_trial(trial)
         return trial, Metrics(task, general, jnp.stack(rewards, axis=-1), saturated)
-
-    def evaluate_trial(trial: TrialState) -> tuple:
-        """The evaluation of ``trial``'s agent (training.evaluate)."""
-        return evaluating(learner.acting(trial.agent))
 
     return init, evaluate_trial, step
 
@@ -363,9 +363,7 @@ def _run_lanes(
         keys = jnp.concatenate([trial_keys(c)[i0:i1] for c in configs])
         init, ev, step = compiled(config, vmapped, lane_knobs=fused)
         shared = knobs(config)
-        names = "+".join(sorted({c.memory for c in configs}))
-        if config.agent != "ddpg":
-            names = f"{config.agent} {names}"
+        names = config.label("+".join(sorted({c.memory for c in configs})))
         bar = tqdm(
             total=config.episodes * len(keys),
             desc=f"train {names} ({len(keys)} trials)",

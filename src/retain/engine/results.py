@@ -103,13 +103,9 @@ class RunResult:
         last = max(1, round(0.1 * self.task.shape[1]))
         task = self.task[:, -last:].mean(axis=1)
         general = self.generalization[:, -last:].mean(axis=1)
-        who = (
-            self.config.memory
-            if self.config.agent == "ddpg"
-            else f"{self.config.agent} {self.config.memory}"
-        )
         return (
-            f"{who}: final task {task.mean():.3f} ± {task.std():.3f}, "
+            f"{self.config.label(self.config.memory)}: "
+            f"final task {task.mean():.3f} ± {task.std():.3f}, "
             f"generalization {general.mean():.3f} ± {general.std():.3f} "
             f"(mean ± sd over {self.task.shape[0]} trials, last {last} evaluation"
             f"{'s' if last > 1 else ''}); "

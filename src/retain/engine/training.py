@@ -10,11 +10,11 @@ Read top to bottom, one trial is:
             [hypothetical: replace experiences with prob. α]
             write the episode into every memory, in order      (lax.scan inside core.add)
             100 updates: sample, agent step, TD errors back    (lax.scan)
+        evaluate
 
 The agent (DDPG by default; TD3, SAC) is a :class:`~retain.agents.protocol.Agent`: the engine
 calls its methods and carries its state, and owns the exploration noise of deterministic ones
 (:mod:`retain.engine.exploration`).
-        evaluate
 
 ``train`` is ``vmap``ped over trials, so all trials of a configuration are one compiled
 program. An episode is three stages (:func:`act`, :func:`remember`, :func:`update`), each a
@@ -36,10 +36,8 @@ import jax.numpy as jnp
 
 from retain.agents.ddpg import DDPGConfig
 from retain.agents.protocol import Agent, Transitions
-from retain.agents.sac import SACConfig
-from retain.agents.td3 import TD3Config
-from retain.engine.config import TrainConfig
-from retain.engine.exploration import ExplorationConfig, Schedule, scheduled_scale
+from retain.engine.config import OPTION_GROUPS, TrainConfig
+from retain.engine.exploration import Schedule, scheduled_scale
 from retain.envs.task import (
     EVALUATION_RESETS,
     EVALUATION_SEEDS,
@@ -539,8 +537,7 @@ def act(
 ) -> Acted:
     """Stage 1 of an episode: split the trial key, roll out one exploring episode with the
     agent's acting parameters ``actor``. Reads ``config``'s task, agent, steps and exploration
-    only; ``inputs`` (:func:`stage_inputs`) replace
-    its task constants and schedule, if given."""
+    only; ``inputs`` (:func:`stage_inputs`) replace its task constants and schedule, if given."""
     key, k_roll, k_hyp, k_mem, k_learn = jax.random.split(key, 5)
     experiences, train_reward, noise = _rollout(config, actor, episode, noise, k_roll, inputs)
     return Acted(key, experiences, train_reward, noise, k_hyp, k_mem, k_learn)
@@ -626,10 +623,10 @@ _PHYSICS_CONSTANTS = frozenset({"coil_origin", "rail_bounce", "rail_penalty", "r
 
 
 #: The learner fields no stage but the updates (and the passive memories' TD errors) reads.
-_LEARNING = frozenset({"ddpg.actor_lr", "ddpg.critic_lr", "ddpg.tau", "ddpg.batch_size"}) | {
-    "ddpg.updates_per_episode",
-    "ddpg.last_layer_init",
-}
+_LEARNING = frozenset(
+    {"ddpg.actor_lr", "ddpg.critic_lr", "ddpg.tau", "ddpg.batch_size"}
+    | {"ddpg.updates_per_episode", "ddpg.last_layer_init"}
+)
 _ALL_DDPG = frozenset(f"ddpg.{f.name}" for f in dataclasses.fields(DDPGConfig))
 #: The agents' own groups, whole (a config that does not run an agent keeps its group at the
 #: defaults, so listing a group where the stage ignores it costs nothing).
@@ -727,13 +724,8 @@ def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
     elif {"writer", "observers"} <= unread:
         learned = dataclasses.replace(config.layout, writer=None, observers=())
         changes.update(presets, memory="custom", memories=learned)
-    groups = (
-        ("ddpg", DDPGConfig()),
-        ("td3", TD3Config()),
-        ("sac", SACConfig()),
-        ("exploration", ExplorationConfig()),
-    )
-    for group, base in groups:
+    for group, kind in OPTION_GROUPS.items():
+        base = kind()
         nested = {name.split(".", 1)[1] for name in unread if name.startswith(f"{group}.")}
         if nested and group not in unread:
             changes[group] = dataclasses.replace(

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, ClassVar
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -83,8 +83,6 @@ class GymnaxTask:
     params, as an episodic task. Frozen and hashable: a static argument of ``jax.jit``."""
 
     env_id: str = "Pendulum-v1"
-
-    model_based: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         if self.env_id not in GYMNAX_TASKS:
