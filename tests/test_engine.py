@@ -12,6 +12,7 @@ import pytest
 import retain
 from retain import cli
 from retain.agents.ddpg import DDPGConfig
+from retain.engine import programs
 from retain.engine.config import MEMORY_PRESETS, TrainConfig
 from retain.engine.driver import run
 from retain.engine.exploration import ExplorationConfig
@@ -47,7 +48,7 @@ def test_driver_equals_pure_single_program():
     np.testing.assert_array_equal(driven.train_reward, np.asarray(pure.train_reward))
 
 
-# Every field a stage could read, off its default: if training.UNREAD_BY wrongly listed one as
+# Every field a stage could read, off its default: if programs.UNREAD_BY wrongly listed one as
 # unread by a stage, the staged driver would train a different config than the single program.
 EVERYTHING_CHANGED = dict(
     trials=2,
@@ -379,13 +380,13 @@ def test_stages_that_run_networks_keep_xla_defaults(monkeypatch):
 
     # big enough (full 2,000-slot memories) for wider vectors to change the TDE memory's choice
     passive = small(passive=True, trials=2, episodes=20, eval_every=20, steps=200, capacity=2000)
-    assert driver._compiler_options("remember", passive) is None
-    assert driver._compiler_options("remember", small(memory="hypothetical")) is None
-    assert driver._compiler_options("remember", SMALL) == core.WRITE_COMPILER_OPTIONS
-    assert driver._compiler_options("update", small(memory="dual")) is None
+    assert programs.compiler_options("remember", passive) is None
+    assert programs.compiler_options("remember", small(memory="hypothetical")) is None
+    assert programs.compiler_options("remember", SMALL) == core.WRITE_COMPILER_OPTIONS
+    assert programs.compiler_options("update", small(memory="dual")) is None
     chosen = run(passive, progress=False)
     driver.clear_compiled()
-    monkeypatch.setattr(driver, "_compiler_options", lambda name, config: None)
+    monkeypatch.setattr(driver, "compiler_options", lambda name, config: None)
     plain = run(passive, progress=False)
     driver.clear_compiled()
     assert set(chosen.passive) == {"fifo", "tde", "kde"}

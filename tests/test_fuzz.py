@@ -98,7 +98,7 @@ def filled_memory(retention=None, sampling=None) -> ReplayMemory:
 
 
 def env_snapshot(env) -> tuple:
-    return (env._state.copy(), env._steps, env._last_action.copy())
+    return (env._state.copy(), env._steps, env.last_action.copy())
 
 
 # ----------------------------------------------------------------------------- environment
@@ -562,7 +562,7 @@ def test_cli_train_refuses_bad_arguments(option, data, no_training, capsys, tmp_
     assert not out.exists()
 
 
-@FUZZ
+@settings(FUZZ, max_examples=50)  # one arithmetic rule: fewer cases (each parse takes ~0.2 s)
 @given(episodes=st.integers(1, 500), every=st.integers(2, 50), data=st.data())
 def test_cli_train_refuses_episodes_not_a_multiple_of_eval_every(
     episodes, every, data, no_training, capsys

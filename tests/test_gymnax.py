@@ -130,5 +130,8 @@ def test_task_env_is_a_gymnasium_env_over_a_gymnax_task(name):
         obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
         steps, done = steps + 1, terminated or truncated
     assert steps <= 50 and (terminated or steps == 50)
+    with pytest.raises(RuntimeError, match="call reset"):  # the episode is over
+        env.step(env.action_space.sample())
+    env.reset(seed=4)
     with pytest.raises(ValueError, match="outside the action box"):
         env.step(env.action_space.high * 2)

@@ -359,7 +359,7 @@ def test_longest_jobs_are_scheduled_first():
 
 
 def test_compile_aware_queue_keeps_two_workers_off_one_program():
-    from retain.engine.driver import program_keys
+    from retain.engine.programs import program_keys
     from retain.experiments.sweep import COMPILE_SECONDS, CompileAwareQueue
 
     fifo, *alphas = plan("fig3", "smoke")  # α = 0.5 and 1: the same program for every stage

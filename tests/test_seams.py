@@ -13,7 +13,7 @@ import pytest
 from retain.agents.ddpg import DDPG
 from retain.agents.registry import register_agent
 from retain.box import Box
-from retain.engine import training
+from retain.engine import programs, training
 from retain.engine.config import MEMORY_PRESETS, TrainConfig
 from retain.engine.driver import run
 from retain.envs.magman import MagmanParams
@@ -108,13 +108,13 @@ def test_presets_are_layouts_and_traced_values_come_from_the_layout():
     np.testing.assert_allclose(p, [0.55, 0.45], rtol=1e-6)
     # configs that differ only in traced values share one compiled program
     other = dataclasses.replace(config, beta=0.1, beta_final=0.9)
-    assert training.structural(config) == training.structural(other)
-    assert training.structural(config) != training.structural(
+    assert programs.structural(config) == programs.structural(other)
+    assert programs.structural(config) != programs.structural(
         dataclasses.replace(config, capacity=9)
     )
     hyp = TrainConfig(memory="hypothetical", alpha=0.7)
     assert float(hyp.layout.knobs().alpha) == pytest.approx(0.7)
-    assert training.structural(hyp) == training.structural(dataclasses.replace(hyp, alpha=0.2))
+    assert programs.structural(hyp) == programs.structural(dataclasses.replace(hyp, alpha=0.2))
     assert set(MEMORY_PRESETS) == {
         "fifo",
         "kde",

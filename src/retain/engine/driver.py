@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Callable, Hashable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +23,7 @@ from tqdm.auto import tqdm
 from retain._resources import require_fits, tree_bytes
 from retain.agents.protocol import Agent
 from retain.engine.config import TrainConfig
+from retain.engine.programs import compiler_options, program_keys, stage_inputs, structural
 from retain.engine.results import RunResult
 from retain.engine.training import (
     Metrics,
@@ -38,15 +39,11 @@ from retain.engine.training import (
     remember,
     setup,
     split_trial_key,
-    stage_config,
-    stage_inputs,
-    structural,
     task_dims,
     trial_keys,
     update,
     updates_write_memories,
 )
-from retain.memory import core
 from retain.memory.retention import KDE, RunningKDE
 
 __all__ = [
@@ -54,7 +51,6 @@ __all__ = [
     "compiled",
     "estimate_bytes",
     "fusable",
-    "program_keys",
     "relative_cost",
     "require_fits_in_memory",
     "run",
@@ -77,25 +73,6 @@ def compiled(config: TrainConfig, vmapped: bool = True, lane_knobs: bool = False
 COMPILED_KEPT = 8
 
 
-def program_keys(config: TrainConfig) -> dict[str, Hashable]:
-    """The key of each program :func:`run` compiles for ``config``, by stage ("init",
-    "assemble", "act", "remember", "update", "evaluate"): configs with equal keys share that
-    program, compiled once per process and then read from the compile cache (if one is on).
-    Schedulers use them to keep two workers from compiling one program at the same time."""
-    config = structural(config)
-    return {
-        # e.g. the updates-per-episode variants share the networks' init, and the last-layer
-        # inits too: the layers' bounds are the program's inputs
-        "init": (stage_config(config, "init").learner, *task_dims(config)),
-        "assemble": stage_config(config, "assemble"),
-        # The episode's three stages and the evaluation, each its own program keyed by only
-        # the fields it reads (training.stage_config): configs that differ elsewhere share it,
-        # e.g. one rollout for every memory layout of a task, one update for every physics
-        # variant.
-        **{name: stage_config(config, name) for name in (*_STAGES, "evaluate")},
-    }
-
-
 @functools.lru_cache(maxsize=COMPILED_KEPT)
 def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
     keys = program_keys(config)
@@ -111,9 +88,10 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         for name in ("act", "remember", "update", "evaluate")
     )
     # this config's values in the programs that take them as inputs (keyed without them)
-    inputs = stage_inputs(config)  # numpy scalars: converted at each call, in x64 mode
+    # numpy scalars: converted at each call, in x64 mode
     acting, remembering, evaluating = (
-        functools.partial(stage, inputs) for stage in (acting, remembering, evaluating)
+        functools.partial(stage, stage_inputs(config, name))
+        for name, stage in (("act", acting), ("remember", remembering), ("evaluate", evaluating))
     )
 
     def init(keys: jax.Array, knob) -> TrialState:
@@ -165,7 +143,7 @@ def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
     donated = _DONATED[name]
     if name == "update" and not updates_write_memories(config):
         donated = (0,)  # the memories are only read: they stay the caller's
-    options = _compiler_options(name, config)
+    options = compiler_options(name, config)
     if name not in _TAKE_INPUTS:
         return jax.jit(
             jax.vmap(stage) if vmapped else stage, donate_argnums=donated, compiler_options=options
@@ -180,20 +158,6 @@ def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
     return jax.jit(
         taking_inputs, donate_argnums=tuple(i + 1 for i in donated), compiler_options=options
     )
-
-
-def _compiler_options(name: str, config: TrainConfig) -> dict | None:
-    """XLA options of stage ``name``'s program for ``config``: a remember stage that only
-    writes memories is compiled as the memories compile their writes
-    (:data:`~retain.memory.core.WRITE_COMPILER_OPTIONS`); every stage that runs the networks
-    keeps XLA's defaults (None), including a remember stage with a writer (its policy) or with
-    passive memories that keep TD errors (the critic): wider vectors change the networks'
-    rounding (measured, in the updates and in a passive TDE memory's contents)."""
-    if name != "remember":
-        return None
-    layout = setup(config).layout
-    runs_networks = layout.writer is not None or any(s.uses_td_errors for s in layout.observers)
-    return None if runs_networks else core.WRITE_COMPILER_OPTIONS
 
 
 def _loop_body(stage: Callable) -> Callable:
@@ -245,14 +209,15 @@ def clear_compiled() -> None:
     """Free every compiled program this process holds: the engine's, the environments' and
     JAX's own caches (the next call compiles again). Long-running processes that train many
     different configurations can call it between them."""
-    from retain.envs import magman, pendulum, vector
+    from retain.envs import env, vector
 
     _compiled.cache_clear()
     _compiled_stage.cache_clear()
     _compiled_assemble.cache_clear()
     _compiled_split.cache_clear()
     _compiled_agent_init.cache_clear()
-    for cached in (vector._compiled_step, magman._float64_transition, pendulum._float64_transition):
+    compiled_envs = (vector._compiled_step, vector._compiled_episodic, env.float64_transition)
+    for cached in (*compiled_envs, env._compiled_episodic):
         cached.cache_clear()
     jax.clear_caches()
 

@@ -19,9 +19,10 @@ calls its methods and carries its state, and owns the exploration noise of deter
 ``train`` is ``vmap``ped over trials, so all trials of a configuration are one compiled
 program. An episode is three stages (:func:`act`, :func:`remember`, :func:`update`), each a
 pure function of only what it reads; :func:`~retain.engine.driver.run` compiles each alone
-(keyed by :func:`stage_config`) and calls them from Python, to show progress and to share them
-between configurations; both give bit-identical results. Everything runs in JAX's x64 mode so
-that KDE densities are float64; networks, physics and stored experiences are float32.
+and calls them from Python, to show progress and to share them between configurations (which
+share what :mod:`retain.engine.programs` decides); both give bit-identical results.
+Everything runs in JAX's x64 mode so that KDE densities are float64; networks, physics and
+stored experiences are float32.
 """
 
 from __future__ import annotations
@@ -34,9 +35,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from retain.agents.ddpg import DDPGConfig
 from retain.agents.protocol import Agent, Transitions
-from retain.engine.config import OPTION_GROUPS, TrainConfig
+from retain.engine.config import TrainConfig
 from retain.engine.exploration import Schedule, scheduled_scale
 from retain.envs.task import (
     EVALUATION_RESETS,
@@ -45,7 +45,6 @@ from retain.envs.task import (
     EpisodicTask,
     has_model,
     simulator,
-    task_inputs,
     with_task_inputs,
 )
 from retain.memory import core
@@ -82,13 +81,11 @@ __all__ = [
     "policy",
     "remember",
     "rollout",
+    "runs_own_task",
     "saturation",
     "saturation_states",
     "setup",
     "split_trial_key",
-    "stage_config",
-    "stage_inputs",
-    "structural",
     "task_dims",
     "train",
     "train_trials",
@@ -102,13 +99,6 @@ def knobs(config: TrainConfig) -> Knobs:
     """The traced values of ``config``: those of its memory layout (see
     :meth:`~retain.memory.layout.MemoryLayout.knobs`)."""
     return config.layout.knobs()
-
-
-def structural(config: TrainConfig) -> TrainConfig:
-    """``config`` with its layout's traced values set to placeholders: the key under which its
-    compiled program is cached. Its layout is explicit (memory="custom") and the preset fields
-    that built it are reset, so configs that differ only in traced values map to one key."""
-    return config.explicit(config.layout.structural())
 
 
 class TrialState(NamedTuple):
@@ -154,29 +144,19 @@ def setup(config: TrainConfig) -> Setup:
 
 
 class StageInputs(NamedTuple):
-    """The values of a config that the compiled rollout, writes and evaluation take as inputs
-    rather than build in (:func:`stage_inputs`): configs that differ only in them share those
-    programs, with the same bits as building them in (tested)."""
+    """Values of a config that the compiled rollout, writes and evaluation take as inputs
+    rather than build in (:func:`retain.engine.programs.stage_inputs`): configs that differ
+    only in them share those programs, with the same bits as building them in (tested)."""
 
     task: dict[str, Array]  # the task's constants (Magman: coils, rail ends, reward)
     schedule: Schedule  # the exploration schedule ε_k
 
 
-def stage_inputs(config: TrainConfig) -> StageInputs:
-    """``config``'s :class:`StageInputs`: its task's ``inputs()`` (see
-    :attr:`~retain.envs.magman.MagmanParams.INPUTS`) and its exploration schedule."""
-    return StageInputs(task_inputs(config.params), config.exploration.schedule_values())
-
-
-def _task(
-    config: TrainConfig, inputs: StageInputs | None, built_in: frozenset[str] = frozenset()
-) -> ControlTask:
+def _task(config: TrainConfig, inputs: StageInputs | None) -> ControlTask:
     """The task a stage computes with: ``config``'s, with ``inputs`` (if given) in place of
-    its constants, but those in ``built_in``."""
+    the constants they hold."""
     params = setup(config).params
-    if inputs is None:
-        return params
-    return with_task_inputs(params, {k: v for k, v in inputs.task.items() if k not in built_in})
+    return params if inputs is None else with_task_inputs(params, inputs.task)
 
 
 def observer_names(config: TrainConfig) -> tuple[str, ...]:
@@ -265,8 +245,8 @@ def evaluate(
 ) -> tuple[Array, Array, Array]:
     """(task, generalization, saturation): the task's score per step (Magman: eq. 10 reward)
     of noise-free episodes from the task start and averaged over the generalization starts,
-    and :func:`saturation`. Scalars. ``inputs`` (:func:`stage_inputs`) replace the config's
-    own values, if given."""
+    and :func:`saturation`. Scalars. ``inputs``
+    (:func:`~retain.engine.programs.stage_inputs`) replace the config's own values, if given."""
     params = _task(config, inputs)
     agent = setup(config).agent
     if not has_model(params):
@@ -342,7 +322,7 @@ def _rollout(
     key: Array,
     inputs: StageInputs | None = None,
 ) -> tuple[core.Experience, Array, Array]:
-    params = _task(config, inputs, _BUILT_INTO_ROLLOUT)
+    params = _task(config, inputs)
     if inputs is None:
         epsilon = config.exploration.scale(episode)
     else:
@@ -537,7 +517,8 @@ def act(
 ) -> Acted:
     """Stage 1 of an episode: split the trial key, roll out one exploring episode with the
     agent's acting parameters ``actor``. Reads ``config``'s task, agent, steps and exploration
-    only; ``inputs`` (:func:`stage_inputs`) replace its task constants and schedule, if given."""
+    only; ``inputs`` (:func:`~retain.engine.programs.stage_inputs`) replace its task constants
+    and schedule, if given."""
     key, k_roll, k_hyp, k_mem, k_learn = jax.random.split(key, 5)
     experiences, train_reward, noise = _rollout(config, actor, episode, noise, k_roll, inputs)
     return Acted(key, experiences, train_reward, noise, k_hyp, k_mem, k_learn)
@@ -556,14 +537,14 @@ def remember(
 ) -> tuple[tuple[MemoryState, ...], tuple[MemoryState, ...]]:
     """Stage 2: the layout's writer (e.g. hypothetical experiences), then the episode written
     into every memory in order, and into the passive ones (TDE's errors refreshed first).
-    ``inputs`` (:func:`stage_inputs`) replace the task's constants in a writer that runs the
-    config's own task, if given."""
+    ``inputs`` (:func:`~retain.engine.programs.stage_inputs`) replace the task's constants in a
+    writer that runs the config's own task, if given."""
     s = setup(config)
     layout = s.layout
     if layout.writer is not None:
         actor = s.agent.acting(agent)
         writer = layout.writer
-        if inputs is not None and _runs_own_task(config):
+        if inputs is not None and runs_own_task(config):
             writer = dataclasses.replace(writer, simulate=_task(config, inputs).transition)
         experiences, _ = writer(
             k_writer,
@@ -589,7 +570,7 @@ def remember(
     return memories, passive
 
 
-def _runs_own_task(config: TrainConfig) -> bool:
+def runs_own_task(config: TrainConfig) -> bool:
     """Whether ``config``'s writer simulates ``config``'s own task (e.g. the hypothetical
     preset's), rather than a simulator of its user's."""
     writer, params = setup(config).layout.writer, setup(config).params
@@ -615,123 +596,6 @@ def updates_write_memories(config: TrainConfig) -> bool:
     """Whether :func:`update` writes to the memories (|TD errors| back, replay counts)."""
     layout = setup(config).layout
     return layout.uses_td_errors or layout.counts_replays
-
-
-#: Magman's constants that change neither the state nor the action box (only the dynamics and
-#: the reward).
-_PHYSICS_CONSTANTS = frozenset({"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"})
-
-
-#: The learner fields no stage but the updates (and the passive memories' TD errors) reads.
-_LEARNING = frozenset(
-    {"ddpg.actor_lr", "ddpg.critic_lr", "ddpg.tau", "ddpg.batch_size"}
-    | {"ddpg.updates_per_episode", "ddpg.last_layer_init"}
-)
-_ALL_DDPG = frozenset(f"ddpg.{f.name}" for f in dataclasses.fields(DDPGConfig))
-#: The agents' own groups, whole (a config that does not run an agent keeps its group at the
-#: defaults, so listing a group where the stage ignores it costs nothing).
-_AGENT_GROUPS = frozenset({"td3", "sac"})
-
-
-#: What each stage does not read, by TrainConfig field ("ddpg.x": a DDPGConfig field; "layout":
-#: the memories and their preset fields). :func:`stage_config` resets these to their defaults,
-#: so configurations that differ only there share the stage's compiled program. A field left
-#: out here only costs sharing; one listed wrongly would change results, which the tests of the
-#: staged driver against the single program (``train_trials``) would show.
-UNREAD_BY: dict[str, frozenset[str]] = {
-    "act": frozenset(
-        {"layout", "replacement", "trials", "seed", "episodes", "eval_every"}
-        | _ALL_DDPG
-        | _AGENT_GROUPS
-    ),
-    # the passive TDE's errors read the agent's target (its own group included)
-    "remember": frozenset(
-        {"exploration", "replacement", "trials", "seed", "episodes", "eval_every"} | _LEARNING
-    ),
-    # the updates learn from the memories: the writer and the passive observers are not read
-    "update": frozenset(
-        {"writer", "observers", "exploration", "steps"}
-        | _PHYSICS_CONSTANTS
-        | {"trials", "seed", "eval_every", "ddpg.last_layer_init"}
-    ),
-    # a fresh trial: empty memories around given networks, key and knobs
-    "assemble": frozenset(
-        {"exploration", "replacement", "steps", "trials", "seed", "episodes", "eval_every"}
-        | _PHYSICS_CONSTANTS
-        | _ALL_DDPG
-        | _AGENT_GROUPS
-    ),
-    # the networks' init (its agent is the key): only their sizes are read (the layers'
-    # bounds are the program's inputs); Adam's state starts at zero whatever the learning rate
-    # (SAC's initial temperature is read)
-    "init": frozenset(
-        {"ddpg.gamma", "td3", "sac.temperature_lr", "sac.target_entropy"} | _LEARNING
-    ),
-    # the evaluation reports eq. 10, whatever the learner's reward (scale, rail penalty)
-    "evaluate": frozenset(
-        {"layout", "exploration", "replacement", "trials", "seed", "episodes", "eval_every"}
-        | {"reward_scale", "rail_penalty"}
-        | _ALL_DDPG
-        | _AGENT_GROUPS
-    ),
-}
-
-
-#: The fields of ε_k's schedule, which the rollout takes as inputs (:class:`StageInputs`).
-_SCHEDULE = frozenset(
-    f"exploration.{name}"
-    for name in ("schedule", "epsilon0", "decay", "slope", "floor", "stop_episode")
-)
-#: The task constants the rollout builds in rather than takes as inputs: with the rail ends'
-#: bounce speed as an input, XLA rounded the rollout's mean reward differently (measured on
-#: the open-choices smoke cells); the evaluation and the writes keep their bits with it.
-_BUILT_INTO_ROLLOUT = frozenset({"rail_bounce"})
-#: What each stage's program takes as inputs (:class:`StageInputs`) instead of building it in:
-#: its key (:func:`stage_config`) resets these too. The writes take the task's constants only
-#: where a writer runs the config's own task (see :func:`stage_config`).
-TAKEN_AS_INPUTS: dict[str, frozenset[str]] = {
-    "act": (_PHYSICS_CONSTANTS - _BUILT_INTO_ROLLOUT) | _SCHEDULE,
-    "evaluate": _PHYSICS_CONSTANTS,
-}
-
-
-def stage_config(config: TrainConfig, stage: str) -> TrainConfig:
-    """``config`` with the fields that ``stage`` ("act", "remember", "update", "evaluate",
-    "assemble" or "init") does not read (see :data:`UNREAD_BY`), or takes as inputs (see
-    :data:`TAKEN_AS_INPUTS`), reset to their defaults: the key of its program."""
-    unread = UNREAD_BY[stage] | TAKEN_AS_INPUTS.get(stage, frozenset())
-    writer = setup(config).layout.writer
-    own_task = _runs_own_task(config)
-    if stage == "remember" and (writer is None or own_task):
-        # the writes run the model only in a writer (hypothetical); one that runs the config's
-        # own task takes its constants as inputs
-        unread = unread | _PHYSICS_CONSTANTS
-    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
-    defaults = TrainConfig()
-    changes = {name: getattr(defaults, name) for name in unread if name in fields}
-    if stage == "remember" and own_task and config.memories is not None:
-        # an explicit layout holds the writer: its simulator becomes the reset task's
-        reset = dataclasses.replace(config, **{n: changes[n] for n in _PHYSICS_CONSTANTS})
-        simulate = simulator(reset.params)
-        changes["memories"] = dataclasses.replace(
-            config.memories, writer=dataclasses.replace(writer, simulate=simulate)
-        )
-    if "eval_every" in changes and "episodes" not in unread:
-        changes["eval_every"] = 1  # divides any kept number of episodes
-    presets = {name: f.default for name, f in fields.items() if f.metadata.get("preset")}
-    if "layout" in unread:
-        changes.update(presets, memories=None)
-    elif {"writer", "observers"} <= unread:
-        learned = dataclasses.replace(config.layout, writer=None, observers=())
-        changes.update(presets, memory="custom", memories=learned)
-    for group, kind in OPTION_GROUPS.items():
-        base = kind()
-        nested = {name.split(".", 1)[1] for name in unread if name.startswith(f"{group}.")}
-        if nested and group not in unread:
-            changes[group] = dataclasses.replace(
-                getattr(config, group), **{name: getattr(base, name) for name in nested}
-            )
-    return dataclasses.replace(config, **changes)
 
 
 def episode(config: TrainConfig, trial: TrialState) -> tuple[TrialState, Array]:

@@ -42,9 +42,10 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from retain._checks import require_int, require_number, require_positive, reset_options
+from retain._checks import require_int, require_number, require_positive
 from retain.box import Box
 from retain.envs import task
+from retain.envs.env import TaskEnv
 from retain.envs.rk4 import rk4
 
 Array = jax.Array
@@ -372,12 +373,6 @@ def denormalize_action(params: MagmanParams, action: Array) -> Array:
 # ----------------------------------------------------------------------- Gymnasium env
 
 
-@functools.lru_cache(maxsize=32)
-def _float64_transition(params: MagmanParams):
-    """A jitted transition for one params value; called inside ``jax.enable_x64(True)``."""
-    return jax.jit(functools.partial(transition, params))
-
-
 def check_currents(params: MagmanParams, action: Any, shape: tuple[int, ...]) -> np.ndarray:
     """``action`` as float64 currents of ``shape`` (last axis n_coils), or ValueError.
 
@@ -433,8 +428,9 @@ def start_states(
     return states
 
 
-class MagmanEnv(gym.Env[np.ndarray, np.ndarray]):
-    """Gymnasium environment of the magnetic manipulator (float64 physics).
+class MagmanEnv(TaskEnv):
+    """Gymnasium environment of the magnetic manipulator (float64 physics): the generic
+    :class:`~retain.envs.env.TaskEnv` over :class:`MagmanParams`, with a drawing.
 
     Observation: ``np.array([y, ydot])`` in m and m/s (float64). Action: coil currents in A,
     ``Box(0, u_max, (n_coils,))``. Reward: eq. 10 on the state reached. ``terminated`` is always
@@ -465,78 +461,27 @@ class MagmanEnv(gym.Env[np.ndarray, np.ndarray]):
         unknown = set(physics) - {f.name for f in dataclasses.fields(MagmanParams)}
         if unknown:
             raise ValueError(f"unknown MagmanEnv parameter(s): {sorted(unknown)}")
-        if max_steps is not None:
-            require_int("max_steps", max_steps, 1)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
-        self.params = MagmanParams(n_coils=n_coils, substeps=substeps, **physics)
-        self.max_steps = max_steps
+        super().__init__(MagmanParams(n_coils=n_coils, substeps=substeps, **physics), max_steps)
         self.render_mode = render_mode
-        p = self.params
+        p = self.task
         self.observation_space = spaces.Box(
             low=np.array([p.y_min, -np.inf]),
             high=np.array([p.y_max, np.inf]),
             dtype=np.float64,
         )
         self.action_space = spaces.Box(low=0.0, high=p.u_max, shape=(n_coils,), dtype=np.float32)
-        self._transition = _float64_transition(self.params)
-        self._state: np.ndarray | None = None
-        self._last_action = np.zeros(n_coils)
-        self._steps = 0
-
-    @property
-    def state(self) -> np.ndarray:
-        """Current state (y, ydot), float64, shape (2,)."""
-        if self._state is None:
-            raise RuntimeError("MagmanEnv: call reset() before reading the state")
-        return self._state.copy()
-
-    def reset(
-        self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode at ``options["state"]`` or at (0, 0). Returns (observation, info)."""
-        options = reset_options(options, ("state",))
-        start = TASK_START if options.get("state") is None else options["state"]
-        state = start_states(self.params, start, 'options["state"]')
-        super().reset(seed=seed)  # the dynamics are deterministic; this seeds the action space
-        self._state = state
-        self._last_action = np.zeros(self.params.n_coils)
-        self._steps = 0
-        return self._state.copy(), {}
-
-    def _check_action(self, action: Any) -> np.ndarray:
-        return check_currents(self.params, action, (self.params.n_coils,))
-
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Apply currents for one period. Returns (obs, reward, terminated, truncated, info)."""
-        if self._state is None:
-            raise RuntimeError("MagmanEnv: call reset() before step()")
-        if self.max_steps is not None and self._steps >= self.max_steps:
-            raise RuntimeError(
-                f"MagmanEnv: the episode was truncated after {self.max_steps} steps; call reset()"
-            )
-        currents = self._check_action(action)
-        with jax.enable_x64(True):
-            next_state, step_reward = self._transition(self._state, currents)
-            next_state = np.asarray(next_state, dtype=np.float64)
-            step_reward = float(step_reward)
-        self._state = next_state
-        self._last_action = currents
-        self._steps += 1
-        truncated = self.max_steps is not None and self._steps >= self.max_steps
-        return next_state.copy(), step_reward, False, truncated, {}
 
     def render(self) -> np.ndarray | None:
         """An RGB frame (H, W, 3) uint8: rail, coils shaded by current, ball, reference."""
         if self.render_mode is None:
             gym.logger.warn("MagmanEnv.render() called without render_mode; returning None")
             return None
-        return _draw(
-            self.params, self.state if self._state is not None else None, self._last_action
-        )
+        return _draw(self.task, self.state if self._state is not None else None, self.last_action)
 
 
 def _draw(params: MagmanParams, state: np.ndarray | None, action: np.ndarray) -> np.ndarray:

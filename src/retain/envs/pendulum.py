@@ -18,18 +18,18 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Any, ClassVar
 
-import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from retain._checks import require_int, require_number, require_positive, reset_options
+from retain._checks import require_int, require_number, require_positive
 from retain.box import Box
 from retain.envs import task
+from retain.envs.env import TaskEnv
 from retain.envs.rk4 import rk4
 
 Array = jax.Array
@@ -215,11 +215,6 @@ def simulator(params: PendulumParams) -> Callable[[Array, Array], tuple[Array, A
 # ----------------------------------------------------------------------- Gymnasium env
 
 
-@functools.lru_cache(maxsize=32)
-def _float64_transition(params: PendulumParams):
-    return jax.jit(functools.partial(transition, params))
-
-
 def check_voltages(params: PendulumParams, action: Any, shape: tuple[int, ...]) -> np.ndarray:
     """``action`` as float64 voltages of ``shape`` (last axis 1), or ValueError naming the
     problem: real, finite, within [-u_max, u_max] V (widened from float32)."""
@@ -265,8 +260,9 @@ def start_states(value: Any, what: str, batch: int | None = None) -> np.ndarray:
     return states
 
 
-class PendulumSwingupEnv(gym.Env[np.ndarray, np.ndarray]):
-    """Gymnasium environment of the pendulum swing-up (float64 physics).
+class PendulumSwingupEnv(TaskEnv):
+    """Gymnasium environment of the pendulum swing-up (float64 physics): the generic
+    :class:`~retain.envs.env.TaskEnv` over :class:`PendulumParams`.
 
     Observation: ``np.array([theta, theta_dot])`` in rad and rad/s, θ in [-π, π) (0 = hanging
     down). Action: motor voltage, ``Box(-3, 3, (1,))``. Reward: see the module. ``terminated``
@@ -287,51 +283,9 @@ class PendulumSwingupEnv(gym.Env[np.ndarray, np.ndarray]):
         unknown = set(physics) - {f.name for f in dataclasses.fields(PendulumParams)}
         if unknown:
             raise ValueError(f"unknown PendulumSwingupEnv parameter(s): {sorted(unknown)}")
-        if max_steps is not None:
-            require_int("max_steps", max_steps, 1)
-        self.params = PendulumParams(substeps=substeps, **physics)
-        self.max_steps = max_steps
+        super().__init__(PendulumParams(substeps=substeps, **physics), max_steps)
         self.observation_space = spaces.Box(
             low=np.array([-np.pi, -np.inf]), high=np.array([np.pi, np.inf]), dtype=np.float64
         )
-        u_max = self.params.u_max
+        u_max = self.task.u_max
         self.action_space = spaces.Box(low=-u_max, high=u_max, shape=(1,), dtype=np.float32)
-        self._transition = _float64_transition(self.params)
-        self._state: np.ndarray | None = None
-        self._steps = 0
-
-    @property
-    def state(self) -> np.ndarray:
-        """Current state (θ, θ̇), float64, shape (2,)."""
-        if self._state is None:
-            raise RuntimeError("PendulumSwingupEnv: call reset() before reading the state")
-        return self._state.copy()
-
-    def reset(
-        self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode at ``options["state"]`` or hanging down at rest."""
-        options = reset_options(options, ("state",))
-        start = PENDULUM_TASK_START if options.get("state") is None else options["state"]
-        state = start_states(start, 'options["state"]')
-        super().reset(seed=seed)  # the dynamics are deterministic; this seeds the action space
-        self._state, self._steps = state, 0
-        return self._state.copy(), {}
-
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Apply a voltage for one period. Returns (obs, reward, terminated, truncated, info)."""
-        if self._state is None:
-            raise RuntimeError("PendulumSwingupEnv: call reset() before step()")
-        if self.max_steps is not None and self._steps >= self.max_steps:
-            raise RuntimeError(
-                f"PendulumSwingupEnv: the episode was truncated after {self.max_steps} steps; "
-                "call reset()"
-            )
-        voltage = check_voltages(self.params, action, (1,))
-        with jax.enable_x64(True):
-            next_state, step_reward = self._transition(self._state, voltage)
-            next_state, step_reward = np.asarray(next_state, np.float64), float(step_reward)
-        self._state = next_state
-        self._steps += 1
-        truncated = self.max_steps is not None and self._steps >= self.max_steps
-        return next_state.copy(), step_reward, False, truncated, {}

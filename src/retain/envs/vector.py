@@ -1,18 +1,20 @@
-"""Many environments at once, on the pure JAX dynamics of a control task (Magman, pendulum).
+"""Many environments at once, on the pure JAX functions of a task.
 
 Two entry points, both one compiled call per step for all environments:
 
-* :class:`MagmanVectorEnv` / :class:`PendulumSwingupVectorEnv`, Gymnasium vector envs
-  (``gymnasium.make_vec("retain/Magman-v0", num_envs=64)`` builds the first). Float64, numpy in
-  and out, Gymnasium's default ``NEXT_STEP`` autoreset: the step after an episode ends restarts
-  that environment at its start state, with reward 0 and the action ignored.
+* :class:`TaskVectorEnv` over any task's :class:`~retain.envs.env.TaskEnv`, and its
+  :class:`MagmanVectorEnv` / :class:`PendulumSwingupVectorEnv`, Gymnasium vector envs
+  (``gymnasium.make_vec("retain/Magman-v0", num_envs=64)`` builds the first). Numpy in and
+  out, Gymnasium's default ``NEXT_STEP`` autoreset: the step after an episode ends restarts
+  that environment (a model at its start state, an episodic task at a fresh reset), with
+  reward 0 and the action ignored. A model runs in float64, an episodic task in float32.
 * :class:`FunctionalEnv` (:class:`FunctionalMagman` for Magman), a gymnax-style pure interface
   (``reset(key) -> (obs, state)``, ``step(key, state, action) -> (obs, state, reward,
   terminated, truncated)``) for training loops written in JAX: jit it, vmap it, scan it. It
   does not autoreset; call ``reset`` where you want.
 
-The keys are accepted for interface compatibility only: both tasks' starts and dynamics are
-deterministic.
+The keys of :class:`FunctionalEnv` are accepted for interface compatibility only: a model's
+starts and dynamics are deterministic.
 """
 
 from __future__ import annotations
@@ -30,11 +32,21 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from retain._checks import require_int, reset_options
+from retain.envs.env import check_box_action
 from retain.envs.magman import MagmanEnv, MagmanParams
 from retain.envs.pendulum import PendulumSwingupEnv
-from retain.envs.task import ControlTask
+from retain.envs.task import ControlTask, EpisodicTask, has_model
 
 Array = jax.Array
+
+__all__ = [
+    "EnvState",
+    "FunctionalEnv",
+    "FunctionalMagman",
+    "MagmanVectorEnv",
+    "PendulumSwingupVectorEnv",
+    "TaskVectorEnv",
+]
 
 
 class EnvState(NamedTuple):
@@ -105,13 +117,37 @@ def _compiled_step(functional: FunctionalEnv):
     return jax.jit(run)
 
 
-class TaskVectorEnv(gym.vector.VectorEnv):
-    """``num_envs`` copies of a single env (its params, spaces and episode length) stepped
-    together in one compiled call.
+@functools.lru_cache(maxsize=32)
+def _compiled_episodic(task: EpisodicTask) -> tuple[Any, Any]:
+    """(reset(keys), step(state, ended, keys, actions)) of ``task`` over environments, the step
+    with NEXT_STEP autoreset, each one jitted call (float32, JAX's default mode)."""
+    reset = jax.vmap(task.reset)
 
-    ``reset(options={"state": s})`` starts every environment at ``s`` (shape (S,) or
-    (num_envs, S)); autoresets return to those start states. ``options={"reset_mask": m}``
-    (bool, (num_envs,)) resets only the masked environments.
+    def step(state: Any, ended: Array, keys: Array, actions: Array):
+        k_step, k_reset = jax.vmap(jax.random.split, out_axes=1)(keys)
+        stepped, obs, reward, terminated, truncated = jax.vmap(task.step)(k_step, state, actions)
+        fresh, fresh_obs = reset(k_reset)
+
+        def pick(new: Array, old: Array) -> Array:
+            return jnp.where(ended.reshape(ended.shape + (1,) * (new.ndim - 1)), new, old)
+
+        state = jax.tree_util.tree_map(pick, fresh, stepped)
+        obs = pick(fresh_obs, obs)
+        reward = jnp.where(ended, 0.0, reward)
+        return state, obs, reward, terminated & ~ended, truncated & ~ended
+
+    return jax.jit(reset), jax.jit(step)
+
+
+class TaskVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` copies of a single env (its params, spaces and episode length, e.g. a
+    :class:`~retain.envs.env.TaskEnv`) stepped together in one compiled call.
+
+    A model (:class:`~retain.envs.task.ControlTask`): ``reset(options={"state": s})`` starts
+    every environment at ``s`` (shape (S,) or (num_envs, S)); autoresets return to those start
+    states. An episodic task resets from keys drawn from the env's generator (seeded by
+    ``reset(seed=)``). ``options={"reset_mask": m}`` (bool, (num_envs,)) resets only the masked
+    environments.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -121,29 +157,41 @@ class TaskVectorEnv(gym.vector.VectorEnv):
 
     def __init__(self, num_envs: int, single: gym.Env) -> None:
         self.num_envs = require_int("num_envs", num_envs, 1)
-        self.params: ControlTask = single.params
+        self.params: ControlTask | EpisodicTask = single.params
         self.max_steps = single.max_steps
+        self._model = has_model(self.params)
         self.single_observation_space = single.observation_space
         self.single_action_space = single.action_space
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self._functional = FunctionalEnv(self.params, self.max_steps)
-        self._step = _compiled_step(self._functional)
-        self._state: EnvState | None = None
+        self._state: Any = None
         self._state_dim = self.params.state_box.dim
         self._action_dim = self.params.action_box.dim
-        self._starts = np.tile(np.asarray(self.params.task_start, np.float64), (num_envs, 1))
         self._ended = np.zeros(num_envs, bool)
+        if self._model:
+            if self.max_steps is None:
+                raise ValueError("a vector env needs an episode length: max_steps must not be None")
+            self._functional = FunctionalEnv(self.params, self.max_steps)
+            self._step = _compiled_step(self._functional)
+            self._starts = np.tile(np.asarray(self.params.task_start, np.float64), (num_envs, 1))
+        else:
+            self._episodic = _compiled_episodic(self.params)
+            self._steps = np.zeros(num_envs, np.int64)
+            self._obs = np.zeros((num_envs, self._state_dim), np.float32)
+
+    def _keys(self) -> Array:
+        """One fresh key per environment, from the env's generator."""
+        seeds = self.np_random.integers(2**31, size=self.num_envs)
+        return jax.vmap(jax.random.key)(jnp.asarray(seeds))
 
     def reset(
         self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start episodes. Returns observations, float64 (num_envs, S), and an empty info."""
-        options = reset_options(options, ("state", "reset_mask"))
-        starts = self._starts
-        if options.get("state") is not None:
-            given = self.params.start_states(options["state"], 'options["state"]', self.num_envs)
-            starts = np.broadcast_to(given, (self.num_envs, self._state_dim)).copy()
+        """Start episodes. Returns observations (num_envs, S) (a model's float64, an episodic
+        task's float32) and an empty info."""
+        options = reset_options(
+            options, ("state", "reset_mask") if self._model else ("reset_mask",)
+        )
         mask = np.ones(self.num_envs, bool)
         if options.get("reset_mask") is not None:
             mask = np.asarray(options["reset_mask"])
@@ -154,6 +202,12 @@ class TaskVectorEnv(gym.vector.VectorEnv):
                 )
             if self._state is None and not mask.all():
                 raise ValueError('the first reset must reset every environment (no "reset_mask")')
+        if not self._model:
+            return self._reset_episodic(seed, mask)
+        starts = self._starts
+        if options.get("state") is not None:
+            given = self.params.start_states(options["state"], 'options["state"]', self.num_envs)
+            starts = np.broadcast_to(given, (self.num_envs, self._state_dim)).copy()
         super().reset(seed=seed)  # the dynamics are deterministic; this seeds the action space
         if self._state is None:
             physics, steps = starts.copy(), np.zeros(self.num_envs, np.int32)
@@ -166,12 +220,32 @@ class TaskVectorEnv(gym.vector.VectorEnv):
             self._state = EnvState(jnp.asarray(physics), jnp.asarray(steps))
         return physics.copy(), {}
 
+    def _reset_episodic(self, seed: int | None, mask: np.ndarray) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        reset, _ = self._episodic
+        fresh, obs = reset(self._keys())
+        if self._state is None:
+            self._state = fresh
+        else:
+            chosen = jnp.asarray(mask)
+
+            def pick(new: Array, old: Array) -> Array:
+                return jnp.where(chosen.reshape(chosen.shape + (1,) * (new.ndim - 1)), new, old)
+
+            self._state = jax.tree_util.tree_map(pick, fresh, self._state)
+        self._obs = np.where(mask[:, None], np.asarray(obs, np.float32), self._obs)
+        self._steps = np.where(mask, 0, self._steps)
+        self._ended = self._ended & ~mask
+        return self._obs.copy(), {}
+
     def step(
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Apply actions (num_envs, A). Returns (obs, rewards, terminated, truncated, {})."""
         if self._state is None:
             raise RuntimeError(f"{type(self).__name__}: call reset() before step()")
+        if not self._model:
+            return self._step_episodic(actions)
         actions = self.params.check_action(actions, (self.num_envs, self._action_dim))
         with jax.enable_x64(True):
             state, reward, terminated, truncated = self._step(
@@ -181,6 +255,21 @@ class TaskVectorEnv(gym.vector.VectorEnv):
             reward, terminated, truncated = (np.asarray(a) for a in (reward, terminated, truncated))
         self._state = state
         self._ended = terminated | truncated
+        return obs.copy(), reward, terminated, truncated, {}
+
+    def _step_episodic(self, actions: Any) -> tuple:
+        actions = check_box_action(self.params, actions, (self.num_envs, self._action_dim))
+        _, step = self._episodic
+        ended = self._ended
+        state, obs, reward, terminated, truncated = step(
+            self._state, jnp.asarray(ended), self._keys(), jnp.asarray(actions)
+        )
+        obs, reward = np.asarray(obs, np.float32), np.asarray(reward, np.float32)
+        terminated, truncated = np.asarray(terminated), np.asarray(truncated)
+        self._steps = np.where(ended, 0, self._steps + 1)
+        if self.max_steps is not None:
+            truncated = truncated | ((self._steps >= self.max_steps) & ~ended)
+        self._state, self._obs, self._ended = state, obs, terminated | truncated
         return obs.copy(), reward, terminated, truncated, {}
 
 

@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
+from retain.box import Box
 from retain.engine.results import RunResult
 from retain.envs.magman import MagmanParams
 from retain.experiments.figures import Run
@@ -35,7 +36,6 @@ COLORS: dict[str, str] = {
     "passive-tde": "#d62728",
     "passive-kde": "#ff7f0e",
 }
-STATE_BOX = MagmanParams().state_box
 
 
 def _save(fig: plt.Figure, stem: Path) -> list[Path]:
@@ -94,41 +94,50 @@ def learning_curves(
     return _save(fig, stem)
 
 
-def coverages(states: np.ndarray, bins: int = 20) -> np.ndarray:
-    """Grid coverage of each trial's memory over the state domain. (trials, n, 2) -> (trials,)."""
-    return np.array([coverage(s, STATE_BOX, bins=bins) for s in states])
+def coverages(states: np.ndarray, box: Box, bins: int = 20) -> np.ndarray:
+    """Grid coverage of each trial's memory over the task's state ``box`` (``bins`` cells per
+    dimension). (trials, n, S) -> (trials,)."""
+    return np.array([coverage(s, box, bins=bins) for s in states])
 
 
 def density_maps(result: RunResult, stem: Path, C: float = 40.0, trial: int = 0) -> list[Path]:
     """Fig. 4: density of FIFO, TDE and KDE memories' states after training, one trial shown.
 
-    The density is eq. 7's kernel over (y, ẏ) normalized to [-1, 1]; C = 40 (σ = 0.16 of the
-    half-range) resolves more detail in 2-D than the retention's C does in 5-D. Titles give each
-    memory's 20x20-grid coverage, mean ± sd over all trials.
+    The density is eq. 7's kernel over the first two state dimensions ((y, ẏ) on Magman)
+    normalized to [-1, 1] by the task's state box; C = 40 (σ = 0.16 of the half-range) resolves
+    more detail in 2-D than the retention's C does in 5-D. Titles give each memory's grid
+    coverage, mean ± sd over all trials.
     """
+    params = result.config.params
+    box = params.state_box
+    if box.dim != 2:
+        raise ValueError(f"density maps need a 2-D state space, {result.config.task} has {box.dim}")
+    magman = isinstance(params, MagmanParams)
     names = (("fifo", "(a) FIFO"), ("tde", "(b) TDE"), ("kde", "(c) KDE (distribution-based)"))
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.6), sharey=True, layout="constrained")
-    extent = (STATE_BOX.low[0], STATE_BOX.high[0], STATE_BOX.low[1], STATE_BOX.high[1])
+    extent = (box.low[0], box.high[0], box.low[1], box.high[1])
     image = None
     for ax, (name, heading) in zip(axes, names, strict=True):
         states = result.passive[name]
-        _, _, density = density_map(states[trial], STATE_BOX, C=C, resolution=120)
+        _, _, density = density_map(states[trial], box, C=C, resolution=120)
         image = ax.imshow(
             density, origin="lower", extent=extent, aspect="auto", cmap="viridis", vmin=0.0
         )
-        cover = coverages(states)
+        cover = coverages(states, box)
         ax.set_title(f"{heading}\ncoverage {cover.mean():.2f} ± {cover.std():.2f}")
-        ax.set_xlabel("position y [m]")
+        ax.set_xlabel("position y [m]" if magman else "state 0")
         ax.xaxis.set_major_locator(MaxNLocator(5))
-        ax.axvline(0.035, color="white", linewidth=0.8, linestyle=":")
-    axes[0].set_ylabel("velocity ẏ [m/s]")
+        if magman:
+            ax.axvline(params.y_ref, color="white", linewidth=0.8, linestyle=":")
+    axes[0].set_ylabel("velocity ẏ [m/s]" if magman else "state 1")
     fig.colorbar(
         image, ax=axes, label=f"kernel density (eq. 7 kernel, C = {C:g})", shrink=0.9, pad=0.01
     )
     episodes = result.config.episodes
     fig.suptitle(
         f"Experience distributions over the state space after {episodes} episodes "
-        f"(trial {trial}; coverage over {result.task.shape[0]} trials, dotted: y_ref)"
+        f"(trial {trial}; coverage over {result.task.shape[0]} trials"
+        + (", dotted: y_ref)" if magman else ")")
     )
     return _save(fig, stem)
 

@@ -109,7 +109,9 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
             )
         )
     if has("fig4-passive"):
-        cover = {k: plots.coverages(v) for k, v in results["fig4-passive"].passive.items()}
+        passive = results["fig4-passive"]
+        box = passive.config.params.state_box
+        cover = {k: plots.coverages(v, box) for k, v in passive.passive.items()}
         out.append(
             Claim(
                 "KDE covers more",
@@ -289,8 +291,10 @@ def render(
             "| memory | coverage |",
             "| --- | --- |",
         ]
-        for name, states in results["fig4-passive"].passive.items():
-            lines.append(f"| {name.upper()} | {_pm(plots.coverages(states))} |")
+        passive = results["fig4-passive"]
+        box = passive.config.params.state_box
+        for name, states in passive.passive.items():
+            lines.append(f"| {name.upper()} | {_pm(plots.coverages(states, box))} |")
     lines += [
         "",
         "## The paper's claims",
