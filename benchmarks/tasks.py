@@ -1,11 +1,13 @@
 """What a trial-step of each task costs in the engine: the exploring rollout (the act stage:
 the actor, the noise, the task's step, its resets), vmapped over trials, compiled once.
 
-For every registered built-in task (the gymnax ones need retain[gymnax]), the time per
-trial-step of the rollout alone and of a whole training episode (rollout, FIFO writes, 100
-DDPG updates of 16), each the best of ``--repeats`` timed calls after a warm-up call.
+For every registered built-in task (the gymnax ones need retain[gymnax], the Brax ones
+retain[brax]), the time per trial-step of the rollout alone and of a whole training episode
+(rollout, FIFO writes, 100 DDPG updates of 16), each the best of ``--repeats`` timed calls
+after a warm-up call. ``--brax-backends`` also times each Brax task on each of Brax's physics
+pipelines (how retain.envs.brax_tasks.BRAX_BACKEND was chosen).
 
-    python benchmarks/tasks.py [--trials 10] [--repeats 5]
+    python benchmarks/tasks.py [--trials 10] [--repeats 5] [--brax-backends]
 """
 
 from __future__ import annotations
@@ -19,7 +21,16 @@ import jax
 from retain.engine import training
 from retain.engine.config import TrainConfig
 
-TASKS = ("magman", "pendulum", "gymnax/Pendulum-v1", "gymnax/MountainCarContinuous-v0")
+TASKS = (
+    "magman",
+    "pendulum",
+    "gymnax/Pendulum-v1",
+    "gymnax/MountainCarContinuous-v0",
+    "brax/inverted_pendulum",
+    "brax/inverted_double_pendulum",
+    "brax/reacher",
+)
+BRAX_BACKENDS = ("generalized", "positional", "spring", "mjx")
 
 
 def best_seconds(f, *args, repeats: int) -> float:
@@ -58,10 +69,20 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--brax-backends", action="store_true")
     args = parser.parse_args()
     print(f"{args.trials} trials x 200 steps, DDPG's actor, best of {args.repeats}")
     for task in args.tasks:
         measure(task, args.trials, args.repeats)
+    if args.brax_backends:
+        from retain.envs.brax_tasks import BRAX_TASKS, BraxTask
+        from retain.envs.registry import register_task
+
+        for name in BRAX_TASKS:
+            for backend in BRAX_BACKENDS:
+                task = f"brax/{name}@{backend}"
+                register_task(functools.partial(BraxTask, name, backend), name=task)
+                measure(task, args.trials, args.repeats)
 
 
 if __name__ == "__main__":

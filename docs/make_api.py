@@ -31,6 +31,8 @@ SECTIONS = [
         "retain.envs.gymnax_tasks",
         "gymnax's continuous tasks as episodic tasks (extra: retain[gymnax]).",
     ),
+    ("retain.envs.brax_tasks", "Brax's control tasks as episodic tasks (extra: retain[brax])."),
+    ("retain.envs.vector", "TaskVectorEnv over any task, and the functional interface."),
     ("retain.memory", "Replay memories: retention, sampling, the imperative facade."),
     ("retain.memory.core", "The functional memory API (pure; jit/vmap-able)."),
     ("retain.memory.policy", "What a retention or sampling policy provides; the registries."),
@@ -47,6 +49,7 @@ SECTIONS = [
     ("retain.engine.exploration", "Exploration noise and its schedule ε_k (deterministic agents)."),
     ("retain.engine", "Training engine: train(config, key), vmapped trials, results."),
     ("retain.engine.training", "The pure training functions (one trial; vmapped by the driver)."),
+    ("retain.engine.programs", "Which configurations share a compiled program (the keys)."),
     ("retain.integrations.sb3", "Stable-Baselines3 replay buffers (extra: retain[sb3])."),
 ]
 

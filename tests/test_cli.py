@@ -89,7 +89,7 @@ def test_train_help_shows_the_common_options_first_and_the_rest_in_groups(capsys
 
     for field in dataclasses.fields(TrainConfig):
         flag = "--" + field.name.replace("_", "-")
-        assert field.name == "memories" or flag in out, flag
+        assert field.name in ("memories", "task_params") or flag in out, flag
 
 
 def test_a_grouped_flag_reaches_the_config(monkeypatch):

@@ -135,3 +135,95 @@ def test_task_env_runs_an_episodic_task_and_a_model_task():
     np.testing.assert_array_equal(obs, np.asarray(MagmanParams().task_start, np.float32))
     with pytest.raises(ValueError, match="needs a ControlTask or an EpisodicTask"):
         TaskEnv(object())
+
+
+def test_the_model_envs_are_the_task_env_over_their_task():
+    from retain.envs.env import TaskEnv
+    from retain.envs.magman import MagmanEnv
+    from retain.envs.pendulum import PendulumSwingupEnv
+
+    for cls in (MagmanEnv, PendulumSwingupEnv):
+        assert issubclass(cls, TaskEnv)
+        assert not {"reset", "step", "state"} & set(vars(cls))  # one copy of the episode logic
+
+
+def test_task_vector_env_autoresets_an_episodic_task_on_the_next_step():
+    from retain.envs.env import TaskEnv
+    from retain.envs.vector import TaskVectorEnv
+
+    envs = TaskVectorEnv(3, TaskEnv(Track(), max_steps=30))
+    obs, _ = envs.reset(seed=0)
+    assert obs.shape == (3, 2) and obs.dtype == np.float32
+    assert np.all(np.abs(obs[:, 0]) <= 0.5) and np.all(obs[:, 1] == 0.0)
+    again, _ = TaskVectorEnv(3, TaskEnv(Track(), max_steps=30)).reset(seed=0)
+    np.testing.assert_array_equal(obs, again)
+    thrust = np.ones((3, 1), np.float32)
+    ended = np.zeros(3, bool)
+    for _ in range(30):  # full thrust: every cart leaves the track within 30 steps
+        obs, reward, terminated, truncated, _ = envs.step(thrust)
+        assert not np.any(truncated)
+        np.testing.assert_array_equal(reward[terminated], -10.0)
+        ended |= terminated
+        if terminated.any():
+            break
+    assert terminated.any()
+    restarted, reward, terminated_next, _, _ = envs.step(thrust)
+    # NEXT_STEP: the ended environments restart (reward 0, the action ignored), the others move
+    assert np.all(np.abs(restarted[terminated, 0]) <= 0.5)
+    np.testing.assert_array_equal(restarted[terminated, 1], 0.0)
+    np.testing.assert_array_equal(reward[terminated], 0.0)
+    assert not terminated_next[terminated].any()
+    before = (envs._obs.copy(), envs._steps.copy())
+    with pytest.raises(ValueError, match="outside the action box"):
+        envs.step(thrust * 2)
+    np.testing.assert_array_equal(envs._obs, before[0])
+    np.testing.assert_array_equal(envs._steps, before[1])
+    with pytest.raises(ValueError, match="unknown reset option"):
+        envs.reset(options={"state": (0.0, 0.0)})  # an episodic task resets from keys only
+    mask = np.array([True, False, False])
+    held = envs.step(np.zeros((3, 1), np.float32))[0]
+    after, _ = envs.reset(options={"reset_mask": mask})
+    np.testing.assert_array_equal(after[1:], held[1:])
+    assert envs._steps[0] == 0 and after[0, 1] == 0.0
+
+
+def test_task_vector_env_truncates_an_episodic_task_at_its_length():
+    from retain.envs.env import TaskEnv
+    from retain.envs.vector import TaskVectorEnv
+
+    envs = TaskVectorEnv(2, TaskEnv(Track(), max_steps=4))
+    envs.reset(seed=1)
+    for step in range(4):
+        _, _, terminated, truncated, _ = envs.step(np.zeros((2, 1), np.float32))
+        assert not terminated.any()
+        assert truncated.all() == (step == 3)
+
+
+def test_task_params_hold_the_tasks_own_params_and_round_trip():
+    import json
+
+    from retain.engine.programs import program_keys
+
+    config = _config(task_params=Track(dt=0.05), trials=1, episodes=2, eval_every=1, steps=20)
+    assert config.params == Track(dt=0.05)
+    assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    assert "task_params" not in TrainConfig().to_dict()  # configs without it keep their dicts
+    default = dataclasses.replace(config, task_params=None)
+    differ = {k for k, v in program_keys(config).items() if v != program_keys(default)[k]}
+    assert {"act", "evaluate", "update"} <= differ  # every stage that reads the task
+    slow, fast = run(config, progress=False), run(default, progress=False)
+    assert not np.array_equal(slow.train_reward, fast.train_reward)  # dt reached the rollout
+
+
+def test_task_params_are_refused_unless_they_are_the_tasks():
+    from retain.envs.magman import MagmanParams
+
+    with pytest.raises(ValueError, match="not params of task='test-track'"):
+        _config(task_params=MagmanParams())
+    with pytest.raises(ValueError, match="task_params must be a task's params"):
+        _config(task_params={"dt": 0.05})
+    with pytest.raises(ValueError, match="n_coils and task_params both set the task"):
+        TrainConfig(task="magman", task_params=MagmanParams(mass=0.04), n_coils=2)
+    assert TrainConfig(task_params=MagmanParams(mass=0.04)).params.mass == 0.04
+    with pytest.raises(ValueError, match=r"unknown Track field\(s\): \['mass'\]"):
+        TrainConfig.from_dict({"task": "test-track", "task_params": {"mass": 1.0}})

@@ -158,8 +158,9 @@ TRAIN_GROUPS: dict[str, tuple[str, tuple[str, ...]]] = {
         ),
     ),
 }
-#: TrainConfig fields the command line does not set (a MemoryLayout is Python API only).
-_NOT_ON_THE_COMMAND_LINE = ("memories",)
+#: TrainConfig fields the command line does not set (a MemoryLayout and a task's params object
+#: are Python API only).
+_NOT_ON_THE_COMMAND_LINE = ("memories", "task_params")
 
 
 def _option(hints: dict, docs: dict, name: str, default: Any) -> tuple:

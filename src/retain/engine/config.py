@@ -19,7 +19,8 @@ from retain.agents.td3 import TD3Config
 from retain.engine.exploration import ExplorationConfig
 from retain.envs.magman import MagmanParams
 from retain.envs.pendulum import PendulumParams
-from retain.envs.registry import task_names, task_params
+from retain.envs.registry import task_names
+from retain.envs.registry import task_params as default_params
 from retain.envs.task import ControlTask, EpisodicTask, has_model, simulator
 from retain.memory.core import MAX_CAPACITY
 from retain.memory.hypothetical import Hypothetical
@@ -40,7 +41,7 @@ MemoryKind = Literal[
     "fifo", "kde", "tde", "expl", "tde-rank", "reservoir", "full", "dual", "hypothetical", "custom"
 ]
 SamplingKind = Literal["uniform", "prioritized", "rank", "rank-is", "fis"]
-#: The tasks with a model whose constants are TrainConfig fields (the others: task_params).
+#: The tasks with a model whose constants are TrainConfig fields (or a task_params object).
 MODEL_TASKS: tuple[str, ...] = ("magman", "pendulum")
 MEMORY_KINDS: tuple[str, ...] = MemoryKind.__args__
 SAMPLING_KINDS: tuple[str, ...] = SamplingKind.__args__
@@ -165,9 +166,15 @@ class TrainConfig:
     task: str = "magman"
     """The task: magman (the paper's magnetic manipulator), pendulum (the swing-up of the
     authors' 2018 study), gymnax/Pendulum-v1 or gymnax/MountainCarContinuous-v0 (needs
-    retain[gymnax]), or a name registered with retain.envs.register_task. Only magman reads the
+    retain[gymnax]), brax/inverted_pendulum, brax/inverted_double_pendulum or brax/reacher
+    (needs retain[brax]), or a name registered with retain.envs.register_task. Only magman reads the
     Magman fields below (n_coils, coil_origin, rail_bounce, rail_penalty, reward_scale); only
     magman and pendulum read substeps."""
+    task_params: Any = None
+    """The task's own params (Python API): a params object of the task `task` names, e.g.
+    retain.envs.brax_tasks.BraxTask("reacher", backend="generalized") or
+    MagmanParams(mass=0.04), so any of its fields can be set; None: the task's defaults (for
+    magman and pendulum, built from the fields below, which must then stay at their defaults)."""
     n_coils: int = 3
     """Coils of the magnetic manipulator (1..4)."""
     substeps: int = 2
@@ -215,6 +222,8 @@ class TrainConfig:
         require_int("n_coils", self.n_coils, 1, 4)
         if not isinstance(self.task, str) or self.task not in task_names():
             raise ValueError(f"unknown task {self.task!r}; choose one of {list(task_names())}")
+        if self.task_params is not None:
+            self._check_task_params()
         if self.task not in MODEL_TASKS and self.substeps != 2:
             raise ValueError(
                 f"substeps belongs to the magman and pendulum simulators; task={self.task!r} "
@@ -293,6 +302,37 @@ class TrainConfig:
                     f"the schedule ε_k; it would ignore exploration {', '.join(changed)}"
                 )
 
+    def _check_task_params(self) -> None:
+        """ValueError unless ``task_params`` is a hashable task of ``task``'s kind, and the
+        flat task fields (which it replaces) are at their defaults."""
+        params = self.task_params
+        if not has_model(params) and not isinstance(params, EpisodicTask):
+            raise ValueError(
+                f"task_params must be a task's params (a ControlTask or an EpisodicTask), "
+                f"got {type(params).__name__}"
+            )
+        if type(params) is not type(default_params(self.task)) or params.name != self.task:
+            raise ValueError(
+                f"task_params is a {type(params).__name__} named {params.name!r}, not params "
+                f"of task={self.task!r}"
+            )
+        try:
+            hash(params)
+        except TypeError as error:
+            raise ValueError(
+                f"task_params must be hashable (a frozen dataclass): {error}"
+            ) from None
+        flat = [
+            f.name
+            for f in dataclasses.fields(self)
+            if f.name in (*_MAGMAN_FIELDS, "substeps") and getattr(self, f.name) != f.default
+        ]
+        if flat:
+            raise ValueError(
+                f"{', '.join(flat)} and task_params both set the task; set "
+                f"{'them' if len(flat) > 1 else 'it'} on task_params"
+            )
+
     def label(self, memories: str) -> str:
         """``memories`` (a memory's name) as progress and summaries name a run: with the agent
         first unless it is the paper's DDPG (e.g. "fifo", "td3 dual")."""
@@ -305,10 +345,13 @@ class TrainConfig:
 
     @property
     def params(self) -> ControlTask | EpisodicTask:
-        """The task this config trains on: MagmanParams and PendulumParams from this config's
-        fields, any other registered task with its default params."""
+        """The task this config trains on: ``task_params`` if given, else MagmanParams and
+        PendulumParams from this config's fields, any other registered task with its default
+        params."""
+        if self.task_params is not None:
+            return self.task_params
         if self.task not in MODEL_TASKS:
-            return task_params(self.task)
+            return default_params(self.task)
         if self.task == "pendulum":
             return PendulumParams(substeps=self.substeps)
         return MagmanParams(
@@ -352,7 +395,7 @@ class TrainConfig:
             if f.name == "memories":
                 if value is not None:  # preset configs keep the config.json they always had
                     data[f.name] = value.to_dict()
-            elif dataclasses.is_dataclass(value):
+            elif f.name == "task_params" or dataclasses.is_dataclass(value):
                 data[f.name] = dataclasses.asdict(value)
             else:
                 data[f.name] = value
@@ -381,6 +424,10 @@ class TrainConfig:
             data[name] = kind(
                 **{k: tuple(v) if isinstance(v, list) else v for k, v in data[name].items()}
             )
+        if data.get("task_params") is not None:
+            data["task_params"] = _task_params_from_dict(
+                data.get("task", "magman"), data["task_params"]
+            )
         if data.get("memories") is not None:
             # the writer's simulator is this config's simulator: build the rest first
             physics = cls(**{**data, "memory": "fifo", "memories": None})
@@ -391,7 +438,21 @@ class TrainConfig:
 
 #: Fields that :meth:`TrainConfig.to_dict` leaves out at their defaults: those added with the
 #: agents, so that configs from before them keep their dicts.
-_WRITTEN_UNLESS_DEFAULT = frozenset({"agent", "td3", "sac"})
+_WRITTEN_UNLESS_DEFAULT = frozenset({"agent", "td3", "sac", "task_params"})
+
+
+def _task_params_from_dict(task: Any, fields: Any) -> Any:
+    """The params object of task ``task`` with ``fields`` (as :meth:`TrainConfig.to_dict`
+    wrote them: a dict, tuples as lists); ValueError naming what is wrong."""
+    if not isinstance(task, str) or task not in task_names():
+        raise ValueError(f"unknown task {task!r}; choose one of {list(task_names())}")
+    kind = type(default_params(task))
+    if not isinstance(fields, dict) or not dataclasses.is_dataclass(kind):
+        raise ValueError(f"task_params of task {task!r} must be a dict of {kind.__name__} fields")
+    known = {f.name for f in dataclasses.fields(kind)}
+    if set(fields) - known:
+        raise ValueError(f"unknown {kind.__name__} field(s): {sorted(set(fields) - known)}")
+    return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
 
 
 def _default(field: dataclasses.Field) -> Any:

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from retain.box import Box
+from retain.envs.task import float32_tree
 
 Array = jax.Array
 
@@ -61,20 +62,6 @@ def _boxes(env_id: str) -> tuple[Box, Box]:
                 tuple(np.broadcast_to(np.asarray(actions.high, float), shape)),
             ),
         )
-
-
-def _float32(tree: Any) -> Any:
-    """``tree`` with its floating leaves as float32 and its integer leaves as int32."""
-
-    def cast(x: Any) -> Array:
-        x = jnp.asarray(x)
-        if jnp.issubdtype(x.dtype, jnp.floating):
-            return x.astype(jnp.float32)
-        if jnp.issubdtype(x.dtype, jnp.integer):
-            return x.astype(jnp.int32)
-        return x
-
-    return jax.tree_util.tree_map(cast, tree)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,13 +110,13 @@ class GymnaxTask:
     def reset(self, key: Array) -> tuple[Any, Array]:
         """(env state, observation (S,)) of a fresh episode: gymnax's ``reset_env``."""
         obs, state = self.env.reset_env(key, self.env_params)
-        return _float32(state), jnp.asarray(obs, jnp.float32)
+        return float32_tree(state), jnp.asarray(obs, jnp.float32)
 
     def step(self, key: Array, state: Any, action: Array) -> tuple[Any, Array, Array, Array, Array]:
         """gymnax's ``step_env`` without its auto-reset: (state, observation (S,), reward (),
         terminated (), truncated ()). ``action`` (A,) in the action box."""
         obs, state, reward, _, _ = self.env.step_env(key, state, action, self.env_params)
-        state = _float32(state)
+        state = float32_tree(state)
         truncated = state.time >= self.env_params.max_steps_in_episode
         # gymnax's done is "terminal or out of steps": the task's own end is is_terminal with
         # the step count set back, so a goal reached on the last step still terminates

@@ -1,7 +1,9 @@
 """Tasks by name: the one place that knows every task, so that no task needs to know another.
 
-The built-in tasks are registered here: magman, pendulum, and gymnax's ``gymnax/Pendulum-v1``
-and ``gymnax/MountainCarContinuous-v0`` (their module needs gymnax only when one is used). A
+The built-in tasks are registered here: magman, pendulum, gymnax's ``gymnax/Pendulum-v1`` and
+``gymnax/MountainCarContinuous-v0``, and Brax's ``brax/inverted_pendulum``,
+``brax/inverted_double_pendulum`` and ``brax/reacher`` (the adapters need their library only
+when one of its tasks is used). A
 user's task registers itself with :func:`register_task` and is then a name like them
 (``TrainConfig(task=...)``, ``retain train --task ...``).
 """
@@ -12,6 +14,7 @@ import functools
 from collections.abc import Callable
 from typing import Any
 
+from retain.envs.brax_tasks import BRAX_TASKS, BraxTask
 from retain.envs.gymnax_tasks import GYMNAX_TASKS, GymnaxTask
 from retain.envs.magman import MagmanParams
 from retain.envs.pendulum import PendulumParams
@@ -54,3 +57,5 @@ register_task(MagmanParams)
 register_task(PendulumParams)
 for _env_id in GYMNAX_TASKS:
     register_task(functools.partial(GymnaxTask, _env_id), name=f"gymnax/{_env_id}")
+for _env_name in BRAX_TASKS:
+    register_task(functools.partial(BraxTask, _env_name), name=f"brax/{_env_name}")

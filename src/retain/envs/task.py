@@ -20,6 +20,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from retain.box import Box
@@ -31,6 +32,7 @@ __all__ = [
     "EVALUATION_SEEDS",
     "ControlTask",
     "EpisodicTask",
+    "float32_tree",
     "has_model",
     "simulator",
     "task_inputs",
@@ -123,6 +125,21 @@ class EpisodicTask(Protocol):
 EVALUATION_SEEDS = (2**31 - 1, 2**31 - 2)
 #: How many reset keys each evaluation averages over: (task, generalization).
 EVALUATION_RESETS = (8, 16)
+
+
+def float32_tree(tree: Any) -> Any:
+    """``tree`` with its floating leaves as float32 and its integer leaves as int32: what an
+    adapter returns of a library's state, whatever JAX's x64 mode (the engine runs in it)."""
+
+    def cast(x: Any) -> Array:
+        x = jnp.asarray(x)
+        if jnp.issubdtype(x.dtype, jnp.floating):
+            return x.astype(jnp.float32)
+        if jnp.issubdtype(x.dtype, jnp.integer):
+            return x.astype(jnp.int32)
+        return x
+
+    return jax.tree_util.tree_map(cast, tree)
 
 
 def has_model(params: ControlTask | EpisodicTask) -> bool:
