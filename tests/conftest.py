@@ -111,6 +111,8 @@ LONGEST_MODULES = (
     "test_engine.py",
     "test_sb3.py",
     "test_study.py",
+    "test_brax.py",
+    "test_agents.py",
     "test_memory_core.py",
     "test_examples.py",
     "test_selection.py",
@@ -121,6 +123,7 @@ LONGEST_MODULES = (
     "test_verify.py",
     "test_goldens.py",
     "test_learning.py",
+    "test_gymnax.py",
 )
 
 

@@ -189,10 +189,14 @@ def test_prioritized_sampling_and_beta_schedule_train():
         assert np.all(np.isfinite(run(config, progress=False).task))
 
 
-def test_zero_exploration_and_untrained_actor_are_deterministic_across_trials_start():
-    # Evaluation 0 happens before any learning: it depends only on each trial's initial actor.
-    result = run(small(exploration=ExplorationConfig(epsilon0=0.0)), progress=False)
-    assert result.task.shape[1] == SMALL.evaluations
+def test_the_first_evaluation_depends_only_on_the_initial_actor():
+    # Evaluation 0 happens before any exploring or learning: without exploration noise it is the
+    # same, bit for bit; the later ones, after training on other experiences, are not.
+    quiet = run(small(exploration=ExplorationConfig(epsilon0=0.0)), progress=False)
+    noisy = run(SMALL, progress=False)
+    np.testing.assert_array_equal(quiet.task[:, 0], noisy.task[:, 0])
+    np.testing.assert_array_equal(quiet.generalization[:, 0], noisy.generalization[:, 0])
+    assert not np.array_equal(quiet.task[:, 1:], noisy.task[:, 1:])
 
 
 @pytest.mark.parametrize(

@@ -552,7 +552,7 @@ def exits_2(argv: list[str], capsys) -> str:
     return error
 
 
-@FUZZ
+@settings(FUZZ, max_examples=80)  # ~3 bad values for each of 24 options; a parse takes ~0.2 s
 @given(option=st.sampled_from(sorted(TRAIN_OPTIONS)), data=st.data())
 def test_cli_train_refuses_bad_arguments(option, data, no_training, capsys, tmp_path):
     FUZZ_CASES["retain train"] += 1

@@ -252,6 +252,7 @@ def test_engine_modules_and_functions_are_both_reachable():
     from retain.engine import driver, results
     from retain.engine import training as module
 
-    assert callable(engine.train) and callable(engine.run)
-    assert module.trial_keys and module.block and module.init_trial
+    # the package's names are the modules' own objects, not copies or wrappers
+    assert engine.train is module.train and engine.train_trials is module.train_trials
+    assert engine.Metrics is module.Metrics
     assert driver.run is engine.run and results.read_result is engine.read_result

@@ -87,7 +87,7 @@ def _one_experience(
     )
 
 
-def _positive_int(value: Any, name: str, least: int = 1, most: int | None = None) -> int:
+def _int_at_least(value: Any, name: str, least: int = 1, most: int | None = None) -> int:
     """Like :func:`require_int`, also accepting numpy integers (e.g. from np.arange)."""
     return require_int(name, int(value) if isinstance(value, np.integer) else value, least, most)
 
@@ -188,14 +188,14 @@ class ReplayMemory:
         sampling: SamplingPolicy | None = None,
         seed: int = 0,
     ) -> None:
-        self._capacity = _positive_int(capacity, "capacity", most=core.MAX_CAPACITY)
-        self._state_dim = _positive_int(state_dim, "state_dim")
-        self._action_dim = _positive_int(action_dim, "action_dim", least=0)
+        self._capacity = _int_at_least(capacity, "capacity", most=core.MAX_CAPACITY)
+        self._state_dim = _int_at_least(state_dim, "state_dim")
+        self._action_dim = _int_at_least(action_dim, "action_dim", least=0)
         self._retention = FIFO() if retention is None else retention
         self._sampling = Uniform() if sampling is None else sampling
         require_policy(self._retention, RetentionPolicy, "retention")
         require_policy(self._sampling, SamplingPolicy, "sampling")
-        self._seed = _positive_int(seed, "seed", least=0)
+        self._seed = _int_at_least(seed, "seed", least=0)
         with jax.enable_x64(True):
             self._mem = core.init(
                 self._retention, self._capacity, self._state_dim, self._action_dim
@@ -382,7 +382,7 @@ class ReplayMemory:
         ``progress`` in [0, 1] (the fraction of training done) sets the exponent of samplers
         that anneal it (:class:`RankPrioritized`, :class:`ReplayCorrected`); others ignore it.
         The replays are counted for samplers that read the counts (FIS)."""
-        batch_size = _positive_int(batch_size, "batch_size")
+        batch_size = _int_at_least(batch_size, "batch_size")
         progress = _progress(progress)
         if self._size == 0:
             raise ValueError("cannot sample from an empty memory; add experiences first")
@@ -571,7 +571,7 @@ class MixtureMemory:
             self._schedule = None
             self._probabilities = p
         self._memories = memories
-        self._seed = _positive_int(seed, "seed", least=0)
+        self._seed = _int_at_least(seed, "seed", least=0)
         self._samples_drawn = 0
 
     memories = property(lambda self: tuple(self._memories), doc="The mixed memories.")
@@ -617,7 +617,7 @@ class MixtureMemory:
         """A mixed batch; ``batch.source[b]`` is the memory element b came from. ``step`` sets
         the mixture schedule, ``progress`` annealed sampler exponents (see
         :meth:`ReplayMemory.sample`)."""
-        batch_size = _positive_int(batch_size, "batch_size")
+        batch_size = _int_at_least(batch_size, "batch_size")
         progress = _progress(progress)
         if all(len(m) == 0 for m in self._memories):
             raise ValueError("cannot sample from empty memories; add experiences first")

@@ -377,10 +377,6 @@ def resync(retention: KDE, mem: MemoryState) -> MemoryState:
     return mem._replace(aux=mem.aux._replace(kernel_sums=sums))
 
 
-#: Kept for annotations: any retention policy.
-Retention = RetentionPolicy
-
-
 def retention_to_dict(retention: RetentionPolicy) -> dict[str, Any]:
     """A JSON-able description: ``{"name": ..., **fields}`` (the policy must be registered)."""
     return policy_to_dict(retention, "retention")

@@ -28,6 +28,7 @@ from jax.scipy.special import betainc
 
 from retain._checks import require_int, require_number, require_positive
 from retain.memory.policy import SamplingPolicy, policy_from_dict, policy_to_dict, register_sampling
+from retain.memory.retention import density_dtype
 from retain.memory.storage import INDEX_DTYPE, STORAGE_DTYPE, MemoryState, gather
 
 Array = jax.Array
@@ -112,11 +113,6 @@ class Prioritized:
         return indices, weights.astype(STORAGE_DTYPE)
 
 
-def _FLOAT() -> Any:
-    """The default float type: float64 under x64, else float32."""
-    return jax.dtypes.canonicalize_dtype(jnp.float64)
-
-
 def _annealed(start: float, end: float, progress: Array) -> Array:
     """start + (end - start) · clip(progress, 0, 1): an exponent annealed over training."""
     fraction = jnp.clip(jnp.asarray(progress, jnp.float32), 0.0, 1.0)
@@ -166,7 +162,7 @@ class RankPrioritized:
         ``size`` on."""
         filled = jnp.arange(mem.capacity) < mem.size
         order = jnp.argsort(jnp.where(filled, -mem.td_error, jnp.inf), stable=True)
-        ranks = jnp.arange(1, mem.capacity + 1, dtype=_FLOAT())
+        ranks = jnp.arange(1, mem.capacity + 1, dtype=density_dtype())
         weights = jnp.where(ranks <= mem.size, ranks ** (-self.alpha), 0.0)
         cdf = jnp.cumsum(weights)
         return order.astype(INDEX_DTYPE), cdf / jnp.maximum(cdf[-1], jnp.finfo(cdf.dtype).tiny)
@@ -192,8 +188,8 @@ class RankPrioritized:
         """(indices (B,), weights (B,)): one draw from each of B equal-probability segments,
         in random order; ``progress`` in [0, 1] sets β."""
         k_u, k_order = jax.random.split(key)
-        spread = jax.random.uniform(k_u, (batch_size,), _FLOAT())
-        u = (jnp.arange(batch_size, dtype=_FLOAT()) + spread) / batch_size
+        spread = jax.random.uniform(k_u, (batch_size,), density_dtype())
+        u = (jnp.arange(batch_size, dtype=density_dtype()) + spread) / batch_size
         u = jax.random.permutation(k_order, u)
         return self.at(mem, self.ranked(mem), u, jnp.asarray(progress, jnp.float32))
 
@@ -207,8 +203,8 @@ class RankPrioritized:
         d = position.shape[0]
         unused = jnp.arange(d) >= count
         perm = jnp.argsort(jnp.where(unused, 2.0, jax.random.uniform(k_perm, (d,))))
-        segment = perm[jnp.clip(position, 0, d - 1)].astype(_FLOAT())
-        u = (segment + jax.random.uniform(k_u, (d,), _FLOAT())) / jnp.maximum(count, 1)
+        segment = perm[jnp.clip(position, 0, d - 1)].astype(density_dtype())
+        u = (segment + jax.random.uniform(k_u, (d,), density_dtype())) / jnp.maximum(count, 1)
         return self.at(mem, self.ranked(mem), jnp.minimum(u, 1.0), progress)
 
 

@@ -28,7 +28,7 @@ class Experience(NamedTuple):
     Shapes: state (..., S), action (..., A), reward (...), next_state (..., S), terminated (...),
     exploration (...): the exploration effect ‖a - μ(s)‖₁ / A of the action taken against the
     policy's own, in the networks' [-1, 1] action units, recorded when stored (0 where unknown);
-    exploration-based retention (:class:`~retain.memory.retention.Expl`) ranks by it.
+    exploration-based retention (:class:`~retain.memory.rank.Expl`) ranks by it.
     """
 
     state: Array
