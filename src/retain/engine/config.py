@@ -412,18 +412,8 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown TrainConfig field(s): {sorted(unknown)}")
         for name, kind in OPTION_GROUPS.items():
-            if name not in data:
-                continue
-            if not isinstance(data[name], dict):
-                raise ValueError(f"TrainConfig {name} must be a dict of {kind.__name__} fields")
-            fields = {f.name for f in dataclasses.fields(kind)}
-            if set(data[name]) - fields:
-                raise ValueError(
-                    f"unknown {kind.__name__} field(s): {sorted(set(data[name]) - fields)}"
-                )
-            data[name] = kind(
-                **{k: tuple(v) if isinstance(v, list) else v for k, v in data[name].items()}
-            )
+            if name in data:
+                data[name] = _from_fields(kind, data[name], f"TrainConfig {name}")
         if data.get("task_params") is not None:
             data["task_params"] = _task_params_from_dict(
                 data.get("task", "magman"), data["task_params"]
@@ -447,8 +437,16 @@ def _task_params_from_dict(task: Any, fields: Any) -> Any:
     if not isinstance(task, str) or task not in task_names():
         raise ValueError(f"unknown task {task!r}; choose one of {list(task_names())}")
     kind = type(default_params(task))
-    if not isinstance(fields, dict) or not dataclasses.is_dataclass(kind):
+    if not dataclasses.is_dataclass(kind):
         raise ValueError(f"task_params of task {task!r} must be a dict of {kind.__name__} fields")
+    return _from_fields(kind, fields, f"task_params of task {task!r}")
+
+
+def _from_fields(kind: type, fields: Any, what: str) -> Any:
+    """The dataclass ``kind`` from ``fields`` as JSON holds them (a dict, tuples as lists);
+    ValueError naming ``what`` if it is not a dict, or naming its unknown fields."""
+    if not isinstance(fields, dict):
+        raise ValueError(f"{what} must be a dict of {kind.__name__} fields")
     known = {f.name for f in dataclasses.fields(kind)}
     if set(fields) - known:
         raise ValueError(f"unknown {kind.__name__} field(s): {sorted(set(fields) - known)}")

@@ -216,8 +216,12 @@ def clear_compiled() -> None:
     _compiled_assemble.cache_clear()
     _compiled_split.cache_clear()
     _compiled_agent_init.cache_clear()
-    compiled_envs = (vector._compiled_step, vector._compiled_episodic, env.float64_transition)
-    for cached in (*compiled_envs, env._compiled_episodic):
+    for cached in (
+        vector._compiled_step,
+        vector._compiled_episodic,
+        env.float64_transition,
+        env._compiled_episodic,
+    ):
         cached.cache_clear()
     jax.clear_caches()
 

@@ -168,10 +168,11 @@ def stage_inputs(config: TrainConfig, stage: str) -> StageInputs:
 
 
 def program_keys(config: TrainConfig) -> dict[str, Hashable]:
-    """The key of each program :func:`run` compiles for ``config``, by stage ("init",
-    "assemble", "act", "remember", "update", "evaluate"): configs with equal keys share that
-    program, compiled once per process and then read from the compile cache (if one is on).
-    Schedulers use them to keep two workers from compiling one program at the same time."""
+    """The key of each program :func:`~retain.engine.driver.run` compiles for ``config``, by
+    stage ("init", "assemble", "act", "remember", "update", "evaluate"): configs with equal
+    keys share that program, compiled once per process and then read from the compile cache
+    (if one is on). Schedulers use them to keep two workers from compiling one program at the
+    same time."""
     config = structural(config)
     return {
         # e.g. the updates-per-episode variants share the networks' init, and the last-layer

@@ -30,7 +30,7 @@ import jax
 import numpy as np
 from gymnasium import spaces
 
-from retain._checks import require_int, reset_options
+from retain._checks import require_int, require_real_array, reset_options
 from retain.envs.task import ControlTask, EpisodicTask, has_model
 
 __all__ = ["TaskEnv"]
@@ -51,15 +51,9 @@ def _compiled_episodic(task: EpisodicTask) -> tuple[Callable, Callable]:
 
 def check_box_action(task: EpisodicTask, action: Any, shape: tuple[int, ...]) -> np.ndarray:
     """``action`` as float32 of ``shape`` within ``task``'s action box, or ValueError naming
-    what is wrong (dtype, shape, not finite, outside the box)."""
-    array = np.asarray(action)
-    if array.dtype == object or array.dtype.kind not in "biuf":
-        raise ValueError(f"action must be real numbers, got dtype {array.dtype}")
-    array = array.astype(np.float32)
-    if array.shape != shape:
-        raise ValueError(f"action must have shape {shape}, got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"action must be finite, got {array.tolist()}")
+    what is wrong (dtype, shape, not finite: :func:`~retain._checks.require_real_array`;
+    outside the box)."""
+    array = require_real_array(action, "action", shape)
     low = np.asarray(task.action_box.low, np.float32)
     high = np.asarray(task.action_box.high, np.float32)
     if np.any(array < low) or np.any(array > high):

@@ -117,6 +117,16 @@ def _compiled_step(functional: FunctionalEnv):
     return jax.jit(run)
 
 
+def _select_envs(mask: Array, new: Any, old: Any) -> Any:
+    """The pytree of ``new`` where ``mask`` (bool, (num_envs,)) holds, else ``old``; leaves
+    have a leading axis of environments."""
+
+    def select(fresh: Array, kept: Array) -> Array:
+        return jnp.where(mask.reshape(mask.shape + (1,) * (fresh.ndim - 1)), fresh, kept)
+
+    return jax.tree_util.tree_map(select, new, old)
+
+
 @functools.lru_cache(maxsize=32)
 def _compiled_episodic(task: EpisodicTask) -> tuple[Any, Any]:
     """(reset(keys), step(state, ended, keys, actions)) of ``task`` over environments, the step
@@ -127,12 +137,8 @@ def _compiled_episodic(task: EpisodicTask) -> tuple[Any, Any]:
         k_step, k_reset = jax.vmap(jax.random.split, out_axes=1)(keys)
         stepped, obs, reward, terminated, truncated = jax.vmap(task.step)(k_step, state, actions)
         fresh, fresh_obs = reset(k_reset)
-
-        def pick(new: Array, old: Array) -> Array:
-            return jnp.where(ended.reshape(ended.shape + (1,) * (new.ndim - 1)), new, old)
-
-        state = jax.tree_util.tree_map(pick, fresh, stepped)
-        obs = pick(fresh_obs, obs)
+        state = _select_envs(ended, fresh, stepped)
+        obs = _select_envs(ended, fresh_obs, obs)
         reward = jnp.where(ended, 0.0, reward)
         return state, obs, reward, terminated & ~ended, truncated & ~ended
 
@@ -227,12 +233,7 @@ class TaskVectorEnv(gym.vector.VectorEnv):
         if self._state is None:
             self._state = fresh
         else:
-            chosen = jnp.asarray(mask)
-
-            def pick(new: Array, old: Array) -> Array:
-                return jnp.where(chosen.reshape(chosen.shape + (1,) * (new.ndim - 1)), new, old)
-
-            self._state = jax.tree_util.tree_map(pick, fresh, self._state)
+            self._state = _select_envs(jnp.asarray(mask), fresh, self._state)
         self._obs = np.where(mask[:, None], np.asarray(obs, np.float32), self._obs)
         self._steps = np.where(mask, 0, self._steps)
         self._ended = self._ended & ~mask
