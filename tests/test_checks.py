@@ -47,38 +47,39 @@ def test_registration_refuses_what_could_not_be_saved_or_jitted():
     import dataclasses
     from typing import ClassVar
 
-    from retain.memory import ReplayMemory, register_retention, register_sampling
+    from retain.memory import (
+        ReplayMemory,
+        RetentionPolicy,
+        SamplingPolicy,
+        register_retention,
+        register_sampling,
+    )
 
-    class NotADataclass:
+    class NotADataclass(RetentionPolicy):
         name: ClassVar[str] = "plain"
 
-        def init_aux(self, *sizes):
-            return ()
-
         def select(self, mem, item, key): ...
-
-        def update_aux(self, mem, slot, write, item): ...
 
     with pytest.raises(ValueError, match="frozen dataclass"):
         register_retention(NotADataclass)
 
     @dataclasses.dataclass(frozen=True)
-    class Nameless:
+    class Nameless(SamplingPolicy):
         def draw(self, mem, key, batch_size): ...
 
     with pytest.raises(ValueError, match="class attribute `name`"):
         register_sampling(Nameless)
 
     @dataclasses.dataclass(frozen=True)
-    class NoDraw:
+    class NoDraw(SamplingPolicy):  # the protocol's placeholder is no draw
         name: ClassVar[str] = "no-draw"
 
-    with pytest.raises(ValueError, match=r"lacks method\(s\) \['draw'\]"):
+    with pytest.raises(ValueError, match=r"lacks \['draw'\]"):
         register_sampling(NoDraw)
 
     @dataclasses.dataclass(frozen=True)
-    class Impostor:
-        name: ClassVar[str] = "fifo"
+    class Structural:  # matches the three methods, not the optional members
+        name: ClassVar[str] = "structural"
 
         def init_aux(self, *sizes):
             return ()
@@ -86,6 +87,18 @@ def test_registration_refuses_what_could_not_be_saved_or_jitted():
         def select(self, mem, item, key): ...
 
         def update_aux(self, mem, slot, write, item): ...
+
+    hooks = "'uses_td_errors', 'needs_exploration', 'refresh_period', 'refresh', 'densities', "
+    with pytest.raises(ValueError, match=rf"lacks \[{hooks}'insert_cost'\]: .*subclass"):
+        register_retention(Structural)
+    with pytest.raises(ValueError, match=r"RetentionPolicy instance \(it lacks \['uses_td_errors'"):
+        ReplayMemory(4, 1, 1, retention=Structural())
+
+    @dataclasses.dataclass(frozen=True)
+    class Impostor(RetentionPolicy):
+        name: ClassVar[str] = "fifo"
+
+        def select(self, mem, item, key): ...
 
     with pytest.raises(ValueError, match="'fifo' is taken by FIFO"):
         register_retention(Impostor)

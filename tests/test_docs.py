@@ -98,3 +98,77 @@ def test_cli_page_uses_only_real_subcommands_and_options(capsys, monkeypatch):
             assert "usage: retain" in helps[sub], sub
         for option in re.findall(r"--[\w.-]+", rest.split("#")[0]):
             assert option in helps[sub], f"retain {sub} has no option {option}"
+
+
+#: Every Markdown page of the project: the README, docs/ (the committed studies' reports too),
+#: examples/ and benchmarks/.
+MARKDOWN = sorted(
+    path
+    for pattern in ("*.md", "docs/**/*.md", "examples/**/*.md", "benchmarks/**/*.md")
+    for path in ROOT.glob(pattern)
+)
+
+
+def _prose(text: str) -> str:
+    """``text`` without its fenced code blocks (a ``# comment`` in a block is not a heading)."""
+    return re.sub(r"^```.*?^```", "", text, flags=re.M | re.S)
+
+
+def _anchors(page: Path) -> set[str]:
+    """The anchors GitHub gives ``page``'s headings: lower case, punctuation dropped, spaces to
+    hyphens, a repeated heading numbered ``-1``, ``-2``..."""
+    anchors: set[str] = set()
+    for heading in re.findall(r"^#{1,6} +(.+?) *#* *$", _prose(page.read_text()), flags=re.M):
+        slug = re.sub(r"[^\w\- ]", "", heading.lower()).replace(" ", "-")
+        anchor, n = slug, 0
+        while anchor in anchors:
+            n += 1
+            anchor = f"{slug}-{n}"
+        anchors.add(anchor)
+    return anchors
+
+
+def _broken_links(pages: list[Path]) -> tuple[list[str], int]:
+    """(the broken relative links of ``pages``, how many relative links they hold): a link is
+    broken when its file does not exist, or when its ``#anchor`` is no heading of that page."""
+    broken, count = [], 0
+    for page in pages:
+        for target in re.findall(r"\]\(([^)\s]+)(?: \"[^\"]*\")?\)", _prose(page.read_text())):
+            if re.match(r"[a-z]+:", target):  # https:, mailto:
+                continue
+            count += 1
+            path, _, anchor = target.partition("#")
+            linked = (page.parent / path).resolve() if path else page
+            where = f"{page.name}: ({target})"
+            if not linked.exists():
+                broken.append(f"{where}: no {path}")
+            elif anchor and linked.suffix == ".md" and anchor not in _anchors(linked):
+                broken.append(f"{where}: no heading #{anchor} in {linked.name}")
+    return broken, count
+
+
+def test_every_link_between_pages_leads_somewhere():
+    """Every relative link of every page names a file that exists and, after a ``#``, a heading
+    of that page (GitHub's anchor)."""
+    broken, count = _broken_links(MARKDOWN)
+    assert count > 100  # the pages link to each other (a pattern that found none would pass)
+    assert not broken, "\n".join(broken)
+
+
+def test_the_link_check_finds_a_missing_page_and_a_missing_heading(tmp_path):
+    (tmp_path / "a.md").write_text("# A page\n\n## Two words\n\n```\n# not a heading\n```\n")
+    assert _anchors(tmp_path / "a.md") == {"a-page", "two-words"}
+    (tmp_path / "b.md").write_text("## Same\n## Same\n## `code`: x.py\n")
+    assert _anchors(tmp_path / "b.md") == {"same", "same-1", "code-xpy"}
+    (tmp_path / "c.md").write_text(
+        "[ok](a.md#two-words) [ok](#here) [web](https://x.org/y) ![img](b.md)\n"
+        "[gone](nowhere.md) [wrong](a.md#not-a-heading) [code](a.md#not-a-heading-1)\n"
+        "## Here\n```\n[in a block](nowhere.md)\n```\n"
+    )
+    broken, count = _broken_links([tmp_path / "c.md"])
+    assert count == 6
+    assert broken == [
+        "c.md: (nowhere.md): no nowhere.md",
+        "c.md: (a.md#not-a-heading): no heading #not-a-heading in a.md",
+        "c.md: (a.md#not-a-heading-1): no heading #not-a-heading-1 in a.md",
+    ]

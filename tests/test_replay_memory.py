@@ -65,7 +65,7 @@ def test_kde_densities_match_eq7():
     z = 2 * (x - np.array(LOW)) / (np.array(HIGH) - np.array(LOW)) - 1
     expected = np.exp(-(((z[:, None] - z[None]) ** 2) / (2 / 10.0)).sum(-1)).mean(1)
     np.testing.assert_allclose(mem.densities, expected, rtol=1e-12)
-    with pytest.raises(ValueError, match="only for KDE"):
+    with pytest.raises(ValueError, match="only for a retention policy that keeps them"):
         _ = filled(FIFO()).densities
 
 

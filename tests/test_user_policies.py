@@ -11,23 +11,26 @@ import numpy as np
 import pytest
 
 from conftest import assert_same_snapshot, memory_snapshot
-from retain.memory import FIFO, ReplayMemory, core
+from retain.memory import (
+    FIFO,
+    ReplayMemory,
+    RetentionPolicy,
+    SamplingPolicy,
+    Uniform,
+    core,
+    register_retention,
+    register_sampling,
+)
 
 
 @dataclasses.dataclass(frozen=True)
-class SlotNinetyNine:
+class SlotNinetyNine(RetentionPolicy):
     """Overwrites slot 99, whatever the capacity."""
 
     name: ClassVar[str] = "slot-99"
 
-    def init_aux(self, capacity, state_dim, action_dim):
-        return ()
-
     def select(self, mem, item, key):
         return jnp.asarray(99, jnp.int32), jnp.asarray(True)
-
-    def update_aux(self, mem, slot, write, item):
-        return mem.aux
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,24 +119,18 @@ from typing import ClassVar
 
 import jax.numpy as jnp
 
-from retain.memory import register_retention
+from retain.memory import RetentionPolicy, register_retention
 
 
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class OldestHalf:
+class OldestHalf(RetentionPolicy):
     """Once full, overwrite only the first half of the slots, in turn."""
 
     name: ClassVar[str] = "oldest-half"
 
-    def init_aux(self, capacity, state_dim, action_dim):
-        return ()
-
     def select(self, mem, item, key):
         return (mem.count % (mem.capacity // 2)).astype(jnp.int32), jnp.asarray(True)
-
-    def update_aux(self, mem, slot, write, item):
-        return mem.aux
 '''
 
 WRITE_RESULT = """
@@ -215,3 +212,102 @@ def test_a_result_holding_ones_own_policy_is_read_after_an_import_never_called_d
     assert (tmp_path / "run" / "metrics.csv").read_text().count("\n") > 12
     bad = _retain(["export", str(tmp_path / "run"), "--import", "no_such_module"], plain, tmp_path)
     assert bad.returncode == 2 and "--import no_such_module: No module named" in bad.stderr
+
+
+# ------------------------------- optional members: declared by the protocols, no edit to retain
+
+#: What the engine's draws of :class:`ProgressRecorder` were given, in order.
+PROGRESS_SEEN: list[float] = []
+
+
+@register_sampling
+@dataclasses.dataclass(frozen=True)
+class ProgressAsWeight(SamplingPolicy):
+    """Uniform slots, each weight the training progress ``draw`` was given (it anneals)."""
+
+    name: ClassVar[str] = "progress-as-weight"
+    anneals: ClassVar[bool] = True
+
+    def draw(self, mem, key, batch_size, progress=0.0):
+        indices, _ = Uniform().draw(mem, key, batch_size)
+        return indices, jnp.full((batch_size,), progress, jnp.float32)
+
+
+@register_sampling
+@dataclasses.dataclass(frozen=True)
+class ProgressRecorder(ProgressAsWeight):
+    """As ProgressAsWeight, and records each progress it is given (a host callback)."""
+
+    name: ClassVar[str] = "progress-recorder"
+
+    def draw(self, mem, key, batch_size, progress=0.0):
+        jax.debug.callback(lambda p: PROGRESS_SEEN.append(float(p)), progress)
+        return super().draw(mem, key, batch_size, progress)
+
+
+@register_retention
+@dataclasses.dataclass(frozen=True)
+class CostlyFIFO(RetentionPolicy):
+    """FIFO whose writes the scheduler is told cost 7 mini-batch rows per slot."""
+
+    name: ClassVar[str] = "costly-fifo"
+
+    def select(self, mem, item, key):
+        return FIFO().select(mem, item, key)
+
+    def insert_cost(self, capacity):
+        return 7.0 * capacity
+
+
+def test_a_users_annealing_sampler_receives_the_training_progress_everywhere():
+    from retain.memory import MixtureMemory, sampling
+
+    memory = ReplayMemory(8, 2, 3, sampling=ProgressAsWeight(), seed=0)
+    for reward in range(5):
+        offer(memory, float(reward))
+    np.testing.assert_array_equal(memory.sample(4, progress=0.3).weights, np.full(4, 0.3, "f"))
+    other = ReplayMemory(8, 2, 3, seed=1)
+    offer(other, 0.0)
+    mixed = MixtureMemory([memory, other], probabilities=[0.5, 0.5], seed=2)
+    batch = mixed.sample(64, progress=0.6)
+    np.testing.assert_array_equal(batch.weights[batch.source == 0], np.float32(0.6))
+    np.testing.assert_array_equal(batch.weights[batch.source == 1], 1.0)
+    assert (batch.source == 0).any() and (batch.source == 1).any()
+    mem = memory._mem
+    _, _, weights = sampling.plan_episode(
+        [mem], [ProgressAsWeight()], jnp.ones(1), jax.random.key(0), 3, 4, jnp.float32(0.9)
+    )
+    np.testing.assert_allclose(weights, 0.9)
+
+
+def test_the_engine_gives_a_users_sampler_the_progress_of_each_episode_by_its_name():
+    from retain.engine import TrainConfig, run
+    from retain.engine.config import DDPGConfig
+
+    config = TrainConfig(
+        sampling="progress-recorder",  # a registered sampler's name, no edit to config.py
+        trials=1,
+        episodes=3,
+        eval_every=1,
+        steps=10,
+        ddpg=DDPGConfig(updates_per_episode=2),
+    )
+    assert config.layout.memories[0].sampler == ProgressRecorder()
+    PROGRESS_SEEN.clear()
+    run(config, progress=False)
+    assert sorted(set(PROGRESS_SEEN)) == [0.0, 0.5, 1.0]  # episode / (episodes - 1)
+
+
+def test_a_users_retention_is_costed_by_its_hook_and_named_on_the_command_line():
+    from retain import cli
+    from retain.engine import TrainConfig
+    from retain.engine.driver import relative_cost
+
+    fifo, costly = TrainConfig(memory="fifo"), TrainConfig(memory="costly-fifo")
+    assert costly.layout.memories[0].retention == CostlyFIFO()
+    extra = relative_cost(costly) - relative_cost(fifo)
+    assert extra == fifo.episodes * fifo.steps * 7.0 * fifo.capacity
+    command = cli._parse(["train", "--memory", "costly-fifo", "--capacity", "300"])
+    assert cli.train_config(command).layout.memories[0].capacity == 300
+    with pytest.raises(ValueError, match=r"unknown memory kind 'costly-lifo'.*--import"):
+        TrainConfig(memory="costly-lifo")

@@ -25,7 +25,12 @@ from retain.envs.task import ControlTask, EpisodicTask, has_model, simulator
 from retain.memory.core import MAX_CAPACITY
 from retain.memory.hypothetical import Hypothetical
 from retain.memory.layout import MemoryLayout, MemorySpec
-from retain.memory.policy import RetentionPolicy, SamplingPolicy
+from retain.memory.policy import (
+    RetentionPolicy,
+    SamplingPolicy,
+    registered_retention,
+    registered_sampling,
+)
 from retain.memory.rank import Expl, StochasticTDE
 from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir
 from retain.memory.sampling import (
@@ -37,14 +42,8 @@ from retain.memory.sampling import (
     Uniform,
 )
 
-MemoryKind = Literal[
-    "fifo", "kde", "tde", "expl", "tde-rank", "reservoir", "full", "dual", "hypothetical", "custom"
-]
-SamplingKind = Literal["uniform", "prioritized", "rank", "rank-is", "fis"]
 #: The tasks with a model whose constants are TrainConfig fields (or a task_params object).
 MODEL_TASKS: tuple[str, ...] = ("magman", "pendulum")
-MEMORY_KINDS: tuple[str, ...] = MemoryKind.__args__
-SAMPLING_KINDS: tuple[str, ...] = SamplingKind.__args__
 
 #: TrainConfig fields that only the Magman task has.
 _MAGMAN_FIELDS = ("n_coils", "coil_origin", "rail_bounce", "rail_penalty", "reward_scale")
@@ -102,13 +101,15 @@ class TrainConfig:
     """An agent (DDPG by default) on a control task (the magnetic manipulator by default),
     all trials of one configuration in one program."""
 
-    memory: MemoryKind = dataclasses.field(default="fifo", metadata=PRESET)
+    memory: str = dataclasses.field(default="fifo", metadata=PRESET)
     """A named memory layout. fifo, kde, tde, reservoir, full: one memory of `capacity`; expl,
     tde-rank: one memory with stochastic-rank retention by exploration effect or |TD error|
     (`rank_alpha`; JMLR 2018). dual:
     the paper's method, FIFO D_π of `capacity` + KDE D_U of `uniform_capacity` mixed with
     probability `beta`. hypothetical: FIFO fed uniform synthetic experiences with probability
-    `alpha`. custom: the layout given in `memories` (Python API)."""
+    `alpha`. custom: the layout given in `memories` (Python API). Any other registered
+    retention policy's name (e.g. running-kde, or your own: --import MODULE): one memory of
+    `capacity` with that policy's defaults."""
     capacity: int = dataclasses.field(default=2000, metadata=PRESET)
     """Experiences in the (first) memory; 2000 = 10 episodes."""
     uniform_capacity: int = dataclasses.field(default=2000, metadata=PRESET)
@@ -129,12 +130,13 @@ class TrainConfig:
     """KDE kernel constant C (C_d = 2 / C on normalized coordinates)."""
     rank_alpha: float = dataclasses.field(default=1.2, metadata=PRESET)
     """expl, tde-rank only: rank exponent α (rank i overwritten ∝ (1/i)^α; `steps` segments)."""
-    sampling: SamplingKind = dataclasses.field(default="uniform", metadata=PRESET)
+    sampling: str = dataclasses.field(default="uniform", metadata=PRESET)
     """How batches are drawn from each memory: uniform; prioritized (proportional, by |TD|);
     rank (rank-based PER, P ∝ (1/rank)^`per_rank_alpha` by |TD|, ranked once per episode and
     stratified over the episode's draws); rank-is (rank with importance weights, exponent
     `is_beta` rising to `is_beta_final`); fis (uniform with FIS weights that undo retention
-    bias, `fis_reuse`). The last three: JMLR 2018."""
+    bias, `fis_reuse`). The last three: JMLR 2018. Any other registered sampling policy's name
+    (--import MODULE): that policy with its defaults."""
     per_alpha: float = dataclasses.field(default=0.6, metadata=PRESET)
     """prioritized only: priority exponent α."""
     per_beta: float = dataclasses.field(default=0.4, metadata=PRESET)
@@ -208,10 +210,15 @@ class TrainConfig:
     """Exploration noise and its decay ε_k (SAC reads only ε_k: the scale of its sampling)."""
 
     def __post_init__(self) -> None:
-        if self.memory not in MEMORY_KINDS:
-            raise ValueError(f"unknown memory kind {self.memory!r}; choose one of {MEMORY_KINDS}")
-        if self.sampling not in SAMPLING_KINDS:
-            raise ValueError(f"unknown sampling {self.sampling!r}; choose one of {SAMPLING_KINDS}")
+        for kind, value, names in (
+            ("memory kind", self.memory, memory_names()),
+            ("sampling", self.sampling, sampling_names()),
+        ):
+            if not isinstance(value, str) or value not in names:
+                raise ValueError(
+                    f"unknown {kind} {value!r}; choose one of {names} (or --import the module "
+                    "that registers a policy of that name)"
+                )
         for name in ("capacity", "uniform_capacity"):
             require_int(name, getattr(self, name), 1, MAX_CAPACITY)
         for name in ("beta_ramp_episodes", "trials", "episodes"):
@@ -369,7 +376,7 @@ class TrainConfig:
         built from the preset fields."""
         if self.memories is not None:
             return self.memories
-        return MEMORY_PRESETS[self.memory](self)
+        return MEMORY_PRESETS.get(self.memory, _single(_registered_retention))(self)
 
     def explicit(self, layout: MemoryLayout | None = None) -> TrainConfig:
         """This config with ``layout`` (default: its own :attr:`layout`) given explicitly
@@ -473,24 +480,64 @@ OPTION_GROUPS: dict[str, type] = {
 # ----------------------------------------------------------------------- named layouts
 
 
-def _sampler(config: TrainConfig) -> SamplingPolicy:
-    if config.sampling == "prioritized":
-        return Prioritized(alpha=config.per_alpha, beta=config.per_beta)
-    if config.sampling in ("rank", "rank-is"):
+def _rank(importance: bool) -> Callable[[TrainConfig], SamplingPolicy]:
+    def build(config: TrainConfig) -> SamplingPolicy:
         return RankPrioritized(
             alpha=config.per_rank_alpha,
-            importance=config.sampling == "rank-is",
+            importance=importance,
             beta=config.is_beta,
             beta_final=config.is_beta_final,
         )
-    if config.sampling == "fis":
-        return ReplayCorrected(
-            reuse=config.fis_reuse,
-            steps_per_episode=config.steps,
-            beta=config.is_beta,
-            beta_final=config.is_beta_final,
+
+    return build
+
+
+def _replay_corrected(config: TrainConfig) -> SamplingPolicy:
+    return ReplayCorrected(
+        reuse=config.fis_reuse,
+        steps_per_episode=config.steps,
+        beta=config.is_beta,
+        beta_final=config.is_beta_final,
+    )
+
+
+#: The named samplers of ``TrainConfig.sampling``, built from the config's preset fields; any
+#: other registered sampling policy's name builds that policy with its defaults.
+SAMPLER_PRESETS: dict[str, Callable[[TrainConfig], SamplingPolicy]] = {
+    "uniform": lambda config: Uniform(),
+    "prioritized": lambda config: Prioritized(alpha=config.per_alpha, beta=config.per_beta),
+    "rank": _rank(importance=False),
+    "rank-is": _rank(importance=True),
+    "fis": _replay_corrected,
+}
+
+
+def _default_policy(kind: str, registry: dict[str, type], name: str) -> Any:
+    """The registered ``kind`` policy ``name`` with its default fields; ValueError if it has a
+    field without a default (give it in a MemoryLayout instead)."""
+    cls = registry[name]
+    required = [
+        f.name
+        for f in dataclasses.fields(cls)
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
+    if required:
+        raise ValueError(
+            f"{kind} policy {name!r} ({cls.__qualname__}) has fields without a default "
+            f"{required}: give it in a MemoryLayout (memory='custom', memories=...)"
         )
-    return Uniform()
+    return cls()
+
+
+def _registered_retention(config: TrainConfig) -> RetentionPolicy:
+    return _default_policy("retention", registered_retention(), config.memory)
+
+
+def _sampler(config: TrainConfig) -> SamplingPolicy:
+    preset = SAMPLER_PRESETS.get(config.sampling)
+    if preset is not None:
+        return preset(config)
+    return _default_policy("sampling", registered_sampling(), config.sampling)
 
 
 def _kde(config: TrainConfig) -> KDE:
@@ -553,3 +600,20 @@ MEMORY_PRESETS: dict[str, Callable[[TrainConfig], MemoryLayout]] = {
     "dual": _dual,
     "hypothetical": _hypothetical,
 }
+
+#: The memory presets' names, ``custom`` included (the presets that built-in code knows).
+MEMORY_KINDS: tuple[str, ...] = (*MEMORY_PRESETS, "custom")
+#: The sampler presets' names.
+SAMPLING_KINDS: tuple[str, ...] = tuple(SAMPLER_PRESETS)
+
+
+def memory_names() -> tuple[str, ...]:
+    """Every value ``TrainConfig.memory`` takes now: the presets, ``custom``, and the names of
+    the registered retention policies (a registered one builds one memory of ``capacity``)."""
+    return (*MEMORY_KINDS, *(n for n in registered_retention() if n not in MEMORY_KINDS))
+
+
+def sampling_names() -> tuple[str, ...]:
+    """Every value ``TrainConfig.sampling`` takes now: the presets and the names of the
+    registered sampling policies."""
+    return (*SAMPLING_KINDS, *(n for n in registered_sampling() if n not in SAMPLING_KINDS))

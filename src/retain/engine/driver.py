@@ -44,7 +44,6 @@ from retain.engine.training import (
     update,
     updates_write_memories,
 )
-from retain.memory.retention import KDE, RunningKDE
 
 __all__ = [
     "clear_compiled",
@@ -243,13 +242,12 @@ def estimate_bytes(config: TrainConfig, trials: int | None = None) -> int:
 def relative_cost(config: TrainConfig) -> float:
     """Estimated compute of one trial of ``config``, in arbitrary units, for scheduling (not
     a time): per episode, the updates' batch rows plus the KDE inserts (O(capacity) each) plus
-    the passive TDE refresh (O(capacity)). On this machine's paper-scale jobs it predicts dual /
-    FIFO as 1.5 (measured 1.5) and Fig. 4's passive run as 1.75 (measured 1.8)."""
+    the passive TDE refresh (O(capacity)); docs/benchmarks.md compares it with measured job
+    times."""
     layout = config.layout
     per_episode = config.ddpg.updates_per_episode * config.ddpg.batch_size
     for spec in (*layout.memories, *layout.observers):
-        if isinstance(spec.retention, KDE | RunningKDE):
-            per_episode += config.steps * spec.capacity / 500
+        per_episode += config.steps * spec.retention.insert_cost(spec.capacity)
     for spec in layout.observers:
         if spec.uses_td_errors:
             per_episode += spec.capacity / 5

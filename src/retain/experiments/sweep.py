@@ -267,9 +267,9 @@ def longest_first(jobs: list[Job]) -> list[Job]:
     return sorted(jobs, key=lambda job: -(job.last - job.first) * relative_cost(job.run.config))
 
 
-#: Seconds a worker's core takes to compile each kind of program (Magman at smoke scale,
-#: measured with JAX_LOG_COMPILES on this project's 2-core machine; "side": a report's
-#: reference), and to train one trial for one unit of :func:`relative_cost` (paper scale).
+#: Seconds a worker's core takes to compile each kind of program (Magman at smoke scale;
+#: "side": a report's reference), and to train one trial for one unit of
+#: :func:`relative_cost` (paper scale); how they were measured: docs/benchmarks.md.
 #: Only the scheduler reads them, to guess how long a task will take and how long a started job
 #: keeps a program in flight, during which another worker starting it would compile it again.
 COMPILE_SECONDS = {

@@ -69,7 +69,6 @@ from retain._checks import require_flags, require_int, require_number, require_r
 from retain.box import Box
 from retain.envs.magman import TASK_START, MagmanEnv, MagmanParams
 from retain.memory.policy import RetentionPolicy, uses_td_errors
-from retain.memory.rank import Expl
 from retain.memory.replay import ReplayMemory
 from retain.memory.retention import KDE, RunningKDE
 from retain.memory.sampling import Constant, Linear
@@ -281,7 +280,7 @@ class _Memory:
                 f"{retention!r} needs TD errors, which SB3's algorithms do not report to their "
                 "buffer; use KDE, FIFO, Reservoir or Full"
             )
-        self.needs_exploration = isinstance(retention, Expl)
+        self.needs_exploration = retention.needs_exploration
         self.obs_shape = tuple(observation_space.shape)
         self.obs_dim, self.action_dim = _flat_dims(observation_space, action_space)
         self.n_envs = n_envs
@@ -309,8 +308,9 @@ class _Memory:
         if exploration is None:
             if self.needs_exploration:
                 raise ValueError(
-                    "Expl retention ranks by each action's exploration effect ‖a - μ(s)‖₁ / A, "
-                    "which SB3 does not pass to its buffer: train with "
+                    f"{type(self.memory.retention).__name__} retention reads each action's "
+                    "exploration effect ‖a - μ(s)‖₁ / A, which SB3 does not pass to its buffer: "
+                    "train with "
                     "model.learn(..., callback=RecordExploration())"
                 )
             exploration = np.zeros(n, np.float32)
@@ -430,7 +430,7 @@ class RecordExploration(BaseCallback):
 
     def _on_step(self) -> bool:
         buffer = self.model.replay_buffer
-        if not hasattr(buffer, "set_exploration"):
+        if not isinstance(buffer, KDEReplayBuffer):
             raise ValueError(
                 f"RecordExploration needs retain's KDEReplayBuffer, got {type(buffer).__name__}"
             )

@@ -44,9 +44,9 @@ MAX_CAPACITY = 2**31 - 1
 #: XLA options for a compiled program that writes memories (``jax.jit(...,
 #: compiler_options=WRITE_COMPILER_OPTIONS)``), as the imperative facade and the training
 #: engine compile theirs. A write is long element-wise sweeps over the slots (a KDE insert's
-#: two float64 kernel rows); 512-bit vectors, where the CPU has them (AVX-512), run those 1.4x
-#: faster at 10 memories x 2,000 slots with the same bits (measured). It is no general switch:
-#: in a program of float32 reductions (e.g. network updates) it changed the rounding (measured).
+#: two float64 kernel rows), which 512-bit vectors run faster with the same bits, where the CPU
+#: has them (AVX-512). It is no general switch: in a program of float32 reductions (network
+#: updates) it changed the rounding. docs/benchmarks.md has both measurements.
 WRITE_COMPILER_OPTIONS: dict[str, int] = {"xla_cpu_prefer_vector_width": 512}
 
 __all__ = [
@@ -202,11 +202,9 @@ def add(
 
 
 def refresh(retention: RetentionPolicy, mem: MemoryState) -> MemoryState:
-    """The memory after its retention policy's periodic refresh (e.g. the once-per-episode
-    re-ranking of :class:`~retain.memory.rank.Expl`), or unchanged for a policy without a
-    ``refresh`` method. The engine calls it after each episode's writes."""
-    if getattr(retention, "refresh", None) is None:
-        return mem
+    """The memory after its retention policy's periodic ``refresh`` (e.g. the once-per-episode
+    re-ranking of :class:`~retain.memory.rank.Expl`; the protocol's default changes nothing).
+    The engine calls it after each episode's writes."""
     aux = _traced(retention, "refresh", mem)
     require_same_structure(retention, "refresh", mem.aux, aux)
     return mem._replace(aux=aux)

@@ -66,8 +66,8 @@ class MemorySpec:
 
     @property
     def plans_episodes(self) -> bool:
-        """Whether its sampler draws an episode's batches at once (a ``plan`` method)."""
-        return hasattr(self.sampler, "plan")
+        """Whether its sampler draws an episode's batches at once (its ``plans_episodes``)."""
+        return bool(self.sampler.plans_episodes)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able; the policies must be registered."""

@@ -3,15 +3,14 @@
 A policy is a frozen (hashable) dataclass, so it can be a static argument of ``jit``; its
 fields are its whole configuration and must be JSON-able (numbers, strings, booleans, tuples of
 those). Register it under its ``name`` so that memories holding it can be saved and loaded, and
-engine configs holding it can be written to ``config.json``::
+engine configs holding it can be written to ``config.json``. Subclassing the protocol gives
+every optional member its default (no state of its own, no refresh, no TD errors read)::
 
     @register_retention
     @dataclasses.dataclass(frozen=True)
-    class KeepLargestReward:
+    class KeepLargestReward(RetentionPolicy):
         name: ClassVar[str] = "largest-reward"
-        def init_aux(self, capacity, state_dim, action_dim): return ()
         def select(self, mem, item, key): ...          # (slot, write)
-        def update_aux(self, mem, slot, write, item): return mem.aux
 
 The same object then works in :class:`~retain.memory.replay.ReplayMemory`, in save/load, in
 :func:`retain.memory.core.add` and in the engine (``MemorySpec(KeepLargestReward(), 2000)``).
@@ -31,11 +30,13 @@ Array = jax.Array
 
 __all__ = [
     "ENTRY_POINTS",
+    "MEMBERS",
     "RetentionPolicy",
     "SamplingPolicy",
     "UnknownPolicyError",
     "counts_replays",
     "is_built_in",
+    "lacking",
     "load_declared_policies",
     "policy_from_dict",
     "policy_to_dict",
@@ -53,24 +54,31 @@ class RetentionPolicy(Protocol):
     """Who is overwritten once a memory is full. Used by :func:`retain.memory.core.add`.
 
     While the memory is filling, every policy writes the next free slot; ``select`` is asked
-    only for the slot to overwrite once it is full.
+    only for the slot to overwrite once it is full. Every member but ``name`` and ``select``
+    has a default: subclass this protocol to inherit them (a class that only matches it
+    structurally must define every member itself; :func:`require_policy` names what it lacks).
 
     Attributes:
         name: the registry name (class attribute), e.g. "kde".
-        uses_td_errors: optional class attribute; True if ``select`` reads ``mem.td_error``, so
-            the engine must write replayed |TD errors| back (e.g. TD-error retention).
-
-    Optional: ``refresh(mem) -> aux``, periodic work kept out of the per-write path (e.g. a
-    re-ranking): the engine calls it after each episode's writes, ``ReplayMemory`` whenever its
-    offers reach a multiple of the policy's ``refresh_period`` (:mod:`retain.memory.rank`).
+        uses_td_errors: True if ``select`` reads ``mem.td_error``, so the engine and the
+            facade write replayed |TD errors| back (TD-error retention). Default False.
+        needs_exploration: True if ``select`` reads ``mem.storage.exploration`` (the
+            exploration effect of each action), so a Stable-Baselines3 buffer needs it
+            recorded (:class:`~retain.integrations.sb3.RecordExploration`). Default False.
+        refresh_period: offers between two :meth:`refresh` calls in
+            :class:`~retain.memory.replay.ReplayMemory` (the engine refreshes after every
+            episode's writes instead); None (the default): the facade never refreshes.
     """
 
     name: ClassVar[str]
+    uses_td_errors: ClassVar[bool] = False
+    needs_exploration: ClassVar[bool] = False
+    refresh_period: ClassVar[int | None] = None
 
     def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> Any:
         """The policy's own state for an empty memory: a pytree of arrays whose shapes depend
-        only on the sizes (``()`` if none). It is saved with the memory, leaf by leaf."""
-        ...
+        only on the sizes. It is saved with the memory, leaf by leaf. Default ``()``: none."""
+        return ()
 
     def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
         """(slot int32 (), write bool ()): where a full memory writes ``item`` (one
@@ -79,27 +87,71 @@ class RetentionPolicy(Protocol):
 
     def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
         """The auxiliary state after ``item`` is written at ``slot`` when ``write`` (``mem`` is
-        the state before the write; while filling, ``slot`` is the next free one)."""
-        ...
+        the state before the write; while filling, ``slot`` is the next free one). Default:
+        ``mem.aux`` unchanged."""
+        return mem.aux
+
+    def refresh(self, mem: MemoryState) -> Any:
+        """The auxiliary state after periodic work kept out of the per-write path (e.g. a
+        re-ranking, :mod:`retain.memory.rank`), same structure as ``mem.aux``. Default:
+        ``mem.aux`` unchanged."""
+        return mem.aux
+
+    def densities(self, mem: MemoryState) -> Array | None:
+        """Each slot's density, float (capacity,), for a policy that keeps one (KDE), read by
+        :attr:`ReplayMemory.densities <retain.memory.replay.ReplayMemory.densities>`. Default
+        None: the policy has none."""
+        return None
+
+    def insert_cost(self, capacity: int) -> float:
+        """The compute of one write into a full memory of ``capacity`` slots, relative to one
+        mini-batch row of a network update; the sweep scheduler orders and packs jobs by it
+        (:func:`retain.engine.driver.relative_cost`). Default 0: a write costs O(1)."""
+        return 0.0
 
 
 @runtime_checkable
 class SamplingPolicy(Protocol):
     """Who is read: the slots of a mini-batch. Used by :func:`retain.memory.sampling.sample`.
 
+    Every member but ``name`` and ``draw`` has a default: subclass this protocol to inherit
+    them, as for :class:`RetentionPolicy`.
+
     Attributes:
         name: the registry name (class attribute), e.g. "uniform".
-        uses_td_errors: optional class attribute; True if ``draw`` reads ``mem.td_error``.
-        counts_replays: optional class attribute; True if ``draw`` reads ``mem.replays`` (how
-            often each slot was replayed), so the engine and the facade count every draw.
+        uses_td_errors: True if ``draw`` reads ``mem.td_error``. Default False.
+        counts_replays: True if ``draw`` reads ``mem.replays`` (how often each slot was
+            replayed), so the engine and the facade count every draw. Default False.
+        anneals: True if ``draw`` takes ``progress=``, the training done in [0, 1] (e.g. an
+            importance exponent annealed towards 1); the engine, the mixture and the facade
+            pass it. Default False: ``draw(mem, key, batch_size)``.
+        plans_episodes: True if the engine should draw an episode's batches at once with
+            :meth:`plan` (e.g. stratified over the episode) instead of one ``draw`` per update.
+            Default False.
     """
 
     name: ClassVar[str]
+    uses_td_errors: ClassVar[bool] = False
+    counts_replays: ClassVar[bool] = False
+    anneals: ClassVar[bool] = False
+    plans_episodes: ClassVar[bool] = False
 
     def draw(self, mem: MemoryState, key: Array, batch_size: int) -> tuple[Array, Array]:
         """(indices int32 (B,), importance weights float32 (B,)) of one batch, drawn among the
         ``mem.size`` filled slots (the memory is not empty when the facade calls this)."""
         ...
+
+    def plan(
+        self, mem: MemoryState, key: Array, position: Array, count: Array, progress: Array
+    ) -> tuple[Array, Array]:
+        """An episode's draws from this memory at once: (slots (D,), weights (D,)) for D =
+        ``position.shape[0]`` candidate draws, of which the ``count`` whose ``position`` (each
+        draw's index among this memory's draws, (D,)) is below ``count`` are used. Default: D
+        independent draws of :meth:`draw` with ``key``."""
+        d = position.shape[0]
+        if self.anneals:
+            return self.draw(mem, key, d, progress=progress)  # type: ignore[call-arg]
+        return self.draw(mem, key, d)
 
 
 _RETENTION: dict[str, type] = {}
@@ -108,15 +160,21 @@ _SAMPLING: dict[str, type] = {}
 P = TypeVar("P", bound=type)
 
 
-def _register(registry: dict[str, type], kind: str, methods: tuple[str, ...], cls: P) -> P:
+def _register(
+    registry: dict[str, type], kind: str, protocol: type, methods: tuple[str, ...], cls: P
+) -> P:
     name = getattr(cls, "name", None)
     if not isinstance(name, str) or not name:
         raise ValueError(f"a {kind} policy needs a class attribute `name` (a non-empty str)")
     if not (dataclasses.is_dataclass(cls) and cls.__dataclass_params__.frozen):
         raise ValueError(f"{kind} policy {cls.__name__} must be a frozen dataclass (hashable)")
-    missing = [m for m in methods if not callable(getattr(cls, m, None))]
+    missing = [m for m in methods if getattr(cls, m, None) is getattr(protocol, m)]
+    missing += lacking(cls, protocol)
     if missing:
-        raise ValueError(f"{kind} policy {cls.__name__} lacks method(s) {missing}")
+        raise ValueError(
+            f"{kind} policy {cls.__name__} lacks {missing}: define them, or subclass "
+            f"retain.memory.{protocol.__name__} for the defaults of all but {list(methods)}"
+        )
     held = registry.get(name)
     if held is not None and held is not cls and held.__qualname__ != cls.__qualname__:
         raise ValueError(f"{kind} policy name {name!r} is taken by {held.__qualname__}")
@@ -130,13 +188,13 @@ def register_retention(cls: P) -> P:
     ValueError if it is not a frozen dataclass with a name and the protocol's methods, or if
     another class holds the name. Re-registering the same class (e.g. on reload) is allowed.
     """
-    return _register(_RETENTION, "retention", ("init_aux", "select", "update_aux"), cls)
+    return _register(_RETENTION, "retention", RetentionPolicy, ("select",), cls)
 
 
 def register_sampling(cls: P) -> P:
     """Register a sampling policy class under its ``name`` (usable as a decorator); as
     :func:`register_retention`."""
-    return _register(_SAMPLING, "sampling", ("draw",), cls)
+    return _register(_SAMPLING, "sampling", SamplingPolicy, ("draw",), cls)
 
 
 def registered_retention() -> dict[str, type]:
@@ -149,13 +207,35 @@ def registered_sampling() -> dict[str, type]:
     return dict(_SAMPLING)
 
 
+#: Every member of each protocol, the ones with a default included.
+MEMBERS: dict[type, tuple[str, ...]] = {
+    RetentionPolicy: (
+        *("name", "uses_td_errors", "needs_exploration", "refresh_period"),
+        *("init_aux", "select", "update_aux", "refresh", "densities", "insert_cost"),
+    ),
+    SamplingPolicy: (
+        *("name", "uses_td_errors", "counts_replays", "anneals", "plans_episodes"),
+        *("draw", "plan"),
+    ),
+}
+
+
+def lacking(cls: type, protocol: type) -> list[str]:
+    """The members of ``protocol`` (:data:`MEMBERS`) that class ``cls`` neither defines nor
+    inherits."""
+    return [m for m in MEMBERS[protocol] if not hasattr(cls, m)]
+
+
 def require_policy(policy: Any, protocol: type, what: str) -> None:
     """ValueError naming ``what`` unless ``policy`` is an instance implementing ``protocol``
-    (:class:`RetentionPolicy` or :class:`SamplingPolicy`) and is hashable (a static ``jit``
-    argument)."""
+    (:class:`RetentionPolicy` or :class:`SamplingPolicy`, every member: subclassing it gives
+    the defaults) and is hashable (a static ``jit`` argument)."""
     if isinstance(policy, type) or not isinstance(policy, protocol):
+        lacks = [] if isinstance(policy, type) else lacking(type(policy), protocol)
+        missing = f" (it lacks {lacks})" if lacks else ""
         raise ValueError(
-            f"{what} must be a {protocol.__name__} instance (see retain.memory.policy), "
+            f"{what} must be a {protocol.__name__} instance{missing}: subclass "
+            f"retain.memory.{protocol.__name__} for the defaults of its optional members; "
             f"got {policy!r}"
         )
     try:
@@ -164,15 +244,15 @@ def require_policy(policy: Any, protocol: type, what: str) -> None:
         raise ValueError(f"{what} {policy!r} must be hashable (a frozen dataclass)") from error
 
 
-def uses_td_errors(policy: Any) -> bool:
-    """Whether ``policy`` reads the memory's |TD errors| (its ``uses_td_errors`` attribute)."""
-    return bool(getattr(policy, "uses_td_errors", False))
+def uses_td_errors(policy: RetentionPolicy | SamplingPolicy) -> bool:
+    """Whether ``policy`` reads the memory's |TD errors| (its ``uses_td_errors``)."""
+    return bool(policy.uses_td_errors)
 
 
-def counts_replays(policy: Any) -> bool:
-    """Whether ``policy`` (a sampler) reads each slot's replay count (its ``counts_replays``
-    attribute), so every draw must be counted."""
-    return bool(getattr(policy, "counts_replays", False))
+def counts_replays(policy: SamplingPolicy) -> bool:
+    """Whether ``policy`` (a sampler) reads each slot's replay count (its ``counts_replays``),
+    so every draw must be counted."""
+    return bool(policy.counts_replays)
 
 
 #: The entry-point group in which a package declares the modules that register its policies

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from retain._checks import require_int, require_number
-from retain.memory.policy import register_retention
+from retain.memory.policy import RetentionPolicy, register_retention
 from retain.memory.storage import INDEX_DTYPE, Experience, MemoryState
 
 Array = jax.Array
@@ -89,7 +89,7 @@ def _ranking(metric: Array, size: Array) -> Array:
     return jnp.argsort(key, stable=True).astype(INDEX_DTYPE)
 
 
-class _StochasticRank:
+class _StochasticRank(RetentionPolicy):
     """What both stochastic-rank policies share; each says only which metric it ranks by."""
 
     alpha: float
@@ -116,9 +116,6 @@ class _StochasticRank:
     def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
         return _select(self, mem, key)
 
-    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
-        return mem.aux  # the ranking changes only at refresh
-
     def refresh(self, mem: MemoryState) -> RankAux:
         """The ranking of the memory's contents now (once per period)."""
         return RankAux(_ranking(self.metric(mem), mem.size))
@@ -141,6 +138,7 @@ class Expl(_StochasticRank):
     buckets: int = 200
 
     name: ClassVar[str] = "expl"
+    needs_exploration: ClassVar[bool] = True
 
     def metric(self, mem: MemoryState) -> Array:
         return mem.storage.exploration

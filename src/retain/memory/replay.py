@@ -264,11 +264,16 @@ class ReplayMemory:
 
     @property
     def densities(self) -> np.ndarray:
-        """KDE retention only: eq. 7's density of each stored experience, float64 (len,)."""
-        if not callable(getattr(self._retention, "densities", None)):
-            raise ValueError(f"densities exist only for KDE retention, not {self._retention!r}")
+        """Each stored experience's density (eq. 7's for KDE retention), float64 (len,), for a
+        policy that keeps one (its ``densities``); ValueError for any other."""
         with jax.enable_x64(True):
-            return self._filled(self._retention.densities(self._mem))
+            values = self._retention.densities(self._mem)
+        if values is None:
+            raise ValueError(
+                f"densities exist only for a retention policy that keeps them (KDE, "
+                f"RunningKDE), not {self._retention!r}"
+            )
+        return self._filled(values)
 
     # -- writing -------------------------------------------------------------------------
     def add(
@@ -339,7 +344,7 @@ class ReplayMemory:
         A policy with a ``refresh_period`` (e.g. :class:`~retain.memory.rank.Expl`) is
         refreshed each time the offers reach a multiple of it, in the middle of a batch too.
         """
-        period = getattr(self._retention, "refresh_period", None)
+        period = self._retention.refresh_period
         if period is None or item.reward.ndim == 0:
             slots = self._write_chunk(item)
             if period is not None and self._count % period == 0:

@@ -34,47 +34,31 @@ from retain.memory.storage import (
 Array = jax.Array
 
 
-def _no_aux(capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
-    return ()
-
-
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class FIFO:
+class FIFO(RetentionPolicy):
     """First in, first out: overwrite the oldest experience (the standard replay memory)."""
 
     name: ClassVar[str] = "fifo"
 
-    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
-        return _no_aux(capacity, state_dim, action_dim)
-
     def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
         return (mem.count % mem.capacity).astype(INDEX_DTYPE), jnp.bool_(True)
-
-    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
-        return mem.aux
 
 
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class Full:
+class Full(RetentionPolicy):
     """Never overwrite: once full, new experiences are dropped (slot -1)."""
 
     name: ClassVar[str] = "full"
 
-    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
-        return _no_aux(capacity, state_dim, action_dim)
-
     def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
         return jnp.asarray(0, INDEX_DTYPE), jnp.bool_(False)
-
-    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
-        return mem.aux
 
 
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class Reservoir:
+class Reservoir(RetentionPolicy):
     """Reservoir sampling (Vitter's algorithm R): after t offers each is kept with prob. N/t.
 
     The t-th experience (t > N) is written with probability N/t into a uniformly chosen slot.
@@ -82,22 +66,16 @@ class Reservoir:
 
     name: ClassVar[str] = "reservoir"
 
-    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
-        return _no_aux(capacity, state_dim, action_dim)
-
     def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
         offers = mem.count + 1  # this experience is the offers-th one
         draw = jax.random.randint(key, (), 0, offers, dtype=INDEX_DTYPE)
         write = draw < mem.capacity
         return jnp.where(write, draw, 0).astype(INDEX_DTYPE), write
 
-    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
-        return mem.aux
-
 
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class TDE:
+class TDE(RetentionPolicy):
     """TD-error retention (after Schaul et al.): overwrite the lowest |TD error|.
 
     A new experience has |TD error| = +inf until a replay reports one
@@ -107,14 +85,8 @@ class TDE:
     name: ClassVar[str] = "tde"
     uses_td_errors: ClassVar[bool] = True
 
-    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> tuple[()]:
-        return _no_aux(capacity, state_dim, action_dim)
-
     def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
         return first_index_of_min(mem.td_error), jnp.bool_(True)
-
-    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> Any:
-        return mem.aux
 
 
 class KDEAux(NamedTuple):
@@ -129,6 +101,11 @@ class KDEAux(NamedTuple):
 
     features: Array
     kernel_sums: Array
+
+
+#: Slots of KDE kernel rows that cost about one mini-batch row of a network update (the unit of
+#: :meth:`RetentionPolicy.insert_cost`; docs/benchmarks.md compares the costs with job times).
+KERNEL_ROWS_PER_BATCH_ROW = 500
 
 
 def density_dtype() -> jnp.dtype:
@@ -185,7 +162,7 @@ def exact_kernel_sums(features: Array, valid: Array, C: float) -> Array:
 
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class KDE:
+class KDE(RetentionPolicy):
     """Distribution-based retention (paper eq. 7): overwrite the most densely surrounded one.
 
     i* = argmax_i (1/|D|) Σ_j exp(-Σ_d (x_id - x_jd)² / C_d), over the state-action vectors x,
@@ -276,6 +253,10 @@ class KDE:
         """Eq. 7's density of each slot, (1/|D|) Σ_j k(x_i, x_j); 0 for empty slots. (capacity,)."""
         return mem.aux.kernel_sums / jnp.maximum(mem.size, 1)
 
+    def insert_cost(self, capacity: int) -> float:
+        """Two kernel rows over the ``capacity`` slots per insert: O(capacity)."""
+        return capacity / KERNEL_ROWS_PER_BATCH_ROW
+
 
 class RunningKDEAux(NamedTuple):
     """Running-range KDE state.
@@ -294,7 +275,7 @@ class RunningKDEAux(NamedTuple):
 
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class RunningKDE:
+class RunningKDE(RetentionPolicy):
     """Eq. 7 without bounds: each dimension is normalized by the range of the data seen so far.
 
     For spaces with no usable bounds (unbounded observations, e.g. velocities or MuJoCo-style
@@ -369,6 +350,10 @@ class RunningKDE:
     def densities(self, mem: MemoryState) -> Array:
         """Eq. 7's density of each slot under the current range; 0 for empty slots. (capacity,)."""
         return mem.aux.kernel_sums / jnp.maximum(mem.size, 1)
+
+    def insert_cost(self, capacity: int) -> float:
+        """As :class:`KDE`'s (a widening range's exact recomputation, O(capacity²), is rare)."""
+        return capacity / KERNEL_ROWS_PER_BATCH_ROW
 
 
 def resync(retention: KDE, mem: MemoryState) -> MemoryState:

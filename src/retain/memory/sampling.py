@@ -51,7 +51,7 @@ class Batch(NamedTuple):
 
 @register_sampling
 @dataclasses.dataclass(frozen=True)
-class Uniform:
+class Uniform(SamplingPolicy):
     """Uniform sampling over the filled slots, with replacement."""
 
     name: ClassVar[str] = "uniform"
@@ -66,7 +66,7 @@ class Uniform:
 
 @register_sampling
 @dataclasses.dataclass(frozen=True)
-class Prioritized:
+class Prioritized(SamplingPolicy):
     """Proportional prioritized replay with importance-sampling weights (Schaul et al.).
 
     Args:
@@ -121,7 +121,7 @@ def _annealed(start: float, end: float, progress: Array) -> Array:
 
 @register_sampling
 @dataclasses.dataclass(frozen=True)
-class RankPrioritized:
+class RankPrioritized(SamplingPolicy):
     """Rank-based prioritized replay: P(i) ∝ (1/rank_i)^α, rank 1 = the largest |TD error|
     (never-replayed experiences, |δ| = +inf, rank first).
 
@@ -147,6 +147,7 @@ class RankPrioritized:
     name: ClassVar[str] = "rank"
     uses_td_errors: ClassVar[bool] = True
     anneals: ClassVar[bool] = True
+    plans_episodes: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         require_number("RankPrioritized alpha", self.alpha, 0.0)
@@ -226,7 +227,7 @@ def fis_weights(
 
 @register_sampling
 @dataclasses.dataclass(frozen=True)
-class ReplayCorrected:
+class ReplayCorrected(SamplingPolicy):
     """Uniform sampling with FIS weights ("Uniform+FIS", JMLR 2018): an experience replayed c
     times so far gets weight ∝ P(X > c + 1) (see :func:`fis_weights`), raised to β and divided
     by the largest weight in the memory, so experiences a retention policy kept longer than
@@ -284,9 +285,9 @@ Sampler = SamplingPolicy
 def draw(
     mem: MemoryState, sampler: Sampler, key: Array, batch_size: int, progress: Array | float = 0.0
 ) -> tuple[Array, Array]:
-    """``sampler.draw``, given the training ``progress`` in [0, 1] if it anneals (its class
-    attribute ``anneals``, e.g. an importance exponent). (indices (B,), weights (B,))."""
-    if getattr(sampler, "anneals", False):
+    """``sampler.draw``, given the training ``progress`` in [0, 1] if it anneals (its
+    ``anneals``, e.g. an importance exponent). (indices (B,), weights (B,))."""
+    if sampler.anneals:
         return sampler.draw(mem, key, batch_size, progress=progress)
     return sampler.draw(mem, key, batch_size)
 
@@ -407,9 +408,9 @@ def plan_episode(
     from the memories as they are before the updates.
 
     Elements pick memory k with probability ``probabilities[k]`` (as in
-    :func:`sample_mixture`). A sampler with a ``plan`` method (:class:`RankPrioritized`) spreads
-    its draws over as many equal-probability segments as it got draws; any other draws them
-    independently with ``draw``.
+    :func:`sample_mixture`). Each sampler's ``plan`` draws its share:
+    :class:`RankPrioritized` spreads its draws over as many equal-probability segments as it
+    got draws; the protocol's default draws them independently with ``draw``.
 
     Returns:
         (source, indices, weights), each of shape (batches, batch_size).
@@ -424,12 +425,9 @@ def plan_episode(
     weights = jnp.ones((total,), STORAGE_DTYPE)
     for k, (mem, sampler, k_draw) in enumerate(zip(mems, samplers, keys[1:], strict=True)):
         mine = source == k
-        if hasattr(sampler, "plan"):
-            position = jnp.cumsum(mine.astype(INDEX_DTYPE)) - 1  # draws from k before this one
-            count = jnp.sum(mine.astype(INDEX_DTYPE))
-            slots, w = sampler.plan(mem, k_draw, position, count, progress)
-        else:
-            slots, w = draw(mem, sampler, k_draw, total, progress)
+        position = jnp.cumsum(mine.astype(INDEX_DTYPE)) - 1  # draws from k before this one
+        count = jnp.sum(mine.astype(INDEX_DTYPE))
+        slots, w = sampler.plan(mem, k_draw, position, count, progress)
         indices = jnp.where(mine, slots, indices)
         weights = jnp.where(mine, w, weights)
     shape = (batches, batch_size)

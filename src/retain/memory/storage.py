@@ -140,8 +140,8 @@ def first_index_of_max(values: Array) -> Array:
 
     Two levels: the maximum of each row of 32, the first row that holds the overall maximum,
     the first index in that row. XLA's CPU backend runs a flat argmax over N as several passes
-    that each write an N-long array; this reads the values once (3x faster at N = 1e5 and 1.7x
-    for 30 x 2,000). Exact: the same index as a flat search (NaN-free values; tested).
+    that each write an N-long array; this reads the values once (docs/benchmarks.md has the
+    speed-up). Exact: the same index as a flat search (NaN-free values; tested).
     """
     n = values.shape[-1]
     rows = n // _ARGMAX_ROW
