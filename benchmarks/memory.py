@@ -115,8 +115,7 @@ def bench_size(capacity: int, memories: int, seed: int = 0) -> dict[str, float]:
 
     # the imperative facade, one add per call
     facade = ReplayMemory(capacity, STATE_DIM, ACTION_DIM, retention=RETENTION, seed=seed)
-    facade._mem = jax.tree_util.tree_map(jnp.copy, mem)
-    facade._size = facade._count = capacity
+    facade.replace_state(jax.tree_util.tree_map(jnp.copy, mem))
     rows = [np.asarray(field) for field in stream]
     facade.add(*(field[0] for field in rows))  # compile
     began = time.perf_counter()

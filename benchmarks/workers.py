@@ -21,6 +21,7 @@ from tqdm.auto import tqdm
 
 from retain.compile_cache import enable_compile_cache
 from retain.experiments import sweep
+from retain.experiments import workers as pool
 from retain.experiments.figures import all_runs
 
 
@@ -41,11 +42,11 @@ def wall(jobs: list[sweep.Job], workers: int, pinned: bool = True) -> float:
         if workers == 1:
             sweep.execute_jobs(jobs, Path(out), progress=False)
         elif pinned:
-            sweep._execute_pool(jobs, Path(out), workers, bar)
+            pool.execute_pool(jobs, Path(out), workers, bar)
         else:
             unpinned = lambda n: [None] * n  # noqa: E731
-            with mock.patch.object(sweep, "worker_cores", unpinned):
-                sweep._execute_pool(jobs, Path(out), workers, bar)
+            with mock.patch.object(pool, "worker_cores", unpinned):
+                pool.execute_pool(jobs, Path(out), workers, bar)
         return time.perf_counter() - began
 
 

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from conftest import FUZZ_CASES, assert_same_snapshot, memory_snapshot
 from retain import FIFO, KDE, TDE, MagmanEnv, MixtureMemory, Prioritized, ReplayMemory, Reservoir
-from retain.engine.config import MEMORY_KINDS, SAMPLING_KINDS, TrainConfig
+from retain.engine.config import TrainConfig, memory_names, sampling_names
 from retain.envs import MagmanParams, MagmanVectorEnv
 
 FUZZ = settings(
@@ -365,8 +365,8 @@ def test_damaged_memory_files_are_refused_or_identical(data):
 
 
 CONFIG_FIELDS = {
-    "memory": st.text().filter(lambda t: t not in MEMORY_KINDS),
-    "sampling": st.text().filter(lambda t: t not in SAMPLING_KINDS),
+    "memory": st.text().filter(lambda t: t not in memory_names()),
+    "sampling": st.text().filter(lambda t: t not in sampling_names()),
     "capacity": bad_count,
     "trials": bad_count,
     "episodes": bad_count,
@@ -511,8 +511,8 @@ TRAIN_OPTIONS = {
     "--alpha": bad_unit_text,
     "--beta-final": bad_unit_text,
     "--kde-c": st.one_of(st.floats(-1e6, 0).map(repr), st.sampled_from(["nan", "inf", "x"])),
-    "--memory": text.filter(lambda t: t not in MEMORY_KINDS),
-    "--sampling": text.filter(lambda t: t not in SAMPLING_KINDS),
+    "--memory": text.filter(lambda t: t not in memory_names()),
+    "--sampling": text.filter(lambda t: t not in sampling_names()),
     "--ddpg.batch-size": bad_int_text,
     "--ddpg.gamma": st.sampled_from(["1.0", "-0.1", "nan", "2"]),
     "--ddpg.actor-lr": st.sampled_from(["0", "-1e-4", "nan", "inf"]),

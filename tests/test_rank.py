@@ -13,8 +13,8 @@ import pytest
 from retain.engine.config import TrainConfig
 from retain.engine.driver import run
 from retain.memory import FIFO, Expl, ReplayMemory, StochasticTDE, core
+from retain.memory.memory_file import digest as _digest
 from retain.memory.rank import rank_probabilities, segment_bounds
-from retain.memory.replay import _digest
 
 
 def full_memory(policy, capacity: int, exploration: np.ndarray) -> core.MemoryState:

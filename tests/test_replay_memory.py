@@ -306,3 +306,27 @@ def test_a_mixture_says_what_it_mixes():
     )
     ramp = MixtureMemory([fifo, kde_memory], Linear(0.25, 0.5, 100))
     assert "schedule=Linear(start=0.25, end=0.5, steps=100" in repr(ramp)
+
+
+def test_a_functional_step_on_the_memory_state_is_kept_and_a_foreign_state_refused():
+    import jax
+
+    from retain.memory import core
+
+    memory = ReplayMemory(4, 2, 3, retention=KDE(low=(0,) * 5, high=(1,) * 5), seed=0)
+    memory.add(np.zeros(2), np.full(3, 0.5), -1.0, np.zeros(2))
+    with jax.enable_x64(True):
+        item = core.as_experience(np.ones((2, 2)), np.ones((2, 3)), np.zeros(2), np.ones((2, 2)))
+        mem, _ = core.add(memory.retention, memory.memory_state, item, jax.random.key(1))
+    memory.replace_state(mem)
+    assert len(memory) == 3 and memory.offered == 3
+    np.testing.assert_array_equal(memory.states[1:], np.ones((2, 2)))
+    before = memory_snapshot(memory)
+    other = ReplayMemory(5, 2, 3, retention=KDE(low=(0,) * 5, high=(1,) * 5))
+    with pytest.raises(ValueError, match=r"structure, shapes and dtypes \(capacity 4, S = 2"):
+        memory.replace_state(other.memory_state)  # capacity 5: other shapes
+    with pytest.raises(ValueError, match="structure, shapes and dtypes"):
+        memory.replace_state(ReplayMemory(4, 2, 3).memory_state)  # FIFO: no KDE state
+    with pytest.raises(ValueError, match="size 4 with 3 offers does not fit"):
+        memory.replace_state(mem._replace(size=mem.size + 1))
+    assert_same_snapshot(before, memory_snapshot(memory))

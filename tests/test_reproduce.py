@@ -20,14 +20,12 @@ import tyro
 from retain import cli
 from retain.engine.driver import estimate_bytes, relative_cost, run
 from retain.engine.results import read_result
-from retain.experiments import stats, sweep
+from retain.experiments import stats, sweep, workers
 from retain.experiments.figures import all_runs, runs
-from retain.experiments.sweep import (
-    _affordable_workers,
-    _pin_worker,
-    collect,
-    longest_first,
-    plan,
+from retain.experiments.jobs import collect, longest_first, plan
+from retain.experiments.workers import (
+    affordable_workers,
+    pin_worker,
     resolve_workers,
     usable_cores,
     worker_cores,
@@ -160,7 +158,7 @@ def _alive(pid: int) -> bool:
 
 def _pinned(pid: int, cores: set[int]) -> bool:
     """Whether ``pid`` runs on fewer than ``cores``: a worker pins itself right after arming
-    its lifeline (``_pin_worker``), so a pinned worker dies with the driver."""
+    its lifeline (``pin_worker``), so a pinned worker dies with the driver."""
     try:
         return os.sched_getaffinity(pid) < cores
     except OSError:
@@ -178,7 +176,7 @@ def test_sigkilled_driver_leaves_no_worker_running(tmp_path):
 
     The kill lands once both workers have pinned themselves, i.e. armed their lifeline: a
     worker still importing JAX (several seconds on a loaded machine) cannot be told to die
-    yet and leaves on its own once it finds its parent gone (``_die_with_parent``). The
+    yet and leaves on its own once it finds its parent gone (``die_with_parent``). The
     progress manager armed its lifeline before the driver started the workers."""
     command = [sys.executable, "-m", "retain.cli", "reproduce", "fig3", "--scale", "smoke"]
     command += ["--out", str(tmp_path / "out"), "--workers", "2"]
@@ -333,7 +331,7 @@ def test_workers_get_disjoint_core_groups_and_pin_to_them():
     for group in worker_cores(2):
         queue.put(group)
     with concurrent.futures.ProcessPoolExecutor(
-        2, mp_context=context, initializer=_pin_worker, initargs=(queue, os.getpid())
+        2, mp_context=context, initializer=pin_worker, initargs=(queue, os.getpid())
     ) as pool:
         seen = set()
         for _ in range(20):  # until both workers have answered
@@ -360,7 +358,7 @@ def test_longest_jobs_are_scheduled_first():
 
 def test_compile_aware_queue_keeps_two_workers_off_one_program():
     from retain.engine.programs import program_keys
-    from retain.experiments.sweep import COMPILE_SECONDS, CompileAwareQueue
+    from retain.experiments.workers import COMPILE_SECONDS, CompileAwareQueue
 
     fifo, *alphas = plan("fig3", "smoke")  # α = 0.5 and 1: the same program for every stage
     assert program_keys(alphas[0].run.config) == program_keys(alphas[1].run.config)
@@ -401,14 +399,14 @@ def test_workers_auto_is_one_per_core_and_bad_counts_are_refused(tmp_path, capsy
             resolve_workers(bad)
     jobs = plan("fig3", "paper")  # 10 trials x 2000 episodes each
     largest = {job.run.config: job.last - job.first for job in jobs}
-    assert _affordable_workers(largest, 2) <= 2
-    with mock.patch.object(sweep, "available_bytes", lambda: None):
-        assert _affordable_workers(largest, 64) == 64  # memory unknown: one per core
+    assert affordable_workers(largest, 2) <= 2
+    with mock.patch.object(workers, "available_bytes", lambda: None):
+        assert affordable_workers(largest, 64) == 64  # memory unknown: one per core
     need = estimate_bytes(jobs[0].run.config, 10)
-    with mock.patch.object(sweep, "available_bytes", lambda: 3 * need + 1):
-        assert _affordable_workers(largest, 64) == 3  # as many as fit at once
-    with mock.patch.object(sweep, "available_bytes", lambda: need // 2):
-        assert _affordable_workers(largest, 64) == 1
+    with mock.patch.object(workers, "available_bytes", lambda: 3 * need + 1):
+        assert affordable_workers(largest, 64) == 3  # as many as fit at once
+    with mock.patch.object(workers, "available_bytes", lambda: need // 2):
+        assert affordable_workers(largest, 64) == 1
     command = tyro.cli(cli.ReproduceCommand, args=["--workers", "auto"])
     assert command.workers == "auto"
     with pytest.raises(SystemExit):

@@ -13,7 +13,6 @@ pytest.importorskip("stable_baselines3", reason="the sb3 extra is not installed"
 import torch
 from gymnasium import spaces
 from stable_baselines3 import DDPG, SAC, TD3
-from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 
 import retain
@@ -291,22 +290,18 @@ def learning_curve(buffer_class, kwargs, steps=5000, seed=0):
     return model, np.array(callback.curve)
 
 
-@pytest.fixture(scope="module")
-def curves():
-    # The README one-liner: no bounds, so the KDE normalizes by the running range (RunningKDE).
-    dual = learning_curve(DualReplayBuffer, {"kde_size": 2000, "beta": 0.25})
-    fifo = learning_curve(ReplayBuffer, {})
-    return dual, fifo
-
-
 @pytest.mark.slow
-def test_td3_with_dual_buffer_trains_on_magman_for_5000_steps(curves):
-    (model, curve), _ = curves
+def test_td3_with_dual_buffer_trains_on_magman_for_5000_steps():
+    # The README one-liner: no bounds, so the KDE normalizes by the running range (RunningKDE).
+    # Against SB3's own buffer, same seed and steps: benchmarks/sb3_learning.py (a figure, not
+    # a test: docs/integrations.md has its numbers).
+    model, curve = learning_curve(DualReplayBuffer, {"kde_size": 2000, "beta": 0.25})
     assert model.num_timesteps == 5000
     assert model.replay_buffer.size() == 5000 and len(model.replay_buffer.memory) == 2000
     print(f"TD3 + DualReplayBuffer, reward/step every 1000 steps: {np.round(curve, 3)}")
     assert curve.shape == (5,) and np.all(np.isfinite(curve))
     assert curve[-1] > -3.0, curve  # a still-untrained policy scores about -3.5 per step
+    assert curve[-1] > curve[0] - 0.1, curve  # the mixture does not undo what was learned
     # D_U spreads over the state space more than the last 2000 experiences (D_π's window) do.
     buffer, params = model.replay_buffer, MagmanParams()
     recent = buffer.observations[buffer.pos - 2000 : buffer.pos, 0] if buffer.pos >= 2000 else None
@@ -316,16 +311,6 @@ def test_td3_with_dual_buffer_trains_on_magman_for_5000_steps(curves):
     fifo_coverage = retain.memory.coverage(recent, box)
     print(f"coverage of the (y, ydot) grid: D_U {kde_coverage:.3f}, last 2000 {fifo_coverage:.3f}")
     assert kde_coverage > fifo_coverage
-
-
-@pytest.mark.slow
-def test_dual_buffer_learning_curve_against_sb3_replay_buffer(curves):
-    (_, dual), (_, fifo) = curves
-    print(f"reward/step every 1000 steps  Dual: {np.round(dual, 3)}  SB3: {np.round(fifo, 3)}")
-    # Same algorithm, seed and steps: the mixture must not break learning. Both improve on
-    # their first evaluation, and Dual ends within 0.5 reward/step of SB3's own buffer.
-    assert dual[-1] > dual[0] - 0.1 and fifo[-1] > fifo[0] - 0.1
-    assert abs(dual[-1] - fifo[-1]) < 0.5
 
 
 @pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])

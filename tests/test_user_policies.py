@@ -273,7 +273,7 @@ def test_a_users_annealing_sampler_receives_the_training_progress_everywhere():
     np.testing.assert_array_equal(batch.weights[batch.source == 0], np.float32(0.6))
     np.testing.assert_array_equal(batch.weights[batch.source == 1], 1.0)
     assert (batch.source == 0).any() and (batch.source == 1).any()
-    mem = memory._mem
+    mem = memory.memory_state
     _, _, weights = sampling.plan_episode(
         [mem], [ProgressAsWeight()], jnp.ones(1), jax.random.key(0), 3, 4, jnp.float32(0.9)
     )

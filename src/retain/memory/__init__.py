@@ -10,6 +10,7 @@ from retain.memory import core, diagnostics
 from retain.memory.diagnostics import coverage, density_map
 from retain.memory.hypothetical import Hypothetical
 from retain.memory.layout import Knobs, MemoryLayout, MemorySpec
+from retain.memory.mixture import MixtureMemory
 from retain.memory.policy import (
     RetentionPolicy,
     SamplingPolicy,
@@ -21,7 +22,7 @@ from retain.memory.policy import (
     uses_td_errors,
 )
 from retain.memory.rank import Expl, StochasticTDE
-from retain.memory.replay import MixtureMemory, ReplayMemory
+from retain.memory.replay import ReplayMemory
 from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir, RunningKDE, resync
 from retain.memory.sampling import (
     Batch,

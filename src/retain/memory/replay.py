@@ -16,11 +16,7 @@ densities are float64 and exact; stored experiences are float32.
 from __future__ import annotations
 
 import functools
-import hashlib
-import io
-import json
 import os
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from retain._checks import require_flags, require_int, require_real_array
-from retain.memory import core
+from retain.memory import core, memory_file
 from retain.memory.policy import (
     RetentionPolicy,
     SamplingPolicy,
@@ -44,28 +40,33 @@ from retain.memory.retention import (
 )
 from retain.memory.sampling import (
     Batch,
-    Constant,
-    Linear,
     Uniform,
     sample,
-    sample_mixture,
     sampler_from_dict,
     sampler_to_dict,
 )
 from retain.memory.storage import Experience, MemoryState
-from retain.persist import check_record, write_atomic
+from retain.persist import write_atomic
 
-FILE_FORMAT = "retain.ReplayMemory"
-FILE_VERSION = 1
+__all__ = [
+    "ADD_DOMAIN",
+    "SAMPLE_DOMAIN",
+    "ReplayMemory",
+    "derived_key",
+    "int_at_least",
+    "numpy_batch",
+    "one_experience",
+    "training_progress",
+]
 
-# Domains of the per-call keys derived from the seed: fold_in(fold_in(seed_key, domain), n).
-_ADD, _SAMPLE = 0, 1
+#: Domains of the per-call keys derived from the seed: fold_in(fold_in(seed_key, domain), n).
+ADD_DOMAIN, SAMPLE_DOMAIN = 0, 1
 
 
 # ----------------------------------------------------------------------------- validation
 
 
-def _one_experience(
+def one_experience(
     state_dim: int,
     action_dim: int,
     state: Any,
@@ -87,7 +88,7 @@ def _one_experience(
     )
 
 
-def _int_at_least(value: Any, name: str, least: int = 1, most: int | None = None) -> int:
+def int_at_least(value: Any, name: str, least: int = 1, most: int | None = None) -> int:
     """Like :func:`require_int`, also accepting numpy integers (e.g. from np.arange)."""
     return require_int(name, int(value) if isinstance(value, np.integer) else value, least, most)
 
@@ -95,7 +96,7 @@ def _int_at_least(value: Any, name: str, least: int = 1, most: int | None = None
 # ------------------------------------------------------------------------ jitted kernels
 
 
-def _progress(value: Any) -> np.float32:
+def training_progress(value: Any) -> np.float32:
     """``value`` as a float32 in [0, 1]; ValueError naming it otherwise."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise ValueError(f"progress must be a number in [0, 1], got {value!r}")
@@ -104,7 +105,9 @@ def _progress(value: Any) -> np.float32:
     return np.float32(value)
 
 
-def _key(seed: int | jax.Array, domain: int, counter: int | jax.Array) -> jax.Array:
+def derived_key(seed: int | jax.Array, domain: int, counter: int | jax.Array) -> jax.Array:
+    """The key of a facade's ``counter``-th call of one kind (``domain``: :data:`ADD_DOMAIN`,
+    :data:`SAMPLE_DOMAIN`): fold_in(fold_in(key(seed), domain), counter)."""
     return jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), domain), counter)
 
 
@@ -113,7 +116,7 @@ def _key(seed: int | jax.Array, domain: int, counter: int | jax.Array) -> jax.Ar
     jax.jit, static_argnums=0, donate_argnums=1, compiler_options=core.WRITE_COMPILER_OPTIONS
 )
 def _add(retention: RetentionPolicy, mem: MemoryState, item: Experience, seed, counter):
-    return core.add(retention, mem, item, _key(seed, _ADD, counter))
+    return core.add(retention, mem, item, derived_key(seed, ADD_DOMAIN, counter))
 
 
 # A policy from outside retain writes through this copy-keeping twin: its slots are checked
@@ -132,7 +135,7 @@ def _refresh(retention: RetentionPolicy, mem: MemoryState) -> MemoryState:
 def _sample(
     mem: MemoryState, sampler: SamplingPolicy, seed, counter, batch_size: int, progress
 ) -> tuple[Batch, MemoryState]:
-    batch = sample(mem, sampler, _key(seed, _SAMPLE, counter), batch_size, progress)
+    batch = sample(mem, sampler, derived_key(seed, SAMPLE_DOMAIN, counter), batch_size, progress)
     if counts_replays(sampler):
         mem = core.count_replays((mem,), batch.source, batch.indices)[0]
     return batch, mem
@@ -143,22 +146,14 @@ def _update(mem: MemoryState, indices: jax.Array, td_errors: jax.Array) -> Memor
     return core.update_td_errors(mem, indices, td_errors)
 
 
-@functools.partial(jax.jit, donate_argnums=0)
-def _route(mems, source, indices, td_errors) -> tuple[MemoryState, ...]:
-    return core.route_td_errors(mems, source, indices, td_errors)
-
-
-@functools.partial(jax.jit, static_argnums=(1, 5))
-def _sample_mixture(mems, samplers, probabilities, seed, counter, batch_size, progress):
-    key = _key(seed, _SAMPLE, counter)
-    batch = sample_mixture(mems, samplers, probabilities, key, batch_size, progress)
-    if any(counts_replays(s) for s in samplers):
-        mems = core.count_replays(mems, batch.source, batch.indices)
-    return batch, mems
-
-
-def _to_numpy(batch: Batch) -> Batch:
+def numpy_batch(batch: Batch) -> Batch:
+    """``batch`` with every field a numpy array (what the facades return)."""
     return Batch(*(np.asarray(field) for field in batch))
+
+
+def _leaf_types(tree: Any) -> list[tuple[tuple[int, ...], str]]:
+    """Each array leaf's (shape, dtype): what a memory's state must keep."""
+    return [(np.shape(leaf), str(leaf.dtype)) for leaf in jax.tree_util.tree_leaves(tree)]
 
 
 # ------------------------------------------------------------------------------- facade
@@ -188,14 +183,14 @@ class ReplayMemory:
         sampling: SamplingPolicy | None = None,
         seed: int = 0,
     ) -> None:
-        self._capacity = _int_at_least(capacity, "capacity", most=core.MAX_CAPACITY)
-        self._state_dim = _int_at_least(state_dim, "state_dim")
-        self._action_dim = _int_at_least(action_dim, "action_dim", least=0)
+        self._capacity = int_at_least(capacity, "capacity", most=core.MAX_CAPACITY)
+        self._state_dim = int_at_least(state_dim, "state_dim")
+        self._action_dim = int_at_least(action_dim, "action_dim", least=0)
         self._retention = FIFO() if retention is None else retention
         self._sampling = Uniform() if sampling is None else sampling
         require_policy(self._retention, RetentionPolicy, "retention")
         require_policy(self._sampling, SamplingPolicy, "sampling")
-        self._seed = _int_at_least(seed, "seed", least=0)
+        self._seed = int_at_least(seed, "seed", least=0)
         with jax.enable_x64(True):
             self._mem = core.init(
                 self._retention, self._capacity, self._state_dim, self._action_dim
@@ -227,6 +222,25 @@ class ReplayMemory:
     def memory_state(self) -> MemoryState:
         """A copy of the functional state, for use with :mod:`retain.memory.core`."""
         return jax.tree_util.tree_map(jnp.copy, self._mem)
+
+    def replace_state(self, mem: MemoryState) -> None:
+        """Make ``mem`` this memory's functional state: one returned by a functional call
+        (:mod:`retain.memory.core`, :mod:`retain.memory.sampling`) on :attr:`memory_state`,
+        with the same structure, shapes and dtypes. ValueError otherwise, and nothing changes.
+        (How :class:`~retain.memory.mixture.MixtureMemory` runs several memories in one call.)
+        """
+        before = jax.tree_util.tree_structure(self._mem), _leaf_types(self._mem)
+        after = jax.tree_util.tree_structure(mem), _leaf_types(mem)
+        if not isinstance(mem, MemoryState) or before != after:
+            raise ValueError(
+                "replace_state needs a MemoryState of this memory's structure, shapes and dtypes "
+                f"(capacity {self._capacity}, S = {self._state_dim}, A = {self._action_dim}, "
+                f"retention {self._retention!r})"
+            )
+        size, count = int(mem.size), int(mem.count)
+        if not 0 <= size <= min(count, self._capacity):
+            raise ValueError(f"replace_state: size {size} with {count} offers does not fit")
+        self._mem, self._size, self._count = mem, size, count
 
     # -- contents ------------------------------------------------------------------------
     def _filled(self, array: jax.Array) -> np.ndarray:
@@ -290,7 +304,7 @@ class ReplayMemory:
         Shapes: state (S,), action (A,), reward (), next_state (S,), terminated (),
         exploration () (the action's exploration effect, see :class:`Experience`; 0 unknown).
         """
-        item = _one_experience(
+        item = one_experience(
             self._state_dim, self._action_dim, state, action, reward, next_state, terminated,
             exploration,
         )  # fmt: skip
@@ -387,15 +401,15 @@ class ReplayMemory:
         ``progress`` in [0, 1] (the fraction of training done) sets the exponent of samplers
         that anneal it (:class:`RankPrioritized`, :class:`ReplayCorrected`); others ignore it.
         The replays are counted for samplers that read the counts (FIS)."""
-        batch_size = _int_at_least(batch_size, "batch_size")
-        progress = _progress(progress)
+        batch_size = int_at_least(batch_size, "batch_size")
+        progress = training_progress(progress)
         if self._size == 0:
             raise ValueError("cannot sample from an empty memory; add experiences first")
         with jax.enable_x64(True):
             batch, mem = _sample(
                 self._mem, self._sampling, self._seed, self._samples_drawn, batch_size, progress
             )
-            batch = _to_numpy(batch)
+            batch = numpy_batch(batch)
         self._mem = mem
         self._samples_drawn += 1
         return batch
@@ -428,10 +442,7 @@ class ReplayMemory:
 
     def to_bytes(self) -> bytes:
         """The whole memory as the bytes of a checksummed, versioned npz file."""
-        arrays = self._arrays()
-        meta = {
-            "format": FILE_FORMAT,
-            "version": FILE_VERSION,
+        header = {
             "capacity": self._capacity,
             "state_dim": self._state_dim,
             "action_dim": self._action_dim,
@@ -439,11 +450,8 @@ class ReplayMemory:
             "sampling": sampler_to_dict(self._sampling),
             "seed": self._seed,
             "samples_drawn": self._samples_drawn,
-            "sha256": _digest(arrays),
         }
-        buffer = io.BytesIO()
-        np.savez(buffer, meta=np.array(json.dumps(meta)), **arrays)
-        return buffer.getvalue()
+        return memory_file.encode(header, self._arrays())
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the whole memory to ``path`` (npz) atomically; returns the path."""
@@ -464,17 +472,7 @@ class ReplayMemory:
     @classmethod
     def from_bytes(cls, payload: bytes, source: str = "the data") -> ReplayMemory:
         """Rebuild a memory from :meth:`to_bytes` output; ValueError if damaged or foreign."""
-        try:
-            with np.load(io.BytesIO(payload), allow_pickle=False) as data:
-                meta = json.loads(str(data["meta"]))
-                arrays = {name: data[name] for name in data.files if name != "meta"}
-        except (OSError, ValueError, KeyError, EOFError) as error:
-            raise ValueError(f"{source} is not a readable retain memory file: {error}") from error
-        except Exception as error:  # zipfile.BadZipFile and friends: a damaged file
-            raise ValueError(f"{source} is damaged: {error}") from error
-        check_record(meta, source, FILE_FORMAT, FILE_VERSION, "memory file")
-        if meta.get("sha256") != _digest(arrays):
-            raise ValueError(f"{source} is corrupted: its checksum does not match its contents")
+        meta, arrays = memory_file.decode(payload, source)
         memory = cls(
             meta["capacity"],
             meta["state_dim"],
@@ -523,140 +521,3 @@ class ReplayMemory:
 
     def __setstate__(self, state: dict[str, bytes]) -> None:
         self.__dict__.update(ReplayMemory.from_bytes(state["retain.ReplayMemory"]).__dict__)
-
-
-def _digest(arrays: dict[str, np.ndarray]) -> str:
-    digest = hashlib.sha256()
-    for name in sorted(arrays):
-        array = np.ascontiguousarray(arrays[name])
-        digest.update(f"{name}|{array.dtype.str}|{array.shape}|".encode())
-        digest.update(array.tobytes())
-    return digest.hexdigest()
-
-
-# --------------------------------------------------------------------------- mixture
-
-
-class MixtureMemory:
-    """Several memories fed the same stream, sampled as a mixture (the paper's D_π + D_U).
-
-    Each element of a batch comes from memory k with probability ``probabilities[k]``; a
-    schedule (``Linear``/``Constant``) gives the probability of the *last* memory as a function
-    of a step the caller passes (e.g. the episode), the rest going to the first.
-
-    Args:
-        memories: the memories, e.g. ``[ReplayMemory(..., FIFO()), ReplayMemory(..., KDE(...))]``.
-        probabilities: K probabilities summing to 1, or a schedule for two memories.
-        seed: the seed of the mixture's own draws.
-    """
-
-    def __init__(
-        self,
-        memories: Sequence[ReplayMemory],
-        probabilities: Sequence[float] | Constant | Linear,
-        seed: int = 0,
-    ) -> None:
-        memories = list(memories)
-        if not memories or not all(isinstance(m, ReplayMemory) for m in memories):
-            raise ValueError("memories must be a non-empty sequence of ReplayMemory")
-        dims = {(m.state_dim, m.action_dim) for m in memories}
-        if len(dims) != 1:
-            raise ValueError(f"memories of a mixture must share state/action dims, got {dims}")
-        if isinstance(probabilities, Constant | Linear):
-            if len(memories) != 2:
-                raise ValueError("a schedule sets the second of exactly two memories")
-            self._schedule = probabilities
-            self._probabilities = None
-        else:
-            p = require_real_array(probabilities, "probabilities", (len(memories),)).astype(
-                np.float64
-            )
-            if np.any(p < 0) or abs(p.sum() - 1.0) > 1e-6:
-                raise ValueError(f"probabilities must be >= 0 and sum to 1, got {p.tolist()}")
-            self._schedule = None
-            self._probabilities = p
-        self._memories = memories
-        self._seed = _int_at_least(seed, "seed", least=0)
-        self._samples_drawn = 0
-
-    memories = property(lambda self: tuple(self._memories), doc="The mixed memories.")
-
-    def __repr__(self) -> str:
-        mixing = (
-            f"schedule={self._schedule!r}"
-            if self._schedule is not None
-            else f"probabilities={[round(float(p), 6) for p in self._probabilities]}"
-        )
-        inner = ", ".join(repr(m) for m in self._memories)
-        return f"MixtureMemory([{inner}], {mixing}, seed={self._seed})"
-
-    def probabilities(self, step: int = 0) -> np.ndarray:
-        """The mixture probabilities at ``step``, shape (K,)."""
-        if self._schedule is None:
-            return self._probabilities.copy()
-        last = float(np.clip(self._schedule(step), 0.0, 1.0))
-        return np.array([1.0 - last, last])
-
-    def add(
-        self,
-        state: Any,
-        action: Any,
-        reward: Any,
-        next_state: Any,
-        terminated: Any = False,
-        exploration: Any = 0.0,
-    ):
-        """Offer one experience to every memory; returns the slot in each."""
-        # Validate once against the first memory so a rejection changes no memory.
-        first = self._memories[0]
-        _one_experience(
-            first.state_dim, first.action_dim, state, action, reward, next_state, terminated,
-            exploration,
-        )  # fmt: skip
-        return tuple(
-            m.add(state, action, reward, next_state, terminated, exploration)
-            for m in self._memories
-        )
-
-    def sample(self, batch_size: int, step: int = 0, progress: float = 0.0) -> Batch:
-        """A mixed batch; ``batch.source[b]`` is the memory element b came from. ``step`` sets
-        the mixture schedule, ``progress`` annealed sampler exponents (see
-        :meth:`ReplayMemory.sample`)."""
-        batch_size = _int_at_least(batch_size, "batch_size")
-        progress = _progress(progress)
-        if all(len(m) == 0 for m in self._memories):
-            raise ValueError("cannot sample from empty memories; add experiences first")
-        with jax.enable_x64(True):
-            batch, mems = _sample_mixture(
-                tuple(m._mem for m in self._memories),
-                tuple(m.sampling for m in self._memories),
-                jnp.asarray(self.probabilities(step), jnp.float32),
-                self._seed,
-                self._samples_drawn,
-                batch_size,
-                progress,
-            )
-        for memory, mem in zip(self._memories, mems, strict=True):
-            memory._mem = mem
-        self._samples_drawn += 1
-        return _to_numpy(batch)
-
-    def update_td_errors(self, batch: Batch, td_errors: Any) -> None:
-        """Route each element's |TD error| back to the memory it came from."""
-        errors = require_real_array(td_errors, "td_errors", batch.indices.shape)
-        source = np.asarray(batch.source)
-        if source.shape != batch.indices.shape or np.any(
-            (source < 0) | (source >= len(self._memories))
-        ):
-            raise ValueError("batch.source must name one of this mixture's memories per element")
-        for k, memory in enumerate(self._memories):  # check all first: reject without change
-            mine = batch.indices[source == k]
-            if mine.size and (mine.min() < 0 or mine.max() >= len(memory)):
-                raise ValueError(f"batch.indices for memory {k} must lie in [0, {len(memory)})")
-        indices = np.asarray(batch.indices).astype(np.int32)
-        with jax.enable_x64(True):
-            routed = _route(
-                tuple(m._mem for m in self._memories), source.astype(np.int32), indices, errors
-            )
-        for memory, mem in zip(self._memories, routed, strict=True):
-            memory._mem = mem

@@ -1,50 +1,5 @@
-"""Stable-Baselines3 replay buffers backed by retain's memories (``pip install "retain[sb3]"``).
-
-Drop-in ``replay_buffer_class=`` for SB3's DDPG, TD3 and SAC:
-
-    from stable_baselines3 import TD3
-    from retain.integrations.sb3 import DualReplayBuffer
-
-    model = TD3("MlpPolicy", env, replay_buffer_class=DualReplayBuffer,
-                replay_buffer_kwargs=dict(kde_size=2000, beta=0.25))
-
-* :class:`KDEReplayBuffer`: one memory with distribution-based retention (paper eq. 7): once
-  full, a new experience overwrites the most densely surrounded one.
-* :class:`DualReplayBuffer`: the paper's two memories, SB3's own FIFO buffer (D_π) plus a KDE
-  memory (D_U) fed the same stream; each element of a batch comes from D_U with probability β.
-
-The retention logic is retain's (:class:`~retain.memory.replay.ReplayMemory`); SB3's
-conventions hold: ``(n_envs, ...)`` inputs, time-limit truncations not treated as terminal when
-``handle_timeout_termination``, samples as ``ReplayBufferSamples`` on the buffer's device,
-``VecNormalize`` applied at sampling, ``save_replay_buffer``/``load_replay_buffer`` (pickled
-through retain's checksummed memory format). Observations are stored as float32.
-
-KDE works on the state-action vector. Its bounds default to the observation space's bounds and
-to [-1, 1] for actions (SB3 stores actions rescaled to [-1, 1]). Where the observation space is
-unbounded in some dimension and no ``low``/``high`` are given, the buffer uses
-:class:`~retain.memory.retention.RunningKDE`: every dimension normalized by the running range of
-the data seen so far (exact densities, re-normalized whenever the range grows). Pass
-``low``/``high`` (one value per flattened observation dimension, then per action dimension) to
-fix the box instead.
-
-N-step returns: ``replay_buffer_kwargs=dict(n_steps=3, gamma=0.99)`` (SB3 ignores its own
-``n_steps=`` with a custom buffer class and says so). Samples then carry SB3's n-step targets:
-``rewards`` = Σ_{k<K} γ^k r_{t+k} and ``discounts`` = γ^K, where the window of K ≤ n steps
-stops at the first termination or truncation; ``dones`` is the termination at the window's
-last step and ``next_observations`` its next observation; SB3's TD3/SAC/DDPG read
-``discounts``. D_π (the FIFO of :class:`DualReplayBuffer`) computes them at sampling time from
-its sequential storage, with SB3's ``NStepReplayBuffer`` arithmetic. A retained memory has no
-sequence to look along (retention overwrites anywhere), so the KDE memory receives each step as
-an n-step transition once its window is complete: n steps later, or when its episode ends. Until
-then the newest n - 1 steps of each env are held back (SB3's buffer samples those with windows
-cut at its newest step). Both give the same targets, bit for bit, on the same stream (tested).
-With ``VecNormalize(norm_reward=True)`` the n-step return is scaled as a whole; SB3 scales each
-reward, which differs only where its per-reward clipping bites.
-
-Randomness: every draw derives from ``seed``; by default the seed follows SB3's own ``seed=``
-(it is drawn from a copy of the algorithm's action-space generator, leaving SB3's stream as it
-would be with its own buffer).
-"""
+"""The two SB3 replay buffers backed by retain's memories, and the callback that records each
+action's exploration effect (see :mod:`retain.integrations.sb3` for their conventions)."""
 
 from __future__ import annotations
 
@@ -66,134 +21,13 @@ except ImportError as error:  # pragma: no cover - depends on the installed extr
     ) from error
 
 from retain._checks import require_flags, require_int, require_number, require_real_array
-from retain.box import Box
-from retain.envs.magman import TASK_START, MagmanEnv, MagmanParams
+from retain.integrations.sb3.nstep import NStepWindows
+from retain.integrations.sb3.spaces import flat_dims, kde_retention
 from retain.memory.policy import RetentionPolicy, uses_td_errors
 from retain.memory.replay import ReplayMemory
-from retain.memory.retention import KDE, RunningKDE
 from retain.memory.sampling import Constant, Linear
 
-__all__ = [
-    "DualReplayBuffer",
-    "KDEReplayBuffer",
-    "RecordExploration",
-    "greedy_return",
-    "greedy_reward_per_step",
-    "kde_box",
-    "kde_retention",
-    "magman_kde_bounds",
-]
-
-
-# ------------------------------------------------------------------------------ helpers
-
-
-def _flat_dims(observation_space: spaces.Space, action_space: spaces.Space) -> tuple[int, int]:
-    if not isinstance(observation_space, spaces.Box):
-        raise ValueError(
-            f"retain's SB3 buffers need a Box observation space, got {observation_space}"
-        )
-    if not isinstance(action_space, spaces.Box):
-        raise ValueError(f"retain's SB3 buffers need a Box action space, got {action_space}")
-    return int(np.prod(observation_space.shape)), int(np.prod(action_space.shape))
-
-
-def kde_box(
-    observation_space: spaces.Box,
-    action_space: spaces.Box,
-    low: Any = None,
-    high: Any = None,
-) -> Box:
-    """The KDE's state-action :class:`~retain.box.Box`, obs_dim + action_dim dimensions.
-
-    Defaults: the observation space's bounds, then [-1, 1] per action dimension (SB3's scaled
-    actions). Raises ValueError when a default bound is infinite.
-    """
-    obs_dim, act_dim = _flat_dims(observation_space, action_space)
-    defaults = {
-        "low": np.concatenate([observation_space.low.ravel(), -np.ones(act_dim)]),
-        "high": np.concatenate([observation_space.high.ravel(), np.ones(act_dim)]),
-    }
-    bounds = {}
-    for name, given in (("low", low), ("high", high)):
-        if given is None:
-            infinite = np.flatnonzero(~np.isfinite(defaults[name])).tolist()
-            if infinite:
-                raise ValueError(
-                    f"observation dimension(s) {infinite} are unbounded in {observation_space}; "
-                    f"pass replay_buffer_kwargs=dict(low=..., high=...) with {obs_dim + act_dim} "
-                    f"values each ({obs_dim} observation, then {act_dim} action dimensions)"
-                )
-            given = defaults[name]
-        values = np.ravel(np.asarray(given, dtype=object))
-        if values.shape != (obs_dim + act_dim,):
-            raise ValueError(
-                f"KDE {name} must have {obs_dim + act_dim} values ({obs_dim} observation, then "
-                f"{act_dim} action dimensions), got {values.shape[0]}"
-            )
-        bounds[name] = values
-    return Box.of(bounds["low"], bounds["high"], "KDE")
-
-
-def kde_retention(
-    observation_space: spaces.Box,
-    action_space: spaces.Box,
-    low: Any = None,
-    high: Any = None,
-    C: float = 10.0,
-) -> KDE | RunningKDE:
-    """The buffers' retention: :class:`KDE` over :func:`kde_box` where the box is known (given,
-    or every observation dimension bounded); :class:`RunningKDE` (running-range normalization)
-    where an observation dimension is unbounded and no ``low``/``high`` are given."""
-    _flat_dims(observation_space, action_space)  # both must be Boxes
-    unbounded = not (
-        np.all(np.isfinite(observation_space.low)) and np.all(np.isfinite(observation_space.high))
-    )
-    if low is None and high is None and unbounded:
-        return RunningKDE(C=C)
-    return KDE.from_box(kde_box(observation_space, action_space, low, high), C=C)
-
-
-def magman_kde_bounds(params: MagmanParams | None = None) -> dict[str, tuple[float, ...]]:
-    """``low``/``high`` for Magman: its state normalization box, then SB3's [-1, 1] actions.
-
-    Magman's velocity is unbounded in its observation space, so its buffers need these:
-    ``replay_buffer_kwargs=dict(**magman_kde_bounds(), beta=0.25)``.
-    """
-    params = MagmanParams() if params is None else params
-    box = params.state_box + Box((-1.0,) * params.n_coils, (1.0,) * params.n_coils)
-    return {"low": box.low, "high": box.high}
-
-
-def greedy_reward_per_step(
-    model: Any, start: tuple[float, float] = TASK_START, env: MagmanEnv | None = None
-) -> float:
-    """Mean reward per step of one greedy Magman episode (200 steps by default) from ``start``
-    (y, ẏ): the paper's evaluation (Sec. IV) of an SB3 model, read through ``model.predict``."""
-    env = MagmanEnv() if env is None else env
-    obs, _ = env.reset(options={"state": start})
-    total, steps, done = 0.0, 0, False
-    while not done:
-        action, _ = model.predict(obs, deterministic=True)
-        obs, reward, terminated, truncated, _ = env.step(action)
-        total, steps, done = total + float(reward), steps + 1, terminated or truncated
-    return total / steps
-
-
-def greedy_return(model: Any, env: Any, episodes: int = 5, seed: int = 100) -> float:
-    """Mean return of ``episodes`` greedy episodes of ``model`` (via ``model.predict``) on the
-    Gymnasium env ``env``, reset with seeds ``seed``, ``seed + 1``, ..."""
-    require_int("episodes", episodes, 1)
-    returns = []
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        done, total = False, 0.0
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(action)
-            total, done = total + float(reward), terminated or truncated
-        returns.append(total)
-    return float(np.mean(returns))
+__all__ = ["DualReplayBuffer", "KDEReplayBuffer", "RecordExploration"]
 
 
 def _default_seed(action_space: spaces.Space) -> int:
@@ -210,56 +44,10 @@ def _rows(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
     return array.reshape(shape)
 
 
-class _NStepWindows:
-    """Each env's pending transitions, released as n-step transitions once their window is full.
-
-    A transition at step t leaves when step t + n - 1 has been added (window of n rewards) or
-    when its episode ends first (termination or truncation: the window stops there), exactly
-    the windows of SB3's ``NStepReplayBuffer``. Released rows: (obs, action, return, next_obs
-    of the window's last step, terminated at that step, exploration of step t, window length
-    k), the target's discount being γ^k.
-    """
-
-    def __init__(self, n_envs: int, n_steps: int, gamma: float) -> None:
-        self.n_steps = n_steps
-        self.pending: list[list[tuple[np.ndarray, ...]]] = [[] for _ in range(n_envs)]
-        self.powers = (gamma ** np.arange(n_steps, dtype=np.float32)).astype(np.float32)
-
-    def push(
-        self, obs, next_obs, action, reward, terminated, done, exploration
-    ) -> tuple[np.ndarray, ...]:
-        """Add one step per env (rows of shape (n_envs, ...)); returns the released rows."""
-        released = []
-        for env, window in enumerate(self.pending):
-            step = (obs[env], action[env], reward[env], next_obs[env], terminated[env])
-            window.append((*step, exploration[env]))
-            if done[env]:
-                released += [self._release(window[i:]) for i in range(len(window))]
-                window.clear()
-            elif len(window) == self.n_steps:
-                released.append(self._release(window))
-                window.pop(0)
-        if not released:
-            return ()
-        return tuple(np.stack(column) for column in zip(*released, strict=True))
-
-    def _release(self, window: list[tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
-        k = len(window)
-        rewards = np.array([step[2] for step in window], np.float32)
-        # SB3's arithmetic (float32 products, then the sum) so the returns agree bit for bit.
-        ret = (rewards * self.powers[:k]).sum(dtype=np.float32)
-        first, last = window[0], window[-1]
-        return first[0], first[1], ret, last[3], last[4], first[5], np.int32(k)
-
-    def clear(self) -> None:
-        for window in self.pending:
-            window.clear()
-
-
 class _Memory:
     """A retain memory fed SB3's (n_envs, ...) transitions and read as SB3's sample arrays.
 
-    With ``n_steps`` > 1 the memory stores n-step transitions (see :class:`_NStepWindows`) and
+    With ``n_steps`` > 1 the memory stores n-step transitions (see :class:`NStepWindows`) and
     keeps the window length of the experience in each slot, so that a sample carries its
     target's discount γ^k.
     """
@@ -282,13 +70,13 @@ class _Memory:
             )
         self.needs_exploration = retention.needs_exploration
         self.obs_shape = tuple(observation_space.shape)
-        self.obs_dim, self.action_dim = _flat_dims(observation_space, action_space)
+        self.obs_dim, self.action_dim = flat_dims(observation_space, action_space)
         self.n_envs = n_envs
         self.n_steps, self.gamma = n_steps, float(gamma)
         self.memory = ReplayMemory(
             capacity, self.obs_dim, self.action_dim, retention=retention, seed=seed
         )
-        self.windows = _NStepWindows(n_envs, n_steps, self.gamma) if n_steps > 1 else None
+        self.windows = NStepWindows(n_envs, n_steps, self.gamma) if n_steps > 1 else None
         self.lengths = np.zeros(capacity, np.int32)  # n-step window length per slot
         self._unplaced: list[tuple[Any, np.ndarray]] = []  # (slots, lengths) not yet recorded
 
@@ -440,9 +228,6 @@ class RecordExploration(BaseCallback):
         taken, greedy = taken.reshape(len(taken), -1), greedy.reshape(len(taken), -1)
         buffer.set_exploration(np.mean(np.abs(taken - greedy), axis=1))
         return True
-
-
-# ------------------------------------------------------------------------------ buffers
 
 
 class KDEReplayBuffer(ReplayBuffer):
