@@ -173,21 +173,24 @@ def test_dynamic_programming_backup_is_exact_on_the_grid():
 
 
 @pytest.mark.slow
-def test_open_choices_smoke_every_cell_two_workers_match_one_process(tmp_path):
-    """`retain study open-choices --scale smoke`, every variant x method, in two worker
-    processes: the report decides every claim for every variant, and cells give exactly what a
-    direct run in this process gives."""
+def test_open_choices_smoke_every_variant_two_workers_match_one_process(tmp_path):
+    """`retain study open-choices --scale smoke` with the two methods its claims compare (FIFO
+    and FIFO + KDE; the third default method, hypothetical experiences, decides neither), every
+    variant, in two worker processes: the report decides every claim for every variant, and
+    cells give exactly what a direct run in this process gives."""
     out = tmp_path / "open"
-    cli.main(["study", "open-choices", "--scale", "smoke", "--workers", "2", "--out", str(out)])
+    methods = ("fifo", "dual-b0.25")
+    command = ["study", "open-choices", "--scale", "smoke", "--methods", *methods]
+    cli.main([*command, "--workers", "2", "--out", str(out)])
     report = (out / "study.md").read_text()
-    study = studies.open_choices()
+    study = studies.select(studies.open_choices(), methods)
     claims = report.split("## Claims per variant")[1].split("##")[0]
     for variant in study.variants:
         row = next(line for line in claims.splitlines() if line.startswith(f"| {variant.name} |"))
         verdicts = row.strip("|").split("|")[1:]
         assert len(verdicts) == 2 and all(re.search(r"(yes|no) \(p = ", v) for v in verdicts), row
     cells = studies.runs(study, "smoke")
-    assert len(cells) == 42 and len(list(out.glob("runs/*/*/*/metrics.npz"))) == 42
+    assert len(cells) == 28 and len(list(out.glob("runs/*/*/*/metrics.npz"))) == 28
     *_, r = cells[-1]  # authors-code/dual: every factor changed, two memories
     direct = run(r.config, progress=False)
     np.testing.assert_array_equal(collect(r, out).task, direct.task, err_msg=r.name)
