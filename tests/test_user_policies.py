@@ -102,6 +102,27 @@ def test_a_state_that_changes_shape_is_refused_when_traced_not_when_loaded():
         offer(ReplayMemory(2, 2, 3, retention=GrowingAux(), seed=0), -1.0)
 
 
+@dataclasses.dataclass(frozen=True)
+class GrowingRefresh(SlotNinetyNine):
+    """Keeps a counter whose refresh returns it with another shape: (1,) in, (2,) out."""
+
+    name: ClassVar[str] = "growing-refresh"
+    refresh_period: ClassVar[int] = 1
+
+    def init_aux(self, capacity, state_dim, action_dim):
+        return jnp.zeros(1)
+
+    def refresh(self, mem):
+        return jnp.concatenate([mem.aux, jnp.ones(1)])
+
+
+def test_a_refresh_that_changes_the_state_is_refused_naming_the_policy_and_the_method():
+    # found by the mutation pass: no test named the policy or the method of a bad refresh
+    memory = ReplayMemory(2, 2, 3, retention=GrowingRefresh(), seed=0)
+    with pytest.raises(TypeError, match=r"GrowingRefresh \('growing-refresh'.*refresh must return"):
+        offer(memory, -1.0)
+
+
 def test_a_python_branch_on_a_traced_value_gets_the_policy_named_and_the_way_out():
     mem = ReplayMemory(2, 2, 3, retention=PythonBranch(), seed=0)
     with pytest.raises(

@@ -58,6 +58,14 @@ MEMORY_TESTS = (
     "--deselect=tests/test_memory_core.py::test_kde_slots_equal_naive_eq7_on_20000_inserts_at_n_1000",
     "--deselect=tests/test_memory_core.py::test_kde_densities_stay_exact_after_250000_inserts",
 )
+#: core.py's checks of a user's policy (a bad slot, a state that changes shape, a branch on a
+#: traced value) are tested with policies from outside the package (the result-reading test
+#: starts subprocesses: left out)
+USER_POLICY_TESTS = (
+    "tests/test_user_policies.py",
+    "--deselect=tests/test_user_policies.py::"
+    "test_a_result_holding_ones_own_policy_is_read_after_an_import_never_called_damaged",
+)
 #: The learner's fast tests: the reference update and action path, and the learning check.
 #: test_engine.py is left out: its whole-run comparisons took minutes per surviving mutant
 #: (2 mutants in 4 minutes, measured), and the reference tests check the same update.
@@ -69,7 +77,7 @@ ROLLOUT_AND_UPDATE += ("_exploring", "_episodic_rollout", "_evaluate_resets")
 GROUPS = (
     Group("retention", "src/retain/memory/retention.py", MEMORY_TESTS),
     Group("sampling", "src/retain/memory/sampling.py", MEMORY_TESTS),
-    Group("core", "src/retain/memory/core.py", MEMORY_TESTS),
+    Group("core", "src/retain/memory/core.py", (*MEMORY_TESTS, *USER_POLICY_TESTS)),
     Group("ddpg", "src/retain/agents/ddpg.py", LEARNER_TESTS),
     Group(
         "training",
