@@ -207,17 +207,15 @@ def registered_sampling() -> dict[str, type]:
     return dict(_SAMPLING)
 
 
-#: Every member of each protocol, the ones with a default included.
-MEMBERS: dict[type, tuple[str, ...]] = {
-    RetentionPolicy: (
-        *("name", "uses_td_errors", "needs_exploration", "refresh_period"),
-        *("init_aux", "select", "update_aux", "refresh", "densities", "insert_cost"),
-    ),
-    SamplingPolicy: (
-        *("name", "uses_td_errors", "counts_replays", "anneals", "plans_episodes"),
-        *("draw", "plan"),
-    ),
-}
+def _declared(protocol: type) -> tuple[str, ...]:
+    """The public members ``protocol`` declares, in order: its annotated attributes, then its
+    methods."""
+    names = [*protocol.__annotations__, *vars(protocol)]
+    return tuple(dict.fromkeys(n for n in names if not n.startswith("_")))
+
+
+#: Every member of each protocol, the ones with a default included (read from the protocols).
+MEMBERS: dict[type, tuple[str, ...]] = {p: _declared(p) for p in (RetentionPolicy, SamplingPolicy)}
 
 
 def lacking(cls: type, protocol: type) -> list[str]:
