@@ -280,6 +280,18 @@ class CostlyFIFO(RetentionPolicy):
         return 7.0 * capacity
 
 
+@register_retention
+@dataclasses.dataclass(frozen=True)
+class NeedsAField(RetentionPolicy):
+    """Overwrites a slot that has no default: no name alone describes it."""
+
+    slot: int
+    name: ClassVar[str] = "needs-a-field"
+
+    def select(self, mem, item, key):
+        return jnp.asarray(self.slot, jnp.int32), jnp.asarray(True)
+
+
 def test_a_users_annealing_sampler_receives_the_training_progress_everywhere():
     from retain.memory import MixtureMemory, sampling
 
@@ -332,3 +344,9 @@ def test_a_users_retention_is_costed_by_its_hook_and_named_on_the_command_line()
     assert cli.train_config(command).layout.memories[0].capacity == 300
     with pytest.raises(ValueError, match=r"unknown memory kind 'costly-lifo'.*--import"):
         TrainConfig(memory="costly-lifo")
+    with pytest.raises(
+        ValueError,
+        match=r"bad fields for retention policy 'needs-a-field'.*"
+        r"'slot'.*goes in a MemoryLayout",
+    ):
+        _ = TrainConfig(memory="needs-a-field").layout

@@ -28,6 +28,7 @@ from retain.memory.layout import MemoryLayout, MemorySpec
 from retain.memory.policy import (
     RetentionPolicy,
     SamplingPolicy,
+    policy_from_dict,
     registered_retention,
     registered_sampling,
 )
@@ -512,32 +513,27 @@ SAMPLER_PRESETS: dict[str, Callable[[TrainConfig], SamplingPolicy]] = {
 }
 
 
-def _default_policy(kind: str, registry: dict[str, type], name: str) -> Any:
-    """The registered ``kind`` policy ``name`` with its default fields; ValueError if it has a
-    field without a default (give it in a MemoryLayout instead)."""
-    cls = registry[name]
-    required = [
-        f.name
-        for f in dataclasses.fields(cls)
-        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-    ]
-    if required:
+def _default_policy(kind: str, name: str) -> Any:
+    """The registered ``kind`` policy ``name`` with its default fields (as config.json would
+    describe it: its name alone); ValueError if a field has no default."""
+    try:
+        return policy_from_dict({"name": name}, kind)
+    except ValueError as error:
         raise ValueError(
-            f"{kind} policy {name!r} ({cls.__qualname__}) has fields without a default "
-            f"{required}: give it in a MemoryLayout (memory='custom', memories=...)"
-        )
-    return cls()
+            f"{error}; a policy whose fields have no defaults goes in a MemoryLayout "
+            "(memory='custom', memories=...)"
+        ) from error
 
 
 def _registered_retention(config: TrainConfig) -> RetentionPolicy:
-    return _default_policy("retention", registered_retention(), config.memory)
+    return _default_policy("retention", config.memory)
 
 
 def _sampler(config: TrainConfig) -> SamplingPolicy:
     preset = SAMPLER_PRESETS.get(config.sampling)
     if preset is not None:
         return preset(config)
-    return _default_policy("sampling", registered_sampling(), config.sampling)
+    return _default_policy("sampling", config.sampling)
 
 
 def _kde(config: TrainConfig) -> KDE:
