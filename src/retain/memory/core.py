@@ -64,6 +64,7 @@ __all__ = [
     "route_td_errors",
     "sample",
     "sample_mixture",
+    "structure",
     "update_td_errors",
 ]
 
@@ -135,17 +136,20 @@ def _traced(policy: object, method: str, *args: object) -> object:
         ) from error
 
 
+def structure(tree: object) -> tuple[object, list[tuple[tuple[int, ...], object]]]:
+    """(treedef, [(shape, dtype) per leaf]) of a pytree: what a memory's state, or a policy's,
+    must keep from one call to the next. Read dtypes in x64 mode, as the memories run (outside
+    it, float64 leaves read as float32)."""
+    leaves, treedef = jax.tree.flatten(tree)
+    return treedef, [(jnp.shape(x), jnp.result_type(x)) for x in leaves]
+
+
 def require_same_structure(policy: object, method: str, before: object, after: object) -> None:
     """TypeError, naming the policy, if ``after`` is not a pytree of ``before``'s structure,
-    shapes and dtypes: a policy's state must keep them (it is a scan carry and is saved leaf
-    by leaf). A static check, made while tracing."""
-
-    def spec(tree: object) -> object:
-        leaves, treedef = jax.tree.flatten(tree)
-        return treedef, [(jnp.shape(x), jnp.result_type(x)) for x in leaves]
-
-    if spec(before) != spec(after):
-        (was_def, was), (now_def, now) = spec(before), spec(after)
+    shapes and dtypes (:func:`structure`): a policy's state must keep them (it is a scan carry
+    and is saved leaf by leaf). A static check, made while tracing."""
+    (was_def, was), (now_def, now) = structure(before), structure(after)
+    if (was_def, was) != (now_def, now):
         raise TypeError(
             f"retention policy {_policy_name(policy)}: {method} must return its state with the "
             f"structure, shapes and dtypes of init_aux's; it was {was_def} {was}, "

@@ -151,11 +151,6 @@ def numpy_batch(batch: Batch) -> Batch:
     return Batch(*(np.asarray(field) for field in batch))
 
 
-def _leaf_types(tree: Any) -> list[tuple[tuple[int, ...], str]]:
-    """Each array leaf's (shape, dtype): what a memory's state must keep."""
-    return [(np.shape(leaf), str(leaf.dtype)) for leaf in jax.tree_util.tree_leaves(tree)]
-
-
 # ------------------------------------------------------------------------------- facade
 
 
@@ -229,9 +224,9 @@ class ReplayMemory:
         with the same structure, shapes and dtypes. ValueError otherwise, and nothing changes.
         (How :class:`~retain.memory.mixture.MixtureMemory` runs several memories in one call.)
         """
-        before = jax.tree_util.tree_structure(self._mem), _leaf_types(self._mem)
-        after = jax.tree_util.tree_structure(mem), _leaf_types(mem)
-        if not isinstance(mem, MemoryState) or before != after:
+        with jax.enable_x64(True):  # float64 KDE state stays float64 when read
+            same = isinstance(mem, MemoryState) and core.structure(mem) == core.structure(self._mem)
+        if not same:
             raise ValueError(
                 "replace_state needs a MemoryState of this memory's structure, shapes and dtypes "
                 f"(capacity {self._capacity}, S = {self._state_dim}, A = {self._action_dim}, "
