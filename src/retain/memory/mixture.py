@@ -8,7 +8,7 @@
     batch = memory.sample(16)                           # batch.source: which memory, per element
 
 Each :class:`~retain.memory.replay.ReplayMemory` stays usable on its own; the mixture reads and
-writes them through their public functional state (``memory_state``, ``replace_state``), one
+writes them through their public functional state (``state``, ``replace_state``), one
 compiled call for all of them.
 """
 
@@ -145,7 +145,7 @@ class MixtureMemory:
             raise ValueError("cannot sample from empty memories; add experiences first")
         with jax.enable_x64(True):
             batch, mems = _sample_mixture(
-                tuple(m.memory_state for m in self._memories),
+                tuple(m.state for m in self._memories),
                 tuple(m.sampling for m in self._memories),
                 jnp.asarray(self.probabilities(step), jnp.float32),
                 self._seed,
@@ -173,7 +173,7 @@ class MixtureMemory:
         indices = np.asarray(batch.indices).astype(np.int32)
         with jax.enable_x64(True):
             routed = _route(
-                tuple(m.memory_state for m in self._memories),
+                tuple(m.state for m in self._memories),
                 source.astype(np.int32),
                 indices,
                 errors,

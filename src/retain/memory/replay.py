@@ -190,6 +190,8 @@ class ReplayMemory:
             self._mem = core.init(
                 self._retention, self._capacity, self._state_dim, self._action_dim
             )
+            # every write keeps it (core checks policies' states), so it is computed once
+            self._structure = core.structure(self._mem)
         self._size = 0
         self._count = 0
         self._samples_drawn = 0
@@ -218,14 +220,23 @@ class ReplayMemory:
         """A copy of the functional state, for use with :mod:`retain.memory.core`."""
         return jax.tree_util.tree_map(jnp.copy, self._mem)
 
+    @property
+    def state(self) -> MemoryState:
+        """The functional state itself, not a copy: for a call that reads it now and hands
+        its result to :meth:`replace_state` (as :class:`~retain.memory.mixture.MixtureMemory`
+        does). The memory's next write may reuse its arrays' buffers (donation): keep
+        :attr:`memory_state` instead."""
+        return self._mem
+
     def replace_state(self, mem: MemoryState) -> None:
         """Make ``mem`` this memory's functional state: one returned by a functional call
-        (:mod:`retain.memory.core`, :mod:`retain.memory.sampling`) on :attr:`memory_state`,
-        with the same structure, shapes and dtypes. ValueError otherwise, and nothing changes.
-        (How :class:`~retain.memory.mixture.MixtureMemory` runs several memories in one call.)
+        (:mod:`retain.memory.core`, :mod:`retain.memory.sampling`) on :attr:`state` or
+        :attr:`memory_state`, with the same structure, shapes and dtypes. ValueError otherwise,
+        and nothing changes. (How :class:`~retain.memory.mixture.MixtureMemory` runs several
+        memories in one call.)
         """
         with jax.enable_x64(True):  # float64 KDE state stays float64 when read
-            same = isinstance(mem, MemoryState) and core.structure(mem) == core.structure(self._mem)
+            same = isinstance(mem, MemoryState) and core.structure(mem) == self._structure
         if not same:
             raise ValueError(
                 "replace_state needs a MemoryState of this memory's structure, shapes and dtypes "
