@@ -37,6 +37,7 @@ SECTIONS = [
     ("retain.memory.core", "The functional memory API (pure; jit/vmap-able)."),
     ("retain.memory.replay", "The imperative facade over the functional core: ReplayMemory."),
     ("retain.memory.mixture", "Several facades sampled as a mixture: MixtureMemory."),
+    ("retain.memory.items", "Memories of items of any structure (pytrees): init/add/sample."),
     ("retain.memory.memory_file", "The memory file format: a versioned, checksummed npz."),
     ("retain.memory.policy", "What a retention or sampling policy provides; the registries."),
     ("retain.memory.rank", "Stochastic-rank retention: Expl(α), StochasticTDE(α) (JMLR 2018)."),
@@ -54,6 +55,7 @@ SECTIONS = [
     ("retain.engine.training", "The pure training functions (one trial; vmapped by the driver)."),
     ("retain.engine.programs", "Which configurations share a compiled program (the keys)."),
     ("retain.integrations.sb3", "Stable-Baselines3 replay buffers (extra: retain[sb3])."),
+    ("retain.integrations.flashbax", "flashbax buffers with retention (extra: retain[flashbax])."),
 ]
 
 
@@ -64,6 +66,7 @@ def _signature(obj: object) -> str:
         return ""
     # Postponed annotations print as strings or ForwardRefs; show them as written in the code.
     text = re.sub(r"ForwardRef\('([^']*)'\)", r"\1", text)
+    text = re.sub(r"<function (\w+) at 0x[0-9a-f]+>", r"\1", text)  # a default that is a function
     return re.sub(r"(: |-> )'([^']*)'", r"\1\2", text)
 
 

@@ -48,10 +48,37 @@ def test_pendulum_with_kde_buffer():
     assert re.search(rf"\(untrained {NUMBER}; a solved swing-up scores about -150;", out), out
 
 
-@pytest.mark.parametrize("script", ["jax_loop.py", "sb3_td3_magman.py", "pendulum_kde.py"])
+#: The flashbax loop's learning check, measured for seeds 0-2 (AMD EPYC, AVX2) at 30 episodes x 2
+#: learners: greedy returns -97 to -118 after training against -983 to -993 untrained (a
+#: solved swing-up scores about -150). The required gain, 400, is under half of the smallest
+#: seen (865).
+FLASHBAX_GAIN = 400.0
+
+
+def test_flashbax_ddpg_on_gymnax_pendulum_learns_with_the_retention_buffer():
+    pytest.importorskip("flashbax")
+    pytest.importorskip("gymnax")
+    out = run("flashbax_gymnax.py", "--buffer", "kde", "--episodes", "30", "--seeds", "2")
+    found = re.search(r"greedy return per seed: (-?\d+), (-?\d+) \(untrained (-?\d+);", out)
+    assert found, out
+    *final, untrained = (float(g) for g in found.groups())
+    assert all(f > untrained + FLASHBAX_GAIN for f in final), out
+
+
+#: The extras each example imports.
+EXTRAS = {
+    "sb3_td3_magman.py": ("stable_baselines3",),
+    "pendulum_kde.py": ("stable_baselines3",),
+    "flashbax_gymnax.py": ("flashbax", "gymnax"),
+}
+
+
+@pytest.mark.parametrize(
+    "script", ["jax_loop.py", "sb3_td3_magman.py", "pendulum_kde.py", "flashbax_gymnax.py"]
+)
 def test_every_examples_help_says_what_each_flag_does_and_its_default(script):
-    if script != "jax_loop.py":
-        pytest.importorskip("stable_baselines3")
+    for module in EXTRAS.get(script, ()):
+        pytest.importorskip(module)
     out = run(script, "--help")
     entries = re.split(r"\n  (?=--)", out.split("options:", 1)[1])[1:]  # one per flag
     assert len(entries) >= 3, out
