@@ -56,6 +56,7 @@ SECTIONS = [
     ("retain.engine.programs", "Which configurations share a compiled program (the keys)."),
     ("retain.integrations.sb3", "Stable-Baselines3 replay buffers (extra: retain[sb3])."),
     ("retain.integrations.flashbax", "flashbax buffers with retention (extra: retain[flashbax])."),
+    ("retain.integrations.torchrl", "A TorchRL Writer with retention (extra: retain[torchrl])."),
 ]
 
 
