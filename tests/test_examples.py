@@ -65,16 +65,40 @@ def test_flashbax_ddpg_on_gymnax_pendulum_learns_with_the_retention_buffer():
     assert all(f > untrained + FLASHBAX_GAIN for f in final), out
 
 
+#: The TorchRL loop's learning check, measured for seeds 0-2 (AMD EPYC, AVX2) at 20 episodes:
+#: greedy returns -286, -103, -249 after training against -1058, -1134, -1108 untrained (a
+#: solved swing-up scores about -150). The required gain, 350, is under half of the smallest
+#: seen (772).
+TORCHRL_GAIN = 350.0
+
+
+def test_torchrl_ddpg_on_pendulum_learns_with_the_retention_writer():
+    pytest.importorskip("torchrl")
+    out = run("torchrl_pendulum.py", "--buffer", "kde", "--episodes", "20")
+    found = re.search(r"greedy return (-?\d+) \(untrained (-?\d+);", out)
+    assert found, out
+    final, untrained = (float(g) for g in found.groups())
+    assert final > untrained + TORCHRL_GAIN, out
+
+
 #: The extras each example imports.
 EXTRAS = {
     "sb3_td3_magman.py": ("stable_baselines3",),
     "pendulum_kde.py": ("stable_baselines3",),
     "flashbax_gymnax.py": ("flashbax", "gymnax"),
+    "torchrl_pendulum.py": ("torchrl",),
 }
 
 
 @pytest.mark.parametrize(
-    "script", ["jax_loop.py", "sb3_td3_magman.py", "pendulum_kde.py", "flashbax_gymnax.py"]
+    "script",
+    [
+        "jax_loop.py",
+        "sb3_td3_magman.py",
+        "pendulum_kde.py",
+        "flashbax_gymnax.py",
+        "torchrl_pendulum.py",
+    ],
 )
 def test_every_examples_help_says_what_each_flag_does_and_its_default(script):
     for module in EXTRAS.get(script, ()):
