@@ -15,8 +15,8 @@ from retain import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-#: Top-level modules of the optional extras (retain[sb3], retain[ray]).
-OPTIONAL_EXTRAS = {"stable_baselines3", "torch", "ray"}
+#: Top-level modules of the optional extras (sb3, ray, flashbax, torchrl, sbx).
+OPTIONAL_EXTRAS = {"stable_baselines3", "torch", "ray", "flashbax", "torchrl", "tensordict", "sbx"}
 
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
@@ -46,7 +46,8 @@ def _run_block(block: str, where: str, namespace: dict, missing: set) -> None:
 
 
 def test_api_reference_is_current():
-    pytest.importorskip("stable_baselines3", reason="the reference documents the sb3 extra too")
+    for extra in ("stable_baselines3", "flashbax", "torchrl"):
+        pytest.importorskip(extra, reason="the reference documents the integrations' extras too")
     result = subprocess.run(
         [sys.executable, str(ROOT / "docs" / "make_api.py"), "--check"],
         capture_output=True,
@@ -56,7 +57,8 @@ def test_api_reference_is_current():
 
 
 def test_every_public_name_has_a_docstring():
-    pytest.importorskip("stable_baselines3", reason="the reference documents the sb3 extra too")
+    for extra in ("stable_baselines3", "flashbax", "torchrl"):
+        pytest.importorskip(extra, reason="the reference documents the integrations' extras too")
     import importlib
 
     sys.path.insert(0, str(ROOT / "docs"))
