@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from retain._checks import require_int, require_number
+from retain.memory import core
 from retain.memory import items as item_memory
 from retain.memory.items import ItemMemory, View, transition_view
 from retain.memory.policy import RetentionPolicy
@@ -222,8 +223,6 @@ def update_td_errors(
 ) -> RetentionBufferState:
     """Record the |TD error| (B,) of each element of ``sample`` in the memory it came from (what
     TDE retention and prioritized sampling read)."""
-    from retain.memory import core
-
     indexes = core.route_td_errors(
         [m.index for m in state.memories],
         sample.source.astype(INDEX_DTYPE),

@@ -155,8 +155,7 @@ class RetentionWriter(Writer):
         return out
 
     def _empty(self, empty_write_count: bool = True) -> None:
-        if self.memory is not None:
-            self.memory = None
+        self.memory = None  # a fresh memory at the next write
         if empty_write_count:
             self._writes = 0
 

@@ -58,6 +58,7 @@ __all__ = [
     "add_one",
     "as_experience",
     "count_replays",
+    "empty_state",
     "estimate_bytes",
     "init",
     "refresh",
@@ -92,8 +93,18 @@ def estimate_bytes(
 def _empty(
     retention: RetentionPolicy, capacity: int, state_dim: int, action_dim: int
 ) -> MemoryState:
+    return empty_state(retention, empty_storage(capacity, state_dim, action_dim))
+
+
+def empty_state(retention: RetentionPolicy, storage: Experience) -> MemoryState:
+    """An empty memory around zero-filled ``storage`` (leading axis capacity on every field;
+    its state and action widths are the retention's S and A): counters at 0, TD errors and
+    replay counts per slot, the retention's own state. ``init`` uses it, and
+    :mod:`retain.memory.items` around storage of its own views."""
+    capacity, state_dim = storage.state.shape
+    action_dim = storage.action.shape[1]
     return MemoryState(
-        storage=empty_storage(capacity, state_dim, action_dim),
+        storage=storage,
         size=jnp.asarray(0, INDEX_DTYPE),
         count=jnp.asarray(0, INDEX_DTYPE),
         td_error=jnp.zeros((capacity,), STORAGE_DTYPE),

@@ -39,7 +39,7 @@ from retain.memory.storage import (
     Experience,
     MemoryState,
     gather,
-    set_index,
+    write_slot,
 )
 
 Array = jax.Array
@@ -184,17 +184,8 @@ def _view_of(view: View, example: Any) -> Experience:
 
 
 def _empty(retention: RetentionPolicy, capacity: int, example: Any, view: View) -> ItemMemory:
-    one = _view_of(view, example)
-    state_dim, action_dim = one.state.shape[0], one.action.shape[0]
     zeros = lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.result_type(x))  # noqa: E731
-    index = MemoryState(
-        storage=jax.tree.map(zeros, one),
-        size=jnp.asarray(0, INDEX_DTYPE),
-        count=jnp.asarray(0, INDEX_DTYPE),
-        td_error=jnp.zeros((capacity,), STORAGE_DTYPE),
-        aux=retention.init_aux(capacity, state_dim, action_dim),
-        replays=jnp.zeros((capacity,), INDEX_DTYPE),
-    )
+    index = core.empty_state(retention, jax.tree.map(zeros, _view_of(view, example)))
     return ItemMemory(index, jax.tree.map(zeros, example))
 
 
@@ -269,16 +260,7 @@ def add(
     def one(state: ItemMemory, item: Any, k: Array) -> tuple[ItemMemory, Array]:
         index, slot = core.add_one(retention, state.index, _view_of(view, item), k)
         # A dropped item (slot -1) rewrites slot 0 with its own contents.
-        write, at = slot >= 0, jnp.maximum(slot, 0)
-        stored = jax.tree.map(
-            lambda buffer, value: set_index(
-                buffer,
-                at,
-                jnp.where(write, value, jax.lax.dynamic_index_in_dim(buffer, at, 0, False)),
-            ),
-            state.items,
-            item,
-        )
+        stored = write_slot(state.items, jnp.maximum(slot, 0), item, slot >= 0)
         return ItemMemory(index, stored), slot
 
     if batch is None:
@@ -373,8 +355,7 @@ def load(path: Any, like: ItemMemory) -> ItemMemory:
     if meta.get("kind") != FILE_KIND:
         raise ValueError(f"{source} is not a memory of items (kind {meta.get('kind')!r})")
     want = item_structure(jax.tree.map(lambda x: x[0], like.items))
-    got = [tuple(f) for f in meta.get("fields", [])]
-    got = [(f[0], tuple(f[1]), f[2]) for f in got]
+    got = [(path, tuple(shape), dtype) for path, shape, dtype in meta.get("fields", [])]
     for w, g in zip(want, got, strict=False):
         if w != g:
             raise ValueError(
