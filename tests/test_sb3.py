@@ -183,6 +183,8 @@ def test_bad_transitions_are_refused_and_change_nothing(cls, change, message):
     after = pickle.loads(before)
     assert buffer.size() == after.size() and buffer.pos == after.pos
     np.testing.assert_array_equal(buffer.memory.states, after.memory.states)
+    for name in ("observations", "next_observations", "actions", "rewards", "dones"):
+        np.testing.assert_array_equal(getattr(buffer, name), getattr(after, name), err_msg=name)
 
 
 def test_bad_options_get_clear_errors():
@@ -383,7 +385,7 @@ def test_n_step_kde_buffer_stores_exactly_sb3s_n_step_transitions(n_envs, handle
     # A step enters the memory once its window is complete: all but the last n - 1 steps of
     # an env whose episode has not ended; SB3 samples those with windows cut at its newest step.
     memory, part = ours.memory, ours.part
-    part._place()
+    part.write_arrays()
     discounts = 0.9 ** part.lengths[: len(memory)].astype(np.float32)
     stored = np.concatenate(
         [memory.states, memory.actions, memory.next_states, memory.terminated[:, None],

@@ -17,7 +17,10 @@ The retention logic is retain's (:class:`~retain.memory.replay.ReplayMemory`); S
 conventions hold: ``(n_envs, ...)`` inputs, time-limit truncations not treated as terminal when
 ``handle_timeout_termination``, samples as ``ReplayBufferSamples`` on the buffer's device,
 ``VecNormalize`` applied at sampling, ``save_replay_buffer``/``load_replay_buffer`` (pickled
-through retain's checksummed memory format). Observations are stored as float32.
+through retain's checksummed memory format), and SB3's arrays (``observations`` ...
+``timeouts``, shapes ``(buffer_size, n_envs, ...)``, observations in their space's dtype) kept in
+step with the slots retention chose; samples are read from them. The KDE reads float32
+features computed from the observations.
 
 KDE works on the state-action vector. Its bounds default to the observation space's bounds and
 to [-1, 1] for actions (SB3 stores actions rescaled to [-1, 1]). Where the observation space is

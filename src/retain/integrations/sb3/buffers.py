@@ -44,12 +44,25 @@ def _rows(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
     return array.reshape(shape)
 
 
-class _Memory:
-    """A retain memory fed SB3's (n_envs, ...) transitions and read as SB3's sample arrays.
+def _fits(value: Any, dtype: np.dtype) -> bool:
+    """Whether ``value`` is stored in ``dtype`` unchanged (an integer space's observations)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        return bool(np.array_equal(np.asarray(value).astype(dtype), value))
 
-    With ``n_steps`` > 1 the memory stores n-step transitions (see :class:`NStepWindows`) and
-    keeps the window length of the experience in each slot, so that a sample carries its
-    target's discount γ^k.
+
+class _Memory:
+    """A retain memory fed SB3's (n_envs, ...) transitions, with SB3's arrays beside it.
+
+    The retain memory holds the float32 features retention reads (flattened observations and
+    actions); SB3's arrays (``observations``, ``next_observations``, ``actions``, ``rewards``,
+    ``dones``, ``timeouts``, shaped ``(rows, n_envs, ...)`` with SB3's dtypes) hold each slot's
+    experience as given, and samples are read from them. Slot s is cell ``[s // n_envs,
+    s % n_envs]``: retention picks slots anywhere, so a column is not one env's stream.
+
+    With ``n_steps`` > 1 the memory stores n-step transitions (see :class:`NStepWindows`): a
+    slot's ``rewards`` is the window's return, ``next_observations`` and ``dones`` (the
+    termination) are those of the window's last step, ``timeouts`` stays 0, and ``lengths``
+    keeps the window length, so that a sample carries its target's discount γ^k.
     """
 
     def __init__(
@@ -73,12 +86,28 @@ class _Memory:
         self.obs_dim, self.action_dim = flat_dims(observation_space, action_space)
         self.n_envs = n_envs
         self.n_steps, self.gamma = n_steps, float(gamma)
+        # SB3's rule: buffer_size // n_envs rows of n_envs experiences.
+        self.rows = max(capacity // n_envs, 1)
         self.memory = ReplayMemory(
-            capacity, self.obs_dim, self.action_dim, retention=retention, seed=seed
+            self.rows * n_envs, self.obs_dim, self.action_dim, retention=retention, seed=seed
         )
         self.windows = NStepWindows(n_envs, n_steps, self.gamma) if n_steps > 1 else None
-        self.lengths = np.zeros(capacity, np.int32)  # n-step window length per slot
-        self._unplaced: list[tuple[Any, np.ndarray]] = []  # (slots, lengths) not yet recorded
+        self._allocate(observation_space.dtype, ReplayBuffer._maybe_cast_dtype(action_space.dtype))
+
+    def _allocate(self, obs_dtype: Any, action_dtype: Any) -> None:
+        rows, n = -(-self.memory.capacity // self.n_envs), self.n_envs
+        self.observations = np.zeros((rows, n, *self.obs_shape), obs_dtype)
+        self.next_observations = np.zeros((rows, n, *self.obs_shape), obs_dtype)
+        self.actions = np.zeros((rows, n, self.action_dim), action_dtype)
+        self.rewards = np.zeros((rows, n), np.float32)
+        self.dones = np.zeros((rows, n), np.float32)
+        self.timeouts = np.zeros((rows, n), np.float32)
+        self.lengths = np.zeros(self.memory.capacity, np.int32)  # n-step window length per slot
+        self._unwritten: list[tuple[Any, tuple[np.ndarray, ...]]] = []  # (slots, columns)
+
+    def _slots(self, array: np.ndarray) -> np.ndarray:
+        """``array`` (rows, n_envs, ...) viewed as (capacity, ...): one row per slot."""
+        return array.reshape(-1, *array.shape[2:])[: self.memory.capacity]
 
     def clear(self) -> None:
         """Empty the memory: a fresh one with the same policy and seed."""
@@ -88,8 +117,7 @@ class _Memory:
         )
         if self.windows is not None:
             self.windows.clear()
-        self.lengths[:] = 0
-        self._unplaced.clear()
+        self._allocate(self.observations.dtype, self.actions.dtype)
 
     def add(self, obs, next_obs, action, reward, terminated, done, exploration=None) -> None:
         n = self.n_envs
@@ -109,60 +137,130 @@ class _Memory:
                     f"{name} must have shape (n_envs, *obs_shape) = {(n, *self.obs_shape)}, "
                     f"got {np.shape(value)}"
                 )
-        obs, next_obs, action, reward = (
+            require_real_array(_rows(value, name, (n, self.obs_dim)), name, (n, self.obs_dim))
+            stored_as = self.observations.dtype
+            if stored_as.kind in "iu" and not _fits(value, stored_as):
+                raise ValueError(
+                    f"{name} holds values a {stored_as} observation space cannot store "
+                    f"(fractions or out of range), e.g. {np.ravel(value)[:3].tolist()}"
+                )
+        action, reward = (
             require_real_array(_rows(value, name, shape), name, shape)
             for name, value, shape in (
-                ("obs", obs, (n, self.obs_dim)),
-                ("next_obs", next_obs, (n, self.obs_dim)),
                 ("action", action, (n, self.action_dim)),
                 ("reward", reward, (n,)),
             )
         )
+        # Copies as given (SB3 copies too): the caller may reuse its arrays.
+        obs, next_obs = np.array(obs), np.array(next_obs)
         if self.windows is None:
-            self._insert(obs, action, reward, next_obs, terminated, exploration)
+            # SB3's arrays: dones = the episode ended, timeouts = by truncation (when handled).
+            columns = (
+                obs,
+                next_obs,
+                action,
+                reward,
+                done,
+                done & ~terminated,
+                np.ones(n, np.int32),
+            )
+            self._insert(columns, terminated, exploration)
             return
         # Validated above, so the windows only change when the step is accepted.
         released = self.windows.push(obs, next_obs, action, reward, terminated, done, exploration)
         if released:
             obs, action, ret, next_obs, term, explored, lengths = released
-            slots = self._insert(obs, action, ret, next_obs, term, explored)
-            self._unplaced.append((slots, lengths))
+            columns = (obs, next_obs, action, ret, term, np.zeros_like(term), lengths)
+            self._insert(columns, term, explored)
 
-    def _insert(self, obs, action, reward, next_obs, terminated, exploration):
-        # The insert overlaps SB3's own work; the next sample waits for it.
-        return self.memory.add_batch(
-            obs, action, reward, next_obs, terminated, exploration, wait=False
+    def _insert(
+        self, columns: tuple[np.ndarray, ...], terminated: np.ndarray, exploration: np.ndarray
+    ) -> None:
+        """Offer B experiences to the memory and keep their ``columns`` (obs, next_obs, action,
+        reward, done, timeout, window length; B rows each) until their slots are known."""
+        obs, next_obs, action, reward = columns[:4]
+        b = len(reward)
+        # The insert overlaps SB3's own work; the next read of the arrays waits for it.
+        slots = self.memory.add_batch(
+            np.asarray(obs, np.float32).reshape(b, self.obs_dim),
+            action,
+            reward,
+            np.asarray(next_obs, np.float32).reshape(b, self.obs_dim),
+            terminated,
+            exploration,
+            wait=False,
         )
+        self._unwritten.append((slots, columns))
 
-    def _place(self) -> None:
-        """Record the window lengths of the slots the inserts so far wrote, in order."""
-        for slots, lengths in self._unplaced:
-            for slot, length in zip(np.asarray(slots).tolist(), lengths.tolist(), strict=True):
-                if slot >= 0:
-                    self.lengths[slot] = length
-        self._unplaced.clear()
+    def write_arrays(self) -> None:
+        """Copy the experiences of the inserts so far into the slots the memory chose, in order
+        (a slot written twice in one batch keeps the later experience; dropped ones: none)."""
+        targets = (
+            self.observations, self.next_observations, self.actions, self.rewards, self.dones,
+            self.timeouts,
+        )  # fmt: skip
+        for slots, columns in self._unwritten:
+            slots = np.asarray(slots)
+            last = np.zeros(len(slots), bool)
+            # The last offer to each slot, read backwards; -1 (dropped) is no slot.
+            _, first_from_end = np.unique(slots[::-1], return_index=True)
+            last[len(slots) - 1 - first_from_end] = True
+            last &= slots >= 0
+            for target, column in zip(targets, columns[:6], strict=True):
+                self._slots(target)[slots[last]] = np.asarray(column)[last]
+            self.lengths[slots[last]] = columns[6][last]
+        self._unwritten.clear()
 
-    def sample(self, batch_size: int) -> tuple[np.ndarray, ...]:
-        """(obs, actions, next_obs, dones (B, 1), rewards (B, 1), discounts (B, 1) or None) as
-        float32 numpy arrays; discounts only with n-step returns."""
+    def sample(self, batch_size: int) -> tuple[np.ndarray | None, ...]:
+        """(obs, actions, next_obs, dones (B, 1), rewards (B, 1), discounts (B, 1) or None) in
+        the arrays' dtypes, read from the slots the memory's sampler draws; discounts only with
+        n-step returns."""
         batch = self.memory.sample(batch_size)
+        self.write_arrays()
+        slots = batch.indices
         discounts = None
         if self.windows is not None:
-            self._place()
-            k = self.lengths[batch.indices].astype(np.float32)
+            k = self.lengths[slots].astype(np.float32)
             discounts = (self.gamma**k).astype(np.float32).reshape(-1, 1)
+        dones = self._slots(self.dones)[slots] * (1 - self._slots(self.timeouts)[slots])
         return (
-            batch.state.reshape(batch_size, *self.obs_shape),
-            batch.action,
-            batch.next_state.reshape(batch_size, *self.obs_shape),
-            batch.terminated.astype(np.float32).reshape(-1, 1),
-            batch.reward.reshape(-1, 1),
+            self._slots(self.observations)[slots],
+            self._slots(self.actions)[slots],
+            self._slots(self.next_observations)[slots],
+            dones.reshape(-1, 1),
+            self._slots(self.rewards)[slots].reshape(-1, 1),
             discounts,
         )
 
     def __getstate__(self) -> dict[str, Any]:
-        self._place()
+        self.write_arrays()
         return dict(self.__dict__)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        unplaced = state.pop("_unplaced", [])
+        self.__dict__.update(state)
+        if "observations" not in state:  # pickled before the arrays: rebuilt from the memory
+            self._rebuild_arrays(unplaced)
+
+    def _rebuild_arrays(self, unplaced: list[tuple[Any, np.ndarray]]) -> None:
+        """SB3's arrays of a memory pickled before they were kept (float32 features only)."""
+        self.rows = -(-self.memory.capacity // self.n_envs)
+        lengths = self.lengths
+        self._allocate(np.float32, np.float32)  # what those versions stored
+        memory, stored = self.memory, slice(0, len(self.memory))
+        for target, values in (
+            (self.observations, memory.states.reshape(-1, *self.obs_shape)),
+            (self.next_observations, memory.next_states.reshape(-1, *self.obs_shape)),
+            (self.actions, memory.actions),
+            (self.rewards, memory.rewards),
+            (self.dones, memory.terminated),
+        ):
+            self._slots(target)[stored] = values
+        self.lengths[:] = lengths
+        for slots, window_lengths in unplaced:
+            found = np.asarray(slots)
+            self.lengths[found[found >= 0]] = window_lengths[found >= 0]
 
 
 def _terminated(
@@ -230,6 +328,18 @@ class RecordExploration(BaseCallback):
         return True
 
 
+def _sb3_array(name: str, layout: str) -> property:
+    def read(self: KDEReplayBuffer) -> np.ndarray:
+        self.part.write_arrays()
+        return getattr(self.part, name)
+
+    return property(
+        read,
+        doc=f"SB3's ``{name}`` array, {layout}; slot s of the memory at ``[s // n_envs, "
+        "s % n_envs]``. Read it; the buffer writes it.",
+    )
+
+
 class KDEReplayBuffer(ReplayBuffer):
     """An SB3 replay buffer whose retention is distribution-based (or any retain policy).
 
@@ -241,8 +351,14 @@ class KDEReplayBuffer(ReplayBuffer):
         seed: seed of the memory's randomness (default: follows SB3's ``seed=``).
         n_steps, gamma: n-step returns as SB3's ``NStepReplayBuffer`` computes them (see module).
 
-    The whole ``buffer_size`` is one memory shared by the ``n_envs`` streams; ``size()`` is the
-    number of stored experiences.
+    One memory of ``buffer_size // n_envs * n_envs`` slots (SB3's rule) is shared by the
+    ``n_envs`` streams; ``size()`` is the number of stored experiences. SB3's arrays
+    (``observations``, ``next_observations``, ``actions``, ``rewards``, ``dones``,
+    ``timeouts``; shapes ``(buffer_size, n_envs, ...)``, with ``buffer_size`` SB3's row count,
+    and SB3's dtypes: observations as the space gives them) hold what each slot retains, and
+    samples are read from them. Retention chooses the slots, so a column of the arrays is not
+    one env's stream; ``full`` says every slot holds an experience, and until then rows
+    ``[0, pos)`` are complete, as in SB3.
     """
 
     def __init__(
@@ -268,7 +384,7 @@ class KDEReplayBuffer(ReplayBuffer):
         if retention is None:
             retention = kde_retention(observation_space, action_space, low, high, C)
         seed = _default_seed(action_space) if seed is None else seed
-        # The experiences live in the retain memory, so SB3's arrays are not allocated.
+        # SB3's arrays live beside the retain memory (in ``part``), kept in step with its slots.
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs)
         self.optimize_memory_usage = False
         self.handle_timeout_termination = handle_timeout_termination
@@ -277,11 +393,21 @@ class KDEReplayBuffer(ReplayBuffer):
         self.part = _Memory(
             buffer_size, observation_space, action_space, n_envs, retention, seed, n_steps, gamma
         )
+        self.buffer_size = self.part.rows  # SB3's: rows of n_envs experiences
 
     @property
     def memory(self) -> ReplayMemory:
-        """The retain memory holding the experiences."""
+        """The retain memory holding the experiences' features (what retention reads)."""
         return self.part.memory
+
+    observations = _sb3_array("observations", "(buffer_size, n_envs, *obs_shape), obs dtype")
+    next_observations = _sb3_array(
+        "next_observations", "(buffer_size, n_envs, *obs_shape), obs dtype"
+    )
+    actions = _sb3_array("actions", "(buffer_size, n_envs, action_dim), SB3's action dtype")
+    rewards = _sb3_array("rewards", "(buffer_size, n_envs) float32")
+    dones = _sb3_array("dones", "(buffer_size, n_envs) float32: the episode ended")
+    timeouts = _sb3_array("timeouts", "(buffer_size, n_envs) float32: ended by a time limit")
 
     def add(
         self,
@@ -296,8 +422,10 @@ class KDEReplayBuffer(ReplayBuffer):
         terminated, done = _terminated(done, infos, self.n_envs, self.handle_timeout_termination)
         self.part.add(obs, next_obs, action, reward, terminated, done, self._exploration)
         self._exploration = None  # consumed (only once the step was accepted)
-        self.pos = (self.pos + 1) % self.buffer_size
-        self.full = len(self.memory) == self.memory.capacity
+        # While filling, retention writes the slots in order: rows [0, pos) are complete.
+        stored = len(self.memory)
+        self.full = stored == self.memory.capacity
+        self.pos = 0 if self.full else stored // self.n_envs
 
     def set_exploration(self, exploration: np.ndarray) -> None:
         """The exploration effect ‖a - μ(s)‖₁ / A (n_envs,) of the transitions the next
@@ -332,6 +460,10 @@ class DualReplayBuffer(ReplayBuffer):
         seed: seed of all the buffer's draws (default: follows SB3's ``seed=``).
         n_steps, gamma: n-step returns from both memories, as SB3's ``NStepReplayBuffer``
             computes them (see module).
+
+    The buffer's own SB3 arrays are D_π's, exactly SB3's ``ReplayBuffer``'s; D_U's are
+    ``buffer.kde.observations`` etc., laid out as :class:`KDEReplayBuffer`'s (``kde_size //
+    n_envs`` rows). Samples keep the arrays' dtypes.
     """
 
     def __init__(
@@ -438,9 +570,9 @@ class DualReplayBuffer(ReplayBuffer):
             return self.n_step_arrays(rows, envs)
         dones = self.dones[rows, envs] * (1 - self.timeouts[rows, envs])
         return (
-            self.observations[rows, envs].astype(np.float32),
-            self.actions[rows, envs].astype(np.float32),
-            self.next_observations[rows, envs].astype(np.float32),
+            self.observations[rows, envs],
+            self.actions[rows, envs],
+            self.next_observations[rows, envs],
             dones.astype(np.float32).reshape(-1, 1),
             self.rewards[rows, envs].astype(np.float32).reshape(-1, 1),
             None,
@@ -464,9 +596,9 @@ class DualReplayBuffer(ReplayBuffer):
         final = (rows + last) % self.buffer_size
         dones = self.dones[final, envs] * (1.0 - self.timeouts[final, envs])
         return (
-            self.observations[rows, envs].astype(np.float32),
-            self.actions[rows, envs].astype(np.float32),
-            self.next_observations[final, envs].astype(np.float32),
+            self.observations[rows, envs],
+            self.actions[rows, envs],
+            self.next_observations[final, envs],
             dones.astype(np.float32).reshape(-1, 1),
             returns.astype(np.float32),
             discounts.astype(np.float32),
