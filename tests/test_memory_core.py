@@ -485,11 +485,17 @@ def test_mixture_skips_empty_memories():
 
 
 def test_schedules():
-    schedule = Linear(start=0.1, end=0.5, steps=100, begin=50)
+    linear = Linear(start=0.1, end=0.5, steps=100, begin=50)
     np.testing.assert_allclose(
-        schedule(jnp.array([0, 50, 100, 150, 1000])), [0.1, 0.1, 0.3, 0.5, 0.5], rtol=1e-6
+        linear(jnp.array([0, 50, 100, 150, 1000])), [0.1, 0.1, 0.3, 0.5, 0.5], rtol=1e-6
     )
     assert float(Constant(0.25)(jnp.asarray(7))) == 0.25
+    # Both schedules answer an array of steps with an array of that shape (β per episode).
+    steps = jnp.arange(6).reshape(2, 3)
+    for schedule in (Constant(0.25), linear):
+        values = schedule(steps)
+        assert values.shape == (2, 3) and values.dtype == jnp.float32
+    np.testing.assert_array_equal(Constant(0.25)(steps), np.full((2, 3), 0.25, np.float32))
 
 
 # -------------------------------------------------------------------------- hypothetical

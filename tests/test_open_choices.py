@@ -83,10 +83,21 @@ def test_linear_schedule_with_floor_and_stop_episode():
     np.testing.assert_allclose(values, [1.0, 0.9982, 0.55, 0.1, 0.1], rtol=1e-6)
     stopped = ExplorationConfig(stop_episode=1000)
     values = np.asarray(stopped.scale(jnp.asarray([999, 1000, 1800])))
-    assert values[0] == pytest.approx(
-        0.998**999, rel=1e-4
-    )  # float32 λ and values[1] == values[2] == 0.0
+    assert values[0] == pytest.approx(0.998**999, rel=1e-4)  # float32 λ
+    # ε is 0 from the stop episode on (this had been folded into the comment above by the
+    # formatter, so a stop one episode late survived the mutation pass)
+    assert values[1] == values[2] == 0.0
     assert float(ExplorationConfig(decay=0.995).scale(600)) == pytest.approx(0.995**600, 1e-4)
+
+
+def test_ou_step_follows_its_time_step():
+    """n ← n - θ n dt + σ √dt ξ at a dt other than 1 (every other test runs dt = 1, where
+    σ √dt and σ / √dt, or θ n dt and θ n / dt, agree)."""
+    ou = ExplorationConfig(theta=0.15, sigma=0.2, dt=0.25)
+    noise, key = jnp.asarray([0.5, -1.0, 2.0], jnp.float32), jax.random.key(3)
+    xi = np.asarray(jax.random.normal(key, (3,), jnp.float32), np.float64)
+    expected = np.asarray(noise) * (1 - 0.15 * 0.25) + 0.2 * np.sqrt(0.25) * xi
+    np.testing.assert_allclose(np.asarray(ou.step(noise, key)), expected, rtol=1e-6)
 
 
 @pytest.mark.parametrize(
