@@ -87,15 +87,21 @@ class _Memory:
         self.n_envs = n_envs
         self.n_steps, self.gamma = n_steps, float(gamma)
         # SB3's rule: buffer_size // n_envs rows of n_envs experiences.
-        self.rows = max(capacity // n_envs, 1)
+        slots = max(capacity // n_envs, 1) * n_envs
         self.memory = ReplayMemory(
-            self.rows * n_envs, self.obs_dim, self.action_dim, retention=retention, seed=seed
+            slots, self.obs_dim, self.action_dim, retention=retention, seed=seed
         )
         self.windows = NStepWindows(n_envs, n_steps, self.gamma) if n_steps > 1 else None
         self._allocate(observation_space.dtype, ReplayBuffer._maybe_cast_dtype(action_space.dtype))
 
+    @property
+    def rows(self) -> int:
+        """Rows of SB3's arrays: the slots in rows of ``n_envs`` (a partial last row only in
+        memories pickled before the arrays were kept)."""
+        return -(-self.memory.capacity // self.n_envs)
+
     def _allocate(self, obs_dtype: Any, action_dtype: Any) -> None:
-        rows, n = -(-self.memory.capacity // self.n_envs), self.n_envs
+        rows, n = self.rows, self.n_envs
         self.observations = np.zeros((rows, n, *self.obs_shape), obs_dtype)
         self.next_observations = np.zeros((rows, n, *self.obs_shape), obs_dtype)
         self.actions = np.zeros((rows, n, self.action_dim), action_dtype)
@@ -245,7 +251,6 @@ class _Memory:
 
     def _rebuild_arrays(self, unplaced: list[tuple[Any, np.ndarray]]) -> None:
         """SB3's arrays of a memory pickled before they were kept (float32 features only)."""
-        self.rows = -(-self.memory.capacity // self.n_envs)
         lengths = self.lengths
         self._allocate(np.float32, np.float32)  # what those versions stored
         memory, stored = self.memory, slice(0, len(self.memory))
