@@ -20,7 +20,7 @@ from retain.memory import (
     core,
     counts_replays,
 )
-from retain.memory.sampling import fis_weights, plan_episode
+from retain.memory.sampling import draw, fis_weights, plan_episode
 
 
 def memory_with_td(td: np.ndarray, capacity: int | None = None) -> core.MemoryState:
@@ -145,6 +145,56 @@ def test_fis_sampler_normalizes_by_the_least_replayed_and_anneals_beta():
             w = np.asarray(sampler.weights(mem, indices, jnp.asarray(progress)))
         np.testing.assert_allclose(w, (raw / raw.max()) ** beta, rtol=1e-4, atol=1e-7)
     assert w[replays == replays.min()].min() == pytest.approx(1.0)
+
+
+def test_fis_weights_of_a_memory_not_yet_full_ignore_its_empty_slots():
+    """Only filled slots normalize: the least replayed *filled* slot gets weight 1, however
+    many empty slots (replays 0) follow it."""
+    capacity, filled, steps = 1000, 600, 10
+    mem = memory_with_td(np.zeros(filled, np.float32), capacity=capacity)
+    replays = np.zeros(capacity, np.int32)
+    replays[:filled] = np.random.default_rng(6).integers(3, 12, filled)
+    mem = mem._replace(replays=jnp.asarray(replays), count=jnp.asarray(filled, jnp.int32))
+    sampler = ReplayCorrected(reuse=8.0, steps_per_episode=steps, beta=1.0, beta_final=1.0)
+    indices = jnp.arange(filled, dtype=jnp.int32)
+    with jax.enable_x64(True):
+        w = np.asarray(sampler.weights(mem, indices, jnp.asarray(0.0)))
+    n = filled // steps  # 60 episodes so far, fewer than capacity / steps
+    raw = stats.binom.sf(replays[:filled] + 1, n, 8.0 / n)
+    np.testing.assert_allclose(w, raw / raw.max(), rtol=1e-4, atol=1e-7)
+    assert w[replays[:filled] == 3].min() == pytest.approx(1.0)
+
+
+def test_fis_weights_are_uniform_when_no_slot_has_anything_to_undo():
+    """Every slot replayed so often that P(X > c + 1) = 0: the weights are all 1 (no 0 / 0)."""
+    capacity, steps = 100, 10
+    mem = memory_with_td(np.zeros(capacity, np.float32))
+    mem = mem._replace(
+        replays=jnp.full(capacity, 50, jnp.int32), count=jnp.asarray(1000, jnp.int32)
+    )
+    sampler = ReplayCorrected(reuse=8.0, steps_per_episode=steps)
+    w = np.asarray(sampler.weights(mem, jnp.arange(capacity, dtype=jnp.int32), jnp.asarray(0.5)))
+    np.testing.assert_array_equal(w, np.ones(capacity, np.float32))
+
+
+def test_draw_hands_the_training_progress_to_a_sampler_that_anneals():
+    """``sampling.draw`` passes ``progress`` to an annealing sampler (its β moves from beta to
+    beta_final) and draws the same slots whatever the progress; a sampler's own draw starts at
+    progress 0."""
+    capacity, steps = 200, 10
+    mem = memory_with_td(np.zeros(capacity, np.float32))
+    replays = np.random.default_rng(8).integers(0, 12, capacity).astype(np.int32)
+    mem = mem._replace(replays=jnp.asarray(replays), count=jnp.asarray(2000, jnp.int32))
+    sampler = ReplayCorrected(reuse=8.0, steps_per_episode=steps, beta=0.5, beta_final=1.0)
+    key = jax.random.key(3)
+    for progress in (0.0, 1.0):
+        got = draw(mem, sampler, key, 64, progress=progress)
+        expected = sampler.draw(mem, key, 64, progress=progress)
+        for a, b in zip(got, expected, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    early, late = (draw(mem, sampler, key, 64, progress=p)[1] for p in (0.0, 1.0))
+    np.testing.assert_array_equal(np.asarray(sampler.draw(mem, key, 64)[1]), np.asarray(early))
+    assert np.all(np.asarray(late) <= np.asarray(early)) and np.any(late < early)
 
 
 def test_replays_are_counted_by_sampling_and_reset_when_a_slot_is_overwritten():
