@@ -290,3 +290,28 @@ def test_the_exploring_rollout_is_the_noise_process_added_and_clipped(exploratio
     assert explored.min() > 0.0  # every step explored
     if exploration.process == "random_walk":
         assert np.isclose(np.abs(actions), 1.0).any()  # the clip was exercised
+
+
+@pytest.mark.parametrize("last", ["small", "fan_in"])
+def test_initialization_is_fan_in_with_a_small_output_layer(last):
+    """The paper's initialization (after Lillicrap et al.): every layer U(±1/√fan_in), the
+    output layers U(±3e-3) with last_layer_init="small". The critic's second layer takes the
+    first layer's features and the action. Every weight and bias lies in its bound, and the
+    draws come close to it (8,000+ draws of the widest layers)."""
+    config = ddpg.DDPGConfig(last_layer_init=last)
+    S, A = 2, 3
+    bounds = ddpg.init_bounds(config, S, A)
+    out = 3e-3 if last == "small" else None
+    expected_actor = (1 / np.sqrt(2), 1 / np.sqrt(50), out or 1 / np.sqrt(50))
+    expected_critic = (1 / np.sqrt(2), 1 / np.sqrt(53), 1 / np.sqrt(50), out or 1 / np.sqrt(20))
+    np.testing.assert_allclose(bounds.actor, expected_actor, rtol=1e-12)
+    np.testing.assert_allclose(bounds.critic, expected_critic, rtol=1e-12)
+    state = ddpg.init(jax.random.key(0), config, S, A)
+    for params, layer_bounds in ((state.actor, bounds.actor), (state.critic, bounds.critic)):
+        assert len(params) == len(layer_bounds)
+        for (w, b), bound in zip(params, layer_bounds, strict=True):
+            values = np.abs(np.concatenate([np.ravel(w), np.ravel(b)]))
+            assert values.max() <= bound * (1 + 1e-6)
+            if values.size >= 1000:
+                assert values.max() >= 0.99 * bound
+    assert [w.shape for w, _ in state.critic] == [(2, 50), (53, 50), (50, 20), (20, 1)]
