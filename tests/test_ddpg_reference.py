@@ -70,7 +70,8 @@ def adam_step(params, grads, m, v, lr, t, b1=0.9, b2=0.999, eps=1e-8):
 def reference_update(online, targets, batch, gamma, tau, lrs, moments, t):
     """One DDPG update in float64: critic step on the weighted squared TD error with targets
     r + γ (1 - terminated) Q⁻(s', π⁻(s')), actor step ascending Q(s, π(s)) with the *updated*
-    critic, then θ⁻ ← τ θ + (1 - τ) θ⁻ for both networks."""
+    critic, then θ⁻ ← τ θ + (1 - τ) θ⁻ for both networks. Also returns the TD errors and the
+    diagnostics (critic loss before its step, actor objective before its step)."""
     actor_p, critic_p = online
     actor_t, critic_t = targets
     s, a, r, s2, done, w = batch
@@ -87,6 +88,10 @@ def reference_update(online, targets, batch, gamma, tau, lrs, moments, t):
         critic_grads = _np(jax.grad(critic_loss)(critic_p))
         critic_new, *critic_moments = adam_step(critic_p, critic_grads, *moments[1], lrs[1], t)
         actor_grads = _np(jax.grad(actor_loss)(actor_p, critic_new))
+        diagnostics = (
+            float(critic_loss(critic_p)),  # the loss the critic step descended
+            -float(actor_loss(actor_p, critic_new)),  # the Q the actor step ascended
+        )
         actor_new, *actor_moments = adam_step(actor_p, actor_grads, *moments[0], lrs[0], t)
     track = lambda new, old: [  # noqa: E731
         (tau * nw + (1 - tau) * ow, tau * nb + (1 - tau) * ob)
@@ -97,6 +102,7 @@ def reference_update(online, targets, batch, gamma, tau, lrs, moments, t):
         (track(actor_new, actor_t), track(critic_new, critic_t)),
         (actor_moments, critic_moments),
         td,
+        diagnostics,
     )
 
 
@@ -158,11 +164,13 @@ def test_three_updates_match_the_reference(terminated_fraction):
             assert 0 < batch[4].sum() < B
         s, a, r, s2, done, w = (jnp.asarray(x, jnp.float32) for x in batch)
         agent, info = update(agent, CONFIG, s, a, r, s2, done, w)
-        online, targets, moments, td = reference_update(
+        online, targets, moments, td, (loss, objective) = reference_update(
             online, targets, batch, CONFIG.gamma, CONFIG.tau,
             (CONFIG.actor_lr, CONFIG.critic_lr), moments, t,
         )  # fmt: skip
         np.testing.assert_allclose(np.asarray(info.td_error), np.abs(td), rtol=1e-4, atol=1e-6)
+        assert float(info.critic_loss) == pytest.approx(loss, rel=1e-4, abs=1e-7)
+        assert float(info.actor_objective) == pytest.approx(objective, rel=1e-4, abs=1e-6)
         critic_step, actor_step = CONFIG.critic_lr, CONFIG.actor_lr
         _assert_close(agent.critic, online[1], f"update {t}: critic", critic_step)
         _assert_close(agent.actor, online[0], f"update {t}: actor", actor_step)
