@@ -114,6 +114,7 @@ LONGEST_MODULES = (  # measured test time, cold compile cache, 2-core AMD EPYC (
     "test_examples.py",  # 201 s
     "test_sb3.py",  # 175 s
     "test_study.py",  # 148 s
+    "test_benchmark.py",  # new: smoke fixture, SIGKILL resume, references (estimated)
     "test_learning.py",  # 139 s
     "test_memory_core.py",  # 134 s
     "test_docs.py",  # 116 s

@@ -30,6 +30,7 @@ from retain.experiments.workers import (
     usable_cores,
     worker_cores,
 )
+from sigkill import kill_repeatedly
 
 FIGURE_FILES = [f"fig{n}.{ext}" for n in (3, 4, 5) for ext in ("png", "pdf")]
 
@@ -84,52 +85,22 @@ def test_resume_redoes_missing_and_damaged_jobs_identically(smoke, tmp_path, cap
         np.testing.assert_array_equal(before[name], after[name], err_msg=name)
 
 
-KILLS = 3
-
-
-def _finished(out: Path) -> int:
-    return len(list(out.glob("runs/*/*/manifest.json")))
-
-
 @pytest.mark.slow
 def test_repeated_sigkills_then_resume_match_uninterrupted(smoke, tmp_path):
     """`retain reproduce` SIGKILLed at seeded random moments, up to KILLS times, then finished:
-    the results equal an uninterrupted run's bit for bit, and no staging directory is left.
-
-    Each kill lands a seeded 0-0.8 s after that run's first finished job: so every run makes
-    progress and the kills land mid-sweep (in a job, or between jobs), however fast this
-    machine compiles (the compile cache makes a rerun's jobs take well under a second)."""
+    the results equal an uninterrupted run's bit for bit, and no staging directory is left
+    (tests/sigkill.py says when the kills land; test_benchmark.py does the same for
+    `retain benchmark`)."""
     out = tmp_path / "killed"
-    command = [sys.executable, "-m", "retain.cli", "reproduce", "all", "--scale", "smoke"]
-    command += ["--out", str(out), "--no-progress"]
-    rng = np.random.default_rng(7)
-    finished_before_each_kill, kills = [], 0
-    for _ in range(KILLS):
-        before = _finished(out)
-        delay, kill_at = float(rng.uniform(0.0, 0.8)), None
-        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        while process.poll() is None:
-            now = time.monotonic()
-            if kill_at is None and _finished(out) > before:
-                kill_at = now + delay
-            if kill_at is not None and now >= kill_at:
-                os.kill(process.pid, signal.SIGKILL)
-                kills += 1
-                break
-            time.sleep(0.01)
-        process.wait()
-        finished_before_each_kill.append(_finished(out))
-        if process.returncode == 0:
-            break  # the sweep completed between kills
-    assert kills >= 2, f"only {kills} kills landed: {finished_before_each_kill}"
-    assert finished_before_each_kill[0] < 9, "the first kill should land mid-sweep"
-    cli.main(["reproduce", "all", "--scale", "smoke", "--out", str(out), "--no-progress"])
+    args = ["reproduce", "all", "--scale", "smoke", "--out", str(out), "--no-progress"]
+    kills, finished = kill_repeatedly(args, out, jobs=9)
+    cli.main(args)
     expected, got = metrics(smoke), metrics(out)
     for name in expected:
         np.testing.assert_array_equal(expected[name], got[name], err_msg=name)
     leftovers = [p.name for p in out.glob("runs/*/.*")]
     assert not leftovers, leftovers
-    print(f"survived {kills} SIGKILLs; jobs finished before each: {finished_before_each_kill}")
+    print(f"survived {kills} SIGKILLs; jobs finished before each: {finished}")
 
 
 def _descendants(pid: int) -> set[int]:

@@ -107,7 +107,7 @@ def test_a_directory_that_records_its_fingerprint_is_read_for_old_manifests(stor
 
 
 def test_verify_refuses_what_it_cannot_check(stored, tmp_path):
-    with pytest.raises(ValueError, match=r"neither a reproduction .* nor a selection table"):
+    with pytest.raises(ValueError, match=r"neither a reproduction .* nor a benchmark"):
         verify(tmp_path, progress=False)
     copy = tmp_path / "copy"
     shutil.copytree(stored, copy)

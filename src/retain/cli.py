@@ -429,12 +429,83 @@ def study(command: StudyCommand) -> None:
 
 
 @dataclasses.dataclass(frozen=True)
+class BenchmarkCommand:
+    """Which memory for my problem: train every task x agent x exploration regime x memory,
+    then write DIR/benchmark.md (normalized scores, IQM, probability of improvement over
+    FIFO, performance profiles; docs/guide.md reads it).
+
+    Prints the cells and the estimated time before any work. Rerun the same command after an
+    interruption: finished jobs are kept, the rest is done."""
+
+    scale: Literal["smoke", "quick", "full"] = "quick"
+    """quick: 4 tasks x 3 agents x 3 regimes, 5 trials x 100 episodes per cell (about an hour
+    on 2 cores with --workers 2); full: every task, memory and regime, for Ray or a GPU;
+    smoke: tests."""
+    out: Path = Path("runs/benchmark")
+    """Directory for the results of every job, the figures and benchmark.md."""
+    tasks: tuple[str, ...] | None = None
+    """Tasks instead of the scale's: built-in names, or your own (--import the module that
+    registers it with retain.envs.register_task)."""
+    agents: tuple[str, ...] | None = None
+    """Agents instead of the scale's (ddpg, td3, sac)."""
+    memories: tuple[str, ...] | None = None
+    """Memories instead of the scale's (fifo, dual-b0.25, dual-b0.5, dual-b0.25-0.75, kde,
+    expl-0.5, reservoir, full); fifo, the baseline, is always kept."""
+    regimes: tuple[str, ...] | None = None
+    """Exploration regimes instead of the scale's (decay, persistent, small-memory)."""
+    seed: int = 0
+    """The one seed of every run."""
+    backend: Literal["local", "ray"] = "local"
+    """Where jobs run: local (this machine), or ray (Ray tasks; needs `pip install retain[ray]`)."""
+    address: str | None = None
+    """ray only: the cluster to join (e.g. ray://head:10001); a local Ray instance when unset."""
+    workers: int | Literal["auto"] = 1
+    """local only: jobs run at once, each in its own process pinned to its own cores; auto =
+    one per core."""
+    estimate: bool = False
+    """Print the cells and the estimated time, and stop."""
+    imports: Imports = ()
+    """Modules that register your own tasks or policies, imported first."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+def benchmark(command: BenchmarkCommand) -> None:
+    """Run ``retain benchmark``: the cost, the jobs (resuming), then the report."""
+    from retain.experiments import benchmark as bench
+    from retain.experiments.benchmark_report import render_benchmark
+    from retain.experiments.workers import resolve_workers
+
+    import_policies(command.imports)
+    spec = bench.choose(
+        command.scale, command.tasks, command.agents, command.memories, command.regimes
+    )
+    workers = resolve_workers(command.workers) if command.backend == "local" else 1
+    print(f"benchmark {command.scale}: {bench.cost_line(spec, workers)}", flush=True)
+    if command.estimate:
+        return
+    done = bench.execute_benchmark(
+        spec,
+        command.scale,
+        command.out,
+        seed=command.seed,
+        backend=command.backend,
+        progress=command.progress,
+        address=command.address,
+        workers=command.workers,
+    )
+    _print_done(done)
+    print(f"benchmark report: {render_benchmark(command.out)}")
+
+
+@dataclasses.dataclass(frozen=True)
 class ReportCommand:
-    """Re-render the figures and report.md of a reproduction directory from stored results, or
-    draw one `retain train --out` run's learning curves and summary."""
+    """Re-render the figures and report.md of a reproduction directory from stored results (or
+    benchmark.md of a `retain benchmark` directory), or draw one `retain train --out` run's
+    learning curves and summary."""
 
     out: tyro.conf.Positional[Path]
-    """The directory a `retain reproduce` or a `retain train --out` wrote."""
+    """The directory a `retain reproduce`, `retain benchmark` or `retain train --out` wrote."""
     band: Literal["t", "iqm"] = "t"
     """Confidence bands: mean and 90% t-interval, or IQM and a 90% bootstrap interval."""
     imports: Imports = ()
@@ -446,6 +517,11 @@ def report(command: ReportCommand) -> None:
     from retain.experiments.report import is_result_directory, render, render_result
 
     import_policies(command.imports)
+    if (command.out / "benchmark.json").exists():  # a `retain benchmark` directory
+        from retain.experiments.benchmark_report import render_benchmark
+
+        print(f"benchmark report: {render_benchmark(command.out)}")
+        return
     if is_result_directory(command.out):  # one `retain train --out` run
         path, table = render_result(command.out, band=command.band)
         print(f"\n{'':<20}{'task':>20}{'generalization':>24}")
@@ -639,6 +715,7 @@ COMMANDS: dict[str, tuple[type, Callable[[Any], object]]] = {
     "reproduce": (ReproduceCommand, reproduce),
     "report": (ReportCommand, report),
     "study": (StudyCommand, study),
+    "benchmark": (BenchmarkCommand, benchmark),
     "optimal": (OptimalCommand, optimal),
     "export": (ExportCommand, export),
     "rollout": (RolloutConfig, rollout),
@@ -757,8 +834,8 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(2) from error
     except KeyboardInterrupt:  # Ctrl-C: a message and the shell's code, not a traceback
         print(
-            "retain: interrupted; results already written are kept (reproduce, study and "
-            "selection resume where they stopped when run again)",
+            "retain: interrupted; results already written are kept (reproduce, study, "
+            "benchmark and selection resume where they stopped when run again)",
             file=sys.stderr,
         )
         raise SystemExit(130) from None

@@ -287,3 +287,96 @@ def selection_curves(
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
     return _save(fig, stem)
+
+
+#: Colours of the benchmark's memories (the figures' methods keep theirs).
+MEMORY_COLORS: dict[str, str] = {
+    "fifo": COLORS["fifo"],
+    "dual-b0.25": COLORS["dual-b0.25"],
+    "dual-b0.5": COLORS["dual-b0.5"],
+    "dual-b0.25-0.75": "#e377c2",
+    "kde": "#d62728",
+    "expl-0.5": "#2ca02c",
+    "reservoir": "#9467bd",
+    "full": "#7f7f7f",
+}
+
+
+def performance_profiles(
+    curves: dict[tuple[str, str], dict[str, np.ndarray]],
+    taus: np.ndarray,
+    labels: dict[str, str],
+    stem: Path,
+    title: str,
+) -> list[Path]:
+    """One panel per (metric, regime) key of ``curves`` (metrics as rows, regimes as
+    columns), one line per memory: the share of runs whose normalized score exceeds τ,
+    ``curves[key][memory]`` of shape (len(taus),). Writes ``stem``.png/.pdf."""
+    metrics = list(dict.fromkeys(m for m, _ in curves))
+    regimes = list(dict.fromkeys(r for _, r in curves))
+    fig, axes = plt.subplots(
+        len(metrics), len(regimes), figsize=(4.2 * len(regimes), 3.4 * len(metrics)),
+        squeeze=False, sharex=True, sharey=True, layout="constrained",
+    )  # fmt: skip
+    for i, metric in enumerate(metrics):
+        for j, regime in enumerate(regimes):
+            ax = axes[i, j]
+            for memory, values in curves.get((metric, regime), {}).items():
+                ax.plot(
+                    taus, values, color=MEMORY_COLORS.get(memory), linewidth=1.4,
+                    linestyle="--" if memory == "fifo" else "-", label=labels[memory],
+                )  # fmt: skip
+            ax.set_title(f"{metric}, {regime}", fontsize=9)
+            ax.grid(alpha=0.3)
+            if i == len(metrics) - 1:
+                ax.set_xlabel("normalized score τ")
+            if j == 0:
+                ax.set_ylabel("share of runs > τ")
+    axes[0, -1].legend(fontsize=7, loc="upper right")
+    fig.suptitle(title, fontsize=10)
+    return _save(fig, stem)
+
+
+def interval_grid(
+    intervals: dict[tuple[str, str], dict[tuple[str, str], tuple[float, float, float]]],
+    labels: dict[str, str],
+    stem: Path,
+    title: str,
+) -> list[Path]:
+    """One panel per (metric, regime): every memory a row, every agent a marker at its point
+    estimate with its interval, ``intervals[key][(agent, memory)] = (point, low, high)``.
+    Writes ``stem``.png/.pdf."""
+    metrics = list(dict.fromkeys(m for m, _ in intervals))
+    regimes = list(dict.fromkeys(r for _, r in intervals))
+    memories = list(labels)
+    agents = list(dict.fromkeys(a for held in intervals.values() for a, _ in held))
+    markers = dict(zip(agents, "osD^v<>", strict=False))
+    fig, axes = plt.subplots(
+        len(metrics), len(regimes),
+        figsize=(4.2 * len(regimes), 0.9 + 0.32 * len(memories) * len(metrics)),
+        squeeze=False, sharey=True, layout="constrained",
+    )  # fmt: skip
+    for i, metric in enumerate(metrics):
+        for j, regime in enumerate(regimes):
+            ax = axes[i, j]
+            for (agent, memory), (point, low, high) in intervals[(metric, regime)].items():
+                y = memories.index(memory) + 0.25 * (agents.index(agent) - (len(agents) - 1) / 2)
+                ax.errorbar(
+                    point, y, xerr=[[point - low], [high - point]], fmt=markers[agent],
+                    color=MEMORY_COLORS.get(memory), markersize=4, linewidth=1,
+                )  # fmt: skip
+            ax.set_yticks(range(len(memories)), [labels[m] for m in memories], fontsize=7)
+            ax.set_ylim(len(memories) - 0.5, -0.5)
+            ax.set_title(f"{metric}, {regime}", fontsize=9)
+            ax.grid(alpha=0.3, axis="x")
+            if i == len(metrics) - 1:
+                ax.set_xlabel("IQM of normalized final score")
+    handles = [
+        plt.Line2D([], [], color="black", marker=markers[a], linestyle="", markersize=4, label=a)
+        for a in agents
+    ]
+    axes[0, -1].legend(
+        handles=handles, fontsize=7, title="agent", title_fontsize=7, loc="lower right"
+    )
+    fig.suptitle(title, fontsize=10)
+    return _save(fig, stem)

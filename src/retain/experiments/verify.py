@@ -135,8 +135,9 @@ class _Directory:
 
 
 def load_directory(directory: str | os.PathLike) -> _Directory:
-    """The jobs and the claims of a reproduction (``sweep.json``), study (``study.json``) or
-    selection table (``selection.json``, no claims) directory; ValueError for anything else."""
+    """The jobs and the claims of a reproduction (``sweep.json``), study (``study.json``),
+    selection table (``selection.json``, no claims) or benchmark (``benchmark.json``, no
+    claims) directory; ValueError for anything else."""
     directory = Path(directory)
     if (directory / "study.json").exists():
         from retain.experiments import study as studies
@@ -182,10 +183,15 @@ def load_directory(directory: str | os.PathLike) -> _Directory:
             if (directory / "runs" / r.name).is_dir()
         )
         return _Directory(selection.jobs_of(present, held["scale"]), lambda out: [])
+    if (directory / "benchmark.json").exists():  # its directions are decided per cell
+        from retain.experiments import benchmark
+
+        spec, _, seed = benchmark.stored_benchmark(directory)
+        return _Directory(benchmark.jobs_of(benchmark.cells(spec, seed), spec), lambda out: [])
     raise ValueError(
-        f"{directory} is neither a reproduction (sweep.json), a study (study.json) nor a "
-        "selection table (selection.json): retain verify checks the directories "
-        "`retain reproduce` and `retain study` write"
+        f"{directory} is neither a reproduction (sweep.json), a study (study.json), a "
+        "selection table (selection.json) nor a benchmark (benchmark.json): retain verify "
+        "checks the directories `retain reproduce`, `retain study` and `retain benchmark` write"
     )
 
 

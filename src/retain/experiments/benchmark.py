@@ -1,0 +1,452 @@
+"""Which memory for my problem: tasks × agents × exploration regimes × memories, one study.
+
+Every *cell* is one (task, agent, regime, memory) configuration, trained at a *scale* and run as
+the same resumable (run, trial batch) jobs as ``retain reproduce`` (:mod:`.sweep`: workers,
+Ray, resume after a kill). The report (:mod:`.benchmark_report`) puts every task on one
+normalized scale and aggregates over tasks as rliable recommends.
+
+* **Memories** (:data:`MEMORIES`) have the same total capacity C, except FULL (every
+  experience of the run): FIFO; FIFO + KDE (D_π and D_U of C/2 each) with β = 0.25, 0.5 and the
+  β 0.25 → 0.75 ramp over the exploring episodes; KDE-only; Expl(0.5) (exploration-effect
+  stochastic rank, JMLR 2018); Reservoir; FULL.
+* **Regimes** (:data:`REGIMES`): ``decay``, exploration ε_k falling linearly from 1 to 0 at
+  60% of training and 0 after (the paper's premise: the robot stops exploring);
+  ``persistent``, ε_k = 1 throughout (the usual benchmark setting); ``small-memory``, the
+  decaying regime with C/4.
+* **Exploration per agent**: DDPG the paper's OU noise (σ = 0.2), TD3 its own Gaussian noise
+  (σ = 0.1), SAC its own sampling scaled by ε_k (:mod:`retain.engine.exploration`).
+
+The regimes differ only in the schedule's values, which the engine takes as program inputs: a
+(task, agent, memory layout) compiles once for every regime (:mod:`retain.engine.programs`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import re
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from retain.agents.ddpg import DDPGConfig
+from retain.engine.config import TrainConfig
+from retain.engine.exploration import ExplorationConfig
+from retain.envs.registry import task_names
+from retain.experiments.figures import Run
+from retain.experiments.sweep import Backend, Job, execute_jobs, reference_tasks
+from retain.persist import read_checked, write_json
+
+__all__ = [
+    "AGENTS",
+    "BENCHMARK_SCALES",
+    "MEMORIES",
+    "REGIMES",
+    "TASKS",
+    "BenchmarkScale",
+    "Cell",
+    "cells",
+    "estimate_seconds",
+    "execute_benchmark",
+    "jobs_of",
+    "stored_benchmark",
+]
+
+BENCHMARK_FORMAT = "retain.benchmark"
+BENCHMARK_VERSION = 1
+
+#: The built-in tasks: the paper's two and those the gymnax and Brax adapters support.
+TASKS: tuple[str, ...] = (
+    "magman",
+    "pendulum",
+    "gymnax/Pendulum-v1",
+    "gymnax/MountainCarContinuous-v0",
+    "brax/inverted_pendulum",
+    "brax/inverted_double_pendulum",
+    "brax/reacher",
+)
+AGENTS: tuple[str, ...] = ("ddpg", "td3", "sac")
+
+#: The FIFO baseline every comparison is against, and the paper's method ("FIFO + KDE").
+BASELINE = "fifo"
+PAPER_METHOD = "dual-b0.25"
+
+#: Memories by name: (label, overrides from (capacity C, every experience of the run T,
+#: exploring episodes E)). Equal total capacity C but FULL.
+MEMORIES: dict[str, tuple[str, Callable[[int, int, int], dict[str, Any]]]] = {
+    "fifo": ("FIFO", lambda c, t, e: {"memory": "fifo", "capacity": c}),
+    "dual-b0.25": (
+        "FIFO + KDE, β = 0.25",
+        lambda c, t, e: {"memory": "dual", "capacity": c // 2, "uniform_capacity": c - c // 2},
+    ),
+    "dual-b0.5": (
+        "FIFO + KDE, β = 0.5",
+        lambda c, t, e: {
+            "memory": "dual",
+            "capacity": c // 2,
+            "uniform_capacity": c - c // 2,
+            "beta": 0.5,
+        },
+    ),
+    "dual-b0.25-0.75": (
+        "FIFO + KDE, β 0.25 → 0.75",
+        lambda c, t, e: {
+            "memory": "dual",
+            "capacity": c // 2,
+            "uniform_capacity": c - c // 2,
+            "beta_final": 0.75,
+            "beta_ramp_episodes": e,
+        },
+    ),
+    "kde": ("KDE only", lambda c, t, e: {"memory": "kde", "capacity": c}),
+    "expl-0.5": (
+        "Expl(0.5)",
+        lambda c, t, e: {"memory": "expl", "rank_alpha": 0.5, "capacity": c},
+    ),
+    "reservoir": ("Reservoir", lambda c, t, e: {"memory": "reservoir", "capacity": c}),
+    "full": ("FULL (every experience)", lambda c, t, e: {"memory": "full", "capacity": t}),
+}
+
+#: Regimes by name: (label, capacity factor, whether exploration decays to zero).
+REGIMES: dict[str, tuple[str, float, bool]] = {
+    "decay": ("ε 1 → 0 at 60%, then none", 1.0, True),
+    "persistent": ("ε = 1 throughout", 1.0, False),
+    "small-memory": ("ε 1 → 0 at 60%, memory C/4", 0.25, True),
+}
+#: Share of training during which a decaying regime explores.
+EXPLORING_SHARE = 0.6
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchmarkScale:
+    """How big a benchmark is: which cells, and how long each trains."""
+
+    tasks: tuple[str, ...]
+    agents: tuple[str, ...]
+    memories: tuple[str, ...]
+    regimes: tuple[str, ...]
+    small_memories: tuple[str, ...]
+    """The memories run in the small-memory regime (a subset of ``memories``)."""
+    trials: int
+    episodes: int
+    eval_every: int
+    steps: int
+    updates_per_episode: int
+    capacity: int
+    """C: every memory's total capacity (FULL's: every experience of the run)."""
+    trial_batch: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+BENCHMARK_SCALES: dict[str, BenchmarkScale] = {
+    # tests: two tasks, one agent, two memories, two regimes (4 programs, 8 cells)
+    "smoke": BenchmarkScale(
+        tasks=("magman", "pendulum"),
+        agents=("ddpg",),
+        memories=("fifo", "dual-b0.25"),
+        regimes=("decay", "persistent"),
+        small_memories=(),
+        trials=2,
+        episodes=6,
+        eval_every=2,
+        steps=40,
+        updates_per_episode=10,
+        capacity=100,
+        trial_batch=2,
+    ),
+    # under an hour on a 2-core machine with --workers 2 (docs/benchmark.md: how it was chosen)
+    "quick": BenchmarkScale(
+        tasks=("magman", "pendulum", "gymnax/Pendulum-v1"),
+        agents=AGENTS,
+        memories=tuple(MEMORIES),
+        regimes=("decay", "persistent", "small-memory"),
+        small_memories=("fifo", "dual-b0.25"),
+        trials=10,
+        episodes=300,
+        eval_every=10,
+        steps=200,
+        updates_per_episode=50,
+        capacity=2000,
+        trial_batch=10,
+    ),
+    # for Ray or a GPU: every task, agent, memory and regime (its cost is printed first)
+    "full": BenchmarkScale(
+        tasks=TASKS,
+        agents=AGENTS,
+        memories=tuple(MEMORIES),
+        regimes=tuple(REGIMES),
+        small_memories=tuple(MEMORIES),
+        trials=10,
+        episodes=500,
+        eval_every=20,
+        steps=200,
+        updates_per_episode=100,
+        capacity=20_000,
+        trial_batch=10,
+    ),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One configuration of the benchmark."""
+
+    task: str
+    agent: str
+    regime: str
+    memory: str
+    run: Run
+
+    @property
+    def group(self) -> str:
+        """task.agent.regime: the cell's variant, a file-safe name."""
+        return f"{slug(self.task)}.{self.agent}.{self.regime}"
+
+
+def slug(task: str) -> str:
+    """A task name as a file-safe name (gymnax/Pendulum-v1 -> gymnax-Pendulum-v1)."""
+    return re.sub(r"[^A-Za-z0-9._+-]", "-", task)
+
+
+def exploration(agent: str, regime: str, episodes: int) -> ExplorationConfig:
+    """The regime's schedule ε_k with the agent's own noise process."""
+    decays = REGIMES[regime][2]
+    stop = max(1, round(EXPLORING_SHARE * episodes))
+    schedule: dict[str, Any] = {
+        "schedule": "linear",
+        "epsilon0": 1.0,
+        "floor": 0.0,
+        "slope": 1.0 / stop if decays else 0.0,
+        "stop_episode": stop if decays else None,
+    }
+    if agent == "td3":
+        schedule.update(process="gaussian", sigma=0.1)
+    return ExplorationConfig(**schedule)
+
+
+def _require_subset(kind: str, chosen: tuple[str, ...], known: tuple[str, ...]) -> None:
+    unknown = [name for name in chosen if name not in known]
+    if unknown:
+        raise ValueError(f"unknown {kind} {unknown}; choose from {list(known)}")
+    if not chosen:
+        raise ValueError(f"choose at least one of the {kind}")
+
+
+def choose(
+    scale: str,
+    tasks: tuple[str, ...] | None = None,
+    agents: tuple[str, ...] | None = None,
+    memories: tuple[str, ...] | None = None,
+    regimes: tuple[str, ...] | None = None,
+) -> BenchmarkScale:
+    """The scale ``scale`` with its tasks, agents, memories or regimes replaced (None keeps the
+    scale's). Any registered task may be chosen (``register_task``; ``--import``). ValueError
+    on an unknown name; the FIFO baseline is always kept, since every score compares to it."""
+    if scale not in BENCHMARK_SCALES:
+        raise ValueError(f"unknown benchmark scale {scale!r}; choose from {list(BENCHMARK_SCALES)}")
+    spec = BENCHMARK_SCALES[scale]
+    changes: dict[str, Any] = {}
+    for kind, chosen, known in (
+        ("tasks", tasks, task_names()),
+        ("agents", agents, AGENTS),
+        ("memories", memories, tuple(MEMORIES)),
+        ("regimes", regimes, tuple(REGIMES)),
+    ):
+        if chosen is not None:
+            chosen = tuple(dict.fromkeys(chosen))
+            _require_subset(kind, chosen, known)
+            changes[kind] = chosen
+    if "memories" in changes:
+        if BASELINE not in changes["memories"]:
+            changes["memories"] = (BASELINE, *changes["memories"])
+        changes["small_memories"] = tuple(
+            m for m in spec.small_memories if m in changes["memories"]
+        ) or (BASELINE,)
+    return dataclasses.replace(spec, **changes)
+
+
+def base_config(spec: BenchmarkScale, task: str, agent: str, regime: str, seed: int) -> TrainConfig:
+    """A cell's config before its memory: the task, the agent, the regime's exploration."""
+    return TrainConfig(
+        task=task,
+        agent=agent,
+        trials=spec.trials,
+        episodes=spec.episodes,
+        eval_every=spec.eval_every,
+        steps=spec.steps,
+        seed=seed,
+        ddpg=DDPGConfig(updates_per_episode=spec.updates_per_episode),
+        exploration=exploration(agent, regime, spec.episodes),
+    )
+
+
+def cells(spec: BenchmarkScale, seed: int = 0) -> list[Cell]:
+    """Every cell of ``spec``, memories innermost (a group's cells side by side). Every config
+    is built here, so a bad combination fails before any work, naming the cell."""
+    found = []
+    for task in spec.tasks:
+        for agent in spec.agents:
+            for regime in spec.regimes:
+                base = base_config(spec, task, agent, regime, seed)
+                capacity = max(2, round(spec.capacity * REGIMES[regime][1]))
+                every = spec.episodes * spec.steps
+                exploring = max(1, round(EXPLORING_SHARE * spec.episodes))
+                memories = spec.small_memories if regime == "small-memory" else spec.memories
+                for memory in memories:
+                    label, overrides = MEMORIES[memory]
+                    name = f"{slug(task)}.{agent}.{regime}/{memory}"
+                    try:
+                        config = dataclasses.replace(base, **overrides(capacity, every, exploring))
+                    except ValueError as error:
+                        raise ValueError(f"benchmark cell {name}: {error}") from error
+                    found.append(Cell(task, agent, regime, memory, Run(name, label, config)))
+    return found
+
+
+def jobs_of(found: list[Cell], spec: BenchmarkScale) -> list[Job]:
+    """Every cell split into trial batches of ``spec.trial_batch``."""
+    return [
+        Job(cell.run, first, min(first + spec.trial_batch, cell.run.config.trials))
+        for cell in found
+        for first in range(0, cell.run.config.trials, spec.trial_batch)
+    ]
+
+
+# ----------------------------------------------------------------------------- the cost
+
+#: The cost model, measured on a 2-core AMD EPYC (AVX2) with one job per core
+#: (docs/benchmark.md): seconds per trial and environment step (Brax's physics: from one
+#: inverted-pendulum measurement), per trial and update (by agent), the factor of a KDE
+#: memory's inserts, and seconds to compile one (task, agent, layout).
+SECONDS_PER_STEP = {"brax": 3.0e-4, "other": 1.0e-5}
+SECONDS_PER_UPDATE = {"ddpg": 1.1e-4, "td3": 1.3e-4, "sac": 1.9e-4}
+KDE_FACTOR = 1.2
+COMPILE_SECONDS = {"brax": 45.0, "other": 15.0}
+
+
+def estimate_seconds(spec: BenchmarkScale, workers: int = 1) -> tuple[float, int]:
+    """(seconds of wall time, distinct programs) that ``spec`` should take here with
+    ``workers`` jobs at once: a cost model measured on a 2-core AMD EPYC (AVX2), so a guide to
+    the order of magnitude elsewhere, not a promise."""
+    compute = 0.0
+    programs: set[tuple[str, str, str, int]] = set()
+    for cell in cells(spec):
+        config = cell.run.config
+        family = "brax" if cell.task.startswith("brax/") else "other"
+        per_episode = (
+            config.steps * SECONDS_PER_STEP[family]
+            + config.ddpg.updates_per_episode * SECONDS_PER_UPDATE[cell.agent]
+        )
+        factor = KDE_FACTOR if config.memory in ("dual", "kde") else 1.0
+        compute += config.trials * config.episodes * per_episode * factor
+        programs.add((cell.task, cell.agent, config.memory, config.capacity))
+    compile_total = sum(
+        COMPILE_SECONDS["brax" if task.startswith("brax/") else "other"] for task, *_ in programs
+    )
+    return (compute + compile_total) / max(1, workers), len(programs)
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def _record(spec: BenchmarkScale, scale: str, seed: int) -> dict[str, Any]:
+    return {
+        "format": BENCHMARK_FORMAT,
+        "version": BENCHMARK_VERSION,
+        "scale": scale,
+        "seed": seed,
+        "spec": spec.to_dict(),
+    }
+
+
+def read_benchmark_file(out: str | os.PathLike) -> dict[str, Any]:
+    """What a benchmark directory holds (``benchmark.json``); ValueError if absent or damaged."""
+    return read_checked(
+        Path(out) / "benchmark.json",
+        BENCHMARK_FORMAT,
+        BENCHMARK_VERSION,
+        "benchmark",
+        lambda held: (
+            held.get("scale") in BENCHMARK_SCALES
+            and isinstance(held.get("seed"), int)
+            and isinstance(held.get("spec"), Mapping)
+        ),
+    )
+
+
+def stored_benchmark(out: str | os.PathLike) -> tuple[BenchmarkScale, str, int]:
+    """(spec, scale name, seed) recorded in a benchmark directory."""
+    held = read_benchmark_file(out)
+    try:
+        spec = BenchmarkScale(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in held["spec"].items()}
+        )
+        cells(spec, held["seed"])
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{out}/benchmark.json is damaged or unknown here: {error}") from error
+    return spec, held["scale"], held["seed"]
+
+
+def execute_benchmark(
+    spec: BenchmarkScale,
+    scale: str,
+    out: str | os.PathLike,
+    seed: int = 0,
+    backend: Backend = "local",
+    progress: bool = True,
+    address: str | None = None,
+    workers: int | Literal["auto"] = 1,
+) -> dict[str, float]:
+    """Run every unfinished job of ``spec`` into ``out`` (resuming where it stopped). Refuses a
+    directory that holds another benchmark (other cells, scale or seed), naming both. Returns
+    {"done", "ran", "seconds"}."""
+    out = Path(out)
+    found = cells(spec, seed)
+    if (out / "benchmark.json").exists():
+        held = read_benchmark_file(out)
+        if (held["scale"], held["seed"], dict(held["spec"])) != (scale, seed, _json(spec)):
+            raise ValueError(
+                f"{out} holds a benchmark at scale {held['scale']!r}, seed {held['seed']} "
+                f"with other cells; use another --out for this one (scale {scale!r}, seed {seed})"
+            )
+    jobs = jobs_of(found, spec)
+    model_jobs = [job for job in jobs if job.run.config.task in ("magman", "pendulum")]
+    return execute_jobs(
+        jobs,
+        out,
+        backend,
+        progress,
+        address,
+        workers,
+        lambda: write_json(out / "benchmark.json", _record(spec, scale, seed)),
+        reference_tasks(_one_per_task(model_jobs), out, seed),
+    )
+
+
+def _one_per_task(jobs: list[Job]) -> list[Job]:
+    """One job per task (the reference depends on the simulator and episode length only)."""
+    seen: dict[str, Job] = {}
+    for job in jobs:
+        seen.setdefault(job.run.config.task, job)
+    return list(seen.values())
+
+
+def _json(spec: BenchmarkScale) -> dict[str, Any]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in spec.to_dict().items()}
+
+
+def cost_line(spec: BenchmarkScale, workers: int) -> str:
+    """One line: the cells, jobs and programs of ``spec`` and its estimated wall time here."""
+    seconds, programs = estimate_seconds(spec, workers)
+    found = cells(spec)
+    hours = seconds / 3600
+    when = f"{hours:.1f} h" if hours >= 1 else f"{math.ceil(seconds / 60)} min"
+    return (
+        f"{len(found)} cells ({len(spec.tasks)} tasks x {len(spec.agents)} agents x regimes x "
+        f"memories), {len(jobs_of(found, spec))} jobs, {programs} programs to compile; "
+        f"estimated {when} with {workers} worker(s) on a 2-core AVX2 machine like the one "
+        "that measured the cost model (docs/benchmark.md)"
+    )

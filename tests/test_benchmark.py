@@ -1,0 +1,296 @@
+"""`retain benchmark`: the cells, the smoke scale end to end, the statistics of the report,
+refusals, and resume after SIGKILL."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from retain import cli
+from retain.experiments import benchmark as bench
+from retain.experiments import benchmark_report as report
+from retain.experiments.sweep import collect
+from sigkill import kill_repeatedly
+
+SMOKE = ["benchmark", "--scale", "smoke", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("benchmark") / "smoke"
+    cli.main([*SMOKE, "--out", str(out)])
+    return out
+
+
+def train_rewards(out: Path) -> dict[str, np.ndarray]:
+    spec = bench.BENCHMARK_SCALES["smoke"]
+    return {c.run.name: collect(c.run, out).train_reward for c in bench.cells(spec)}
+
+
+# ------------------------------------------------------------------------------- the cells
+
+
+def test_quick_scale_cells_memories_and_capacities():
+    spec = bench.BENCHMARK_SCALES["quick"]
+    found = bench.cells(spec)
+    groups = len(spec.tasks) * len(spec.agents)
+    assert len(found) == groups * (2 * len(bench.MEMORIES) + len(spec.small_memories))
+    names = [c.run.name for c in found]
+    assert len(set(names)) == len(names)
+    total = spec.episodes * spec.steps
+    for cell in found:
+        config = cell.run.config
+        capacity = spec.capacity // 4 if cell.regime == "small-memory" else spec.capacity
+        held = config.capacity + (config.uniform_capacity if config.memory == "dual" else 0)
+        assert held == (total if cell.memory == "full" else capacity), cell.run.name
+        assert (config.task, config.agent) == (cell.task, cell.agent)
+        assert config.trials == spec.trials and config.steps == spec.steps
+    ramp = next(c for c in found if c.memory == "dual-b0.25-0.75").run.config
+    assert (ramp.beta, ramp.beta_final, ramp.beta_ramp_episodes) == (0.25, 0.75, 180)
+
+
+def test_regimes_schedules_and_each_agents_noise():
+    decay = bench.exploration("ddpg", "decay", 100)
+    steps = np.arange(100)
+    eps = np.array([float(decay.scale(k)) for k in steps])
+    assert eps[0] == 1.0 and eps[30] == pytest.approx(0.5, abs=1e-6)
+    assert np.all(eps[60:] == 0.0) and np.all(eps[:60] > 0.0)
+    persistent = bench.exploration("td3", "persistent", 100)
+    assert all(float(persistent.scale(k)) == 1.0 for k in (0, 50, 99))
+    assert (persistent.process, persistent.sigma) == ("gaussian", 0.1)
+    assert bench.exploration("ddpg", "persistent", 100).process == "ou"
+
+
+def test_regimes_share_compiled_programs():
+    """The regimes differ only in the schedule's values, which are program inputs: the decay and
+    persistent cells of one memory have one program key per stage."""
+    from retain.engine.programs import program_keys
+
+    spec = bench.BENCHMARK_SCALES["smoke"]
+    by_regime = {
+        c.regime: c.run.config
+        for c in bench.cells(spec)
+        if (c.task, c.memory) == ("magman", "fifo")
+    }
+    assert program_keys(by_regime["decay"]) == program_keys(by_regime["persistent"])
+
+
+def test_choose_refuses_unknown_names_and_keeps_the_baseline():
+    chosen = bench.choose("smoke", memories=("dual-b0.5",), agents=("td3",))
+    assert chosen.memories == ("fifo", "dual-b0.5") and chosen.agents == ("td3",)
+    for kind, value in [
+        ("tasks", ("cartpole",)),
+        ("agents", ("ppo",)),
+        ("memories", ("lifo",)),
+        ("regimes", ("forever",)),
+    ]:
+        with pytest.raises(ValueError, match=f"unknown {kind}.*{value[0]}"):
+            bench.choose("smoke", **{kind: value})
+    with pytest.raises(ValueError, match="unknown benchmark scale"):
+        bench.choose("huge")
+
+
+def test_estimate_prints_the_cost_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "est"
+    cli.main(["benchmark", "--scale", "full", "--estimate", "--out", str(out)])
+    line = capsys.readouterr().out
+    assert "504 cells (7 tasks x 3 agents" in line and "estimated" in line and " h " in line
+    assert not out.exists()
+
+
+# ------------------------------------------------------------------------------ statistics
+
+
+def test_holm_rejects_in_step_down_order():
+    # sorted: 0.01 < 0.05/4, 0.012 < 0.05/3, then 0.03 >= 0.05/2 stops it (0.2 never tested)
+    assert report.holm([0.03, 0.01, 0.2, 0.012]) == [False, True, False, True]
+    # 0.02 >= 0.05/3 stops it at the second: step-down, not Bonferroni per hypothesis
+    assert report.holm([0.03, 0.01, 0.2, 0.02]) == [False, True, False, False]
+    assert report.holm([0.04, 0.3]) == [False, False]  # 0.04 >= 0.05/2
+    assert report.holm([0.001]) == [True]
+
+
+def test_iqm_interval_is_the_trimmed_mean_and_resamples_within_tasks():
+    a, b = np.arange(8.0), np.full(4, 100.0)
+    point, low, high = report.iqm_interval([a, b])
+    pooled = np.sort(np.concatenate([a, b]))
+    assert point == pytest.approx(pooled[3:9].mean())
+    assert low <= point <= high
+    # a task with one value: every resample keeps it; constant tasks give a zero-width interval
+    assert report.iqm_interval([np.full(5, 2.0), np.full(3, 2.0)]) == (2.0, 2.0, 2.0)
+    rng = np.random.default_rng(3)
+    c, d = rng.normal(size=7), rng.normal(size=9)
+    assert report.iqm_interval([c, d], seed=1) != report.iqm_interval([c, d], seed=2)
+    assert report.iqm_interval([c, d], seed=1) == report.iqm_interval([c, d], seed=1)
+
+
+def test_probability_of_improvement_counts_pairs_and_ties():
+    x, y = [np.array([2.0, 3.0])], [np.array([1.0, 1.5])]
+    assert report.probability_of_improvement(x, y) == (1.0, 1.0, 1.0)
+    assert report.probability_of_improvement(y, x)[0] == 0.0
+    same = [np.array([1.0, 2.0, 3.0])]
+    assert report.probability_of_improvement(same, same)[0] == pytest.approx(0.5)
+    # averaged over tasks, each task weighted equally whatever its trials
+    two = report.probability_of_improvement(
+        [np.array([2.0]), np.array([0.0, 0.0, 0.0])], [np.array([1.0]), np.array([1.0, 1.0])]
+    )
+    assert two[0] == pytest.approx(0.5)
+    assert report._p_greater(np.array([1.0, 2.0]), np.array([1.0])) == pytest.approx(0.75)
+
+
+def test_profile_is_the_share_above_each_threshold():
+    values = [np.array([0.0, 0.5, 1.0, 1.0])]
+    curve = report.profile(values, np.array([-1.0, 0.25, 0.75, 1.0]))
+    np.testing.assert_allclose(curve, [1.0, 0.75, 0.5, 0.0])
+    assert np.all(np.diff(report.profile(values)) <= 0)
+
+
+def _fake_scores(values: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]) -> report.Scores:
+    """Scores of the smoke cells with the given (task, memory) task-metric values."""
+    found = bench.cells(bench.BENCHMARK_SCALES["smoke"])
+    final, broke = {}, {}
+    for c in found:
+        key = (c.task, c.agent, c.regime, c.memory)
+        held = values.get((c.task, c.memory), (np.zeros(10), np.zeros(10)))
+        final[key] = {"task": held[0], "generalization": held[1]}
+        broke[key] = np.zeros(len(held[0]), bool)
+    tasks = {c.task for c in found}
+    unit = {t: {"task": 0.0, "generalization": 0.0} for t in tasks}
+    return report.Scores(found, final, broke, unit, unit, dict.fromkeys(tasks, "planner"), {})
+
+
+def test_directions_are_decided_per_cell_with_holm():
+    rng = np.random.default_rng(0)
+    noise = lambda: rng.normal(0.0, 0.05, 10)  # noqa: E731
+    scored = _fake_scores(
+        {
+            ("magman", "fifo"): (0.2 + noise(), 0.5 + noise()),
+            ("magman", "dual-b0.25"): (0.8 + noise(), 0.5 + noise()),
+            ("pendulum", "fifo"): (0.9 + noise(), 0.9 + noise()),
+            ("pendulum", "dual-b0.25"): (0.3 + noise(), 0.9 + noise()),
+        }
+    )
+    task = {d.task: d.verdict for d in report.decide_direction(scored, "task")}
+    assert task == {"magman": "better", "pendulum": "worse"}
+    general = {d.task: d.verdict for d in report.decide_direction(scored, "generalization")}
+    assert general == {"magman": "not distinguishable", "pendulum": "not distinguishable"}
+    lines = report.direction_lines(report.decide_direction(scored, "task"), "Task")
+    assert "better than FIFO on 1 of 2" in lines[0] and "worse on 1" in lines[0]
+    assert "Holm-corrected over the 2 cells" in lines[0]
+
+
+def test_random_policy_scores_lie_below_the_planner(tmp_path):
+    """The random policy is the 0 of each task: on both model tasks it scores well below the
+    near-optimal planner, its scores are deterministic in the seed, and cached ones are read
+    back rather than measured again."""
+    from retain.experiments.optimal import cached_reference
+
+    found = bench.cells(bench.BENCHMARK_SCALES["smoke"])
+    for task in ("magman", "pendulum"):
+        config = next(c.run.config for c in found if c.task == task)
+        scores = report.random_policy_scores(config)
+        assert scores == report.random_policy_scores(config)
+        assert report.random_policy_scores(config, seed=1) != scores
+        planner = cached_reference(config, tmp_path, 0)
+        assert scores[0] < planner.task and scores[1] < planner.generalization, task
+        assert report.cached_random_scores(config, tmp_path) == scores
+    held = sorted(tmp_path.glob("reference/random-*.json"))
+    assert len(held) == 2
+    record = json.loads(held[0].read_text())
+    record["task"] = 123.0  # a cached value is what is read back
+    held[0].write_text(json.dumps(record))
+    configs = {c.run.config.task: c.run.config for c in found}
+    assert 123.0 in [report.cached_random_scores(configs[t], tmp_path)[0] for t in configs]
+
+
+# -------------------------------------------------------------------------- the smoke run
+
+
+def test_smoke_files_report_and_scores(smoke):
+    for name in ("benchmark.md", "benchmark.json", "job_times.csv"):
+        assert (smoke / name).stat().st_size > 100, name
+    for stem in ("benchmark-profiles", "benchmark-iqm"):
+        for suffix in (".png", ".pdf"):
+            assert (smoke / f"{stem}{suffix}").stat().st_size > 10_000, stem
+    text = (smoke / "benchmark.md").read_text()
+    for heading in (
+        "## The paper's two directions",
+        "## The same tests under the other regimes",
+        "## IQM of normalized final task performance",
+        "## Probability of improvement over FIFO: generalization",
+        "### magman",
+        "### pendulum",
+    ):
+        assert heading in text, heading
+    # both directions under decay, and again under persistent (each its own Holm family)
+    assert text.count("Holm-corrected over the 2 cells") == 4
+    assert "| persistent | task |" in text and "## Collapsed trials" in text
+    rows = (smoke / "job_times.csv").read_text().splitlines()
+    assert rows[0] == "run,trials,seconds" and len(rows) == 1 + 8
+    scored = report.scores(smoke)
+    for task in ("magman", "pendulum"):
+        assert scored.one_source[task] == "planner"
+        assert scored.zero[task]["task"] < scored.one[task]["task"]
+    for key, values in scored.final.items():
+        assert values["task"].shape == (2,) and np.all(np.isfinite(values["task"])), key
+    record = json.loads((smoke / "benchmark.json").read_text())
+    assert record["scale"] == "smoke" and record["spec"]["tasks"] == ["magman", "pendulum"]
+
+
+def test_rerun_skips_finished_jobs_and_foreign_dirs_are_refused(smoke, capsys):
+    stamps = {p: p.stat().st_mtime_ns for p in smoke.glob("runs/**/metrics.npz")}
+    cli.main([*SMOKE, "--out", str(smoke)])
+    assert "0 job(s) run, 8 already done" in capsys.readouterr().out
+    assert stamps == {p: p.stat().st_mtime_ns for p in smoke.glob("runs/**/metrics.npz")}
+    before = (smoke / "benchmark.json").read_bytes()
+    with pytest.raises(SystemExit) as stop:
+        cli.main([*SMOKE, "--out", str(smoke), "--agents", "td3"])
+    assert stop.value.code == 2
+    assert "holds a benchmark" in capsys.readouterr().err
+    assert (smoke / "benchmark.json").read_bytes() == before
+
+
+def test_report_rerenders_a_benchmark_directory(smoke, capsys):
+    (smoke / "benchmark.md").unlink()
+    cli.main(["report", str(smoke)])
+    assert "benchmark report:" in capsys.readouterr().out
+    assert "## The paper's two directions" in (smoke / "benchmark.md").read_text()
+
+
+def test_an_unfinished_cell_is_named(smoke, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(smoke, copy)
+    victim = next(copy.glob("runs/pendulum.ddpg.decay/fifo/trials-*"))
+    shutil.rmtree(victim)
+    with pytest.raises(ValueError, match=r"pendulum\.ddpg\.decay/fifo holds 0 of 2 trials"):
+        report.scores(copy)
+
+
+@pytest.mark.slow
+def test_repeated_sigkills_then_resume_match_uninterrupted(smoke, tmp_path):
+    """`retain benchmark` SIGKILLed at seeded moments (tests/sigkill.py, as `retain
+    reproduce`'s test), then finished: every cell equals the uninterrupted run's bit for bit,
+    and the report renders."""
+    out = tmp_path / "killed"
+    args = [*SMOKE, "--out", str(out)]
+    kills, finished = kill_repeatedly(args, out, jobs=8)
+    cli.main(args)
+    expected, got = train_rewards(smoke), train_rewards(out)
+    assert expected.keys() == got.keys()
+    for name in expected:
+        np.testing.assert_array_equal(expected[name], got[name], err_msg=name)
+    assert not list(out.glob("runs/**/.*")), "a staging directory was left"
+    assert (out / "benchmark.md").exists()
+    print(f"survived {kills} SIGKILLs; jobs finished before each: {finished}")
+
+
+def test_spec_round_trips_through_the_record(smoke):
+    spec, scale, seed = bench.stored_benchmark(smoke)
+    assert (spec, scale, seed) == (bench.BENCHMARK_SCALES["smoke"], "smoke", 0)
+    assert dataclasses.asdict(spec)["capacity"] == 100
