@@ -438,9 +438,9 @@ class BenchmarkCommand:
     interruption: finished jobs are kept, the rest is done."""
 
     scale: Literal["smoke", "quick", "full"] = "quick"
-    """quick: 4 tasks x 3 agents x 3 regimes, 5 trials x 100 episodes per cell (about an hour
-    on 2 cores with --workers 2); full: every task, memory and regime, for Ray or a GPU;
-    smoke: tests."""
+    """quick: 3 tasks x 3 agents x 3 regimes x 8 memories, 10 trials x 300 episodes per cell
+    (47 min on 2 cores with --workers 2); full: every task, memory and regime, for Ray or a
+    GPU; smoke: tests."""
     out: Path = Path("runs/benchmark")
     """Directory for the results of every job, the figures and benchmark.md."""
     tasks: tuple[str, ...] | None = None
