@@ -4,6 +4,7 @@ refusals, and resume after SIGKILL."""
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 from pathlib import Path
 
@@ -34,6 +35,14 @@ def train_rewards(out: Path) -> dict[str, np.ndarray]:
 # ------------------------------------------------------------------------------- the cells
 
 
+def _have(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
+
+
+needs_gymnax = pytest.mark.skipif(not _have("gymnax"), reason="the gymnax extra is not installed")
+
+
+@needs_gymnax
 def test_quick_scale_cells_memories_and_capacities():
     spec = bench.BENCHMARK_SCALES["quick"]
     found = bench.cells(spec)
@@ -94,11 +103,26 @@ def test_choose_refuses_unknown_names_and_keeps_the_baseline():
         bench.choose("huge")
 
 
+@pytest.mark.skipif(
+    not (_have("gymnax") and _have("brax")), reason="the full scale needs gymnax and brax"
+)
 def test_estimate_prints_the_cost_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "est"
     cli.main(["benchmark", "--scale", "full", "--estimate", "--out", str(out)])
     line = capsys.readouterr().out
     assert "504 cells (7 tasks x 3 agents" in line and "estimated" in line and " h " in line
+    assert not out.exists()
+
+
+@pytest.mark.skipif(_have("gymnax"), reason="checks the message a core install gives")
+def test_a_task_whose_extra_is_missing_is_refused_naming_the_extra(tmp_path, capsys):
+    out = tmp_path / "core"
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["benchmark", "--scale", "quick", "--estimate", "--out", str(out)])
+    assert stop.value.code == 2
+    error = capsys.readouterr().err
+    assert "pip install 'retain[gymnax]'" in error
+    assert "--tasks magman pendulum" in error
     assert not out.exists()
 
 

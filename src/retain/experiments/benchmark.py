@@ -285,24 +285,37 @@ def base_config(spec: BenchmarkScale, task: str, agent: str, regime: str, seed: 
 
 def cells(spec: BenchmarkScale, seed: int = 0) -> list[Cell]:
     """Every cell of ``spec``, memories innermost (a group's cells side by side). Every config
-    is built here, so a bad combination fails before any work, naming the cell."""
+    is built here, so a bad combination (or a task whose extra is not installed) fails before
+    any work, naming it."""
     found = []
     for task in spec.tasks:
-        for agent in spec.agents:
-            for regime in spec.regimes:
-                base = base_config(spec, task, agent, regime, seed)
-                capacity = max(2, round(spec.capacity * REGIMES[regime][1]))
-                every = spec.episodes * spec.steps
-                exploring = max(1, round(EXPLORING_SHARE * spec.episodes))
-                memories = spec.small_memories if regime == "small-memory" else spec.memories
-                for memory in memories:
-                    label, overrides = MEMORIES[memory]
-                    name = f"{slug(task)}.{agent}.{regime}/{memory}"
-                    try:
-                        config = dataclasses.replace(base, **overrides(capacity, every, exploring))
-                    except ValueError as error:
-                        raise ValueError(f"benchmark cell {name}: {error}") from error
-                    found.append(Cell(task, agent, regime, memory, Run(name, label, config)))
+        try:
+            found += _task_cells(spec, task, seed)
+        except ImportError as error:  # a gymnax or Brax task without its extra
+            others = [t for t in spec.tasks if t != task] or ["magman", "pendulum"]
+            raise ValueError(
+                f"{error}; or leave the task out (--tasks {' '.join(others)})"
+            ) from error
+    return found
+
+
+def _task_cells(spec: BenchmarkScale, task: str, seed: int) -> list[Cell]:
+    found = []
+    for agent in spec.agents:
+        for regime in spec.regimes:
+            base = base_config(spec, task, agent, regime, seed)
+            capacity = max(2, round(spec.capacity * REGIMES[regime][1]))
+            every = spec.episodes * spec.steps
+            exploring = max(1, round(EXPLORING_SHARE * spec.episodes))
+            memories = spec.small_memories if regime == "small-memory" else spec.memories
+            for memory in memories:
+                label, overrides = MEMORIES[memory]
+                name = f"{slug(task)}.{agent}.{regime}/{memory}"
+                try:
+                    config = dataclasses.replace(base, **overrides(capacity, every, exploring))
+                except ValueError as error:
+                    raise ValueError(f"benchmark cell {name}: {error}") from error
+                found.append(Cell(task, agent, regime, memory, Run(name, label, config)))
     return found
 
 
