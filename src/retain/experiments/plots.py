@@ -332,7 +332,9 @@ def performance_profiles(
                 ax.set_xlabel("normalized score τ")
             if j == 0:
                 ax.set_ylabel("share of runs > τ")
-    axes[0, -1].legend(fontsize=7, loc="upper right")
+    # the panel with the most memories (the small-memory regime runs only some) holds the legend
+    fullest = max(axes.flat, key=lambda ax: len(ax.get_lines()))
+    fullest.legend(fontsize=7, loc="lower left")
     fig.suptitle(title, fontsize=10)
     return _save(fig, stem)
 
