@@ -34,6 +34,7 @@ from retain.agents.ddpg import DDPGConfig
 from retain.engine.config import TrainConfig
 from retain.engine.exploration import ExplorationConfig
 from retain.envs.registry import task_names
+from retain.envs.task import has_model
 from retain.experiments.figures import Run
 from retain.experiments.sweep import Backend, Job, execute_jobs, reference_tasks
 from retain.persist import read_checked, write_json
@@ -72,32 +73,21 @@ AGENTS: tuple[str, ...] = ("ddpg", "td3", "sac")
 BASELINE = "fifo"
 PAPER_METHOD = "dual-b0.25"
 
+
 #: Memories by name: (label, overrides from (capacity C, every experience of the run T,
 #: exploring episodes E)). Equal total capacity C but FULL.
+def _dual(c: int, **extra: Any) -> dict[str, Any]:
+    """FIFO D_π + KDE D_U splitting the capacity ``c``, with ``extra`` overrides."""
+    return {"memory": "dual", "capacity": c // 2, "uniform_capacity": c - c // 2, **extra}
+
+
 MEMORIES: dict[str, tuple[str, Callable[[int, int, int], dict[str, Any]]]] = {
     "fifo": ("FIFO", lambda c, t, e: {"memory": "fifo", "capacity": c}),
-    "dual-b0.25": (
-        "FIFO + KDE, β = 0.25",
-        lambda c, t, e: {"memory": "dual", "capacity": c // 2, "uniform_capacity": c - c // 2},
-    ),
-    "dual-b0.5": (
-        "FIFO + KDE, β = 0.5",
-        lambda c, t, e: {
-            "memory": "dual",
-            "capacity": c // 2,
-            "uniform_capacity": c - c // 2,
-            "beta": 0.5,
-        },
-    ),
+    "dual-b0.25": ("FIFO + KDE, β = 0.25", lambda c, t, e: _dual(c)),
+    "dual-b0.5": ("FIFO + KDE, β = 0.5", lambda c, t, e: _dual(c, beta=0.5)),
     "dual-b0.25-0.75": (
         "FIFO + KDE, β 0.25 → 0.75",
-        lambda c, t, e: {
-            "memory": "dual",
-            "capacity": c // 2,
-            "uniform_capacity": c - c // 2,
-            "beta_final": 0.75,
-            "beta_ramp_episodes": e,
-        },
+        lambda c, t, e: _dual(c, beta_final=0.75, beta_ramp_episodes=e),
     ),
     "kde": ("KDE only", lambda c, t, e: {"memory": "kde", "capacity": c}),
     "expl-0.5": (
@@ -138,7 +128,9 @@ class BenchmarkScale:
     trial_batch: int
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The JSON form ``benchmark.json`` records (tuples as lists)."""
+        fields = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in fields.items()}
 
 
 BENCHMARK_SCALES: dict[str, BenchmarkScale] = {
@@ -420,13 +412,13 @@ def execute_benchmark(
     found = cells(spec, seed)
     if (out / "benchmark.json").exists():
         held = read_benchmark_file(out)
-        if (held["scale"], held["seed"], dict(held["spec"])) != (scale, seed, _json(spec)):
+        if (held["scale"], held["seed"], dict(held["spec"])) != (scale, seed, spec.to_dict()):
             raise ValueError(
                 f"{out} holds a benchmark at scale {held['scale']!r}, seed {held['seed']} "
                 f"with other cells; use another --out for this one (scale {scale!r}, seed {seed})"
             )
     jobs = jobs_of(found, spec)
-    model_jobs = [job for job in jobs if job.run.config.task in ("magman", "pendulum")]
+    model_jobs = [job for job in jobs if has_model(job.run.config.params)]
     return execute_jobs(
         jobs,
         out,
@@ -445,10 +437,6 @@ def _one_per_task(jobs: list[Job]) -> list[Job]:
     for job in jobs:
         seen.setdefault(job.run.config.task, job)
     return list(seen.values())
-
-
-def _json(spec: BenchmarkScale) -> dict[str, Any]:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in spec.to_dict().items()}
 
 
 def cost_line(spec: BenchmarkScale, workers: int) -> str:

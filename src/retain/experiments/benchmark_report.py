@@ -194,10 +194,11 @@ def _normalize(value: np.ndarray, zero: float, one: float) -> np.ndarray:
     return (np.asarray(value, np.float64) - zero) / (gap if abs(gap) > 1e-12 else 1.0)
 
 
-def scores(out: str | os.PathLike) -> Scores:
+def scores(out: str | os.PathLike, stored: tuple | None = None) -> Scores:
     """The normalized scores of the benchmark in ``out``; ValueError naming an unfinished cell
-    (rerun the same ``retain benchmark`` command to finish it)."""
-    spec, _, seed = stored_benchmark(out)
+    (rerun the same ``retain benchmark`` command to finish it). ``stored``: what
+    :func:`stored_benchmark` read from ``out``, if the caller has it."""
+    spec, _, seed = stored_benchmark(out) if stored is None else stored
     found = cells(spec, seed)
     results: dict[Cell, RunResult] = {cell: collect(cell.run, out) for cell in found}
     zero: dict[str, dict[str, float]] = {}
@@ -514,8 +515,10 @@ def render_benchmark(out: str | os.PathLike) -> Path:
 
     out = Path(out)
     began = time.perf_counter()
-    spec, scale, seed = stored_benchmark(out)
-    scored = scores(out)
+    stored = stored_benchmark(out)
+    spec, scale, seed = stored
+    scored = scores(out, stored)
+    numerics = fingerprint()
     tasks = _tasks(scored)
     drawn = figures(scored, out)
     total = sum(scored.seconds.values())
@@ -527,7 +530,7 @@ def render_benchmark(out: str | os.PathLike) -> Path:
         f"{spec.steps} steps ({spec.updates_per_episode} updates per episode), memories of "
         f"{spec.capacity} experiences (FULL: all {spec.episodes * spec.steps}), seed {seed}. "
         f"Training took {total / 60:.1f} min of job time. Numerics: version "
-        f"{fingerprint()['numerics_version']}, {fingerprint()['host_isa']} "
+        f"{numerics['numerics_version']}, {numerics['host_isa']} "
         "(docs/protocol.md).",
         "",
         "How to read it: docs/guide.md. Normalized score 0 = a uniformly random policy, 1 = the "
