@@ -41,7 +41,7 @@ def full_memory(capacity: int, key: jax.Array) -> core.MemoryState:
     """A full KDE memory of uniform points, densities computed exactly (float64)."""
     items = random_experiences(key, capacity)
     mem = core.init(RETENTION, capacity, STATE_DIM, ACTION_DIM)
-    features = RETENTION.features(items.state, items.action).T
+    features = RETENTION.features(items.state, items.action).T.astype(mem.aux.features.dtype)
     mem = mem._replace(
         storage=items,
         size=jnp.asarray(capacity, jnp.int32),

@@ -241,29 +241,35 @@ def drifting_stream(count: int, seed: int = 0) -> Experience:
 KDE5 = KDE(low=(-1.0,) * 5, high=(1.0,) * 5, C=10.0)
 
 
-def test_kde_slots_equal_naive_eq7_on_20000_inserts_at_n_1000():
+def test_kde_slots_agree_with_float64_eq7_on_20000_inserts_at_n_1000():
+    """The library's slot (float32 kernel rows, float64 sums) against eq. 7 evaluated in full
+    in float64 on the same contents before every insert: docs/protocol.md's bound, at most 1e-4
+    of the inserts choosing another slot, each a near-tie (relative density gap <= 1e-5)."""
     capacity, inserts = 1000, 20_000
     stream = drifting_stream(inserts)
     with jax.enable_x64(True):
         mem = core.init(KDE5, capacity, 2, 3)
         mem, slots = jax.jit(functools.partial(core.add, KDE5))(mem, stream, jax.random.key(0))
     slots = np.asarray(slots)
-    # Reference: eq. 7's sums evaluated in full (all N² terms) before every insert. The kernel
-    # matrix is cached, each entry computed once in float64 from the stored float32 values.
+    # The kernel matrix is cached, each entry computed once in float64 from the stored float32
+    # values; the reference writes the library's slot, so both always hold the same contents.
     x = np.concatenate([np.asarray(stream.state), np.asarray(stream.action)], 1).astype(np.float64)
     c_d = 2.0 / KDE5.C
     stored = x[:capacity].copy()
     gram = np.exp(-(((stored[:, None] - stored[None]) ** 2) / c_d).sum(-1))
     np.testing.assert_array_equal(slots[:capacity], np.arange(capacity))
-    mismatches = 0
+    gaps = []
     for t in range(capacity, inserts):
-        expected = int(np.argmax(gram.sum(axis=1)))
-        mismatches += expected != slots[t]
-        stored[expected] = x[t]
+        sums = gram.sum(axis=1)
+        chosen = int(slots[t])
+        if sums[chosen] != sums.max():
+            gaps.append((sums.max() - sums[chosen]) / sums.max())
+        stored[chosen] = x[t]
         row = np.exp(-(((stored - x[t]) ** 2) / c_d).sum(-1))
-        gram[expected, :] = row
-        gram[:, expected] = row
-    assert mismatches == 0
+        gram[chosen, :] = row
+        gram[:, chosen] = row
+    assert len(gaps) <= 1e-4 * (inserts - capacity), gaps
+    assert max(gaps, default=0.0) <= 1e-5, gaps
     # The slots really moved around (not a degenerate always-the-same choice).
     assert len(np.unique(slots[capacity:])) > 500
 
@@ -299,8 +305,8 @@ def test_kde_densities_of_a_partly_filled_memory_are_eq7_over_what_it_holds(fill
         densities = np.asarray(retention.densities(mem))
         exact = np.asarray(retention.exact_kernel_sums(mem))
     np.testing.assert_allclose(
-        densities[:filled_slots], naive_eq7_densities(np.array(stored), retention), rtol=1e-12
-    )
+        densities[:filled_slots], naive_eq7_densities(np.array(stored), retention), rtol=1e-6
+    )  # float32 kernel rows: within ~1e-7 of float64 eq. 7
     np.testing.assert_array_equal(densities[filled_slots:], 0.0)
     np.testing.assert_allclose(exact, np.asarray(mem.aux.kernel_sums), rtol=1e-12)
     if filled_slots == 1:

@@ -64,7 +64,8 @@ def test_kde_densities_match_eq7():
     x = np.concatenate([mem.states, mem.actions], axis=1).astype(np.float64)
     z = 2 * (x - np.array(LOW)) / (np.array(HIGH) - np.array(LOW)) - 1
     expected = np.exp(-(((z[:, None] - z[None]) ** 2) / (2 / 10.0)).sum(-1)).mean(1)
-    np.testing.assert_allclose(mem.densities, expected, rtol=1e-12)
+    # float32 kernel rows (numerics version 2): each density within ~1e-7 of float64 eq. 7
+    np.testing.assert_allclose(mem.densities, expected, rtol=1e-6)
     with pytest.raises(ValueError, match="only for a retention policy that keeps them"):
         _ = filled(FIFO()).densities
 

@@ -93,8 +93,9 @@ class KDEAux(NamedTuple):
     """KDE retention state.
 
     Attributes:
-        features: normalized state-action vectors, feature-major, shape (D, capacity). The
-            feature-major layout keeps each kernel row a sweep over contiguous arrays.
+        features: normalized state-action vectors, feature-major, shape (D, capacity), in
+            :data:`KERNEL_DTYPE` (float32). The feature-major layout keeps each kernel row a
+            sweep over contiguous arrays.
         kernel_sums: Σ_j k(x_i, x_j) over the filled slots j (j = i included), shape
             (capacity,); eq. 7's density is this divided by the memory size.
     """
@@ -111,6 +112,13 @@ KERNEL_ROWS_PER_BATCH_ROW = 500
 def density_dtype() -> jnp.dtype:
     """float64 when JAX's x64 mode is on (where the library runs memories), else float32."""
     return jax.dtypes.canonicalize_dtype(jnp.float64)
+
+
+#: The dtype of KDE's stored features and of its kernel rows. float32 rows run twice as many
+#: lanes per vector and a cheaper exp than float64; the running sums stay in
+#: :func:`density_dtype` (numerics version 2; docs/numerics/ has the slot agreement with a
+#: float64 reference).
+KERNEL_DTYPE = jnp.float32
 
 
 def kernel_row(features: Array, x: Array, C: float) -> Array:
@@ -138,10 +146,12 @@ def incremental_kernel_sums(
     slots = jnp.arange(features.shape[1])
     valid = slots < size
     overwrites = slot < size  # false while filling: slot is the next free one
-    k_old = jnp.where(valid & overwrites, kernel_row(features, features[:, slot], C), 0.0)
+    dtype = sums.dtype
+    k_old = kernel_row(features, features[:, slot], C).astype(dtype)
+    k_old = jnp.where(valid & overwrites, k_old, 0.0)
     valid_after = valid | (slots == slot)
     # k(x_j, x_new) over the contents after the write: only column `slot` changes, to 1.
-    k_new = jnp.where(slots == slot, 1.0, kernel_row(features, x_new, C))
+    k_new = jnp.where(slots == slot, 1.0, kernel_row(features, x_new, C).astype(dtype))
     k_new = jnp.where(valid_after, k_new, 0.0)
     # A scatter into the freshly computed sums: XLA's CPU backend runs the element-wise pass
     # vectorized and writes one value (a dynamic-update-slice fused with its operand runs as a
@@ -154,8 +164,11 @@ def exact_kernel_sums(features: Array, valid: Array, C: float) -> Array:
     """Σ_j k(x_i, x_j) over the ``valid`` (N,) slots, from scratch, O(N²·D); 0 where not
     valid. ``features``: normalized, (D, N). Returns (N,)."""
 
+    dtype = density_dtype()
+
     def one(i: Array) -> Array:
-        return jnp.sum(jnp.where(valid, kernel_row(features, features[:, i], C), 0.0))
+        row = kernel_row(features, features[:, i], C).astype(dtype)
+        return jnp.sum(jnp.where(valid, row, 0.0))
 
     return jnp.where(valid, jax.lax.map(one, jnp.arange(features.shape[1])), 0.0)
 
@@ -225,8 +238,10 @@ class KDE(RetentionPolicy):
                 f"KDE has {self.dim} bounds but the memory has state_dim + action_dim = "
                 f"{state_dim} + {action_dim} = {state_dim + action_dim}"
             )
-        dtype = density_dtype()
-        return KDEAux(jnp.zeros((self.dim, capacity), dtype), jnp.zeros((capacity,), dtype))
+        return KDEAux(
+            jnp.zeros((self.dim, capacity), KERNEL_DTYPE),
+            jnp.zeros((capacity,), density_dtype()),
+        )
 
     def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
         # Only a full memory's choice is used (see core.add_one): every slot is filled, so
