@@ -9,9 +9,15 @@ N = 1e3, 1e4, 1e5 for:
   (both compiled with ``core.WRITE_COMPILER_OPTIONS``, as the library compiles its writes, and
   again with XLA's default options, in the same run;)
   * a naive insert that re-evaluates eq. 7 from scratch (all N² kernel terms) each time,
-    and the speed-up of the incremental one over it.
+    and the speed-up of the incremental one over it;
+  * numerics version 2 (float32 kernel rows) against version 1 (float64 kernel rows, the same
+    code with ``retention.KERNEL_DTYPE`` set back), one memory and ``memories`` vmapped, timed
+    interleaved in this process, and the ratio;
+  * with ``--agreement``, how often the float32 rows choose another slot than float64 eq. 7
+    on a drifting stream (:func:`retain.memory.precision.slot_agreement`).
 
     .venv/bin/python benchmarks/memory.py [--sizes 1000 10000 100000] [--memories 30]
+        [--agreement]
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from retain.memory import core
+from retain.memory import core, precision, retention
 from retain.memory.replay import ReplayMemory
 from retain.memory.retention import KDE
 
@@ -136,10 +142,58 @@ def bench_size(capacity: int, memories: int, seed: int = 0) -> dict[str, float]:
     return results
 
 
+def versions_side_by_side(capacity: int, memories: int, rounds: int = 5) -> dict[str, float]:
+    """Inserts/s of numerics version 2 (float32 kernel rows) and version 1 (float64 rows),
+    one memory and ``memories`` vmapped, best of ``rounds`` interleaved calls each."""
+    key = jax.random.key(1)
+    inserts = int(np.clip(2e6 / capacity, 20, 2000))
+    stream = random_experiences(key, inserts)
+    streams = jax.vmap(random_experiences, in_axes=(0, None))(
+        jax.random.split(key, memories), inserts
+    )
+    keys = jax.random.split(key, memories)
+    options = core.WRITE_COMPILER_OPTIONS
+    calls = {}
+    kept = retention.KERNEL_DTYPE
+    try:
+        for version, dtype in ((2, jnp.float32), (1, jnp.float64)):
+            retention.KERNEL_DTYPE = dtype  # read when the memory is built and traced
+            mem = full_memory(capacity, key)
+            batched = jax.tree_util.tree_map(
+                lambda x: jnp.broadcast_to(x, (memories, *x.shape)), mem
+            )
+            one = jax.jit(functools.partial(core.add, RETENTION), compiler_options=options)
+            many = jax.jit(
+                jax.vmap(functools.partial(core.add, RETENTION)), compiler_options=options
+            )
+            calls[f"v{version}, 1 memory"] = (
+                one.lower(mem, stream, key).compile(),
+                (mem, stream, key),
+                inserts,
+            )
+            calls[f"v{version}, {memories} memories"] = (
+                many.lower(batched, streams, keys).compile(),
+                (batched, streams, keys),
+                memories * inserts,
+            )
+    finally:
+        retention.KERNEL_DTYPE = kept
+    best = dict.fromkeys(calls, float("inf"))
+    for fn, args, _ in calls.values():
+        jax.block_until_ready(fn(*args))
+    for _ in range(rounds):
+        for name, (fn, args, _) in calls.items():
+            began = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            best[name] = min(best[name], time.perf_counter() - began)
+    return {name: count / best[name] for name, (_, _, count) in calls.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1_000, 10_000, 100_000])
     parser.add_argument("--memories", type=int, default=30)
+    parser.add_argument("--agreement", action="store_true", help="also measure slot agreement")
     args = parser.parse_args()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, float64 densities (x64 mode)")
     with jax.enable_x64(True):
@@ -156,6 +210,25 @@ def main() -> None:
                 "facade ReplayMemory.add",
             ):
                 print(f"  speed-up of {name} over naive: {results[name] / naive:,.0f}x")
+            side = versions_side_by_side(capacity, args.memories)
+            print("  numerics v2 (float32 kernel rows) vs v1 (float64), interleaved:")
+            for name, rate in side.items():
+                print(f"    {name:<34}{rate:>14,.1f} inserts/s")
+            for what in ("1 memory", f"{args.memories} memories"):
+                ratio = side[f"v2, {what}"] / side[f"v1, {what}"]
+                print(f"    v2 / v1, {what}: {ratio:.2f}x")
+        if args.agreement:
+            print("\nslot agreement, float32 kernel rows vs float64 eq. 7 (drifting stream):")
+            for capacity, count in ((2_000, 200_000), (100_000, 105_000)):
+                stream = precision.drifting_stream(jax.random.key(0), count)
+                began = time.perf_counter()
+                found = precision.slot_agreement(stream, capacity)
+                print(
+                    f"  N = {capacity:,}, {found.inserts:,} inserts: {found.disagreements} "
+                    f"differ (rate {found.rate:.1e}), largest relative density gap "
+                    f"{found.max_relative_gap:.1e}, largest relative sum error "
+                    f"{found.max_sum_error:.1e} ({time.perf_counter() - began:.0f} s)"
+                )
 
 
 if __name__ == "__main__":

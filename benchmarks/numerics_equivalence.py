@@ -33,11 +33,14 @@ from pathlib import Path
 
 SIDE_SCRIPT = r"""
 import dataclasses, json, sys, time
-from retain.experiments import figures, sweep
-trials, out, workers, scale = int(sys.argv[1]), sys.argv[2], int(sys.argv[3]), sys.argv[4]
+from pathlib import Path
+from retain.experiments import figures, jobs, sweep
+trials, out, workers, scale = int(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+names = set(sys.argv[5].split(","))
 figures.SCALE_SPECS[scale] = dataclasses.replace(figures.SCALE_SPECS[scale], trials=trials)
 began = time.perf_counter()
-sweep.execute("all", scale, out, workers=workers, progress=True)
+chosen = [j for j in jobs.plan("all", scale) if j.run.name in names]
+sweep.execute_jobs(chosen, out, workers=workers, side=sweep.reference_tasks(chosen, out, 0))
 from retain.numerics import NUMERICS_VERSION, fingerprint_id
 print(json.dumps({"seconds": time.perf_counter() - began, "version": NUMERICS_VERSION,
                   "fingerprint": fingerprint_id()}))
@@ -60,8 +63,10 @@ def source_tree(revision: str, into: Path) -> Path:
     return src
 
 
-def run_side(revision: str, out: Path, trials: int, workers: int, scale: str) -> dict:
-    """Train every quick configuration with ``revision``'s code; returns its timing record."""
+def run_side(
+    revision: str, out: Path, trials: int, workers: int, scale: str, names: list[str]
+) -> dict:
+    """Train the configurations ``names`` with ``revision``'s code; returns its timing record."""
     record_path = out / "side.json"
     if record_path.is_file():
         return json.loads(record_path.read_text())
@@ -75,6 +80,7 @@ def run_side(revision: str, out: Path, trials: int, workers: int, scale: str) ->
         str(out / "sweep"),
         str(workers),
         scale,
+        ",".join(names),
     ]
     printed = subprocess.run(command, env=env, check=True, stdout=subprocess.PIPE, text=True)
     record = json.loads(printed.stdout.strip().splitlines()[-1])
@@ -88,8 +94,9 @@ def run_side(revision: str, out: Path, trials: int, workers: int, scale: str) ->
     return record
 
 
-def compare(old: Path, new: Path, trials: int, scale: str) -> dict:
-    """Final means, intervals, claims and times of both sides (read with this checkout)."""
+def compare(out: Path, trials: int, scale: str, compared: list[str], shared: list[str]) -> dict:
+    """Final means, intervals, claims and times of both sides (read with this checkout); the
+    ``shared`` configurations, trained once, count on both sides."""
     from retain.engine.results import read_result
     from retain.experiments import figures, stats
     from retain.experiments.jobs import collect
@@ -101,9 +108,12 @@ def compare(old: Path, new: Path, trials: int, scale: str) -> dict:
         for r in figures.runs(figure, scale):
             named.setdefault(r.name, r)
     rows, results = [], {"old": {}, "new": {}}
-    for name, r in named.items():
+    for name in shared:
+        results["old"][name] = results["new"][name] = collect(named[name], out / "shared/sweep")
+    for name in compared:
+        r = named[name]
         row = {"name": name, "label": r.label}
-        for side, root in (("old", old), ("new", new)):
+        for side, root in (("old", out / "old"), ("new", out / "new")):
             result = collect(r, root / "sweep")
             results[side][name] = result
             folder = root / "sweep" / "runs" / name
@@ -118,7 +128,7 @@ def compare(old: Path, new: Path, trials: int, scale: str) -> dict:
             row[f"{measure}_within"] = bool(abs(b - a) < min(ha, hb))
         rows.append(row)
     verdicts = []
-    old_claims = {c.key: c for c in claims(results["old"])}
+    old_claims = {c.key: c for c in claims(results["old"])}  # those whose runs are all here
     for c in claims(results["new"]):
         o = old_claims[c.key]
         verdicts.append(
@@ -133,7 +143,9 @@ def compare(old: Path, new: Path, trials: int, scale: str) -> dict:
     return {"rows": rows, "claims": verdicts}
 
 
-def render(old_side: dict, new_side: dict, found: dict, trials: int) -> str:
+def render(
+    old_side: dict, new_side: dict, found: dict, trials: int, shared: list[str], why: str
+) -> str:
     """The report's markdown."""
     lines = [
         f"# Numerics version {new_side['version']}: the equivalence check",
@@ -141,10 +153,18 @@ def render(old_side: dict, new_side: dict, found: dict, trials: int) -> str:
         f"Old: numerics version {old_side['version']} (commit {old_side['commit']}); new: "
         f"version {new_side['version']} (commit {new_side['commit']}). Same machine "
         f"(`{new_side['fingerprint']}`), back to back, the compile cache off on both sides. "
-        f"All nine paper configurations at quick scale with {trials} trials "
+        f"The paper's configurations at quick scale with {trials} trials "
         "(300 episodes, ε decayed to 0.05 by episode 225; the same seed, so the same trial "
         "keys). Written by `benchmarks/numerics_equivalence.py`.",
         "",
+    ]
+    if shared:
+        lines += [
+            f"Trained once, with the new code, and counted on both sides: {', '.join(shared)}. "
+            + why,
+            "",
+        ]
+    lines += [
         "## Verdict",
         "",
     ]
@@ -205,15 +225,30 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=30)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--scale", default="quick", help="quick; smoke tries the script out")
+    parser.add_argument(
+        "--compare",
+        default="fifo,hypothetical-a0.5,hypothetical-a1,fig4-passive,tde,dual-b0.25,dual-b0.5,"
+        "dual-b0.75,fifo-4000",
+        help="configurations trained on both sides (default: all nine)",
+    )
+    parser.add_argument(
+        "--shared", default="", help="configurations trained once (new code), for the claims"
+    )
+    parser.add_argument("--why", default="", help="why the shared ones need no comparison")
     args = parser.parse_args()
+    compared = [n for n in args.compare.split(",") if n]
+    shared = [n for n in args.shared.split(",") if n]
     sides = {}
-    for side, revision in (("old", args.old), ("new", args.new)):
+    plan = [("old", args.old, compared), ("new", args.new, compared)]
+    for side, revision, names in plan + ([("shared", args.new, shared)] if shared else []):
         began = time.perf_counter()
-        print(f"{side}: {revision}", flush=True)
-        sides[side] = run_side(revision, args.out / side, args.trials, args.workers, args.scale)
+        print(f"{side}: {revision}, {', '.join(names)}", flush=True)
+        sides[side] = run_side(
+            revision, args.out / side, args.trials, args.workers, args.scale, names
+        )
         print(f"{side}: done in {time.perf_counter() - began:.0f} s", flush=True)
-    found = compare(args.out / "old", args.out / "new", args.trials, args.scale)
-    text = render(sides["old"], sides["new"], found, args.trials)
+    found = compare(args.out, args.trials, args.scale, compared, shared)
+    text = render(sides["old"], sides["new"], found, args.trials, shared, args.why)
     print(text)
     if args.report:
         args.report.parent.mkdir(parents=True, exist_ok=True)

@@ -41,6 +41,7 @@ SECTIONS = [
     ("retain.memory.memory_file", "The memory file format: a versioned, checksummed npz."),
     ("retain.memory.policy", "What a retention or sampling policy provides; the registries."),
     ("retain.memory.rank", "Stochastic-rank retention: Expl(α), StochasticTDE(α) (JMLR 2018)."),
+    ("retain.memory.precision", "KDE's float32 kernel rows against float64 eq. 7: slot agreement."),
     ("retain.box", "Box(low, high): the one map between a box and [-1, 1]."),
     ("retain.persist", "Crash-safe files: atomic writes, checked reads, checksums."),
     ("retain.compile_cache", "The persistent cache of compiled programs the CLI uses."),

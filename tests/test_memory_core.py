@@ -722,3 +722,27 @@ def test_a_mixture_passes_training_progress_to_every_sampler():
     default, first = rank.draw(mem, key, 32), rank.draw(mem, key, 32, 0.0)  # draw's own default
     np.testing.assert_array_equal(np.asarray(default[1]), np.asarray(first[1]))
     assert not np.array_equal(np.asarray(default[1]), np.asarray(rank.draw(mem, key, 32, 1.0)[1]))
+
+
+def test_slot_agreement_measures_the_library_and_bounds_its_disagreement():
+    """retain.memory.precision follows the slots a KDE memory chooses (the same code path) and
+    finds them eq. 7's except on near-ties: at most 1e-4 of the inserts, each within 1e-5."""
+    from retain.memory import precision
+
+    capacity, count = 500, 20_500
+    with jax.enable_x64(True):
+        points = precision.drifting_stream(jax.random.key(3), count)
+        found = precision.slot_agreement(points, capacity)
+        library_slots, _, _, _ = precision._compare(jnp.asarray(points), capacity, KDE5.C)
+        stream = core.as_experience(points[:, :2], points[:, 2:], np.zeros(count), points[:, :2])
+        mem = core.init(KDE5, capacity, 2, 3)
+        _, slots = jax.jit(functools.partial(core.add, KDE5))(mem, stream, jax.random.key(0))
+    np.testing.assert_array_equal(np.asarray(slots)[capacity:], np.asarray(library_slots))
+    assert found.inserts == count - capacity
+    assert found.disagreements <= 1e-4 * found.inserts, found
+    assert found.max_relative_gap <= 1e-5, found
+    assert found.max_sum_error < 1e-6, found  # no drift in the running sums
+    with jax.enable_x64(True), pytest.raises(ValueError, match="M > capacity = 500"):
+        precision.slot_agreement(points[:500], capacity)
+    with pytest.raises(ValueError, match="x64 mode"):
+        precision.slot_agreement(points, capacity)

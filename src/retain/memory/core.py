@@ -8,7 +8,8 @@
 ``retention`` and ``sampler`` are static (hashable) configuration: close over them or mark them
 static in ``jax.jit``. Values are not validated here (that cannot raise inside ``jit``); the
 imperative :class:`~retain.memory.replay.ReplayMemory` validates everything before it calls these.
-Run KDE memories in x64 mode (``with jax.enable_x64(True)``) for exact float64 densities.
+Run KDE memories in x64 mode (``with jax.enable_x64(True)``) for float64 density sums (its
+kernel rows are float32 either way; :mod:`retain.memory.precision`).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ MAX_CAPACITY = 2**31 - 1
 #: XLA options for a compiled program that writes memories (``jax.jit(...,
 #: compiler_options=WRITE_COMPILER_OPTIONS)``), as the imperative facade and the training
 #: engine compile theirs. A write is long element-wise sweeps over the slots (a KDE insert's
-#: two float64 kernel rows), which 512-bit vectors run faster with the same bits, where the CPU
+#: two kernel rows), which 512-bit vectors run faster with the same bits, where the CPU
 #: has them (AVX-512). It is no general switch: in a program of float32 reductions (network
 #: updates) it changed the rounding. docs/benchmarks.md has both measurements.
 WRITE_COMPILER_OPTIONS: dict[str, int] = {"xla_cpu_prefer_vector_width": 512}

@@ -82,12 +82,10 @@ def _compare(points: jax.Array, capacity: int, C: float) -> tuple[jax.Array, ...
         sums64 = incremental_kernel_sums(features64, x, slot, size, sums64, C)
         features32 = features32.at[:, slot].set(x32)
         features64 = features64.at[:, slot].set(x)
-        return (features32, sums32, features64, sums64), (slot != reference, gap, error)
+        return (features32, sums32, features64, sums64), (slot, slot != reference, gap, error)
 
-    _, (differs, gaps, errors) = jax.lax.scan(
-        insert, (features32, sums32, first, sums64), points[capacity:]
-    )
-    return differs, gaps, errors
+    _, per_insert = jax.lax.scan(insert, (features32, sums32, first, sums64), points[capacity:])
+    return per_insert
 
 
 def slot_agreement(points: np.ndarray, capacity: int, C: float = 10.0) -> SlotAgreement:
@@ -107,7 +105,9 @@ def slot_agreement(points: np.ndarray, capacity: int, C: float = 10.0) -> SlotAg
         raise ValueError(
             f"points must have shape (M, D) with M > capacity = {capacity}, got {points.shape}"
         )
-    differs, gaps, errors = jax.device_get(_compare(jnp.asarray(points), int(capacity), float(C)))
+    _, differs, gaps, errors = jax.device_get(
+        _compare(jnp.asarray(points), int(capacity), float(C))
+    )
     return SlotAgreement(
         inserts=int(differs.size),
         disagreements=int(differs.sum()),

@@ -182,10 +182,14 @@ class KDE(RetentionPolicy):
     each dimension's range [low_d, high_d] mapped to [-1, 1], so |d| = 2 and C_d = 2 / C.
 
     The densities are maintained incrementally, O(N·D) per insert: when x_new replaces x_old,
-    every stored density loses k(·, x_old) and gains k(·, x_new). With float64 densities (x64
-    mode, which :class:`~retain.memory.replay.ReplayMemory` and the engine use) they stay exact
-    to ~1e-13 relative, so the chosen slots equal a naive evaluation of eq. 7. In float32 code,
-    call :func:`resync` now and then (e.g. once per episode) to recompute them exactly.
+    every stored density loses k(·, x_old) and gains k(·, x_new). The features and kernel rows
+    are float32 (:data:`KERNEL_DTYPE`) and the sums float64 (x64 mode, which
+    :class:`~retain.memory.replay.ReplayMemory` and the engine use): a pair's kernel value is
+    the same float32 number when it is added and when it is removed, so the sums do not drift,
+    and they stay within ~2e-7 relative of float64 eq. 7. The chosen slot is eq. 7's except on
+    near-ties (measured by :func:`retain.memory.precision.slot_agreement`: 1 of 5,000 inserts
+    at N = 1e5, a relative density gap of 5e-9; none in 198,000 at N = 2,000). In float32 code
+    (no x64), call :func:`resync` now and then (e.g. once per episode) to recompute them.
 
     Args:
         C: kernel constant; the kernel's standard deviation is 1/sqrt(C) in normalized units.
@@ -255,7 +259,7 @@ class KDE(RetentionPolicy):
         # The column write must follow every read of the old features. Making the written value
         # depend on the new sums (x + 0 * s, exact for finite s) tells XLA so; otherwise it
         # copies the whole (D, N) feature array each insert to be safe.
-        x_new = x_new + 0.0 * sums[0]
+        x_new = x_new + (0.0 * sums[0]).astype(x_new.dtype)
         # KDE always writes (``write`` is always true), so no O(N) select on it is needed.
         return KDEAux(set_index(features, slot, x_new, axis=1), sums)
 
