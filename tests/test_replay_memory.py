@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -331,3 +333,21 @@ def test_a_functional_step_on_the_memory_state_is_kept_and_a_foreign_state_refus
     with pytest.raises(ValueError, match="size 4 with 3 offers does not fit"):
         memory.replace_state(mem._replace(size=mem.size + 1))
     assert_same_snapshot(before, memory_snapshot(memory))
+
+
+def test_a_kde_memory_saved_under_numerics_version_1_loads():
+    """tests/data/memory-files/kde-numerics-v1.npz: 64 slots after 100 uniform inserts, saved
+    by numerics version 1 (float64 features). It loads with float32 features (the float64 ones
+    rounded) and its densities, and it keeps choosing eq. 7's slots."""
+    path = Path(__file__).parent / "data" / "memory-files" / "kde-numerics-v1.npz"
+    mem = ReplayMemory.load(path)
+    features = np.asarray(mem.memory_state.aux.features)
+    assert features.dtype == np.float32 and len(mem) == 64
+    x = np.concatenate([mem.states, mem.actions], axis=1).astype(np.float64)
+    low, high = np.array(mem.retention.low), np.array(mem.retention.high)  # [-1, 1]^5
+    z = 2 * (x - low) / (high - low) - 1
+    np.testing.assert_array_equal(features, z.T.astype(np.float32))
+    eq7 = np.exp(-(((z[:, None] - z[None]) ** 2) / (2 / 10.0)).sum(-1)).mean(1)
+    np.testing.assert_allclose(mem.densities, eq7, rtol=1e-6)
+    state, action = np.full(2, 0.1), np.full(3, -0.2)
+    assert mem.add(state, action, 0.0, state, False) == int(np.argmax(eq7))

@@ -35,6 +35,7 @@ from retain.memory.policy import (
 )
 from retain.memory.retention import (
     FIFO,
+    KDE,
     retention_from_dict,
     retention_to_dict,
 )
@@ -494,6 +495,17 @@ class ReplayMemory:
         if "replays" not in arrays and "td_error" in arrays:
             # written before memories counted replays: none counted
             arrays["replays"] = np.zeros_like(template["replays"])
+        features = arrays.get("aux.0")
+        if (
+            isinstance(memory.retention, KDE)
+            and features is not None
+            and features.dtype == np.float64
+            and template["aux.0"].dtype == np.float32
+        ):
+            # written before numerics version 2 (float64 features): the float32 features are
+            # the float64 ones rounded, as fresh inserts compute them; the float64 sums are
+            # kept (their float64 kernel terms leave a ~1e-7 relative residual as they go)
+            arrays["aux.0"] = arrays["aux.0"].astype(template["aux.0"].dtype)
         if set(template) != set(arrays) or any(
             template[k].shape != arrays[k].shape or template[k].dtype != arrays[k].dtype
             for k in template
