@@ -97,7 +97,6 @@ def run_side(
 def compare(out: Path, trials: int, scale: str, compared: list[str], shared: list[str]) -> dict:
     """Final means, intervals, claims and times of both sides (read with this checkout); the
     ``shared`` configurations, trained once, count on both sides."""
-    from retain.engine.results import read_result
     from retain.experiments import figures, stats
     from retain.experiments.jobs import collect
     from retain.experiments.report import claims
@@ -116,10 +115,7 @@ def compare(out: Path, trials: int, scale: str, compared: list[str], shared: lis
         for side, root in (("old", out / "old"), ("new", out / "new")):
             result = collect(r, root / "sweep")
             results[side][name] = result
-            folder = root / "sweep" / "runs" / name
-            row[f"{side}_seconds"] = sum(
-                read_result(p).seconds for p in folder.glob("trials-*") if p.is_dir()
-            )
+            row[f"{side}_seconds"] = result.seconds  # its jobs' seconds, summed
             for measure in ("task", "generalization"):
                 mean, half = stats.mean_ci(stats.final(getattr(result, measure)))
                 row[f"{side}_{measure}"] = (mean, half)
