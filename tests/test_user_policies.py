@@ -68,7 +68,9 @@ def test_a_slot_outside_the_memory_is_refused_naming_the_policy_and_changes_noth
     offer(mem, -1.0), offer(mem, -2.0)  # filling: the next free slot, select not used
     before = memory_snapshot(mem)
     with pytest.raises(
-        ValueError, match=r"SlotNinetyNine \('slot-99'.*selected slot 99 of a 2-slot"
+        ValueError,
+        match=r"SlotNinetyNine \('slot-99', module (tests\.)?test_user_policies\) selected "
+        r"slot 99 of a 2-slot",
     ):
         offer(mem, -3.0)
     assert_same_snapshot(memory_snapshot(mem), before)
@@ -76,6 +78,25 @@ def test_a_slot_outside_the_memory_is_refused_naming_the_policy_and_changes_noth
         mem.add_batch(np.zeros((3, 2)), np.zeros((3, 3)), np.zeros(3), np.zeros((3, 2)))
     assert_same_snapshot(memory_snapshot(mem), before)
     assert sorted(mem.rewards) == [-2.0, -1.0]
+
+
+@dataclasses.dataclass(frozen=True)
+class NamelessSlotNinetyNine(RetentionPolicy):
+    """SlotNinetyNine without a ``name`` (never registered): named by its class."""
+
+    def select(self, mem, item, key):
+        return jnp.asarray(99, jnp.int32), jnp.asarray(True)
+
+
+def test_a_policy_without_a_name_is_named_by_its_class_and_module():
+    mem = ReplayMemory(2, 2, 3, retention=NamelessSlotNinetyNine(), seed=0)
+    offer(mem, -1.0), offer(mem, -2.0)
+    with pytest.raises(
+        ValueError,
+        match=r"policy NamelessSlotNinetyNine \('NamelessSlotNinetyNine', module "
+        r"(tests\.)?test_user_policies\) selected slot 99",
+    ):
+        offer(mem, -3.0)
 
 
 def test_the_engines_debug_mode_catches_a_slot_outside_the_memory(monkeypatch):

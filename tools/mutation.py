@@ -34,6 +34,8 @@ LEFT_OUT = ("__post_init__", "retention_to_dict", "retention_from_dict", "to_dic
 #: mutmut's result codes, as its own ``mutmut results`` names them.
 STATUS = {0: "survived", 1: "killed", 3: "killed", 33: "no tests", 5: "no tests", 36: "timeout"}
 STATUS.update({24: "timeout", -24: "timeout", 152: "timeout", 255: "timeout", -11: "crashed"})
+#: The suffix of the copy of mutmut's result file kept aside, and how often it is taken.
+KEPT, KEEP_EVERY_S = ".kept", 20.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +72,15 @@ USER_POLICY_TESTS = (
 #: test_engine.py is left out: its whole-run comparisons took minutes per surviving mutant
 #: (2 mutants in 4 minutes, measured), and the reference tests check the same update.
 LEARNER_TESTS = ("tests/test_ddpg_reference.py", "tests/test_learning.py")
+#: TD3's and SAC's: their reference updates and action paths (test_agents.py, without the two
+#: whole-run comparisons: a minute per mutant) and the learning check.
+AGENT_TESTS = (
+    "tests/test_agents.py",
+    "tests/test_learning.py",
+    "--deselect=tests/test_agents.py::"
+    "test_the_staged_driver_runs_the_single_programs_algorithm_for_every_agent",
+    "--deselect=tests/test_agents.py::test_agents_learn_differently_and_reproduce_from_the_seed",
+)
 #: training.py's rollout and update, not its set-up, stage plumbing or the pure API's wrappers
 ROLLOUT_AND_UPDATE = ("policy", "saturation", "evaluate", "rollout", "_rollout", "normalized")
 ROLLOUT_AND_UPDATE += ("act", "learn", "_learn", "update")
@@ -79,6 +90,8 @@ GROUPS = (
     Group("sampling", "src/retain/memory/sampling.py", MEMORY_TESTS),
     Group("core", "src/retain/memory/core.py", (*MEMORY_TESTS, *USER_POLICY_TESTS)),
     Group("ddpg", "src/retain/agents/ddpg.py", LEARNER_TESTS),
+    Group("td3", "src/retain/agents/td3.py", AGENT_TESTS),
+    Group("sac", "src/retain/agents/sac.py", AGENT_TESTS),
     Group(
         "training",
         "src/retain/engine/training.py",
@@ -169,11 +182,45 @@ def _mutant_names(group: Group, work: Path) -> list[str]:
     return [f"{group.module}.{n}" for n in names if n.rsplit("__mutmut_", 1)[0] in wanted]
 
 
+def _meta(group: Group, work: Path) -> Path:
+    """mutmut's result file for ``group`` (it rewrites it in place as mutants finish)."""
+    return work / "mutants" / f"{group.source}.meta"
+
+
+def _read_meta(path: Path) -> dict[str, int | None] | None:
+    """The results in a mutmut result file, or None if it is missing, empty or cut short."""
+    try:
+        return json.loads(path.read_text())["exit_code_by_key"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def _results(group: Group, work: Path) -> dict[str, int | None]:
-    meta = work / "mutants" / f"{group.source}.meta"
+    """Each mutant's exit code, from mutmut's result file or, where a stopped pass left that
+    file empty or cut short (mutmut writes it in place), from its last good copy."""
+    meta = _meta(group, work)
     if not meta.exists():
         return {}
-    return json.loads(meta.read_text())["exit_code_by_key"]
+    found = _read_meta(meta)
+    if found is None:
+        kept = _read_meta(meta.with_name(meta.name + KEPT))
+        print(
+            f"{group.name}: {meta} is unreadable (a pass stopped while mutmut wrote it); "
+            + (f"using its last good copy ({len(kept)} results)" if kept else "no good copy"),
+            file=sys.stderr,
+        )
+        return kept or {}
+    return found
+
+
+def _keep_meta(group: Group, work: Path) -> None:
+    """Copy mutmut's result file aside (atomically) if it reads back whole."""
+    meta = _meta(group, work)
+    if meta.exists() and _read_meta(meta) is not None:
+        kept = meta.with_name(meta.name + KEPT)
+        staging = kept.with_name(kept.name + ".tmp")
+        shutil.copyfile(meta, staging)
+        os.replace(staging, kept)
 
 
 def run_group(group: Group, workers: int) -> None:
@@ -186,13 +233,26 @@ def run_group(group: Group, workers: int) -> None:
     if not pending:
         return
     _sync_unmutated(group, work)
+    meta = _meta(group, work)
+    if meta.exists() and _read_meta(meta) is None:  # mutmut would stop on it: start from the copy
+        kept = meta.with_name(meta.name + KEPT)
+        if _read_meta(kept) is not None:
+            shutil.copyfile(kept, meta)
+        else:
+            meta.unlink()
     env = dict(os.environ, RETAIN_COMPILE_CACHE=str(WORK / "jax"))
-    subprocess.run(
-        [str(MUTMUT), "run", "--max-children", str(workers), *pending],
-        cwd=work,
-        env=env,
-        check=False,
+    # mutmut rewrites its result file in place as mutants finish, so a pass stopped during a
+    # write leaves it empty: a good copy is kept aside as the pass goes (see _results)
+    process = subprocess.Popen(
+        [str(MUTMUT), "run", "--max-children", str(workers), *pending], cwd=work, env=env
     )
+    try:
+        while process.poll() is None:
+            _keep_meta(group, work)
+            time.sleep(KEEP_EVERY_S)
+    finally:
+        process.wait()
+        _keep_meta(group, work)
 
 
 def summary(groups: tuple[Group, ...]) -> list[dict]:
