@@ -13,6 +13,9 @@ N = 1e3, 1e4, 1e5 for:
   * numerics version 2 (float32 kernel rows) against version 1 (float64 kernel rows, the same
     code with ``retention.KERNEL_DTYPE`` set back), one memory and ``memories`` vmapped, timed
     interleaved in this process, and the ratio;
+  * the same for both kernel rows of an insert computed in one sweep over the features (a
+    lever, not the library's code) against one sweep per row (the library's; the same bits,
+    checked);
   * with ``--agreement``, how often the float32 rows choose another slot than float64 eq. 7
     on a drifting stream (:func:`retain.memory.precision.slot_agreement`).
 
@@ -70,7 +73,7 @@ def naive_insert(mem: core.MemoryState, item: core.Experience) -> core.MemorySta
     slot = jnp.argmax(sums).astype(jnp.int32)
     x = RETENTION.features(item.state, item.action)
     storage = jax.tree_util.tree_map(lambda b, v: b.at[slot].set(v), mem.storage, item)
-    features = mem.aux.features.at[:, slot].set(x)
+    features = mem.aux.features.at[:, slot].set(x.astype(mem.aux.features.dtype))
     return mem._replace(storage=storage, aux=mem.aux._replace(features=features, kernel_sums=sums))
 
 
@@ -142,9 +145,40 @@ def bench_size(capacity: int, memories: int, seed: int = 0) -> dict[str, float]:
     return results
 
 
-def versions_side_by_side(capacity: int, memories: int, rounds: int = 5) -> dict[str, float]:
-    """Inserts/s of numerics version 2 (float32 kernel rows) and version 1 (float64 rows),
-    one memory and ``memories`` vmapped, best of ``rounds`` interleaved calls each."""
+def one_sweep_kernel_sums(
+    features: jax.Array, x_new: jax.Array, slot: jax.Array, size: jax.Array, sums: jax.Array, C
+) -> jax.Array:
+    """``retention.incremental_kernel_sums`` with both kernel rows (the overwritten vector's and
+    the new one's) computed in one sweep over the features, as a (2, N) array, instead of one
+    sweep per row. The same bits (checked when timed); a lever measured and not kept
+    (docs/benchmarks.md)."""
+    slots = jnp.arange(features.shape[1])
+    valid, overwrites = slots < size, slot < size
+    points = jnp.stack([features[:, slot], x_new])  # (2, D)
+    squared = jnp.zeros((2, features.shape[1]), features.dtype)
+    for d in range(features.shape[0]):
+        squared = squared + (features[d][None, :] - points[:, d][:, None]) ** 2
+    rows = jnp.exp(-0.5 * C * squared).astype(sums.dtype)
+    k_old = jnp.where(valid & overwrites, rows[0], 0.0)
+    k_new = jnp.where(valid | (slots == slot), jnp.where(slots == slot, 1.0, rows[1]), 0.0)
+    return (sums - k_old + k_new).at[slot].set(jnp.sum(k_new), mode="promise_in_bounds")
+
+
+#: Variants timed side by side: the retention module's attributes set while each is built and
+#: traced. Numerics version 1 is version 2's code with float64 kernel rows.
+VERSIONS = {"v2": {"KERNEL_DTYPE": jnp.float32}, "v1": {"KERNEL_DTYPE": jnp.float64}}
+SWEEPS = {
+    "one sweep": {"incremental_kernel_sums": one_sweep_kernel_sums},
+    "two sweeps (today)": {},
+}
+
+
+def side_by_side(
+    capacity: int, memories: int, variants: dict[str, dict], same_bits: bool, rounds: int = 5
+) -> dict[str, float]:
+    """Inserts/s of each of ``variants`` (see :data:`VERSIONS`), one memory and ``memories``
+    vmapped, best of ``rounds`` interleaved calls each. With ``same_bits``, first checks that
+    every variant's memories equal the first variant's, bit for bit."""
     key = jax.random.key(1)
     inserts = int(np.clip(2e6 / capacity, 20, 2000))
     stream = random_experiences(key, inserts)
@@ -154,10 +188,11 @@ def versions_side_by_side(capacity: int, memories: int, rounds: int = 5) -> dict
     keys = jax.random.split(key, memories)
     options = core.WRITE_COMPILER_OPTIONS
     calls = {}
-    kept = retention.KERNEL_DTYPE
-    try:
-        for version, dtype in ((2, jnp.float32), (1, jnp.float64)):
-            retention.KERNEL_DTYPE = dtype  # read when the memory is built and traced
+    for label, values in variants.items():
+        kept = {name: getattr(retention, name) for name in values}
+        for name, value in values.items():  # read when the memory is built and traced
+            setattr(retention, name, value)
+        try:
             mem = full_memory(capacity, key)
             batched = jax.tree_util.tree_map(
                 lambda x: jnp.broadcast_to(x, (memories, *x.shape)), mem
@@ -166,21 +201,27 @@ def versions_side_by_side(capacity: int, memories: int, rounds: int = 5) -> dict
             many = jax.jit(
                 jax.vmap(functools.partial(core.add, RETENTION)), compiler_options=options
             )
-            calls[f"v{version}, 1 memory"] = (
+            calls[f"{label}, 1 memory"] = (
                 one.lower(mem, stream, key).compile(),
                 (mem, stream, key),
                 inserts,
             )
-            calls[f"v{version}, {memories} memories"] = (
+            calls[f"{label}, {memories} memories"] = (
                 many.lower(batched, streams, keys).compile(),
                 (batched, streams, keys),
                 memories * inserts,
             )
-    finally:
-        retention.KERNEL_DTYPE = kept
+        finally:
+            for name, value in kept.items():
+                setattr(retention, name, value)
+    outputs = {name: jax.tree_util.tree_leaves(fn(*args)) for name, (fn, args, _) in calls.items()}
+    if same_bits:  # each variant's memories against the first variant's
+        first = next(iter(variants))
+        for name, leaves in outputs.items():
+            reference = outputs[first + name[name.index(", ") :]]
+            if not all(bool((a == b).all()) for a, b in zip(leaves, reference, strict=True)):
+                raise AssertionError(f"{name} gave other bits than {first}")
     best = dict.fromkeys(calls, float("inf"))
-    for fn, args, _ in calls.values():
-        jax.block_until_ready(fn(*args))
     for _ in range(rounds):
         for name, (fn, args, _) in calls.items():
             began = time.perf_counter()
@@ -210,13 +251,18 @@ def main() -> None:
                 "facade ReplayMemory.add",
             ):
                 print(f"  speed-up of {name} over naive: {results[name] / naive:,.0f}x")
-            side = versions_side_by_side(capacity, args.memories)
-            print("  numerics v2 (float32 kernel rows) vs v1 (float64), interleaved:")
-            for name, rate in side.items():
-                print(f"    {name:<34}{rate:>14,.1f} inserts/s")
-            for what in ("1 memory", f"{args.memories} memories"):
-                ratio = side[f"v2, {what}"] / side[f"v1, {what}"]
-                print(f"    v2 / v1, {what}: {ratio:.2f}x")
+            for title, variants, same_bits in (
+                ("numerics v2 (float32 kernel rows) vs v1 (float64)", VERSIONS, False),
+                ("both kernel rows in one sweep vs two (the same bits, checked)", SWEEPS, True),
+            ):
+                side = side_by_side(capacity, args.memories, variants, same_bits)
+                print(f"  {title}, interleaved:")
+                for name, rate in side.items():
+                    print(f"    {name:<34}{rate:>14,.1f} inserts/s")
+                new, old = variants
+                for what in ("1 memory", f"{args.memories} memories"):
+                    ratio = side[f"{new}, {what}"] / side[f"{old}, {what}"]
+                    print(f"    {new} / {old}, {what}: {ratio:.2f}x")
         if args.agreement:
             print("\nslot agreement, float32 kernel rows vs float64 eq. 7 (drifting stream):")
             for capacity, count in ((2_000, 200_000), (100_000, 105_000)):
