@@ -131,6 +131,29 @@ def test_fis_weights_match_a_direct_binomial_computation(episodes, counts):
     np.testing.assert_allclose(np.asarray(ours), direct, rtol=1e-4, atol=1e-7)
 
 
+@pytest.mark.parametrize(
+    ("episodes", "capacity", "steps", "reuse"),
+    [
+        (0, 10_000, 200, 0.5),  # before the first episode: n is 1, not 0
+        (7, 100, 200, 0.5),  # a memory smaller than an episode: n is still 1
+        (50, 1000, 300, 0.5),  # capacity / steps = 3.33: n is its floor, 3
+        (3, 10_000, 200, 8.0),  # reuse / n > 1: p is 1, X = n surely
+        (2.5, 10_000, 200, 1.0),  # a fractional episode count is floored
+    ],
+)
+def test_fis_weights_follow_the_binomial_at_the_edges_of_n_and_p(episodes, capacity, steps, reuse):
+    """The docstring's n = floor(clip(episodes, 1, max(capacity / steps, 1))) and
+    p = min(reuse / n, 1), at each clip and the floor, against scipy's binomial survival
+    function, with counts below, at and above n."""
+    n = int(np.floor(np.clip(episodes, 1.0, max(capacity / steps, 1.0))))
+    p = min(reuse / n, 1.0)
+    counts = np.array([0, 1, 2, 3, 5], np.int32)
+    direct = stats.binom.sf(counts + 1, n, p)
+    with jax.enable_x64(True):
+        ours = fis_weights(jnp.asarray(counts), jnp.asarray(episodes), capacity, steps, reuse)
+    np.testing.assert_allclose(np.asarray(ours), direct, rtol=1e-4, atol=1e-7)
+
+
 def test_fis_sampler_normalizes_by_the_least_replayed_and_anneals_beta():
     capacity, steps = 1000, 10
     mem = memory_with_td(np.zeros(capacity, np.float32))
