@@ -134,6 +134,10 @@ def _prepare(group: Group) -> Path:
         "pytest_add_cli_args_test_selection": list(group.tests),
         "pytest_add_cli_args": ["-p", "no:cacheprovider", "-W", "ignore"],
         "disable_mutation_types": ["string"],
+        # mutmut's limit is (the tests' measured time + this) x 30 CPU seconds, and the CPU time
+        # includes XLA's compiling threads: a mutant whose tests ran in 0.1 s with a warm
+        # compile cache got 33 s to recompile them, and 8 of TD3's first 14 "timed out"
+        "timeout_constant": 20.0,
         # JAX is imported (not used) before forking: forking a process that has started XLA's
         # threads can deadlock
         "process_isolation": "forkserver",
