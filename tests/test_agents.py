@@ -124,8 +124,16 @@ def _td3_reference(state, batch, options, t, moments):
     )
 
 
+@pytest.mark.parametrize("x64", [False, True], ids=["float32-mode", "x64-mode"])
 @pytest.mark.parametrize("delay", [1, 2])
-def test_td3_updates_match_the_reference(delay):
+def test_td3_updates_match_the_reference(delay, x64):
+    """In x64 mode too, as the engine runs it: a draw left to the default dtype would then
+    draw other (float64) variates than the reference's float32 ones."""
+    with jax.enable_x64(x64):
+        _td3_updates_match_the_reference(delay)
+
+
+def _td3_updates_match_the_reference(delay):
     options = td3.TD3Config(policy_delay=delay)
     state = _td3_state(jax.random.key(7))
     moments = [(_zeros_like(_np(state.actor)),) * 2] + [
@@ -149,6 +157,58 @@ def test_td3_updates_match_the_reference(delay):
             state.actor_target, actor_t_w, f"update {t}: actor target", CONFIG.tau * CONFIG.actor_lr
         )
         assert int(state.updates) == t
+
+
+def test_td3_clips_its_smoothed_target_actions_at_both_ends():
+    """A target actor near saturation (its last biases ±3, so tanh ≈ ±0.995) plus the
+    smoothing noise leaves [-1, 1] on both sides; the target uses the clipped action."""
+    options = td3.TD3Config()
+    state = _td3_state(jax.random.key(11))
+    *layers, (w, b) = state.actor_target
+    biased = jnp.asarray([-3.0, 3.0, -3.0], b.dtype)
+    state = state._replace(actor_target=[*layers, (w, biased)])
+    moments = [(_zeros_like(_np(state.actor)),) * 2] + [
+        (_zeros_like(_np(c)),) * 2 for c in state.critics
+    ]
+    batch = _batch(jax.random.key(12))
+    _, k_smooth = jax.random.split(state.key)
+    xi = np.asarray(jax.random.normal(k_smooth, (B, A), jnp.float32), np.float64)
+    clip = options.target_noise_clip
+    noise = np.clip(options.target_noise * xi, -clip, clip)
+    with jax.enable_x64(True):
+        raw = np.asarray(actor(_np(state.actor_target), batch[3])) + noise
+    assert (raw < -1).any() and (raw > 1).any()  # both bounds are in play
+    *_, td_want = _td3_reference(state, batch, options, 1, moments)
+    _, td_got, _ = td3.update(state, CONFIG, options, *_f32(batch))
+    np.testing.assert_allclose(np.asarray(td_got), td_want, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("agent", ["ddpg", "td3", "sac"])
+def test_an_update_returns_float32_under_x64_with_float64_weights(agent):
+    """The engine runs in x64 mode, where JAX's default float is float64: an update fed float64
+    importance weights must still return float32 networks, TD errors and metrics, and agree
+    with its float32 self to rounding (optax computes Adam's bias correction in float64 under
+    x64, so the bits may differ by an ulp; the reference tests, run in both modes, check the
+    values)."""
+    batch, _ = _f32(_batch(jax.random.key(5)))
+    if agent == "ddpg":
+        state = ddpg.init(jax.random.key(0), CONFIG, S, A)
+        update = lambda w: ddpg.update(state, CONFIG, *batch, w)  # noqa: E731
+    elif agent == "td3":
+        state = _td3_state(jax.random.key(0))
+        update = lambda w: td3.update(state, CONFIG, td3.TD3Config(), batch, w)  # noqa: E731
+    else:
+        options = sac.SACConfig()
+        state = _sac_state(jax.random.key(0), options)
+        update = lambda w: sac.update(state, CONFIG, options, batch, w)  # noqa: E731
+    plain = jax.tree.leaves(update(jnp.ones((B,), jnp.float32)))
+    with jax.enable_x64(True):
+        wide = jax.tree.leaves(update(jnp.ones((B,), jnp.float64)))
+    floats = [x for x in wide if jnp.issubdtype(x.dtype, jnp.floating)]
+    assert floats and {x.dtype for x in floats} == {jnp.dtype(jnp.float32)}
+    for a, b in zip(plain, wide, strict=True):
+        if jnp.issubdtype(a.dtype, jnp.floating):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
 
 
 def test_td3_holds_its_actor_between_delayed_steps():
@@ -278,8 +338,15 @@ def _sac_reference(state, batch, options, t, moments):
     return actor_new, new_critics, targets, new_log_alpha, ((m, v), *critic_moments, (m_a, v_a)), td
 
 
+@pytest.mark.parametrize("x64", [False, True], ids=["float32-mode", "x64-mode"])
 @pytest.mark.parametrize("target_entropy", [None, -0.5])
-def test_sac_updates_match_the_reference(target_entropy):
+def test_sac_updates_match_the_reference(target_entropy, x64):
+    """In x64 mode too, as the engine runs it (see the TD3 test)."""
+    with jax.enable_x64(x64):
+        _sac_updates_match_the_reference(target_entropy)
+
+
+def _sac_updates_match_the_reference(target_entropy):
     options = sac.SACConfig(temperature_lr=1e-2, target_entropy=target_entropy)
     state = _sac_state(jax.random.key(7), options)
     moments = [(_zeros_like(_np(state.actor)),) * 2]
