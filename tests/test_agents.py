@@ -124,6 +124,13 @@ def _td3_reference(state, batch, options, t, moments):
     )
 
 
+def _td3_zero_moments(state):
+    """Adam's (m, v) at the start, for :func:`_td3_reference`: the actor's and each critic's."""
+    return [(_zeros_like(_np(state.actor)),) * 2] + [
+        (_zeros_like(_np(c)),) * 2 for c in state.critics
+    ]
+
+
 @pytest.mark.parametrize("x64", [False, True], ids=["float32-mode", "x64-mode"])
 @pytest.mark.parametrize("delay", [1, 2])
 def test_td3_updates_match_the_reference(delay, x64):
@@ -136,9 +143,7 @@ def test_td3_updates_match_the_reference(delay, x64):
 def _td3_updates_match_the_reference(delay):
     options = td3.TD3Config(policy_delay=delay)
     state = _td3_state(jax.random.key(7))
-    moments = [(_zeros_like(_np(state.actor)),) * 2] + [
-        (_zeros_like(_np(c)),) * 2 for c in state.critics
-    ]
+    moments = _td3_zero_moments(state)
     update = jax.jit(td3.update, static_argnums=(1, 2))
     for t in (1, 2, 3, 4):
         batch = _batch(jax.random.key(100 + t))
@@ -167,9 +172,7 @@ def test_td3_clips_its_smoothed_target_actions_at_both_ends():
     *layers, (w, b) = state.actor_target
     biased = jnp.asarray([-3.0, 3.0, -3.0], b.dtype)
     state = state._replace(actor_target=[*layers, (w, biased)])
-    moments = [(_zeros_like(_np(state.actor)),) * 2] + [
-        (_zeros_like(_np(c)),) * 2 for c in state.critics
-    ]
+    moments = _td3_zero_moments(state)
     batch = _batch(jax.random.key(12))
     _, k_smooth = jax.random.split(state.key)
     xi = np.asarray(jax.random.normal(k_smooth, (B, A), jnp.float32), np.float64)

@@ -199,29 +199,41 @@ def _read_meta(path: Path) -> dict[str, int | None] | None:
         return None
 
 
-def _results(group: Group, work: Path) -> dict[str, int | None]:
-    """Each mutant's exit code, from mutmut's result file or, where a stopped pass left that
-    file empty or cut short (mutmut writes it in place), from its last good copy."""
+def _kept(meta: Path) -> Path:
+    """Where the good copy of mutmut's result file ``meta`` is kept."""
+    return meta.with_name(meta.name + KEPT)
+
+
+def _recover_meta(group: Group, work: Path) -> None:
+    """If a stopped pass left mutmut's result file empty or cut short (mutmut writes it in
+    place, and would stop on it), put its last good copy back, or remove it if there is none."""
     meta = _meta(group, work)
-    if not meta.exists():
-        return {}
-    found = _read_meta(meta)
-    if found is None:
-        kept = _read_meta(meta.with_name(meta.name + KEPT))
-        print(
-            f"{group.name}: {meta} is unreadable (a pass stopped while mutmut wrote it); "
-            + (f"using its last good copy ({len(kept)} results)" if kept else "no good copy"),
-            file=sys.stderr,
-        )
-        return kept or {}
-    return found
+    if not meta.exists() or _read_meta(meta) is not None:
+        return
+    kept = _read_meta(_kept(meta))
+    print(
+        f"{group.name}: {meta} is unreadable (a pass stopped while mutmut wrote it); "
+        + (f"back to its last good copy ({len(kept)} results)" if kept else "no good copy"),
+        file=sys.stderr,
+    )
+    if kept is not None:
+        shutil.copyfile(_kept(meta), meta)
+    else:
+        meta.unlink()
+
+
+def _results(group: Group, work: Path) -> dict[str, int | None]:
+    """Each mutant's exit code, from mutmut's result file (recovered first, see
+    :func:`_recover_meta`)."""
+    _recover_meta(group, work)
+    return _read_meta(_meta(group, work)) or {}
 
 
 def _keep_meta(group: Group, work: Path) -> None:
     """Copy mutmut's result file aside (atomically) if it reads back whole."""
     meta = _meta(group, work)
     if meta.exists() and _read_meta(meta) is not None:
-        kept = meta.with_name(meta.name + KEPT)
+        kept = _kept(meta)
         staging = kept.with_name(kept.name + ".tmp")
         shutil.copyfile(meta, staging)
         os.replace(staging, kept)
@@ -237,16 +249,9 @@ def run_group(group: Group, workers: int) -> None:
     if not pending:
         return
     _sync_unmutated(group, work)
-    meta = _meta(group, work)
-    if meta.exists() and _read_meta(meta) is None:  # mutmut would stop on it: start from the copy
-        kept = meta.with_name(meta.name + KEPT)
-        if _read_meta(kept) is not None:
-            shutil.copyfile(kept, meta)
-        else:
-            meta.unlink()
     env = dict(os.environ, RETAIN_COMPILE_CACHE=str(WORK / "jax"))
     # mutmut rewrites its result file in place as mutants finish, so a pass stopped during a
-    # write leaves it empty: a good copy is kept aside as the pass goes (see _results)
+    # write leaves it empty: a good copy is kept aside as the pass goes (see _recover_meta)
     process = subprocess.Popen(
         [str(MUTMUT), "run", "--max-children", str(workers), *pending], cwd=work, env=env
     )

@@ -505,7 +505,7 @@ class ReplayMemory:
             # written before numerics version 2 (float64 features): the float32 features are
             # the float64 ones rounded, as fresh inserts compute them; the float64 sums are
             # kept (their float64 kernel terms leave a ~1e-7 relative residual as they go)
-            arrays["aux.0"] = arrays["aux.0"].astype(template["aux.0"].dtype)
+            arrays["aux.0"] = features.astype(template["aux.0"].dtype)
         if set(template) != set(arrays) or any(
             template[k].shape != arrays[k].shape or template[k].dtype != arrays[k].dtype
             for k in template
