@@ -374,6 +374,49 @@ def _sac_updates_match_the_reference(target_entropy):
         _assert_close(state.actor, actor_w, f"update {t}: actor", CONFIG.actor_lr)
 
 
+def test_sac_td_errors_are_critic_ones_against_the_soft_target():
+    """Found by the mutation pass: critic 2 in place of critic 1 survived."""
+    state = _sac_state(jax.random.key(4), sac.SACConfig())
+    s, a, r, s2, done, _ = _batch(jax.random.key(5))
+    got = sac.td_errors(state, CONFIG, _f32((s, a, r, s2, done, done))[0])
+    # a' from the key the docstring names: the state's, folded with 1
+    xi2 = np.asarray(jax.random.normal(jax.random.fold_in(state.key, 1), (B, A), jnp.float32))
+    alpha = math.exp(float(state.log_temperature))
+    with jax.enable_x64(True):
+        mean, log_std = gaussian_head(_np(state.actor), s2)
+        u = mean + jnp.exp(log_std) * np.asarray(xi2, np.float64)
+        a2, log_pi2 = (
+            np.asarray(jnp.tanh(u)),
+            np.asarray(tanh_gaussian_log_density(mean, log_std, u)),
+        )
+        q_next = np.minimum(*(np.asarray(critic(_np(c), s2, a2)) for c in state.critic_targets))
+        y = r + CONFIG.gamma * (1 - done) * (q_next - alpha * log_pi2)
+        want = y - np.asarray(critic(_np(state.critics[0]), s, a))
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("log_std", [-3.0, 0.0], ids=["narrow", "wide"])
+def test_sac_temperature_steers_towards_the_entropy_minus_the_action_dimension(log_std):
+    """With no target entropy given, it is -A: a policy narrower than that (mean log π > A)
+    raises α, a wider one lowers it. Found by the mutation pass: the batch size in place of A
+    survived the reference test, whose policies were wide enough for both (Adam's first step
+    is lr times the gradient's sign)."""
+    options = sac.SACConfig(temperature_lr=1e-2)
+    state = _sac_state(jax.random.key(7), options)
+    (w, b) = state.actor[-1]
+    state = state._replace(actor=[*state.actor[:-1], (w, b.at[A:].set(log_std))])
+    batch, weights = _f32(_batch(jax.random.key(8)))
+    _, k_pi, _ = jax.random.split(state.key, 3)
+    log_pi = sac.sample(state.actor, batch.state, k_pi)[1]
+    assert (float(jnp.mean(log_pi)) > A) == (log_std == -3.0)  # the case it is meant to be
+    assert float(jnp.mean(log_pi)) < B  # and it would not be against -B
+    new, _, _ = sac.update(state, CONFIG, options, batch, weights)
+    step = float(new.log_temperature - state.log_temperature)
+    assert step == pytest.approx(
+        options.temperature_lr if log_std == -3.0 else -options.temperature_lr, rel=1e-3
+    )
+
+
 def test_sac_explores_around_its_mean_and_narrows_with_the_scale():
     agent = sac.SAC(CONFIG)
     state = agent.init(jax.random.key(0), S, A, agent.init_inputs(S, A))
@@ -413,6 +456,25 @@ def test_every_built_in_agent_meets_the_protocol(name):
     assert jax.tree.structure(new) == jax.tree.structure(state)
     assert agent.td_errors(new, batch).shape == (B,)
     assert all(np.ndim(v) == 0 for v in metrics.values())
+
+
+@pytest.mark.parametrize("name", ["ddpg", "td3", "sac"])
+def test_every_agent_draws_its_layers_within_the_bounds_it_is_given(name):
+    """The engine compiles an agent's init with the bounds as inputs, so configs that differ
+    only in them share one program: an init that ignored them would draw every such config's
+    networks with the first one's bounds. Found by the mutation pass: SAC's actor drawn with
+    its default bounds survived (the tests passed those defaults)."""
+    agent = build_agent(name, TrainConfig(agent=name))
+    given = agent.init_inputs(S, A)
+    given = type(given)(*(tuple(0.01 * (i + 1) for i in range(len(b))) for b in given))
+    state = agent.init(jax.random.key(0), S, A, given)
+    actor_params = agent.acting(state)
+    critics = state.critics if name != "ddpg" else (state.critic,)
+    for params, bounds in [(actor_params, given.actor), *((c, given.critic) for c in critics)]:
+        assert len(params) == len(bounds)
+        for (w, b), bound in zip(params, bounds, strict=True):
+            drawn = np.abs(np.concatenate([np.ravel(w), np.ravel(b)]))
+            assert drawn.max() <= bound and drawn.max() > 0.5 * bound, (name, bound, drawn.max())
 
 
 def test_agent_configs_refuse_what_they_would_ignore():

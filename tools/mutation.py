@@ -5,12 +5,17 @@ against the fast tests that cover it (docs/testing.md has the scores and the sur
     python tools/mutation.py retention --workers 1
     python tools/mutation.py --summary            # the table of what has run, nothing more
     python tools/mutation.py retention --survivors  # each surviving mutant's diff
+    python tools/mutation.py sac --sample 60      # 60 of the mutants not yet run, at random
 
 Each group works in ``.cache/mutation/<group>/`` (mutmut's own ``mutants/`` tree and results),
 so a pass that is stopped resumes: a mutant with a result is not run again. mutmut notices a
 changed function or test file and runs what it affects again. Mutants in validation
 (``__post_init__``) and serialization (``*_dict``) and string mutations (error messages) are
 left out: the bad-input tests guard those, and they are not among the fast tests.
+
+``--sample K`` runs K of a group's mutants that have no result, drawn uniformly (seeded by
+``--seed``): where a whole module would take hours, its score over a sample is an unbiased
+estimate of the whole module's, and the summary's interval says how close.
 """
 
 from __future__ import annotations
@@ -19,7 +24,9 @@ import argparse
 import ast
 import dataclasses
 import json
+import math
 import os
+import random
 import shutil
 import subprocess
 import sys
@@ -239,12 +246,16 @@ def _keep_meta(group: Group, work: Path) -> None:
         os.replace(staging, kept)
 
 
-def run_group(group: Group, workers: int) -> None:
-    """Run every mutant of ``group`` that has no result yet (mutmut prints its progress)."""
+def run_group(group: Group, workers: int, sample: int | None = None, seed: int = 0) -> None:
+    """Run every mutant of ``group`` that has no result yet (mutmut prints its progress), or
+    ``sample`` of them drawn uniformly with ``seed`` (in file order)."""
     work = _prepare(group)
     names = _mutant_names(group, work)
     done = _results(group, work)
     pending = [n for n in names if done.get(n) is None]
+    if sample is not None and sample < len(pending):
+        chosen = set(random.Random(f"{group.name}:{seed}").sample(pending, sample))
+        pending = [n for n in pending if n in chosen]
     print(f"{group.name}: {len(names)} mutants, {len(pending)} to run", flush=True)
     if not pending:
         return
@@ -264,9 +275,22 @@ def run_group(group: Group, workers: int) -> None:
         _keep_meta(group, work)
 
 
+def wilson_interval(killed: int, judged: int, z: float = 1.645) -> tuple[float, float]:
+    """The 90% Wilson interval of a score ``killed / judged``: where the mutants run are a
+    uniform sample of the module's, the whole module's score lies in it (90% of samples)."""
+    if judged == 0:
+        return (float("nan"), float("nan"))
+    p, n = killed / judged, judged
+    shrink = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / shrink
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / shrink
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
 def summary(groups: tuple[Group, ...]) -> list[dict]:
     """Per group: mutants in scope, each status's count, and the score killed / (killed +
-    survived + timeout), over the mutants that have run."""
+    survived + timeout) over the mutants that have run, with its 90% interval (meaningful
+    for the whole module where those are a uniform sample: ``--sample``)."""
     rows = []
     for group in groups:
         work = _prepare(group)
@@ -279,7 +303,11 @@ def summary(groups: tuple[Group, ...]) -> list[dict]:
             counts[status] = counts.get(status, 0) + 1
         judged = sum(counts.get(k, 0) for k in ("killed", "survived", "timeout"))
         score = counts.get("killed", 0) / judged if judged else float("nan")
-        rows.append({"group": group.name, "mutants": len(names), **counts, "score": score})
+        low, high = wilson_interval(counts.get("killed", 0), judged)
+        rows.append(
+            {"group": group.name, "mutants": len(names), **counts, "score": score}
+            | {"score 90% low": low, "score 90% high": high}
+        )
     return rows
 
 
@@ -297,7 +325,13 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--summary", action="store_true", help="print the table only")
     parser.add_argument("--survivors", action="store_true", help="print surviving mutants")
+    parser.add_argument(
+        "--sample", type=int, metavar="K", help="run K of each group's pending mutants, at random"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the sample's seed")
     args = parser.parse_args()
+    if args.sample is not None and args.sample < 1:
+        parser.error(f"--sample must be a positive count of mutants, got {args.sample}")
     by_name = {g.name: g for g in GROUPS}
     unknown = sorted(set(args.groups) - set(by_name))
     if unknown:
@@ -312,10 +346,11 @@ def main() -> None:
     if not args.summary:
         start = time.monotonic()
         for group in groups:
-            run_group(group, args.workers)
+            run_group(group, args.workers, args.sample, args.seed)
         print(f"mutation pass: {time.monotonic() - start:.0f} s")
     rows = summary(groups)
     columns = ["group", "mutants", "killed", "survived", "timeout", "no tests", "not run", "score"]
+    columns += ["score 90% low", "score 90% high"]
     print(" | ".join(columns))
     for row in rows:
         cells = [row.get(c, 0) for c in columns]
