@@ -323,3 +323,36 @@ def test_initialization_is_fan_in_with_a_small_output_layer(last):
             if values.size >= 1000:
                 assert values.max() >= 0.99 * bound
     assert [w.shape for w, _ in state.critic] == [(2, 50), (53, 50), (50, 20), (20, 1)]
+
+
+def test_the_evaluation_is_the_noise_free_episode_from_each_start():
+    """evaluate's (task, generalization) written out: the noise-free policy from the task start
+    and from each generalization start for ``steps`` steps, the task's score per step averaged
+    over the episode; generalization averages every generalization start. Run in x64 mode, as
+    the engine runs it, where the episodes must still be float32 (found by the mutation pass:
+    the starts in float64, and the generalization mean skipping its first start, survived)."""
+    config = TrainConfig(trials=1, episodes=2, eval_every=1, steps=15)
+    params = config.params
+    agent = ddpg.init(jax.random.key(13), ddpg.DDPGConfig(last_layer_init="fan_in"), 2, 3)
+    per_start = []
+    for start in (params.task_start, *params.generalization_starts):
+        s, scores = jnp.asarray(start, jnp.float32), []
+        for _ in range(config.steps):
+            with jax.enable_x64(True):
+                unit = np.asarray(
+                    actor(
+                        _np(agent.actor),
+                        _to_unit(params.state_box, np.asarray(s, np.float64)[None]),
+                    )
+                )[0]
+            a = jnp.asarray(_from_unit(params.action_box, unit), jnp.float32)
+            s2, _ = params.transition(s, a)
+            scores.append(float(params.score(s, a, s2)))
+            s = s2
+        per_start.append(np.mean(scores))
+    assert len(per_start) > 2 and np.ptp(per_start[1:]) > 0  # the starts' scores differ
+    with jax.enable_x64(True):
+        task, general, _ = jax.jit(training.evaluate, static_argnums=0)(config, agent.actor)
+    assert task.dtype == general.dtype == np.float32
+    assert float(task) == pytest.approx(per_start[0], rel=1e-4, abs=1e-6)
+    assert float(general) == pytest.approx(np.mean(per_start[1:]), rel=1e-4, abs=1e-6)

@@ -12,7 +12,7 @@ import pytest
 import retain
 from retain import cli
 from retain.agents.ddpg import DDPGConfig
-from retain.engine import programs
+from retain.engine import programs, training
 from retain.engine.config import MEMORY_PRESETS, TrainConfig
 from retain.engine.driver import run
 from retain.engine.exploration import ExplorationConfig
@@ -109,8 +109,9 @@ def test_stages_are_shared_by_configs_that_differ_elsewhere():
     driver.clear_compiled()
     linear = ExplorationConfig(schedule="linear", stop_episode=1)
     configs = (SMALL, small(memory="dual"), small(coil_origin=0.0), small(reward_scale=0.5))
-    for config in (*configs, small(rail_bounce=0.001, exploration=linear)):
-        run(config, progress=False)
+    results = [
+        run(c, progress=False) for c in (*configs, small(rail_bounce=0.001, exploration=linear))
+    ]
     info = driver._compiled_stage.cache_info()
     # act: two (the coils, reward scale and schedule are its inputs; the rail bounce is built
     # in); remember: fifo, dual; update: fifo, dual; evaluate: one (all its task constants
@@ -121,6 +122,28 @@ def test_stages_are_shared_by_configs_that_differ_elsewhere():
         run(config, progress=False)
     # its writer runs the model, with the task's constants as inputs: one more remember
     assert driver._compiled_stage.cache_info().misses == 7 + 1
+    # and a shared program computes with each config's own constants, not the first one's
+    # (found by the mutation pass: an evaluation that ignored its inputs survived)
+    pure = train_trials(configs[2])
+    for name in ("task", "generalization", "train_reward"):
+        np.testing.assert_array_equal(getattr(results[2], name), np.asarray(getattr(pure, name)))
+
+
+def test_the_update_stage_returns_the_memories_only_where_it_writes_them():
+    """FIFO with uniform sampling writes nothing back, so its compiled update stage need not
+    pass the memories through; prioritized sampling writes |TD errors| back. Found by the
+    mutation pass: an update that always returned them survived."""
+    for config, writes in (
+        (small(trials=1), False),
+        (small(trials=1, sampling="prioritized"), True),
+    ):
+        trial = training.init_trial(config, jax.random.key(0))
+        stage = jax.jit(training.update, static_argnums=0)
+        _, memories, done = stage(
+            config, trial.agent, trial.memories, trial.knobs, trial.episode, jax.random.key(1)
+        )
+        assert training.updates_write_memories(config) == writes
+        assert (memories is not None) == writes and int(done) == int(trial.episode) + 1
 
 
 def test_a_writer_with_a_simulator_of_its_own_keeps_it():

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from retain.agents import ddpg
+from retain.agents import ddpg, sac
 from retain.agents.ddpg import DDPGConfig
 from retain.engine import training as engine
 from retain.engine.config import TrainConfig
@@ -243,6 +243,13 @@ def test_saturation_is_recorded_per_evaluation():
     w, b = actor[-1]
     assert float(engine.saturation(ddpg.DDPG(), [*actor[:-1], (w * 0, b * 0)])) == 0.0
     assert float(engine.saturation(ddpg.DDPG(), [*actor[:-1], (w * 0, b * 0 + 10.0)])) == 1.0
+    # saturated means |pre-tanh| > 3, not >= (found by the mutation pass)
+    assert float(engine.saturation(ddpg.DDPG(), [*actor[:-1], (w * 0, b * 0 + 3.0)])) == 0.0
+    # an agent without a pre-tanh output reports a float32 NaN, as the others report float32,
+    # also in x64 mode, where the engine runs (found by the mutation pass)
+    with jax.enable_x64(True):
+        none = engine.saturation(sac.SAC(), None)
+    assert none.dtype == np.float32 and np.isnan(none)
 
 
 # ------------------------------------------------------------------------------ profiles

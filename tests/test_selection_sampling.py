@@ -300,3 +300,23 @@ def test_the_engine_runs_every_new_sampler_reproducibly_and_counts_replays():
     # the weights and draws matter: uniform sampling gives other results
     uniform = run(TrainConfig(memory="expl", **base), progress=False)
     assert not np.array_equal(uniform.train_reward, first.train_reward)
+
+
+def test_the_engine_counts_each_draw_in_the_memory_it_came_from():
+    """An episode's updates add one replay per batch element to its own memory's slot (what
+    FIS weights read), in both memories of a dual layout. Found by the mutation pass: the
+    engine passing no sources to count_replays (every count dropped) survived."""
+    from retain.agents.ddpg import DDPGConfig
+    from retain.engine import training
+
+    learner = DDPGConfig(updates_per_episode=4, batch_size=8)
+    config = TrainConfig(
+        memory="dual", sampling="fis", beta=0.5, trials=1, episodes=3, eval_every=3,
+        capacity=400, uniform_capacity=400, steps=50, ddpg=learner,
+    )  # fmt: skip
+    trial = training.init_trial(config, jax.random.key(0))
+    trial, _ = jax.jit(training.episode, static_argnums=0)(config, trial)
+    counts = [np.asarray(m.replays) for m in trial.memories]
+    assert sum(int(c.sum()) for c in counts) == 4 * 8
+    assert all(c.sum() > 0 for c in counts)  # both memories were drawn from
+    assert all(np.all(c[50:] == 0) for c in counts)  # only the 50 slots written

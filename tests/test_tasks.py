@@ -91,6 +91,13 @@ def test_the_rollout_resets_on_termination_and_keeps_the_true_next_observation()
     chained = np.flatnonzero(~terminated[:-1])
     np.testing.assert_array_equal(state[chained + 1], next_state[chained])
     assert float(reward) == pytest.approx(rewards.mean(), rel=1e-6)
+    # each step records how far it explored, |a - π(s)| (one action dimension, and the action
+    # box is [-1, 1]): what exploration-ranked retention reads (found by the mutation pass)
+    agent = training.setup(config).agent
+    greedy = training.policy(agent, config.params, agent.acting(trial.agent), episode.state)
+    explored = np.abs(np.asarray(episode.action) - np.asarray(greedy))[:, 0]
+    assert explored.min() > 0
+    np.testing.assert_allclose(np.asarray(episode.exploration), explored, rtol=1e-5, atol=1e-6)
 
 
 def test_training_stores_terminations_and_evaluates_on_held_out_resets():

@@ -6,6 +6,7 @@ against the fast tests that cover it (docs/testing.md has the scores and the sur
     python tools/mutation.py --summary            # the table of what has run, nothing more
     python tools/mutation.py retention --survivors  # each surviving mutant's diff
     python tools/mutation.py sac --sample 60      # 60 of the mutants not yet run, at random
+    python tools/mutation.py sac --again          # the survivors once more (after new tests)
 
 Each group works in ``.cache/mutation/<group>/`` (mutmut's own ``mutants/`` tree and results),
 so a pass that is stopped resumes: a mutant with a result is not run again. mutmut notices a
@@ -88,6 +89,23 @@ AGENT_TESTS = (
     "test_the_staged_driver_runs_the_single_programs_algorithm_for_every_agent",
     "--deselect=tests/test_agents.py::test_agents_learn_differently_and_reproduce_from_the_seed",
 )
+#: training.py's paths that the learner's tests do not take, each one engine run or two: a
+#: sample of 150 mutants run without them left 29 survivors, 19 of them killed by these
+#: (docs/testing.md)
+ENGINE_PATH_TESTS = (
+    "tests/test_engine.py::test_prioritized_sampling_and_beta_schedule_train",  # a rising β
+    "tests/test_engine.py::test_stages_are_shared_by_configs_that_differ_elsewhere",  # inputs
+    "tests/test_engine.py::test_the_update_stage_returns_the_memories_only_where_it_writes_them",
+    "tests/test_user_policies.py::"
+    "test_the_engine_gives_a_users_sampler_the_progress_of_each_episode_by_its_name",
+    "tests/test_selection_sampling.py::"
+    "test_the_engine_runs_every_new_sampler_reproducibly_and_counts_replays",  # planned episodes
+    "tests/test_selection_sampling.py::test_the_engine_counts_each_draw_in_the_memory_it_came_from",
+    "tests/test_open_choices.py::test_without_replacement_trains_and_needs_uniform_sampling",
+    "tests/test_open_choices.py::test_saturation_is_recorded_per_evaluation",
+    "tests/test_tasks.py",  # episodic tasks: resets, terminations, held-out evaluation
+    "tests/test_gymnax.py",  # an observation of 3 dimensions
+)
 #: training.py's rollout and update, not its set-up, stage plumbing or the pure API's wrappers
 ROLLOUT_AND_UPDATE = ("policy", "saturation", "evaluate", "rollout", "_rollout", "normalized")
 ROLLOUT_AND_UPDATE += ("act", "learn", "_learn", "update")
@@ -102,7 +120,7 @@ GROUPS = (
     Group(
         "training",
         "src/retain/engine/training.py",
-        LEARNER_TESTS,
+        (*LEARNER_TESTS, *ENGINE_PATH_TESTS),
         ROLLOUT_AND_UPDATE,
     ),
 )
@@ -246,13 +264,19 @@ def _keep_meta(group: Group, work: Path) -> None:
         os.replace(staging, kept)
 
 
-def run_group(group: Group, workers: int, sample: int | None = None, seed: int = 0) -> None:
+def run_group(
+    group: Group, workers: int, sample: int | None = None, seed: int = 0, again: bool = False
+) -> None:
     """Run every mutant of ``group`` that has no result yet (mutmut prints its progress), or
-    ``sample`` of them drawn uniformly with ``seed`` (in file order)."""
+    ``sample`` of them drawn uniformly with ``seed`` (in file order); ``again``: run the
+    surviving ones once more instead (the score after the tests they led to)."""
     work = _prepare(group)
     names = _mutant_names(group, work)
     done = _results(group, work)
-    pending = [n for n in names if done.get(n) is None]
+    if again:
+        pending = [n for n in names if done.get(n) == 0]
+    else:
+        pending = [n for n in names if done.get(n) is None]
     if sample is not None and sample < len(pending):
         chosen = set(random.Random(f"{group.name}:{seed}").sample(pending, sample))
         pending = [n for n in pending if n in chosen]
@@ -329,6 +353,9 @@ def main() -> None:
         "--sample", type=int, metavar="K", help="run K of each group's pending mutants, at random"
     )
     parser.add_argument("--seed", type=int, default=0, help="the sample's seed")
+    parser.add_argument(
+        "--again", action="store_true", help="run the surviving mutants once more (new tests)"
+    )
     args = parser.parse_args()
     if args.sample is not None and args.sample < 1:
         parser.error(f"--sample must be a positive count of mutants, got {args.sample}")
@@ -346,7 +373,7 @@ def main() -> None:
     if not args.summary:
         start = time.monotonic()
         for group in groups:
-            run_group(group, args.workers, args.sample, args.seed)
+            run_group(group, args.workers, args.sample, args.seed, args.again)
         print(f"mutation pass: {time.monotonic() - start:.0f} s")
     rows = summary(groups)
     columns = ["group", "mutants", "killed", "survived", "timeout", "no tests", "not run", "score"]
