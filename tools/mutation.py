@@ -6,13 +6,17 @@ against the fast tests that cover it (docs/testing.md has the scores and the sur
     python tools/mutation.py --summary            # the table of what has run, nothing more
     python tools/mutation.py retention --survivors  # each surviving mutant's diff
     python tools/mutation.py sac --sample 60      # 60 of the mutants not yet run, at random
-    python tools/mutation.py sac --again          # the survivors once more (after new tests)
 
 Each group works in ``.cache/mutation/<group>/`` (mutmut's own ``mutants/`` tree and results),
 so a pass that is stopped resumes: a mutant with a result is not run again. mutmut notices a
 changed function or test file and runs what it affects again. Mutants in validation
 (``__post_init__``) and serialization (``*_dict``) and string mutations (error messages) are
 left out: the bad-input tests guard those, and they are not among the fast tests.
+
+mutmut forgets results where they may have changed: every result of a function that an edited
+test file covered, and every result of the group when its test selection (``Group.tests``)
+or the pytest arguments change. A survivor killed by a new test is therefore checked by planting it
+by hand (docs/testing.md), and the next pass runs the module anew.
 
 ``--sample K`` runs K of a group's mutants that have no result, drawn uniformly (seeded by
 ``--seed``): where a whole module would take hours, its score over a sample is an unbiased
@@ -264,19 +268,13 @@ def _keep_meta(group: Group, work: Path) -> None:
         os.replace(staging, kept)
 
 
-def run_group(
-    group: Group, workers: int, sample: int | None = None, seed: int = 0, again: bool = False
-) -> None:
+def run_group(group: Group, workers: int, sample: int | None = None, seed: int = 0) -> None:
     """Run every mutant of ``group`` that has no result yet (mutmut prints its progress), or
-    ``sample`` of them drawn uniformly with ``seed`` (in file order); ``again``: run the
-    surviving ones once more instead (the score after the tests they led to)."""
+    ``sample`` of them drawn uniformly with ``seed`` (in file order)."""
     work = _prepare(group)
     names = _mutant_names(group, work)
     done = _results(group, work)
-    if again:
-        pending = [n for n in names if done.get(n) == 0]
-    else:
-        pending = [n for n in names if done.get(n) is None]
+    pending = [n for n in names if done.get(n) is None]
     if sample is not None and sample < len(pending):
         chosen = set(random.Random(f"{group.name}:{seed}").sample(pending, sample))
         pending = [n for n in pending if n in chosen]
@@ -353,9 +351,6 @@ def main() -> None:
         "--sample", type=int, metavar="K", help="run K of each group's pending mutants, at random"
     )
     parser.add_argument("--seed", type=int, default=0, help="the sample's seed")
-    parser.add_argument(
-        "--again", action="store_true", help="run the surviving mutants once more (new tests)"
-    )
     args = parser.parse_args()
     if args.sample is not None and args.sample < 1:
         parser.error(f"--sample must be a positive count of mutants, got {args.sample}")
@@ -373,7 +368,7 @@ def main() -> None:
     if not args.summary:
         start = time.monotonic()
         for group in groups:
-            run_group(group, args.workers, args.sample, args.seed, args.again)
+            run_group(group, args.workers, args.sample, args.seed)
         print(f"mutation pass: {time.monotonic() - start:.0f} s")
     rows = summary(groups)
     columns = ["group", "mutants", "killed", "survived", "timeout", "no tests", "not run", "score"]
