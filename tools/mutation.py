@@ -118,7 +118,9 @@ GROUPS = (
     Group("retention", "src/retain/memory/retention.py", MEMORY_TESTS),
     Group("sampling", "src/retain/memory/sampling.py", MEMORY_TESTS),
     Group("core", "src/retain/memory/core.py", (*MEMORY_TESTS, *USER_POLICY_TESTS)),
-    Group("ddpg", "src/retain/agents/ddpg.py", LEARNER_TESTS),
+    # test_agents too: its seam tests (the bounds an init is given, float32 under x64, the
+    # protocol's metrics) killed every real survivor of a pass over the learner's tests alone
+    Group("ddpg", "src/retain/agents/ddpg.py", ("tests/test_ddpg_reference.py", *AGENT_TESTS)),
     Group("td3", "src/retain/agents/td3.py", AGENT_TESTS),
     Group("sac", "src/retain/agents/sac.py", AGENT_TESTS),
     Group(
