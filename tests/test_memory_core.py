@@ -701,6 +701,11 @@ def test_a_mixture_batch_holds_each_elements_own_memorys_experience():
     np.testing.assert_array_equal(np.asarray(again.reward), np.asarray(batch.reward))
     np.testing.assert_array_equal(np.asarray(again.weights), np.ones(64))
     np.testing.assert_array_equal(np.asarray(again.source), source)
+    # a gathered batch's weights are float32 like a sampled one's, also under x64 (found by
+    # the mutation pass: ones in the default dtype survived)
+    with jax.enable_x64(True):
+        again = gather_mixture((first, second), batch.source, batch.indices)
+    assert again.weights.dtype == batch.weights.dtype == jnp.float32
 
 
 def test_a_mixture_passes_training_progress_to_every_sampler():

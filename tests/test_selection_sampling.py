@@ -78,6 +78,24 @@ def test_an_episodes_draws_are_stratified_one_per_equal_probability_segment():
     assert np.max(np.abs(spread - draws * cdf)) > 3.0
 
 
+def test_a_single_planned_draw_follows_one_over_rank_to_the_alpha():
+    """A memory that gets one draw of an episode (a mixture's rarely chosen memory) draws it
+    from the whole distribution, its one segment being [0, 1). Found by the mutation pass:
+    the segments' count floored at 2 (the draw from the top half only) survived."""
+    n, keys = 8, 4000
+    td = np.random.default_rng(5).permutation(n).astype(np.float32) + 1.0
+    mem = memory_with_td(td)
+    sampler = RankPrioritized(alpha=0.7, importance=False)
+    one_draw = jax.vmap(
+        lambda k: plan_episode((mem,), (sampler,), jnp.ones(1), k, 1, 1, 0.0)[1][0]
+    )  # the slots of an episode of one update of one draw, (keys, 1)
+    slots = np.asarray(jax.jit(one_draw)(jax.random.split(jax.random.key(0), keys))).ravel()
+    counts = np.bincount(ranks_of(td, slots), minlength=n)
+    expected = (1.0 / np.arange(1, n + 1)) ** 0.7
+    assert stats.chisquare(counts, expected / expected.sum() * keys).pvalue > 0.001
+    assert counts[-1] > 0  # the least likely rank too
+
+
 def test_a_facade_batch_is_stratified_over_its_own_draws():
     n, batch = 200, 16
     td = np.random.default_rng(3).permutation(n).astype(np.float32)
@@ -320,3 +338,32 @@ def test_the_engine_counts_each_draw_in_the_memory_it_came_from():
     assert sum(int(c.sum()) for c in counts) == 4 * 8
     assert all(c.sum() > 0 for c in counts)  # both memories were drawn from
     assert all(np.all(c[50:] == 0) for c in counts)  # only the 50 slots written
+
+
+def test_ranked_and_its_weights_have_the_documented_shapes_and_dtypes():
+    """ranked's order and CDF are (capacity,), the CDF 1 from the last filled rank on; a draw's
+    weights are float32 also under x64, with or without importance weights. Found by the
+    mutation pass: a CDF one entry longer and weights in the default dtype survived."""
+    mem = memory_with_td(np.asarray([0.3, 2.0, 0.1, 1.0], np.float32), capacity=6)
+    order, cdf = RankPrioritized().ranked(mem)
+    assert order.shape == cdf.shape == (6,) and order.dtype == jnp.int32
+    np.testing.assert_array_equal(np.asarray(cdf)[3:], 1.0)  # ranks 4 (the size) to 6
+    assert np.all(np.diff(np.asarray(cdf)[:4]) > 0)
+    with jax.enable_x64(True):
+        for importance in (False, True):
+            sampler = RankPrioritized(importance=importance)
+            _, weights = sampler.draw(mem, jax.random.key(0), 8, 0.5)
+            assert weights.dtype == jnp.float32, importance
+
+
+def test_a_mixture_needs_one_sampler_per_memory():
+    """Found by the mutation pass: the check passing a count mismatch (`or` → `and`)."""
+    mem = memory_with_td(np.asarray([1.0, 2.0], np.float32))
+    from retain.memory.sampling import sample_mixture
+
+    for mems, samplers in (((mem, mem), (Uniform(),)), ((mem,), (Uniform(), Uniform())), ((), ())):
+        match = f"need one sampler per memory, got {len(mems)} and {len(samplers)}"
+        with pytest.raises(ValueError, match=match):
+            sample_mixture(mems, samplers, jnp.ones(max(len(mems), 1)), jax.random.key(0), 4)
+        with pytest.raises(ValueError, match=match):
+            plan_episode(mems, samplers, jnp.ones(max(len(mems), 1)), jax.random.key(0), 1, 4)

@@ -116,7 +116,15 @@ ROLLOUT_AND_UPDATE += ("act", "learn", "_learn", "update")
 ROLLOUT_AND_UPDATE += ("_exploring", "_episodic_rollout", "_evaluate_resets")
 GROUPS = (
     Group("retention", "src/retain/memory/retention.py", MEMORY_TESTS),
-    Group("sampling", "src/retain/memory/sampling.py", MEMORY_TESTS),
+    Group(
+        "sampling",
+        "src/retain/memory/sampling.py",
+        # plan_without_replacement's own test (no memory test reaches it)
+        (
+            *MEMORY_TESTS,
+            "tests/test_open_choices.py::test_batches_without_replacement_draw_each_experience_evenly",
+        ),
+    ),
     Group("core", "src/retain/memory/core.py", (*MEMORY_TESTS, *USER_POLICY_TESTS)),
     # test_agents too: its seam tests (the bounds an init is given, float32 under x64, the
     # protocol's metrics) killed every real survivor of a pass over the learner's tests alone
