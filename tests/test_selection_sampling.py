@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from retain.agents.ddpg import DDPGConfig
+from retain.engine import training
 from retain.engine.config import TrainConfig
 from retain.engine.driver import run
 from retain.memory import (
@@ -20,7 +22,7 @@ from retain.memory import (
     core,
     counts_replays,
 )
-from retain.memory.sampling import draw, fis_weights, plan_episode
+from retain.memory.sampling import draw, fis_weights, plan_episode, sample_mixture
 
 
 def memory_with_td(td: np.ndarray, capacity: int | None = None) -> core.MemoryState:
@@ -324,9 +326,6 @@ def test_the_engine_counts_each_draw_in_the_memory_it_came_from():
     """An episode's updates add one replay per batch element to its own memory's slot (what
     FIS weights read), in both memories of a dual layout. Found by the mutation pass: the
     engine passing no sources to count_replays (every count dropped) survived."""
-    from retain.agents.ddpg import DDPGConfig
-    from retain.engine import training
-
     learner = DDPGConfig(updates_per_episode=4, batch_size=8)
     config = TrainConfig(
         memory="dual", sampling="fis", beta=0.5, trials=1, episodes=3, eval_every=3,
@@ -359,8 +358,6 @@ def test_ranked_and_its_weights_have_the_documented_shapes_and_dtypes():
 def test_a_mixture_needs_one_sampler_per_memory():
     """Found by the mutation pass: the check passing a count mismatch (`or` → `and`)."""
     mem = memory_with_td(np.asarray([1.0, 2.0], np.float32))
-    from retain.memory.sampling import sample_mixture
-
     for mems, samplers in (((mem, mem), (Uniform(),)), ((mem,), (Uniform(), Uniform())), ((), ())):
         match = f"need one sampler per memory, got {len(mems)} and {len(samplers)}"
         with pytest.raises(ValueError, match=match):
