@@ -37,6 +37,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from statistics import NormalDist
 
 ROOT = Path(__file__).resolve().parents[1]
 WORK = ROOT / ".cache" / "mutation"
@@ -278,6 +279,16 @@ def _keep_meta(group: Group, work: Path) -> None:
         os.replace(staging, kept)
 
 
+def sample_of(pending: list[str], sample: int | None, seed: int, group: str) -> list[str]:
+    """``sample`` of the mutants ``pending``, drawn uniformly without replacement (a generator
+    seeded by the group's name and ``seed``), in their order; all of them if ``sample`` is
+    None or not smaller."""
+    if sample is None or sample >= len(pending):
+        return list(pending)
+    chosen = set(random.Random(f"{group}:{seed}").sample(pending, sample))
+    return [name for name in pending if name in chosen]
+
+
 def run_group(group: Group, workers: int, sample: int | None = None, seed: int = 0) -> None:
     """Run every mutant of ``group`` that has no result yet (mutmut prints its progress), or
     ``sample`` of them drawn uniformly with ``seed`` (in file order)."""
@@ -285,9 +296,7 @@ def run_group(group: Group, workers: int, sample: int | None = None, seed: int =
     names = _mutant_names(group, work)
     done = _results(group, work)
     pending = [n for n in names if done.get(n) is None]
-    if sample is not None and sample < len(pending):
-        chosen = set(random.Random(f"{group.name}:{seed}").sample(pending, sample))
-        pending = [n for n in pending if n in chosen]
+    pending = sample_of(pending, sample, seed, group.name)
     print(f"{group.name}: {len(names)} mutants, {len(pending)} to run", flush=True)
     if not pending:
         return
@@ -307,7 +316,9 @@ def run_group(group: Group, workers: int, sample: int | None = None, seed: int =
         _keep_meta(group, work)
 
 
-def wilson_interval(killed: int, judged: int, z: float = 1.645) -> tuple[float, float]:
+def wilson_interval(
+    killed: int, judged: int, z: float = NormalDist().inv_cdf(0.95)
+) -> tuple[float, float]:
     """The 90% Wilson interval of a score ``killed / judged``: where the mutants run are a
     uniform sample of the module's, the whole module's score lies in it (90% of samples)."""
     if judged == 0:
