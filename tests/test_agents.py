@@ -260,6 +260,13 @@ def tanh_gaussian_log_density(mean, log_std, u):
     return jnp.sum(jnp.log(normal) - jnp.log(1.0 - jnp.tanh(u) ** 2), axis=-1)
 
 
+def tanh_gaussian_draw(params, obs, noise):
+    """(tanh(u), its log density) at u = μ + σ ``noise`` of the network ``params``."""
+    mean, log_std = gaussian_head(params, obs)
+    u = mean + jnp.exp(log_std) * noise
+    return jnp.tanh(u), tanh_gaussian_log_density(mean, log_std, u)
+
+
 def test_sac_log_probability_is_the_tanh_gaussian_density():
     keys = jax.random.split(jax.random.key(0), 3)
     mean = jax.random.normal(keys[0], (64, A)) * 2
@@ -302,20 +309,14 @@ def _sac_reference(state, batch, options, t, moments):
     entropy = -A if options.target_entropy is None else options.target_entropy
     alpha = math.exp(log_alpha)
     with jax.enable_x64(True):
-
-        def draw(params, obs, noise):
-            mean, log_std = gaussian_head(params, obs)
-            u = mean + jnp.exp(log_std) * noise
-            return jnp.tanh(u), tanh_gaussian_log_density(mean, log_std, u)
-
-        _, log_pi = draw(actor_p, s, xi)
+        _, log_pi = tanh_gaussian_draw(actor_p, s, xi)
         g_alpha = -float(np.mean(np.asarray(log_pi) + entropy))  # d/d log α of the loss
         m_a, v_a = moments[3]
         [(new_log_alpha, _)], [(m_a, _)], [(v_a, _)] = adam_step(
             [(np.float64(log_alpha), np.float64(0))], [(g_alpha, 0.0)], [(m_a, 0.0)],
             [(v_a, 0.0)], options.temperature_lr, t,
         )  # fmt: skip
-        a2, log_pi2 = draw(actor_p, s2, xi2)
+        a2, log_pi2 = tanh_gaussian_draw(actor_p, s2, xi2)
         q_next = np.minimum(np.asarray(critic(ct1, s2, a2)), np.asarray(critic(ct2, s2, a2)))
         y = r + CONFIG.gamma * (1.0 - done) * (q_next - alpha * np.asarray(log_pi2))
         td = np.maximum(*(np.abs(y - np.asarray(critic(c, s, a))) for c in (c1, c2)))
@@ -330,7 +331,7 @@ def _sac_reference(state, batch, options, t, moments):
             critic_moments.append((m, v))
 
         def actor_loss(params):
-            action, logp = draw(params, s, xi)
+            action, logp = tanh_gaussian_draw(params, s, xi)
             q = jnp.minimum(critic(new_critics[0], s, action), critic(new_critics[1], s, action))
             return jnp.mean(alpha * logp - q)
 
@@ -383,14 +384,9 @@ def test_sac_td_errors_are_critic_ones_against_the_soft_target():
     xi2 = np.asarray(jax.random.normal(jax.random.fold_in(state.key, 1), (B, A), jnp.float32))
     alpha = math.exp(float(state.log_temperature))
     with jax.enable_x64(True):
-        mean, log_std = gaussian_head(_np(state.actor), s2)
-        u = mean + jnp.exp(log_std) * np.asarray(xi2, np.float64)
-        a2, log_pi2 = (
-            np.asarray(jnp.tanh(u)),
-            np.asarray(tanh_gaussian_log_density(mean, log_std, u)),
-        )
+        a2, log_pi2 = tanh_gaussian_draw(_np(state.actor), s2, xi2.astype(np.float64))
         q_next = np.minimum(*(np.asarray(critic(_np(c), s2, a2)) for c in state.critic_targets))
-        y = r + CONFIG.gamma * (1 - done) * (q_next - alpha * log_pi2)
+        y = r + CONFIG.gamma * (1 - done) * (q_next - alpha * np.asarray(log_pi2))
         want = y - np.asarray(critic(_np(state.critics[0]), s, a))
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-5)
 

@@ -123,7 +123,8 @@ GROUPS = (
         # plan_without_replacement's own test (no memory test reaches it)
         (
             *MEMORY_TESTS,
-            "tests/test_open_choices.py::test_batches_without_replacement_draw_each_experience_evenly",
+            "tests/test_open_choices.py::"
+            "test_batches_without_replacement_draw_each_experience_evenly",
         ),
     ),
     Group("core", "src/retain/memory/core.py", (*MEMORY_TESTS, *USER_POLICY_TESTS)),
