@@ -358,6 +358,8 @@ def test_kde_rejects_bad_configuration():
         ({"capacity": 0}, "capacity"),
         ({"state_dim": 0}, "state_dim"),
         ({"capacity": 2.5}, "capacity"),
+        # above the int32 slot indices: refused by name, before the size estimate's MemoryError
+        ({"capacity": core.MAX_CAPACITY + 1}, r"capacity must be an int in 1\.\.2147483647"),
     ],
 )
 def test_init_rejects_bad_sizes(kwargs, match):
