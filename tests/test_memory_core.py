@@ -657,6 +657,67 @@ def test_running_kde_maps_a_dimension_that_never_varied_to_zero():
     np.testing.assert_allclose(memory.densities, naive, rtol=1e-9)
 
 
+def test_running_kde_updates_incrementally_while_the_range_holds():
+    """An experience inside the range seen so far updates the densities by the O(N·D)
+    incremental step; only one that widens the range pays the O(N²·D) exact recomputation
+    (the branch the class docstring's cost argument rests on). The stored sums are offset by
+    1,000 first, so the two branches give different sums: the incremental step keeps the
+    offset, the recomputation drops it."""
+    from retain.memory.retention import RunningKDE, exact_kernel_sums, incremental_kernel_sums
+
+    retention = RunningKDE(C=10.0)
+    stream = drifting_stream(60, seed=4)
+    with jax.enable_x64(True):
+        mem = core.add(retention, core.init(retention, 30, 2, 3), stream, jax.random.key(0))[0]
+        raw, sums, low, high = mem.aux
+        sums = sums + 1000.0
+        mem = mem._replace(aux=mem.aux._replace(kernel_sums=sums))
+        slot = first_index_of_max(sums)
+        inside = (low + 0.25 * (high - low), low + 0.75 * (high - low))  # within every range
+        outside = (low - 1.0, high + 1.0)  # widens every range
+        for point in inside:
+            item = core.as_experience(point[:2], point[2:], 0.0, point[:2], False)
+            x = jnp.concatenate([item.state, item.action]).astype(raw.dtype)  # as stored
+            got = retention.update_aux(mem, slot, jnp.bool_(True), item).kernel_sums
+            want = incremental_kernel_sums(
+                retention._normalize(raw, low, high),
+                retention._normalize(x, low, high),
+                slot,
+                mem.size,
+                sums,
+                retention.C,
+            )
+            np.testing.assert_allclose(got, want, rtol=1e-12)
+        for point in outside:
+            item = core.as_experience(point[:2], point[2:], 0.0, point[:2], False)
+            got = retention.update_aux(mem, slot, jnp.bool_(True), item)
+            features = retention._normalize(got.raw, got.low, got.high)
+            want = exact_kernel_sums(features, jnp.ones(30, bool), retention.C)
+            np.testing.assert_allclose(got.kernel_sums, want, rtol=1e-12)
+
+
+def test_kde_kernel_rows_stay_float32_under_x64():
+    """Numerics version 2 keeps the kernel rows in float32 (twice the lanes, a cheaper exp)
+    even where the library runs memories, in x64 mode; only the running sums are float64."""
+    from retain.memory.retention import KERNEL_DTYPE, kernel_row
+
+    with jax.enable_x64(True):
+        features = jnp.linspace(-1.0, 1.0, 15, dtype=KERNEL_DTYPE).reshape(3, 5)
+        row = kernel_row(features, features[:, 2], 10.0)
+        assert row.dtype == jnp.float32 == KERNEL_DTYPE
+        empty = core.init(KDE5, 5, 2, 3)
+        assert empty.aux.features.dtype == KERNEL_DTYPE
+        assert empty.aux.kernel_sums.dtype == jnp.float64
+
+
+def test_kde_from_box_keeps_the_kernel_constant_it_is_given():
+    from retain.box import Box
+
+    box = Box(low=(-1.0, 0.0, -2.0), high=(1.0, 3.0, 2.0))
+    assert KDE.from_box(box, C=3.0) == KDE(low=box.low, high=box.high, C=3.0)
+    assert KDE.from_box(box).C == 10.0  # the paper's C
+
+
 def test_a_kde_whose_bounds_do_not_fit_the_memory_says_both_sizes():
     kde = KDE(low=(0.0,) * 5, high=(1.0,) * 5)
     with pytest.raises(ValueError, match=r"KDE has 5 bounds .* = 2 \+ 2 = 4\b"):
