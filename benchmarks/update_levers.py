@@ -6,7 +6,11 @@ timed interleaved, best of ``--rounds`` calls each; printed are ms per phase, th
 today's code, and the number of fusions XLA emits per update (the loop body's kernels):
 
   * ``per-leaf Adam``: today's code, ``optax.adam`` over each weight and bias;
-  * ``fused Adam``: ``optax.flatten(optax.adam(...))``, one Adam over the flattened parameters.
+  * ``fused Adam``: ``optax.flatten(optax.adam(...))``, one Adam over the flattened parameters;
+  * ``no fusion emitters``: today's code compiled with ``xla_cpu_use_fusion_emitters=false``
+    (XLA's older CPU fusion code generation; other bits);
+  * ``no thunk runtime``: ``xla_cpu_use_thunk_runtime=false``, the older whole-program CPU
+    runtime, where this jaxlib still has it (reported as refused otherwise).
 
     .venv/bin/python benchmarks/update_levers.py [--trials 10] [--rounds 7]
 """
@@ -19,6 +23,7 @@ import time
 from collections.abc import Callable
 
 import jax
+import numpy as np
 import optax
 
 from retain.agents import ddpg
@@ -34,15 +39,21 @@ def fused_adam(config: ddpg.DDPGConfig) -> tuple[optax.GradientTransformation, .
     )
 
 
-VARIANTS: dict[str, Callable[[ddpg.DDPGConfig], tuple[optax.GradientTransformation, ...]]] = {
-    "per-leaf Adam (today)": ddpg.optimizers,
-    "fused Adam (optax.flatten)": fused_adam,
+Optimizers = Callable[[ddpg.DDPGConfig], tuple[optax.GradientTransformation, ...]]
+#: name: (the optimizers, XLA compile options)
+VARIANTS: dict[str, tuple[Optimizers, dict[str, bool]]] = {
+    "per-leaf Adam (today)": (ddpg.optimizers, {}),
+    "fused Adam (optax.flatten)": (fused_adam, {}),
+    "no fusion emitters": (ddpg.optimizers, {"xla_cpu_use_fusion_emitters": False}),
+    "no thunk runtime": (ddpg.optimizers, {"xla_cpu_use_thunk_runtime": False}),
 }
 
 
-def compiled_learn(trials: int, optimizers) -> tuple[object, tuple, int]:
-    """The compiled learn phase with ``optimizers`` in place of DDPG's, its arguments, and the
-    fusions in its compiled program."""
+def compiled_learn(
+    trials: int, optimizers: Optimizers, options: dict[str, bool]
+) -> tuple[object, tuple, int]:
+    """The compiled learn phase with ``optimizers`` in place of DDPG's and XLA's compile
+    ``options``, its arguments, and the fusions in its compiled program."""
     kept = ddpg.optimizers
     ddpg.optimizers = optimizers  # read when the agent is initialized and traced
     try:
@@ -52,7 +63,7 @@ def compiled_learn(trials: int, optimizers) -> tuple[object, tuple, int]:
         )
         keys = jax.vmap(lambda k: jax.random.split(k, 2)[1])(state.key)
         learn = jax.jit(jax.vmap(lambda t, k: training.learn(config, t, k).agent))
-        compiled = learn.lower(state, keys).compile()
+        compiled = learn.lower(state, keys).compile(compiler_options=options or None)
     finally:
         ddpg.optimizers = kept
     fusions = len(re.findall(r"= \S+ fusion\(", compiled.as_text()))
@@ -66,9 +77,21 @@ def main() -> None:
     args = parser.parse_args()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; {args.trials} vmapped trials")
     with jax.enable_x64(True):
-        built = {name: compiled_learn(args.trials, f) for name, f in VARIANTS.items()}
-        for fn, call_args, _ in built.values():
-            jax.block_until_ready(fn(*call_args))
+        built = {}
+        for name, (optimizers, options) in VARIANTS.items():
+            try:
+                built[name] = compiled_learn(args.trials, optimizers, options)
+            except Exception as error:  # an option this jaxlib no longer has
+                print(f"{name}: refused ({str(error).splitlines()[0]})")
+        results = {name: fn(*call_args) for name, (fn, call_args, _) in built.items()}
+        today_leaves = jax.tree_util.tree_leaves(results["per-leaf Adam (today)"])
+        same_bits = {
+            name: all(
+                np.array_equal(a, b)
+                for a, b in zip(jax.tree_util.tree_leaves(out), today_leaves, strict=True)
+            )
+            for name, out in results.items()
+        }
         best = dict.fromkeys(built, float("inf"))
         for _ in range(args.rounds):
             for name, (fn, call_args, _) in built.items():
@@ -76,9 +99,12 @@ def main() -> None:
                 jax.block_until_ready(fn(*call_args))
                 best[name] = min(best[name], time.perf_counter() - began)
     today = best["per-leaf Adam (today)"]
-    print(f"{'variant':<30}{'ms/learn phase':>16}{'vs today':>10}{'fusions':>9}")
+    print(f"{'variant':<30}{'ms/learn phase':>16}{'vs today':>10}{'fusions':>9}  same bits")
     for name, seconds in best.items():
-        print(f"{name:<30}{seconds * 1e3:>16.1f}{seconds / today:>9.2f}x{built[name][2]:>9}")
+        print(
+            f"{name:<30}{seconds * 1e3:>16.1f}{seconds / today:>9.2f}x{built[name][2]:>9}"
+            f"  {'yes' if same_bits[name] else 'no'}"
+        )
 
 
 if __name__ == "__main__":
