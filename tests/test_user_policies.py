@@ -34,6 +34,16 @@ class SlotNinetyNine(RetentionPolicy):
 
 
 @dataclasses.dataclass(frozen=True)
+class OnePastTheEnd(RetentionPolicy):
+    """Overwrites slot ``capacity``, the first one past the memory's end."""
+
+    name: ClassVar[str] = "one-past-the-end"
+
+    def select(self, mem, item, key):
+        return jnp.asarray(mem.capacity, jnp.int32), jnp.asarray(True)
+
+
+@dataclasses.dataclass(frozen=True)
 class GrowingAux(SlotNinetyNine):
     """Counts writes in a state whose shape changes: (1,) in, (2,) out."""
 
@@ -111,6 +121,11 @@ def test_the_engines_debug_mode_catches_a_slot_outside_the_memory(monkeypatch):
     keys = jax.random.split(jax.random.key(0), 4)
     with pytest.raises(Exception, match=r"SlotNinetyNine.*selected slot 99 of a 2-slot"):
         jax.block_until_ready(vmapped(jax.tree.map(lambda x: jnp.stack([x] * 4), mem), keys))
+    # the first slot past the end as well (the bound is exclusive)
+    edge = OnePastTheEnd()
+    at_edge = jax.jit(lambda m, key: core.add(edge, m, items, key))
+    with pytest.raises(Exception, match=r"OnePastTheEnd.*selected slot 2 of a 2-slot"):
+        jax.block_until_ready(at_edge(core.init(edge, 2, 2, 3), keys[0]))
     # a built-in policy is never checked (its slots are tested)
     fifo = jax.jit(lambda m, key: core.add(FIFO(), m, items, key))
     assert "callback" not in str(jax.make_jaxpr(fifo)(core.init(FIFO(), 2, 2, 3), keys[0]))
