@@ -5,7 +5,8 @@ features (``retention.kernel_row``). Timed here, inside a ``lax.scan`` of ``--ro
 one (D, N) float32 feature array, best of ``--rounds``, interleaved, in µs per row:
 
   * ``kernel_row`` (the library's, XLA's ``exp``);
-  * the squared distances alone (no ``exp``): the part an ``exp`` cannot speed up;
+  * ``squared_distances`` alone (no ``exp``; the library's, which ``kernel_row`` calls): the part
+    an ``exp`` cannot speed up;
   * ``exp2`` of a rescaled argument;
   * a polynomial ``exp`` written in ``jnp`` (Cody-Waite reduction, degree 6), with its largest
     relative error against float64 beside XLA's.
@@ -23,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from retain.memory.retention import KERNEL_DTYPE, kernel_row
+from retain.memory.retention import KERNEL_DTYPE, kernel_row, squared_distances
 
 C = 10.0
 LOG2E = np.float32(np.log2(np.e))
@@ -40,14 +41,6 @@ def polynomial_exp(z: jax.Array) -> jax.Array:
         p = p * r + np.float32(coefficient)
     two_to_n = jax.lax.bitcast_convert_type((n.astype(jnp.int32) + 127) << 23, jnp.float32)
     return p * two_to_n
-
-
-def squared_distances(features: jax.Array, x: jax.Array) -> jax.Array:
-    """|f_j - x|² over the (D, N) features, as kernel_row sums them; (N,)."""
-    squared = jnp.zeros(features.shape[1:], features.dtype)
-    for d in range(features.shape[0]):
-        squared = squared + (features[d] - x[d]) ** 2
-    return squared
 
 
 ROWS: dict[str, Callable[[jax.Array, jax.Array], jax.Array]] = {

@@ -121,6 +121,14 @@ def density_dtype() -> jnp.dtype:
 KERNEL_DTYPE = jnp.float32
 
 
+def squared_distances(features: Array, x: Array) -> Array:
+    """Σ_d (x_jd - x_d)² for all stored x_j: features (D, N), x (D,); returns (N,)."""
+    squared = jnp.zeros(features.shape[1:], features.dtype)
+    for d in range(features.shape[0]):  # D is small and static; 1-D sweeps vectorize best
+        squared = squared + (features[d] - x[d]) ** 2
+    return squared
+
+
 def kernel_row(features: Array, x: Array, C: float) -> Array:
     """k(x_j, x) = exp(-Σ_d (x_jd - x_d)² / C_d) with C_d = 2 / C, for all stored x_j.
 
@@ -130,10 +138,7 @@ def kernel_row(features: Array, x: Array, C: float) -> Array:
     Returns:
         shape (N,).
     """
-    squared = jnp.zeros(features.shape[1:], features.dtype)
-    for d in range(features.shape[0]):  # D is small and static; 1-D sweeps vectorize best
-        squared = squared + (features[d] - x[d]) ** 2
-    return jnp.exp(-0.5 * C * squared)
+    return jnp.exp(-0.5 * C * squared_distances(features, x))
 
 
 def incremental_kernel_sums(
