@@ -81,8 +81,10 @@ def main() -> None:
         for name, (optimizers, options) in VARIANTS.items():
             try:
                 built[name] = compiled_learn(args.trials, optimizers, options)
-            except Exception as error:  # an option this jaxlib no longer has
-                print(f"{name}: refused ({str(error).splitlines()[0]})")
+            except Exception as error:
+                if "No such compile option" not in str(error):
+                    raise
+                print(f"{name}: refused ({str(error).splitlines()[0]})")  # gone from jaxlib
         results = {name: fn(*call_args) for name, (fn, call_args, _) in built.items()}
         today_leaves = jax.tree_util.tree_leaves(results["per-leaf Adam (today)"])
         same_bits = {
