@@ -11,6 +11,7 @@ comparison is of the arithmetic. Tolerances as in test_ddpg_reference: float32 r
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import jax
@@ -19,6 +20,7 @@ import numpy as np
 import pytest
 
 from retain.agents import ddpg, sac, td3
+from retain.agents.learner import paper_settings
 from retain.agents.protocol import Agent, Transitions
 from retain.agents.registry import agent_names, build_agent, register_agent
 from retain.engine.config import TrainConfig
@@ -28,7 +30,18 @@ from retain.engine.training import train_trials
 from test_ddpg_reference import _assert_close, _np, _zeros_like, actor, adam_step, critic
 
 S, A, B = 2, 3, 16
-CONFIG = ddpg.DDPGConfig(critic_lr=3e-3, actor_lr=2e-3, gamma=0.9, tau=0.05)
+LEARNER = {"critic_lr": 3e-3, "actor_lr": 2e-3, "gamma": 0.9, "tau": 0.05}
+CONFIG = ddpg.DDPGConfig(**LEARNER)
+
+
+def _td3_config(**options):
+    """TD3 with CONFIG's learner settings (the paper's networks) and ``options``."""
+    return paper_settings(td3.TD3Config, **LEARNER, **options)
+
+
+def _sac_config(**options):
+    """SAC with CONFIG's learner settings (the paper's networks) and ``options``."""
+    return paper_settings(sac.SACConfig, **LEARNER, **options)
 
 
 def _batch(key, terminated_fraction=0.5):
@@ -48,9 +61,9 @@ def _f32(batch):
     return Transitions(s, a, r, s2, done), w
 
 
-def _distinct(key, n_out=A):
+def _distinct(key, n_out=A, critic_state_hidden=50):
     """Networks other than the online ones, as targets after training would be."""
-    fan_in = ddpg.DDPGConfig(last_layer_init="fan_in")
+    fan_in = ddpg.DDPGConfig(last_layer_init="fan_in", critic_state_hidden=critic_state_hidden)
     k_a, k_1, k_2 = jax.random.split(key, 3)
     return (
         ddpg.init_actor(k_a, fan_in, S, n_out),
@@ -68,9 +81,10 @@ def _track(tau, new, old):
 # ------------------------------------------------------------------------------------- TD3
 
 
-def _td3_state(key):
-    state = td3.init(key, CONFIG, S, A, ddpg.init_bounds(CONFIG, S, A))
-    actor_t, critics_t = _distinct(jax.random.fold_in(key, 1))
+def _td3_state(key, config=None):
+    config = _td3_config() if config is None else config
+    state = td3.init(key, config, S, A, ddpg.init_bounds(config, S, A))
+    actor_t, critics_t = _distinct(jax.random.fold_in(key, 1), A, config.critic_state_hidden)
     return state._replace(actor_target=actor_t, critic_targets=critics_t)
 
 
@@ -133,23 +147,25 @@ def _td3_zero_moments(state):
 
 @pytest.mark.parametrize("x64", [False, True], ids=["float32-mode", "x64-mode"])
 @pytest.mark.parametrize("delay", [1, 2])
-def test_td3_updates_match_the_reference(delay, x64):
+@pytest.mark.parametrize("join", [50, None], ids=["action-at-layer-2", "action-at-input"])
+def test_td3_updates_match_the_reference(delay, x64, join):
     """In x64 mode too, as the engine runs it: a draw left to the default dtype would then
-    draw other (float64) variates than the reference's float32 ones."""
+    draw other (float64) variates than the reference's float32 ones. Both critics: DDPG's,
+    where the action joins after the first layer, and the TD3 paper's, (s, a) at the input."""
     with jax.enable_x64(x64):
-        _td3_updates_match_the_reference(delay)
+        _td3_updates_match_the_reference(delay, join)
 
 
-def _td3_updates_match_the_reference(delay):
-    options = td3.TD3Config(policy_delay=delay)
-    state = _td3_state(jax.random.key(7))
+def _td3_updates_match_the_reference(delay, join):
+    options = _td3_config(policy_delay=delay, critic_state_hidden=join)
+    state = _td3_state(jax.random.key(7), options)
     moments = _td3_zero_moments(state)
-    update = jax.jit(td3.update, static_argnums=(1, 2))
+    update = jax.jit(td3.update, static_argnums=(1,))
     for t in (1, 2, 3, 4):
         batch = _batch(jax.random.key(100 + t))
         want = _td3_reference(state, batch, options, t, moments)
         actor_w, critics_w, actor_t_w, critics_t_w, moments, td_w = want
-        state, td_got, _ = update(state, CONFIG, options, *_f32(batch))
+        state, td_got, _ = update(state, options, *_f32(batch))
         np.testing.assert_allclose(np.asarray(td_got), td_w, rtol=1e-4, atol=1e-6)
         for i in range(2):
             _assert_close(state.critics[i], critics_w[i], f"update {t}: critic", CONFIG.critic_lr)
@@ -167,7 +183,7 @@ def _td3_updates_match_the_reference(delay):
 def test_td3_clips_its_smoothed_target_actions_at_both_ends():
     """A target actor near saturation (its last biases ±3, so tanh ≈ ±0.995) plus the
     smoothing noise leaves [-1, 1] on both sides; the target uses the clipped action."""
-    options = td3.TD3Config()
+    options = _td3_config()
     state = _td3_state(jax.random.key(11))
     *layers, (w, b) = state.actor_target
     biased = jnp.asarray([-3.0, 3.0, -3.0], b.dtype)
@@ -182,7 +198,7 @@ def test_td3_clips_its_smoothed_target_actions_at_both_ends():
         raw = np.asarray(actor(_np(state.actor_target), batch[3])) + noise
     assert (raw < -1).any() and (raw > 1).any()  # both bounds are in play
     *_, td_want = _td3_reference(state, batch, options, 1, moments)
-    _, td_got, _ = td3.update(state, CONFIG, options, *_f32(batch))
+    _, td_got, _ = td3.update(state, options, *_f32(batch))
     np.testing.assert_allclose(np.asarray(td_got), td_want, rtol=1e-4, atol=1e-6)
 
 
@@ -199,11 +215,11 @@ def test_an_update_returns_float32_under_x64_with_float64_weights(agent):
         update = lambda w: ddpg.update(state, CONFIG, *batch, w)  # noqa: E731
     elif agent == "td3":
         state = _td3_state(jax.random.key(0))
-        update = lambda w: td3.update(state, CONFIG, td3.TD3Config(), batch, w)  # noqa: E731
+        update = lambda w: td3.update(state, _td3_config(), batch, w)  # noqa: E731
     else:
-        options = sac.SACConfig()
+        options = _sac_config()
         state = _sac_state(jax.random.key(0), options)
-        update = lambda w: sac.update(state, CONFIG, options, batch, w)  # noqa: E731
+        update = lambda w: sac.update(state, options, batch, w)  # noqa: E731
     plain = jax.tree.leaves(update(jnp.ones((B,), jnp.float32)))
     with jax.enable_x64(True):
         wide = jax.tree.leaves(update(jnp.ones((B,), jnp.float64)))
@@ -216,10 +232,10 @@ def test_an_update_returns_float32_under_x64_with_float64_weights(agent):
 
 def test_td3_holds_its_actor_between_delayed_steps():
     state = _td3_state(jax.random.key(1))
-    first, _, _ = td3.update(state, CONFIG, td3.TD3Config(), *_f32(_batch(jax.random.key(2))))
+    first, _, _ = td3.update(state, _td3_config(), *_f32(_batch(jax.random.key(2))))
     for old, new in zip(jax.tree.leaves(state.actor), jax.tree.leaves(first.actor), strict=True):
         np.testing.assert_array_equal(old, new)
-    second, _, _ = td3.update(first, CONFIG, td3.TD3Config(), *_f32(_batch(jax.random.key(3))))
+    second, _, _ = td3.update(first, _td3_config(), *_f32(_batch(jax.random.key(3))))
     assert any(
         not np.array_equal(o, n)
         for o, n in zip(jax.tree.leaves(first.actor), jax.tree.leaves(second.actor), strict=True)
@@ -229,7 +245,7 @@ def test_td3_holds_its_actor_between_delayed_steps():
 def test_td3_td_errors_are_critic_ones_against_the_noise_free_twin_minimum():
     state = _td3_state(jax.random.key(4))
     s, a, r, s2, done, _ = _batch(jax.random.key(5))
-    got = td3.td_errors(state, CONFIG, _f32((s, a, r, s2, done, done))[0])
+    got = td3.td_errors(state, _td3_config(), _f32((s, a, r, s2, done, done))[0])
     with jax.enable_x64(True):
         a2 = np.asarray(actor(_np(state.actor_target), s2))
         q_next = np.minimum(*(np.asarray(critic(_np(c), s2, a2)) for c in state.critic_targets))
@@ -291,7 +307,7 @@ def test_sac_log_probability_is_the_tanh_gaussian_density():
 
 
 def _sac_state(key, options):
-    state = sac.init(key, CONFIG, options, S, A, ddpg.init_bounds(CONFIG, S, A))
+    state = sac.init(key, options, S, A, ddpg.init_bounds(CONFIG, S, A))
     _, critics_t = _distinct(jax.random.fold_in(key, 1))
     return state._replace(critic_targets=critics_t, log_temperature=jnp.float32(math.log(0.3)))
 
@@ -351,17 +367,17 @@ def test_sac_updates_match_the_reference(target_entropy, x64):
 
 
 def _sac_updates_match_the_reference(target_entropy):
-    options = sac.SACConfig(temperature_lr=1e-2, target_entropy=target_entropy)
+    options = _sac_config(temperature_lr=1e-2, target_entropy=target_entropy)
     state = _sac_state(jax.random.key(7), options)
     moments = [(_zeros_like(_np(state.actor)),) * 2]
     moments += [(_zeros_like(_np(c)),) * 2 for c in state.critics] + [(0.0, 0.0)]
-    update = jax.jit(sac.update, static_argnums=(1, 2))
+    update = jax.jit(sac.update, static_argnums=(1,))
     for t in (1, 2, 3):
         batch = _batch(jax.random.key(200 + t))
         actor_w, critics_w, targets_w, log_alpha_w, moments, td_w = _sac_reference(
             state, batch, options, t, moments
         )
-        state, td_got, _ = update(state, CONFIG, options, *_f32(batch))
+        state, td_got, _ = update(state, options, *_f32(batch))
         np.testing.assert_allclose(np.asarray(td_got), td_w, rtol=1e-4, atol=1e-5)
         assert float(state.log_temperature) == pytest.approx(
             log_alpha_w, abs=0.01 * options.temperature_lr
@@ -377,9 +393,9 @@ def _sac_updates_match_the_reference(target_entropy):
 
 def test_sac_td_errors_are_critic_ones_against_the_soft_target():
     """Found by the mutation pass: critic 2 in place of critic 1 survived."""
-    state = _sac_state(jax.random.key(4), sac.SACConfig())
+    state = _sac_state(jax.random.key(4), _sac_config())
     s, a, r, s2, done, _ = _batch(jax.random.key(5))
-    got = sac.td_errors(state, CONFIG, _f32((s, a, r, s2, done, done))[0])
+    got = sac.td_errors(state, _sac_config(), _f32((s, a, r, s2, done, done))[0])
     # a' from the key the docstring names: the state's, folded with 1
     xi2 = np.asarray(jax.random.normal(jax.random.fold_in(state.key, 1), (B, A), jnp.float32))
     alpha = math.exp(float(state.log_temperature))
@@ -397,7 +413,7 @@ def test_sac_temperature_steers_towards_the_entropy_minus_the_action_dimension(l
     raises α, a wider one lowers it. Found by the mutation pass: the batch size in place of A
     survived the reference test, whose policies were wide enough for both (Adam's first step
     is lr times the gradient's sign)."""
-    options = sac.SACConfig(temperature_lr=1e-2)
+    options = _sac_config(temperature_lr=1e-2)
     state = _sac_state(jax.random.key(7), options)
     (w, b) = state.actor[-1]
     state = state._replace(actor=[*state.actor[:-1], (w, b.at[A:].set(log_std))])
@@ -406,7 +422,7 @@ def test_sac_temperature_steers_towards_the_entropy_minus_the_action_dimension(l
     log_pi = sac.sample(state.actor, batch.state, k_pi)[1]
     assert (float(jnp.mean(log_pi)) > A) == (log_std == -3.0)  # the case it is meant to be
     assert float(jnp.mean(log_pi)) < B  # and it would not be against -B
-    new, _, _ = sac.update(state, CONFIG, options, batch, weights)
+    new, _, _ = sac.update(state, options, batch, weights)
     step = float(new.log_temperature - state.log_temperature)
     assert step == pytest.approx(
         options.temperature_lr if log_std == -3.0 else -options.temperature_lr, rel=1e-3
@@ -414,7 +430,7 @@ def test_sac_temperature_steers_towards_the_entropy_minus_the_action_dimension(l
 
 
 def test_sac_explores_around_its_mean_and_narrows_with_the_scale():
-    agent = sac.SAC(CONFIG)
+    agent = sac.SAC(_sac_config())
     state = agent.init(jax.random.key(0), S, A, agent.init_inputs(S, A))
     obs = jnp.asarray([[0.2, -0.4]], jnp.float32)
     keys = jax.random.split(jax.random.key(1), 4000)
@@ -489,9 +505,9 @@ def test_agent_configs_refuse_what_they_would_ignore():
     TrainConfig(agent="sac", exploration=ExplorationConfig(decay=0.99))  # the schedule is read
 
 
-def test_configs_round_trip_and_ddpg_keeps_its_dict():
+def test_configs_round_trip():
     ddpg_dict = TrainConfig().to_dict()
-    assert not {"agent", "td3", "sac"} & set(ddpg_dict)  # config.json and job ids unchanged
+    assert (ddpg_dict["format"], ddpg_dict["version"]) == ("retain.train-config", 2)
     for config in (
         TrainConfig(agent="td3", td3=td3.TD3Config(target_noise=0.1)),
         TrainConfig(agent="sac", sac=sac.SACConfig(target_entropy=-1.0)),
@@ -567,3 +583,116 @@ def test_a_registered_agent_is_a_name_of_the_config_and_the_engine():
     register_agent("test-not-an-agent", _not_an_agent)
     with pytest.raises(ValueError, match="lacks the Agent protocol"):
         TrainConfig(agent="test-not-an-agent")
+
+
+def _warm_up_config(learning_starts):
+    """TD3 on the swing-up, 100-step episodes, one update per step after ``learning_starts``."""
+    options = _td3_config(learning_starts=learning_starts, updates_per_episode=None)
+    return TrainConfig(
+        task="pendulum", agent="td3", trials=1, episodes=4, eval_every=1, steps=100, td3=options
+    )
+
+
+def test_the_warm_up_holds_the_networks_and_then_one_update_per_step():
+    """learning_starts=250 with 100-step episodes: no update after episodes 0 and 1 (100 and
+    200 experiences), then the updates of steps 251-300 only (50 of episode 2's 100), then a
+    whole episode's; without a warm-up, one update per step from the first episode."""
+    from retain.engine import training
+
+    for warmup, want in ((250, [0, 0, 50, 150]), (0, [100, 200, 300, 400])):
+        config = _warm_up_config(warmup)
+        trial = training.init_trial(config, jax.random.key(0))
+        with jax.enable_x64(True):
+            episode = jax.jit(lambda t, config=config: training.episode(config, t)[0])
+            counts = []
+            for _ in range(4):
+                trial = episode(trial)
+                counts.append(int(trial.agent.updates))
+        assert counts == want, (warmup, counts)
+
+
+def test_the_warm_up_acts_uniformly_whatever_the_actor():
+    """Within the warm-up the actions are uniform draws that no actor changes; after it, the
+    actor's (plus its noise)."""
+    from retain.engine import training
+
+    config = _warm_up_config(150)
+    trial = training.init_trial(config, jax.random.key(0))
+    other = training.init_trial(config, jax.random.key(9)).agent
+    with jax.enable_x64(True):
+        roll = jax.jit(lambda t, k: training.rollout(config, t, k)[0].action)
+        for episode, warm_steps in ((0, 100), (1, 50), (2, 0)):
+            at = trial._replace(episode=jnp.int32(episode))
+            mine = np.asarray(roll(at, jax.random.key(3)))
+            theirs = np.asarray(roll(at._replace(agent=other), jax.random.key(3)))
+            np.testing.assert_array_equal(mine[:warm_steps], theirs[:warm_steps])
+            if warm_steps < config.steps:
+                assert not np.allclose(mine[warm_steps:], theirs[warm_steps:])
+            else:  # uniform over the box: spread over it
+                box = config.params.action_box
+                assert np.ptp(mine) > 0.5 * float(
+                    np.max(np.asarray(box.high) - np.asarray(box.low))
+                )
+
+
+@dataclasses.dataclass(frozen=True)
+class GainConfig(ddpg.DDPGConfig):
+    """DDPG's settings and a gain on the rewards it learns from (an option of its own)."""
+
+    reward_gain: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class GainDDPG(ddpg.DDPG):
+    """DDPG learning from ``reward_gain`` times the reward."""
+
+    config: GainConfig = dataclasses.field(default_factory=GainConfig)
+
+    def update(self, state, batch, weights):
+        gained = batch._replace(reward=self.config.reward_gain * batch.reward)
+        return super().update(state, gained, weights)
+
+
+register_agent("test-gain", lambda config: GainDDPG(config.agent_options), options=GainConfig)
+
+
+def test_an_agent_with_an_option_of_its_own_through_train_and_study(tmp_path, capsys):
+    """The option reaches the agent from the Python API, `retain train --agent-option` and a
+    study variant; config.json keeps it, and it changes what is learned."""
+    from retain import cli
+    from retain.engine.results import read_result
+
+    small = dict(trials=2, episodes=2, eval_every=1, steps=40)
+    one = run(TrainConfig(agent="test-gain", **small), progress=False)
+    assert one.config.agent_options == GainConfig()
+    assert one.config.learner_settings is one.config.agent_options
+    half = TrainConfig(agent="test-gain", agent_options=GainConfig(reward_gain=0.5), **small)
+    assert not np.array_equal(run(half, progress=False).task, one.task)
+    with pytest.raises(ValueError, match="agent 'ddpg' has no options of its own"):
+        TrainConfig(agent_options=GainConfig())
+    with pytest.raises(ValueError, match="must be a GainConfig, got DDPGConfig"):
+        TrainConfig(agent="test-gain", agent_options=ddpg.DDPGConfig())
+
+    out = tmp_path / "train"
+    flags = ["--trials", "2", "--episodes", "2", "--eval-every", "1", "--steps", "40"]
+    cli.main(["train", "--agent", "test-gain", "--agent-option", "reward_gain=0.5", *flags,
+              "--no-progress", "--out", str(out)])  # fmt: skip
+    stored = read_result(out)
+    assert stored.config == half
+    np.testing.assert_array_equal(stored.task, run(half, progress=False).task)
+    with pytest.raises(SystemExit):
+        cli.main(["train", "--agent", "test-gain", "--agent-option", "gain=2", "--no-progress"])
+    assert "FIELD one of ['actor_hidden'" in capsys.readouterr().err
+
+    source = tmp_path / "gain.toml"
+    source.write_text(
+        'name = "gain"\nmethods = ["fifo"]\n[variants.plain]\nagent = "test-gain"\n'
+        '[variants.half]\nagent = "test-gain"\nagent_options = { reward_gain = 0.5 }\n'
+    )
+    study_out = tmp_path / "study"
+    cli.main(["study", str(source), "--scale", "smoke", "--out", str(study_out), "--no-progress"])
+    configs = {
+        json.loads(path.read_text())["agent_options"]["reward_gain"]
+        for path in study_out.rglob("config.json")
+    }
+    assert configs == {1.0, 0.5}

@@ -8,8 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from retain.engine.config import TrainConfig
+from retain.engine.config import TrainConfig, paper_learner
 from retain.engine.driver import run
+from retain.engine.exploration import ExplorationConfig
 
 pytest.importorskip("brax", reason="the brax extra is not installed")
 from retain.envs.brax_tasks import BRAX_TASKS, OBSERVATION_BOXES, BraxTask
@@ -95,11 +96,12 @@ def test_task_env_is_a_gymnasium_env_over_a_brax_task():
 def test_td3_learns_to_balance_brax_inverted_pendulum():
     """The learning check: TD3 keeps the pole up longer than its untrained policy (reward 1
     per step while up: the evaluation is the fraction of the episode survived). Measured over
-    4 seeds at these settings: untrained 0.64-0.69, trained 1.0 in every trial (a gain of
-    0.31-0.36); the margin is under half the smallest gain."""
+    4 seeds at these settings (the 2016 paper's learner, OU noise): untrained 0.64-0.69,
+    trained 1.0 in every trial (a gain of 0.31-0.36); the margin is under half the smallest
+    gain."""
     config = TrainConfig(
         agent="td3", task="brax/inverted_pendulum", trials=2, episodes=40, eval_every=20,
-        steps=100,
+        steps=100, exploration=ExplorationConfig(), **paper_learner("td3"),
     )  # fmt: skip
     result = run(config, progress=False)
     untrained, trained = result.task[:, 0], result.task[:, -1]

@@ -82,13 +82,16 @@ def test_train_help_shows_the_common_options_first_and_the_rest_in_groups(capsys
         assert flag in jmlr and flag not in common, flag
     for flag in ("--kde-c", "--coil-origin", "--rail-penalty", "--reward-scale", "--passive"):
         assert flag in advanced and flag not in common, flag
-    # every TrainConfig field but the Python-only layout has its flag, named as before
+    # every TrainConfig field but the Python-only layout has its flag, named as before; a
+    # registered agent's options are --agent-option FIELD=VALUE
     import dataclasses
 
     from retain.engine import TrainConfig
 
     for field in dataclasses.fields(TrainConfig):
-        flag = "--" + field.name.replace("_", "-")
+        flag = {"agent_options": "--agent-option"}.get(
+            field.name, "--" + field.name.replace("_", "-")
+        )
         assert field.name in ("memories", "task_params") or flag in out, flag
 
 

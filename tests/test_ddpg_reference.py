@@ -40,9 +40,14 @@ def actor(params, s):
 
 
 def critic(params, s, a):
-    """The state passes one ReLU layer, then joins the action: [relu(W_0 s + b_0), a]."""
+    """DDPG's critic: the state passes one ReLU layer, then joins the action, [relu(W_0 s +
+    b_0), a]; or, where the first layer takes S + A inputs (TD3's and SAC's), relu(W_0 [s, a] +
+    b_0)."""
     w, b = params[0]
-    h = jnp.concatenate([jnp.maximum(s @ w + b, 0.0), a], axis=-1)
+    if w.shape[0] == s.shape[-1] + a.shape[-1]:
+        h = jnp.maximum(jnp.concatenate([s, a], axis=-1) @ w + b, 0.0)
+    else:
+        h = jnp.concatenate([jnp.maximum(s @ w + b, 0.0), a], axis=-1)
     for w, b in params[1:-1]:
         h = jnp.maximum(h @ w + b, 0.0)
     w, b = params[-1]

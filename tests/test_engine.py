@@ -12,6 +12,8 @@ import pytest
 import retain
 from retain import cli
 from retain.agents.ddpg import DDPGConfig
+from retain.agents.learner import paper_settings
+from retain.agents.td3 import TD3Config
 from retain.engine import programs, training
 from retain.engine.config import MEMORY_PRESETS, TrainConfig
 from retain.engine.driver import run
@@ -74,6 +76,7 @@ EVERYTHING_CHANGED = dict(
         tau=0.05,
         batch_size=8,
         updates_per_episode=7,
+        learning_starts=40,  # episode 0 wholly, episode 1 partly within the warm-up
         last_layer_init="fan_in",
     ),
     exploration=ExplorationConfig(
@@ -98,6 +101,28 @@ EVERYTHING_CHANGED = dict(
 )
 def test_staged_driver_equals_single_program_with_every_field_changed(layout):
     config = TrainConfig(**EVERYTHING_CHANGED, **layout)
+    driven, pure = run(config, progress=False), train_trials(config)
+    for name in ("task", "generalization", "train_reward", "saturation"):
+        np.testing.assert_array_equal(getattr(driven, name), np.asarray(getattr(pure, name)))
+
+
+def test_staged_driver_equals_single_program_for_td3_with_its_own_settings():
+    """TD3's own group, every learner field off the paper's: the action at the critic's input,
+    one update per step, a warm-up over two episodes and part of a third."""
+    options = paper_settings(
+        TD3Config,
+        actor_hidden=(16, 12),
+        critic_state_hidden=None,
+        critic_hidden=(14, 10),
+        batch_size=12,
+        updates_per_episode=None,
+        learning_starts=60,
+        last_layer_init="fan_in",
+        policy_delay=3,
+    )
+    config = TrainConfig(
+        agent="td3", trials=2, episodes=4, eval_every=2, steps=25, memory="dual", td3=options
+    )
     driven, pure = run(config, progress=False), train_trials(config)
     for name in ("task", "generalization", "train_reward", "saturation"):
         np.testing.assert_array_equal(getattr(driven, name), np.asarray(getattr(pure, name)))

@@ -381,7 +381,10 @@ CONFIG_FIELDS = {
     "per_alpha": st.floats(max_value=-1e-6) | st.sampled_from([math.nan]),
     "passive": st.sampled_from(["yes", 1, 0, None, "False"]),
     "ddpg": junk,
-    "exploration": junk,
+    "td3": junk,
+    "sac": junk,
+    "exploration": junk.filter(lambda v: v is not None),  # None: the agent's exploration
+    "agent_options": junk.filter(lambda v: v is not None),  # None: the agent has none
 }
 
 

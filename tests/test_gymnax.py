@@ -135,3 +135,22 @@ def test_task_env_is_a_gymnasium_env_over_a_gymnax_task(name):
     env.reset(seed=4)
     with pytest.raises(ValueError, match="outside the action box"):
         env.step(env.action_space.high * 2)
+
+
+def test_the_episodic_rollout_stores_truncations_as_not_terminated():
+    """Pendulum-v1 never terminates and truncates at 200 steps: a 450-step rollout crosses two
+    truncations, and no experience may say terminated (a truncated experience bootstraps);
+    the next observation stored at a truncation is the true one, not the reset's."""
+    from retain.engine import training
+
+    config = TrainConfig(task="gymnax/Pendulum-v1", trials=1, episodes=1, eval_every=1, steps=450)
+    trial = training.init_trial(config, jax.random.key(0))
+    with jax.enable_x64(True):
+        experiences, _, _ = jax.jit(lambda t, k: training.rollout(config, t, k))(
+            trial, jax.random.key(1)
+        )
+    assert not np.asarray(experiences.terminated).any()
+    # the two truncations are there: the observation jumps to a reset after steps 200 and 400
+    obs, next_obs = np.asarray(experiences.state), np.asarray(experiences.next_state)
+    jumps = np.flatnonzero(np.any(np.abs(obs[1:] - next_obs[:-1]) > 1e-6, axis=-1)) + 1
+    assert jumps.tolist() == [200, 400]

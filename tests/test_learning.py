@@ -1,7 +1,7 @@
-"""Learning checks that fail when learning breaks: a short run of each agent (DDPG and TD3 on
-the pendulum swing-up, SAC on gymnax's Pendulum-v1) must beat its own untrained policy and the
-same run without target networks (τ = 1, the target equal to the online network after every
-step) by stated margins.
+"""Learning checks that fail when learning breaks: a short run of each agent with the 2016
+paper's learner settings (DDPG and TD3 on the pendulum swing-up, SAC on gymnax's Pendulum-v1)
+must beat its own untrained policy and the same run without target networks (τ = 1, the
+target equal to the online network after every step) by stated margins.
 
 The reference test (test_ddpg_reference.py) pins one update to float32 rounding; this checks
 that the updates, put together by the engine, learn. A target update that follows the online
@@ -17,9 +17,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from retain.agents.ddpg import DDPGConfig
-from retain.engine.config import TrainConfig
+from retain.engine.config import TrainConfig, paper_learner
 from retain.engine.driver import run
+from retain.engine.exploration import ExplorationConfig
 
 # 5 trials x 100 episodes of 200 steps, the library's DDPG defaults, FIFO: ~15 s a run here.
 LEARNER = TrainConfig(task="pendulum", trials=5, episodes=100, eval_every=100, steps=200)
@@ -56,7 +56,14 @@ TD3_MARGIN_OVER_NO_TARGETS = 0.025
 #: untrained -6.41; no targets -6.62, -6.22, -5.63, -4.89. Smallest margins 5.01 over the
 #: untrained policy and 3.57 over no targets; each required margin is under half of it.
 SAC_LEARNER = TrainConfig(
-    agent="sac", task="gymnax/Pendulum-v1", trials=5, episodes=100, eval_every=100, steps=200
+    agent="sac",
+    task="gymnax/Pendulum-v1",
+    trials=5,
+    episodes=100,
+    eval_every=100,
+    steps=200,
+    exploration=ExplorationConfig(),
+    **paper_learner("sac"),
 )
 SAC_MARGIN_OVER_UNTRAINED = 2.0
 SAC_MARGIN_OVER_NO_TARGETS = 1.5
@@ -65,7 +72,7 @@ SAC_MARGIN_OVER_NO_TARGETS = 1.5
 CHECKS = {
     "ddpg": (LEARNER, MARGIN_OVER_UNTRAINED, MARGIN_OVER_NO_TARGETS),
     "td3": (
-        dataclasses.replace(LEARNER, agent="td3"),
+        dataclasses.replace(LEARNER, agent="td3", **paper_learner("td3")),
         TD3_MARGIN_OVER_UNTRAINED,
         TD3_MARGIN_OVER_NO_TARGETS,
     ),
@@ -79,7 +86,8 @@ def test_an_agent_beats_its_untrained_policy_and_the_variant_without_target_netw
     if config.task.startswith("gymnax/"):
         pytest.importorskip("gymnax", reason="this check runs on a gymnax task")
     untrained, learned = _median_scores(config)
-    no_targets = dataclasses.replace(config, ddpg=DDPGConfig(tau=1.0))
+    ((group, settings),) = paper_learner(config.agent).items()
+    no_targets = dataclasses.replace(config, **{group: dataclasses.replace(settings, tau=1.0)})
     _, without_targets = _median_scores(no_targets)
     print(f"untrained {untrained:.3f}, learned {learned:.3f}, no targets {without_targets:.3f}")
     assert learned > untrained + over_untrained, (learned, untrained)

@@ -214,7 +214,7 @@ def test_task_params_hold_the_tasks_own_params_and_round_trip():
     config = _config(task_params=Track(dt=0.05), trials=1, episodes=2, eval_every=1, steps=20)
     assert config.params == Track(dt=0.05)
     assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
-    assert "task_params" not in TrainConfig().to_dict()  # configs without it keep their dicts
+    assert TrainConfig().to_dict()["task_params"] is None  # every field is written
     default = dataclasses.replace(config, task_params=None)
     differ = {k for k, v in program_keys(config).items() if v != program_keys(default)[k]}
     assert {"act", "evaluate", "update"} <= differ  # every stage that reads the task

@@ -160,14 +160,14 @@ TRAIN_GROUPS: dict[str, tuple[str, tuple[str, ...]]] = {
 }
 #: TrainConfig fields the command line does not set (a MemoryLayout and a task's params object
 #: are Python API only).
-_NOT_ON_THE_COMMAND_LINE = ("memories", "task_params")
+_NOT_ON_THE_COMMAND_LINE = ("memories", "task_params", "agent_options")
 
 
 def _option(hints: dict, docs: dict, name: str, default: Any) -> tuple:
     """A make_dataclass field for TrainConfig's ``name``: its type, help and ``default``."""
     kind = Annotated[hints[name], tyro.conf.arg(help=docs.get(name))]
-    if dataclasses.is_dataclass(default):
-        return name, hints[name], dataclasses.field(default_factory=lambda: default)
+    if dataclasses.is_dataclass(default):  # a group (exploration: the agent's, resolved)
+        return name, type(default), dataclasses.field(default_factory=lambda: default)
     return name, kind, dataclasses.field(default=default)
 
 
@@ -203,6 +203,10 @@ def _train_command_class() -> type:
         fields.append((name, option, dataclasses.field(default=default)))
     imports = tyro.conf.arg(name="import", metavar="MODULE", help=_TRAIN_EXTRAS["imports"])
     fields.append(("imports", Annotated[tuple[str, ...], imports], dataclasses.field(default=())))
+    option = tyro.conf.arg(metavar="FIELD=VALUE", help=_TRAIN_EXTRAS["agent_option"])
+    fields.append(
+        ("agent_option", Annotated[tuple[str, ...], option], dataclasses.field(default=()))
+    )
     command = dataclasses.make_dataclass("TrainCommand", fields, frozen=True)
     command.__module__ = __name__
     command.__doc__ = (
@@ -219,7 +223,40 @@ _TRAIN_EXTRAS = {
     "profile": "Start from this profile's values (docs/protocol.md); flags given explicitly win.",
     "imports": "Import these modules first, so that the agents (and memory policies) they "
     "register are names of --agent.",
+    "agent_option": "A registered agent's own option (its options class's field), e.g. "
+    "--agent-option delta=2.0; values are read as JSON, else as text.",
 }
+
+
+def agent_options_of(agent: str, assignments: tuple[str, ...]) -> Any:
+    """The options of agent ``agent`` with ``assignments`` ("FIELD=VALUE", the value read as
+    JSON, else as text) set, or None if there are none; ValueError naming a bad one."""
+    import json
+
+    from retain.agents.registry import agent_options
+
+    if not assignments:
+        return None
+    kind = agent_options(agent)
+    if kind is None:
+        raise ValueError(f"--agent-option: agent {agent!r} has no options of its own")
+    fields = {f.name for f in dataclasses.fields(kind)}
+    values = {}
+    for assignment in assignments:
+        name, sep, text = assignment.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(
+                f"--agent-option {assignment!r}: give FIELD=VALUE with FIELD one of "
+                f"{sorted(fields)} ({kind.__name__})"
+            )
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        values[name] = tuple(value) if isinstance(value, list) else value
+    return kind(**values)
+
+
 TrainCommand = _train_command_class()
 
 
@@ -233,7 +270,9 @@ def train_config(command: Any) -> TrainConfig:
     for group in TRAIN_GROUPS:
         options = getattr(command, group)
         values.update({f.name: getattr(options, f.name) for f in dataclasses.fields(options)})
-    return TrainConfig(**values)
+    return TrainConfig(
+        **values, agent_options=agent_options_of(command.agent, command.agent_option)
+    )
 
 
 def train_command(config: TrainConfig) -> Any:
@@ -249,8 +288,11 @@ def train_command(config: TrainConfig) -> Any:
 def train(command: Any) -> None:
     """Run ``retain train`` (a :data:`TrainCommand`): train, print a one-line summary, write
     the results directory."""
+    from retain.engine.tuned import describe
+
     import_policies(command.imports)  # before the config: it may name an agent they register
     config = train_config(command)
+    print(f"{describe(config)}; flags given explicitly win")
     from retain.engine.driver import run
     from retain.engine.results import estimate_result_bytes, write_result
 
@@ -724,15 +766,46 @@ COMMANDS: dict[str, tuple[type, Callable[[Any], object]]] = {
 }
 
 
-def _profile_argument(args: list[str]) -> str | None:
-    """The value of ``--profile`` in ``args`` (last one wins), or None."""
+def _argument(args: list[str], flag: str) -> str | None:
+    """The value of ``flag`` (e.g. ``--profile``) in ``args`` (last one wins), or None."""
     value = None
     for i, arg in enumerate(args):
-        if arg == "--profile" and i + 1 < len(args):
+        if arg == flag and i + 1 < len(args):
             value = args[i + 1]
-        elif arg.startswith("--profile="):
+        elif arg.startswith(f"{flag}="):
             value = arg.partition("=")[2]
     return value
+
+
+def _imports_argument(args: list[str]) -> tuple[str, ...]:
+    """The modules of ``--import`` in ``args`` (the values up to the next flag)."""
+    modules: list[str] = []
+    for i, arg in enumerate(args):
+        if arg == "--import":
+            modules.extend(itertools.takewhile(lambda a: not a.startswith("-"), args[i + 1 :]))
+        elif arg.startswith("--import="):
+            modules.append(arg.partition("=")[2])
+    return tuple(modules)
+
+
+def train_defaults(args: list[str]) -> TrainConfig:
+    """The config whose values ``retain train ARGS`` starts from (flags given explicitly win):
+    the agent's defaults on the task, its tuned entry if the pair has one
+    (:mod:`retain.engine.tuned`), then ``--profile``'s values. ``args`` are the train
+    command's; an agent or task that is not a name gives the plain defaults (the parse then
+    names the problem)."""
+    from retain.engine.tuned import tuned_config
+
+    try:
+        import_policies(_imports_argument(args))
+        base = TrainConfig(
+            agent=_argument(args, "--agent") or "ddpg", task=_argument(args, "--task") or "magman"
+        )
+    except ValueError:
+        base = TrainConfig()
+    base, _ = tuned_config(base)
+    profile = _argument(args, "--profile")
+    return profile_config(base, profile) if profile in PROFILES else base
 
 
 def _box_sections(box: str) -> list[str]:
@@ -797,11 +870,10 @@ def _parse(args: list[str]) -> Any:
 
 
 def _tyro_parse(args: list[str]) -> Any:
-    profile = _profile_argument(args[1:]) if args[:1] == ["train"] else None
-    if profile is not None and profile in PROFILES:
-        # train --profile P: P's values become the defaults, so explicit flags still win
-        base = profile_config(TrainConfig(), profile)
-        default = train_command(base)
+    if args[:1] == ["train"]:
+        # the agent's defaults, its tuned entry on the task and --profile's values become the
+        # defaults, so explicit flags still win
+        default = train_command(train_defaults(args[1:]))
         return tyro.cli(
             TrainCommand, args=args[1:], default=default, prog="retain train", description=None
         )

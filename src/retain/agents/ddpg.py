@@ -18,13 +18,13 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from typing import Any, ClassVar, Literal, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from retain._checks import require_int, require_number, require_positive
+from retain.agents.learner import LearnerConfig
 from retain.agents.protocol import Transitions
 
 Array = jax.Array
@@ -50,50 +50,9 @@ __all__ = [
 
 
 @dataclasses.dataclass(frozen=True)
-class DDPGConfig:
-    """The learner's hyper-parameters: DDPG's (the paper gives none; these follow the authors'
-    code, see docs/protocol.md, "The learner"), and the networks, optimizers, discount, target
-    rate and batches that TD3 and SAC share with it."""
-
-    actor_hidden: tuple[int, ...] = (50, 50)
-    """Hidden layer sizes of the actor (ReLU)."""
-    critic_state_hidden: int = 50
-    """Size of the critic's state-only first layer (ReLU), before the action joins."""
-    critic_hidden: tuple[int, ...] = (50, 20)
-    """Hidden layer sizes of the critic after the action joins (ReLU)."""
-    actor_lr: float = 1e-4
-    """Adam learning rate of the actor."""
-    critic_lr: float = 1e-3
-    """Adam learning rate of the critic."""
-    gamma: float = 0.95
-    """Discount factor γ."""
-    tau: float = 0.01
-    """Target network tracking rate τ (eq. 3-4), applied after every gradient step."""
-    batch_size: int = 16
-    """Mini-batch size."""
-    updates_per_episode: int = 100
-    """Gradient steps (critic, actor, targets) after every episode."""
-    last_layer_init: Literal["small", "fan_in"] = "small"
-    """Initialization of each network's output layer: small = U(±3e-3) as in the DDPG paper;
-    fan_in = U(±1/√fan_in) like every other layer (Torch's default, the authors' code)."""
-
-    def __post_init__(self) -> None:
-        if self.last_layer_init not in ("small", "fan_in"):
-            raise ValueError(
-                f"last_layer_init must be 'small' or 'fan_in', got {self.last_layer_init!r}"
-            )
-        for name in ("actor_hidden", "critic_hidden"):
-            sizes = getattr(self, name)
-            if not isinstance(sizes, tuple) or not sizes:
-                raise ValueError(f"{name} must be a non-empty tuple of ints >= 1, got {sizes!r}")
-            for size in sizes:
-                require_int(f"each of {name}", size, 1)
-        for name in ("critic_state_hidden", "batch_size", "updates_per_episode"):
-            require_int(name, getattr(self, name), 1)
-        require_positive("actor_lr", self.actor_lr)
-        require_positive("critic_lr", self.critic_lr)
-        require_number("gamma", self.gamma, 0.0, 1.0, open_high=True)
-        require_number("tau", self.tau, 0.0, 1.0, open_low=True)
+class DDPGConfig(LearnerConfig):
+    """DDPG's hyper-parameters: the 2016 paper's learner (the paper gives none; these follow the
+    authors' code, see docs/protocol.md, "The learner"), :class:`LearnerConfig`'s defaults."""
 
 
 class AgentState(NamedTuple):
@@ -134,7 +93,10 @@ def init_bounds(config: DDPGConfig, state_dim: int, action_dim: int) -> InitBoun
         return (*fan_in[:-1], 3e-3) if small else fan_in
 
     actor_in = (state_dim, *config.actor_hidden)
-    critic_in = (state_dim, config.critic_state_hidden + action_dim, *config.critic_hidden)
+    if config.critic_state_hidden is None:  # the action joins at the input
+        critic_in = (state_dim + action_dim, *config.critic_hidden)
+    else:
+        critic_in = (state_dim, config.critic_state_hidden + action_dim, *config.critic_hidden)
     return InitBounds(bounds(actor_in), bounds(critic_in))
 
 
@@ -167,6 +129,13 @@ def init_critic(
     """Critic parameters for (state (S,), action (A,)) -> Q (); ``bounds`` default to
     :func:`init_bounds`' critic bounds."""
     bounds = init_bounds(config, state_dim, action_dim).critic if bounds is None else bounds
+    if config.critic_state_hidden is None:  # (s, a) -> critic_hidden -> 1
+        sizes = (state_dim + action_dim, *config.critic_hidden, 1)
+        keys = jax.random.split(key, len(sizes) - 1)
+        return [
+            _dense(k, n_in, n_out, bound)
+            for k, (n_in, n_out), bound in zip(keys, itertools.pairwise(sizes), bounds, strict=True)
+        ]
     keys = jax.random.split(key, len(config.critic_hidden) + 2)
     layers = [_dense(keys[0], state_dim, config.critic_state_hidden, bounds[0])]
     sizes = (config.critic_state_hidden + action_dim, *config.critic_hidden, 1)
@@ -190,10 +159,16 @@ def actor_apply(params: Params, state: Array) -> Array:
 
 
 def critic_apply(params: Params, state: Array, action: Array) -> Array:
-    """Q(s, a). Shapes (..., S), (..., A) -> (...)."""
+    """Q(s, a). Shapes (..., S), (..., A) -> (...). The action joins where the parameters
+    take it: at the input if the first layer's weights are (S + A, ·), else after the first
+    layer (DDPG's critic, :attr:`LearnerConfig.critic_state_hidden`)."""
     w, b = params[0]
-    h = jax.nn.relu(state.astype(F32) @ w + b)
-    h = jnp.concatenate([h, action.astype(F32)], axis=-1)
+    state, action = state.astype(F32), action.astype(F32)
+    if w.shape[0] == state.shape[-1] + action.shape[-1]:
+        h = jax.nn.relu(jnp.concatenate([state, action], axis=-1) @ w + b)
+    else:
+        h = jax.nn.relu(state @ w + b)
+        h = jnp.concatenate([h, action], axis=-1)
     for w, b in params[1:-1]:
         h = jax.nn.relu(h @ w + b)
     w, b = params[-1]

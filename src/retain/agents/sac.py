@@ -3,10 +3,10 @@ applications") as pure JAX functions over plain pytrees.
 
 The actor is a tanh-Gaussian: u ~ N(μ(s), σ(s)²), a = tanh(u), with log σ clipped to
 [-20, 2] as in SB3. Twin critics and their targets; the temperature α = exp(log α) is learned
-towards the target entropy -A. Networks, optimizers, γ, τ and batches are the learner's shared
-ones (:class:`~retain.agents.ddpg.DDPGConfig`); :class:`SACConfig` holds what SAC adds. One
-update (:func:`update`) follows SB3's ``SAC.train``: with a ~ π(s), a' ~ π(s') sampled and α
-the temperature before this step,
+towards the target entropy -A. :class:`SACConfig` holds the networks, optimizers, γ, τ,
+batches, update ratio and warm-up (:class:`~retain.agents.learner.LearnerConfig`) and what SAC
+adds, with SB3's defaults. One update (:func:`update`) follows SB3's ``SAC.train``: with
+a ~ π(s), a' ~ π(s') sampled and α the temperature before this step,
 
     temperature: log α steps on -mean(log α (log π(a|s) + target entropy))
     critics:     y = r + γ (1 - terminated) (min_i Qᵢ⁻(s', a') - α log π(a'|s'))
@@ -32,7 +32,8 @@ import optax
 
 from retain._checks import require_number, require_positive
 from retain.agents import ddpg
-from retain.agents.ddpg import DDPGConfig, InitBounds, Params
+from retain.agents.ddpg import InitBounds, Params
+from retain.agents.learner import SB3LearnerConfig
 from retain.agents.protocol import Transitions
 
 Array = jax.Array
@@ -57,9 +58,15 @@ __all__ = [
 
 
 @dataclasses.dataclass(frozen=True)
-class SACConfig:
-    """What SAC adds to the shared learner settings. Defaults: SB3's ``SAC``."""
+class SACConfig(SB3LearnerConfig):
+    """SAC's settings. Defaults: Stable-Baselines3 2.x's ``SAC``: [256, 256] networks with the
+    action at the critic's input, Adam 3e-4, γ 0.99, τ 0.005, batch 256, one gradient step per
+    environment step after 100 warm-up steps, the learned temperature, Torch's fan-in init."""
 
+    actor_hidden: tuple[int, ...] = (256, 256)
+    critic_hidden: tuple[int, ...] = (256, 256)
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
     init_temperature: float = 1.0
     """The temperature α at the start (SB3's ent_coef="auto" starts at 1)."""
     temperature_lr: float = 3e-4
@@ -68,6 +75,7 @@ class SACConfig:
     """The entropy the temperature steers towards; None: -A (the action dimension)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         require_positive("sac init_temperature", self.init_temperature)
         require_positive("sac temperature_lr", self.temperature_lr)
         if self.target_entropy is not None:
@@ -89,8 +97,7 @@ class SACState(NamedTuple):
 
 def init(
     key: Array,
-    config: DDPGConfig,
-    sac: SACConfig,
+    config: SACConfig,
     state_dim: int,
     action_dim: int,
     bounds: InitBounds,
@@ -102,7 +109,7 @@ def init(
     critics = tuple(
         ddpg.init_critic(k, config, state_dim, action_dim, bounds.critic) for k in (k_q1, k_q2)
     )
-    log_temperature = jnp.asarray(math.log(sac.init_temperature), F32)
+    log_temperature = jnp.asarray(math.log(config.init_temperature), F32)
     actor_opt, critic_opt = ddpg.optimizers(config)
     return SACState(
         actor=actor,
@@ -111,7 +118,7 @@ def init(
         log_temperature=log_temperature,
         actor_opt=actor_opt.init(actor),
         critic_opt=critic_opt.init(critics),
-        temperature_opt=optax.adam(sac.temperature_lr).init(log_temperature),
+        temperature_opt=optax.adam(config.temperature_lr).init(log_temperature),
         key=k_sample,
     )
 
@@ -144,7 +151,7 @@ def sample(
 
 
 def _target(
-    state: SACState, config: DDPGConfig, batch: Transitions, key: Array, temperature: Array
+    state: SACState, config: SACConfig, batch: Transitions, key: Array, temperature: Array
 ) -> Array:
     """y = r + γ (1 - terminated) (min_i Qᵢ⁻(s', a') - α log π(a'|s')), a' ~ π(s'), (B,)."""
     next_action, next_log_prob = sample(state.actor, batch.next_state, key)
@@ -154,7 +161,7 @@ def _target(
     return jax.lax.stop_gradient(batch.reward.astype(F32) + bootstrap)
 
 
-def td_errors(state: SACState, config: DDPGConfig, batch: Transitions) -> Array:
+def td_errors(state: SACState, config: SACConfig, batch: Transitions) -> Array:
     """Signed TD errors of critic 1 against the soft target, with a' drawn from a key derived
     from the state's (so a function of the state alone), (B,)."""
     key = jax.random.fold_in(state.key, 1)
@@ -163,16 +170,16 @@ def td_errors(state: SACState, config: DDPGConfig, batch: Transitions) -> Array:
 
 
 def update(
-    state: SACState, config: DDPGConfig, sac: SACConfig, batch: Transitions, weights: Array
+    state: SACState, config: SACConfig, batch: Transitions, weights: Array
 ) -> tuple[SACState, Array, dict[str, Array]]:
     """One SAC step on a normalized batch (see the module docstring). Returns (state,
     max_i |y - Qᵢ(s, a)| (B,), {critic_loss, actor_loss, temperature})."""
     actor_optimizer, critic_optimizer = ddpg.optimizers(config)
-    temperature_optimizer = optax.adam(sac.temperature_lr)
+    temperature_optimizer = optax.adam(config.temperature_lr)
     weights = weights.astype(F32)
     key, k_pi, k_next = jax.random.split(state.key, 3)
     action_dim = batch.action.shape[-1]
-    entropy = -float(action_dim) if sac.target_entropy is None else sac.target_entropy
+    entropy = -float(action_dim) if config.target_entropy is None else config.target_entropy
     temperature = jnp.exp(state.log_temperature)  # this step's α, before its own update
 
     def policy_sample(actor: Params) -> tuple[Array, Array]:
@@ -225,15 +232,14 @@ class SAC:
     """SAC as an :class:`~retain.agents.protocol.Agent`: stochastic, it samples its own
     exploring actions, at the engine's scale ε_k (see the module docstring)."""
 
-    config: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
-    sac: SACConfig = dataclasses.field(default_factory=SACConfig)
+    config: SACConfig = dataclasses.field(default_factory=SACConfig)
 
     name: ClassVar[str] = "sac"
     deterministic: ClassVar[bool] = False
 
     def init(self, key: Array, state_dim: int, action_dim: int, inputs: InitBounds) -> SACState:
         """:func:`init`."""
-        return init(key, self.config, self.sac, state_dim, action_dim, inputs)
+        return init(key, self.config, state_dim, action_dim, inputs)
 
     def init_inputs(self, state_dim: int, action_dim: int) -> InitBounds:
         """DDPG's layer bounds for an actor of 2A outputs and the critics."""
@@ -255,7 +261,7 @@ class SAC:
         self, state: SACState, batch: Transitions, weights: Array
     ) -> tuple[SACState, Array, dict[str, Array]]:
         """:func:`update`."""
-        return update(state, self.config, self.sac, batch, weights)
+        return update(state, self.config, batch, weights)
 
     def td_errors(self, state: SACState, batch: Transitions) -> Array:
         """:func:`td_errors`, (B,)."""

@@ -1,9 +1,9 @@
 """TD3 (Fujimoto, van Hoof, Meger 2018): DDPG with twin critics, target policy smoothing and
 a delayed actor, as pure JAX functions over plain pytrees.
 
-Networks, optimizers, γ, τ and the batches are the learner's shared ones
-(:class:`~retain.agents.ddpg.DDPGConfig`); :class:`TD3Config` holds what TD3 adds, with the
-paper's (and SB3's) defaults. One update (:func:`update`), following SB3's ``TD3.train``:
+:class:`TD3Config` holds its networks, optimizers, γ, τ, batches, update ratio and warm-up
+(:class:`~retain.agents.learner.LearnerConfig`) and what TD3 adds, with SB3's defaults (the
+TD3 paper's). One update (:func:`update`), following SB3's ``TD3.train``:
 
     n ← n + 1
     ã' = clip(π⁻(s') + clip(N(0, σ̃²), -c, c), -1, 1)
@@ -26,7 +26,8 @@ import optax
 
 from retain._checks import require_int, require_number
 from retain.agents import ddpg
-from retain.agents.ddpg import DDPGConfig, InitBounds, Params
+from retain.agents.ddpg import InitBounds, Params
+from retain.agents.learner import SB3LearnerConfig
 from retain.agents.protocol import Transitions
 
 Array = jax.Array
@@ -36,9 +37,15 @@ __all__ = ["TD3", "TD3Config", "TD3State", "init", "target", "td_errors", "updat
 
 
 @dataclasses.dataclass(frozen=True)
-class TD3Config:
-    """What TD3 adds to DDPG. Defaults: the TD3 paper's, which SB3's ``TD3`` keeps."""
+class TD3Config(SB3LearnerConfig):
+    """TD3's settings. Defaults: Stable-Baselines3 2.x's ``TD3`` (the TD3 paper's): [400, 300]
+    networks with the action at the critic's input, Adam 1e-3, γ 0.99, τ 0.005, batch 256, one
+    gradient step per environment step after 100 warm-up steps, Torch's fan-in init."""
 
+    actor_hidden: tuple[int, ...] = (400, 300)
+    critic_hidden: tuple[int, ...] = (400, 300)
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
     policy_delay: int = 2
     """The actor and the targets step once every this many critic steps (d)."""
     target_noise: float = 0.2
@@ -47,6 +54,7 @@ class TD3Config:
     """The smoothing noise is clipped to ±c."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         require_int("td3 policy_delay", self.policy_delay, 1)
         require_number("td3 target_noise", self.target_noise, 0.0)
         require_number("td3 target_noise_clip", self.target_noise_clip, 0.0)
@@ -67,7 +75,7 @@ class TD3State(NamedTuple):
 
 
 def init(
-    key: Array, config: DDPGConfig, state_dim: int, action_dim: int, bounds: InitBounds
+    key: Array, config: TD3Config, state_dim: int, action_dim: int, bounds: InitBounds
 ) -> TD3State:
     """Fresh networks (targets equal to them), optimizer states, a zero update count. The
     layers' ``bounds`` are :func:`~retain.agents.ddpg.init_bounds`."""
@@ -89,14 +97,14 @@ def init(
     )
 
 
-def target(state: TD3State, config: DDPGConfig, batch: Transitions, next_action: Array) -> Array:
+def target(state: TD3State, config: TD3Config, batch: Transitions, next_action: Array) -> Array:
     """y = r + γ (1 - terminated) min_i Qᵢ⁻(s', ``next_action``), (B,)."""
     q1, q2 = (ddpg.critic_apply(c, batch.next_state, next_action) for c in state.critic_targets)
     bootstrap = config.gamma * (1.0 - batch.terminated.astype(F32)) * jnp.minimum(q1, q2)
     return jax.lax.stop_gradient(batch.reward.astype(F32) + bootstrap)
 
 
-def td_errors(state: TD3State, config: DDPGConfig, batch: Transitions) -> Array:
+def td_errors(state: TD3State, config: TD3Config, batch: Transitions) -> Array:
     """Signed TD errors of critic 1 against the noise-free target y (ã' = π⁻(s')), (B,): what a
     passive memory's |TD| is refreshed with (no smoothing noise, so it is a function of the
     networks alone)."""
@@ -105,7 +113,7 @@ def td_errors(state: TD3State, config: DDPGConfig, batch: Transitions) -> Array:
 
 
 def update(
-    state: TD3State, config: DDPGConfig, td3: TD3Config, batch: Transitions, weights: Array
+    state: TD3State, config: TD3Config, batch: Transitions, weights: Array
 ) -> tuple[TD3State, Array, dict[str, Array]]:
     """One TD3 step on a normalized batch (see the module docstring). Returns (state,
     max_i |y - Qᵢ(s, a)| (B,), {critic_loss, actor_objective})."""
@@ -114,8 +122,8 @@ def update(
     key, k_smooth = jax.random.split(state.key)
     updates = state.updates + 1
 
-    noise = td3.target_noise * jax.random.normal(k_smooth, batch.action.shape, F32)
-    noise = jnp.clip(noise, -td3.target_noise_clip, td3.target_noise_clip)
+    noise = config.target_noise * jax.random.normal(k_smooth, batch.action.shape, F32)
+    noise = jnp.clip(noise, -config.target_noise_clip, config.target_noise_clip)
     next_action = jnp.clip(ddpg.actor_apply(state.actor_target, batch.next_state) + noise, -1, 1)
     y = target(state, config, batch, next_action)
 
@@ -138,7 +146,7 @@ def update(
     actor = optax.apply_updates(state.actor, steps)
 
     # the delayed part: computed every update, kept on every d-th (a select, as vmap makes it)
-    delayed = updates % td3.policy_delay == 0
+    delayed = updates % config.policy_delay == 0
     keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
         lambda n, o: jnp.where(delayed, n, o), new, old
     )
@@ -165,8 +173,7 @@ class TD3:
     """TD3 as an :class:`~retain.agents.protocol.Agent`: deterministic, so the engine's
     exploration noise (e.g. ``process="gaussian"``) drives it."""
 
-    config: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
-    td3: TD3Config = dataclasses.field(default_factory=TD3Config)
+    config: TD3Config = dataclasses.field(default_factory=TD3Config)
 
     name: ClassVar[str] = "td3"
     deterministic: ClassVar[bool] = True
@@ -195,7 +202,7 @@ class TD3:
         self, state: TD3State, batch: Transitions, weights: Array
     ) -> tuple[TD3State, Array, dict[str, Array]]:
         """:func:`update`."""
-        return update(state, self.config, self.td3, batch, weights)
+        return update(state, self.config, batch, weights)
 
     def td_errors(self, state: TD3State, batch: Transitions) -> Array:
         """:func:`td_errors`, (B,)."""

@@ -12,8 +12,15 @@ from typing import Any, Literal
 
 from retain._checks import refuse_ignored, require_int, require_number, require_positive
 from retain.agents.ddpg import DDPGConfig
+from retain.agents.learner import (
+    LEARNER_FIELDS,
+    LearnerConfig,
+    paper_settings,
+    updates_per_episode,
+)
 from retain.agents.protocol import Agent
-from retain.agents.registry import agent_names, build_agent
+from retain.agents.registry import agent_names, build_agent, learner_settings
+from retain.agents.registry import agent_options as registered_options
 from retain.agents.sac import SACConfig
 from retain.agents.td3 import TD3Config
 from retain.engine.exploration import ExplorationConfig
@@ -199,18 +206,34 @@ class TrainConfig:
     exhausted), as in the authors' code. Uniform sampling only."""
     agent: str = "ddpg"
     """The learning agent: ddpg (the paper's), td3 or sac, or a name registered with
-    retain.agents.registry.register_agent."""
+    retain.agents.registry.register_agent. Each reads its own group of options below."""
     ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
-    """The learner's hyper-parameters: DDPG's, and the networks, learning rates, γ, τ and
-    batches that every agent shares."""
+    """agent ddpg (and a registered agent that reads it): DDPG's networks, learning rates, γ,
+    τ, batches, updates and warm-up; defaults: the 2016 paper's."""
     td3: TD3Config = dataclasses.field(default_factory=TD3Config)
-    """agent td3 only: what TD3 adds (policy delay, target smoothing)."""
+    """agent td3 only: TD3's networks, learning rates, γ, τ, batches, updates, warm-up, policy
+    delay and target smoothing; defaults: SB3's (the TD3 paper's)."""
     sac: SACConfig = dataclasses.field(default_factory=SACConfig)
-    """agent sac only: what SAC adds (the learned temperature)."""
-    exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
-    """Exploration noise and its decay ε_k (SAC reads only ε_k: the scale of its sampling)."""
+    """agent sac only: SAC's networks, learning rates, γ, τ, batches, updates, warm-up and
+    learned temperature; defaults: SB3's."""
+    agent_options: Any = None
+    """A registered agent's own options: an instance of the options class its registration
+    names (retain.agents.registry.register_agent), e.g. a LearnerConfig subclass with a field of
+    its own; None: that class's defaults. Studies set a field as "agent_options.FIELD", the
+    command line as --agent-option FIELD=VALUE. The built-in agents have none (their groups
+    above are theirs)."""
+    exploration: ExplorationConfig | None = None
+    """Exploration noise and its decay ε_k (SAC reads only ε_k: the scale of its sampling).
+    None: the agent's default (AGENT_EXPLORATION: ddpg the paper's OU noise decaying as
+    0.998^k; td3 Gaussian σ = 0.1 at a constant scale, the TD3 paper's; sac its own sampling at
+    a constant scale)."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.agent, str) and self.agent in agent_names():
+            self._resolve_agent_options()
+        if self.exploration is None and isinstance(self.agent, str):
+            default = AGENT_EXPLORATION.get(self.agent, ExplorationConfig())
+            object.__setattr__(self, "exploration", default)
         for kind, value, names in (
             ("memory kind", self.memory, memory_names()),
             ("sampling", self.sampling, sampling_names()),
@@ -294,8 +317,10 @@ class TrainConfig:
                 raise ValueError(f"{name} must be a {kind.__name__}")
         if not isinstance(self.agent, str) or self.agent not in agent_names():
             raise ValueError(f"unknown agent {self.agent!r}; choose one of {list(agent_names())}")
-        for name in ("td3", "sac"):
-            if self.agent != name and getattr(self, name) != OPTION_GROUPS[name]():
+        settings = self.learner_settings
+        for name in AGENT_GROUPS:
+            group = getattr(self, name)
+            if group is not settings and group != OPTION_GROUPS[name]():
                 raise ValueError(
                     f"{name} options are read only with agent={name!r}; agent={self.agent!r} "
                     f"would ignore them (leave {name} at its defaults)"
@@ -309,6 +334,25 @@ class TrainConfig:
                     f"agent={self.agent!r} samples its own exploring actions and reads only "
                     f"the schedule ε_k; it would ignore exploration {', '.join(changed)}"
                 )
+
+    def _resolve_agent_options(self) -> None:
+        """``agent_options`` checked against the agent's options class, None replaced by its
+        defaults; ValueError naming the agent if it has none or they are of another class."""
+        kind = registered_options(self.agent)
+        if kind is None:
+            if self.agent_options is not None:
+                raise ValueError(
+                    f"agent {self.agent!r} has no options of its own; agent_options must stay "
+                    "None (its settings are its group's)"
+                )
+            return
+        if self.agent_options is None:
+            object.__setattr__(self, "agent_options", kind())
+        elif type(self.agent_options) is not kind:
+            raise ValueError(
+                f"agent_options of agent {self.agent!r} must be a {kind.__name__}, got "
+                f"{type(self.agent_options).__name__}"
+            )
 
     def _check_task_params(self) -> None:
         """ValueError unless ``task_params`` is a hashable task of ``task``'s kind, and the
@@ -352,6 +396,17 @@ class TrainConfig:
         return build_agent(self.agent, self)
 
     @property
+    def learner_settings(self) -> LearnerConfig:
+        """The agent's learner settings (its own group: batch size, updates per episode,
+        warm-up), which the engine reads."""
+        return learner_settings(self.agent, self)
+
+    @property
+    def updates_per_episode(self) -> int:
+        """Gradient steps after each episode: the agent's, or one per step (``steps``)."""
+        return updates_per_episode(self.learner_settings, self.steps)
+
+    @property
     def params(self) -> ControlTask | EpisodicTask:
         """The task this config trains on: ``task_params`` if given, else MagmanParams and
         PendulumParams from this config's fields, any other registered task with its default
@@ -393,17 +448,14 @@ class TrainConfig:
         return self.episodes // self.eval_every + 1
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-able dict (nested configs as dicts; a custom layout's policies must be
-        registered)."""
-        data: dict[str, Any] = {}
+        """A JSON-able dict of every field (nested configs as dicts; a custom layout's policies
+        must be registered), with the format's version (:data:`CONFIG_VERSION`)."""
+        data: dict[str, Any] = {"format": CONFIG_FORMAT, "version": CONFIG_VERSION}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if f.name in _WRITTEN_UNLESS_DEFAULT and value == _default(f):
-                continue  # a DDPG config keeps the config.json (and job ids) it always had
             if f.name == "memories":
-                if value is not None:  # preset configs keep the config.json they always had
-                    data[f.name] = value.to_dict()
-            elif f.name == "task_params" or dataclasses.is_dataclass(value):
+                data[f.name] = None if value is None else value.to_dict()
+            elif value is not None and (f.name == "task_params" or dataclasses.is_dataclass(value)):
                 data[f.name] = dataclasses.asdict(value)
             else:
                 data[f.name] = value
@@ -411,17 +463,30 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """Inverse of :meth:`to_dict`; ValueError on unknown fields or bad values."""
+        """Inverse of :meth:`to_dict`, also of the dicts of earlier versions (converted by
+        :func:`upgrade_config_dict`); ValueError on unknown fields or bad values."""
         if not isinstance(data, dict):
             raise ValueError(f"a TrainConfig must be read from a dict, got {type(data).__name__}")
-        data = dict(data)
+        data = upgrade_config_dict(data)
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown TrainConfig field(s): {sorted(unknown)}")
         for name, kind in OPTION_GROUPS.items():
-            if name in data:
+            if data.get(name) is not None:
                 data[name] = _from_fields(kind, data[name], f"TrainConfig {name}")
+        if data.get("agent_options") is not None:
+            agent = data.get("agent", "ddpg")
+            if not isinstance(agent, str) or agent not in agent_names():
+                raise ValueError(
+                    f"unknown agent {agent!r}; choose one of {list(agent_names())} (or "
+                    "--import the module that registers it)"
+                )
+            kind = registered_options(agent)
+            if kind is not None:  # else the config refuses them (_resolve_agent_options)
+                data["agent_options"] = _from_fields(
+                    kind, data["agent_options"], f"{agent} options"
+                )
         if data.get("task_params") is not None:
             data["task_params"] = _task_params_from_dict(
                 data.get("task", "magman"), data["task_params"]
@@ -434,9 +499,42 @@ class TrainConfig:
         return cls(**data)
 
 
-#: Fields that :meth:`TrainConfig.to_dict` leaves out at their defaults: those added with the
-#: agents, so that configs from before them keep their dicts.
-_WRITTEN_UNLESS_DEFAULT = frozenset({"agent", "td3", "sac", "task_params"})
+#: What a config dict says it is (``format``), and the version of its fields (``version``).
+CONFIG_FORMAT = "retain.train-config"
+#: 2: every agent has its own learner settings (td3 and sac no longer read ddpg's), and every
+#: field is written. 1 (a dict without ``format``): td3 and sac read the ddpg group's
+#: networks, learning rates, γ, τ and batches; fields added later were left out at defaults.
+CONFIG_VERSION = 2
+
+
+def upgrade_config_dict(data: dict[str, Any]) -> dict[str, Any]:
+    """A copy of a config dict of any version as version :data:`CONFIG_VERSION` fields (its
+    ``format`` and ``version`` keys removed): a version-1 td3 or sac config gets the ddpg
+    group's learner settings as its own, with no warm-up (the run it describes had none).
+    ValueError on another format or an unknown version."""
+    data = dict(data)
+    if "format" not in data and "version" not in data:
+        version = 1
+    else:
+        if data.pop("format", None) != CONFIG_FORMAT:
+            raise ValueError(f"not a TrainConfig dict: its format is not {CONFIG_FORMAT!r}")
+        version = data.pop("version", None)
+        if version not in (1, CONFIG_VERSION):
+            raise ValueError(
+                f"a TrainConfig dict of version {version!r}; this retain reads versions 1 to "
+                f"{CONFIG_VERSION}: update retain to read it"
+            )
+    if version == 1 and data.get("agent") in ("td3", "sac"):
+        shared = data.get("ddpg") or {}
+        if not isinstance(shared, dict):
+            raise ValueError("TrainConfig ddpg must be a dict of DDPGConfig fields")
+        paper = {name: getattr(LearnerConfig(), name) for name in LEARNER_FIELDS}
+        own = data.get(data["agent"]) or {}
+        if not isinstance(own, dict):
+            raise ValueError(f"TrainConfig {data['agent']} must be a dict of its fields")
+        data[data["agent"]] = {**paper, **shared, **own}
+        data.pop("ddpg", None)  # the defaults: a td3 or sac config leaves it unread
+    return data
 
 
 def _task_params_from_dict(task: Any, fields: Any) -> Any:
@@ -475,6 +573,26 @@ OPTION_GROUPS: dict[str, type] = {
     "td3": TD3Config,
     "sac": SACConfig,
     "exploration": ExplorationConfig,
+}
+#: The groups of the built-in agents' own settings (each a LearnerConfig).
+AGENT_GROUPS: tuple[str, ...] = ("ddpg", "td3", "sac")
+
+
+def paper_learner(agent: str, **options: Any) -> dict[str, LearnerConfig]:
+    """``{group: settings}``: agent ``agent``'s group (its own for td3 and sac, ddpg for any
+    other) with the 2016 paper's learner settings and ``options`` (e.g. updates_per_episode):
+    the learner the paper-settings benchmark ran every agent with. A TrainConfig's keywords."""
+    group = agent if agent in AGENT_GROUPS else "ddpg"
+    return {group: paper_settings(OPTION_GROUPS[group], **options)}
+
+
+#: Each agent's exploration when a config gives none (a registered agent not listed here: the
+#: paper's, ExplorationConfig()). td3: the TD3 paper's N(0, 0.1²) at a constant scale; sac: its
+#: own sampling at a constant scale (SB3 explores so); ddpg: the paper's decaying OU noise.
+AGENT_EXPLORATION: dict[str, ExplorationConfig] = {
+    "ddpg": ExplorationConfig(),
+    "td3": ExplorationConfig(process="gaussian", sigma=0.1, decay=1.0),
+    "sac": ExplorationConfig(decay=1.0),
 }
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -104,16 +105,29 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         """The evaluation of ``trial``'s agent (training.evaluate)."""
         return evaluating(learner.acting(trial.agent))
 
+    warmup = config.learner_settings.learning_starts
+
     def step(trial: TrialState) -> tuple[TrialState, Metrics]:
-        """training.block, one stage program at a time (same bits as one program, tested)."""
+        """training.block, one stage program at a time (same bits as one program, tested). An
+        episode wholly within the agent's warm-up runs no update program: the single program
+        computes its updates and keeps none of them."""
         rewards = []
-        for _ in range(config.eval_every):
-            trial, reward = episode_of(trial, acting, remembering, updating, learner.acting)
+        first = int(np.asarray(trial.episode).reshape(-1)[0]) if warmup else 0
+        for i in range(config.eval_every):
+            warming = (first + i + 1) * config.steps <= warmup
+            update = _warming_up if warming else updating
+            trial, reward = episode_of(trial, acting, remembering, update, learner.acting)
             rewards.append(reward)
         task, general, saturated = evaluate_trial(trial)
         return trial, Metrics(task, general, jnp.stack(rewards, axis=-1), saturated)
 
     return init, evaluate_trial, step
+
+
+def _warming_up(agent: Any, memories: Any, knob: Any, episode: jax.Array, key: jax.Array) -> tuple:
+    """The update stage of an episode wholly within the warm-up: no update (what the update
+    program would keep of its own), the episode counted."""
+    return agent, None, episode + 1
 
 
 #: Which arguments each stage's program may overwrite in place: the memories it writes and the
@@ -245,7 +259,7 @@ def relative_cost(config: TrainConfig) -> float:
     the passive TDE refresh (O(capacity)); docs/benchmarks.md compares it with measured job
     times."""
     layout = config.layout
-    per_episode = config.ddpg.updates_per_episode * config.ddpg.batch_size
+    per_episode = config.updates_per_episode * config.learner_settings.batch_size
     for spec in (*layout.memories, *layout.observers):
         per_episode += config.steps * spec.retention.insert_cost(spec.capacity)
     for spec in layout.observers:

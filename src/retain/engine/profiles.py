@@ -11,12 +11,18 @@ variant that supported the most claims at confirm scale).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
 from retain._checks import reset_unread
-from retain.agents.ddpg import DDPGConfig
-from retain.engine.config import READ_WHEN, TrainConfig
+from retain.agents.learner import LEARNER_FIELDS
+from retain.engine.config import (
+    AGENT_GROUPS,
+    OPTION_GROUPS,
+    READ_WHEN,
+    TrainConfig,
+    paper_learner,
+)
 from retain.engine.exploration import EXPLORATION_READ_WHEN, ExplorationConfig
 
 #: Fields an override may not set: a run's scale and seed own them.
@@ -67,18 +73,36 @@ FACTORS: tuple[Factor, ...] = (
     Factor("updates-400", "400 updates per episode", {"ddpg.updates_per_episode": 400}, False),
 )
 
+
+def _paper_learner(agent: str) -> dict[str, Any]:
+    """The overrides that give agent ``agent`` the 2016 paper's learner settings."""
+    ((group, settings),) = paper_learner(agent).items()
+    return {f"{group}.{name}": getattr(settings, name) for name in LEARNER_FIELDS}
+
+
 #: Named sets of overrides applied under every run: the paper's text (the defaults), the
-#: authors' own code (every factor marked ``authors_code`` together), or the variant that
+#: authors' own code (every factor marked ``authors_code`` together), the variant that
 #: supported the most of the paper's claims at confirm scale (4 of 6: 400 updates per episode;
-#: docs/study.md).
-PROFILES: dict[str, dict[str, Any]] = {
+#: docs/study.md), or any agent with the paper's DDPG learner settings (networks, rates, γ, τ,
+#: batch 16, 100 updates per episode, no warm-up: what the 2016-settings benchmark ran). A
+#: profile is a dict of overrides, or a function of the agent's name that returns one.
+PROFILES: dict[str, dict[str, Any] | Callable[[str], dict[str, Any]]] = {
     "paper-text": {},
     "authors-code": {k: v for f in FACTORS if f.authors_code for k, v in f.overrides.items()},
     "updates-400": {"ddpg.updates_per_episode": 400},
+    "paper-learner": _paper_learner,
 }
 
 #: The profile names, for command-line choices (equal to PROFILES' keys, tested).
-ProfileName = Literal["paper-text", "authors-code", "updates-400"]
+ProfileName = Literal["paper-text", "authors-code", "updates-400", "paper-learner"]
+
+
+def profile_overrides(profile: str, agent: str) -> dict[str, Any]:
+    """The overrides of profile ``profile`` for a config of agent ``agent``."""
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; choose from {sorted(PROFILES)}")
+    overrides = PROFILES[profile]
+    return dict(overrides(agent) if callable(overrides) else overrides)
 
 
 def flatten(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -95,18 +119,39 @@ def flatten(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-_NESTED = {"ddpg": DDPGConfig, "exploration": ExplorationConfig}
+_NESTED = OPTION_GROUPS
 
 
-def apply_overrides(config: TrainConfig, overrides: Mapping[str, Any], what: str) -> TrainConfig:
+def apply_overrides(
+    config: TrainConfig,
+    overrides: Mapping[str, Any],
+    what: str,
+    reserved: frozenset[str] | None = None,
+) -> TrainConfig:
     """``config`` with ``overrides`` (dotted paths) set; ValueError naming ``what`` and the
-    path on an unknown field, a reserved one, or a value the config refuses."""
+    path on an unknown field, a ``reserved`` one (default :data:`RESERVED`), or a value the
+    config refuses."""
+    reserved = RESERVED if reserved is None else reserved
     data = config.to_dict()
     top = {f.name for f in dataclasses.fields(TrainConfig)}
-    for path, value in flatten(overrides).items():
+    flat = flatten(overrides)
+    given = set(flat)
+    groups_given = {path.split(".")[0] for path in given}
+    if "agent" in given:
+        # another agent: its own options, settings groups and exploration from their defaults
+        # (a scale's learner settings are the base agent's)
+        data["agent_options"] = None
+        for group in set(AGENT_GROUPS) - groups_given:
+            data.pop(group, None)
+        if "exploration" not in groups_given:
+            data["exploration"] = None
+    for path, value in flat.items():
         parts = path.split(".")
-        if parts[0] in RESERVED:
+        if parts[0] in reserved:
             raise ValueError(f"{what}: {path!r} is set by the scale or --seed, not by a study")
+        if parts[0] == "agent_options" and len(parts) == 2:
+            data["agent_options"] = {**(data.get("agent_options") or {}), parts[1]: value}
+            continue  # its fields are checked by the agent's options class
         if parts[0] not in top or (len(parts) > 1 and parts[0] not in _NESTED):
             raise ValueError(f"{what}: unknown config field {path!r}")
         if parts[0] in _NESTED and len(parts) == 1:
@@ -122,8 +167,7 @@ def apply_overrides(config: TrainConfig, overrides: Mapping[str, Any], what: str
             data[parts[0]] = value
     # what the base set for a choice the overrides replaced goes back to its default (a quick
     # scale's ε decay under a linear schedule); what the overrides set themselves is checked
-    given = set(flatten(overrides))
-    data["exploration"] = reset_unread(
+    data["exploration"] = data["exploration"] and reset_unread(
         data["exploration"],
         EXPLORATION_READ_WHEN,
         {f.name: f.default for f in dataclasses.fields(ExplorationConfig)},
@@ -140,6 +184,5 @@ def apply_overrides(config: TrainConfig, overrides: Mapping[str, Any], what: str
 
 def profile_config(config: TrainConfig, profile: str) -> TrainConfig:
     """``config`` under a named profile (see :data:`PROFILES`)."""
-    if profile not in PROFILES:
-        raise ValueError(f"unknown profile {profile!r}; choose from {sorted(PROFILES)}")
-    return apply_overrides(config, PROFILES[profile], f"profile {profile!r}")
+    overrides = profile_overrides(profile, config.agent)
+    return apply_overrides(config, overrides, f"profile {profile!r}")

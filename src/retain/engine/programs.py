@@ -16,8 +16,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Hashable
 
-from retain.agents.ddpg import DDPGConfig
-from retain.engine.config import OPTION_GROUPS, TrainConfig
+from retain.engine.config import AGENT_GROUPS, OPTION_GROUPS, TrainConfig
 from retain.engine.training import StageInputs, runs_own_task, setup, task_dims
 from retain.envs.task import simulator, task_inputs
 from retain.memory import core
@@ -45,15 +44,26 @@ def structural(config: TrainConfig) -> TrainConfig:
 _PHYSICS_CONSTANTS = frozenset({"coil_origin", "rail_bounce", "rail_penalty", "reward_scale"})
 
 
-#: The learner fields no stage but the updates (and the passive memories' TD errors) reads.
-_LEARNING = frozenset(
-    {"ddpg.actor_lr", "ddpg.critic_lr", "ddpg.tau", "ddpg.batch_size"}
-    | {"ddpg.updates_per_episode", "ddpg.last_layer_init"}
+def _in_groups(*names: str) -> frozenset[str]:
+    """``names`` as fields of every built-in agent's group ("ddpg.x", "td3.x", "sac.x")."""
+    return frozenset(f"{group}.{name}" for group in AGENT_GROUPS for name in names)
+
+
+#: The learner fields no stage but the updates (and the passive memories' TD errors) reads,
+#: and the warm-up, which the rollout and the updates read.
+_LEARNING = _in_groups(
+    "actor_lr", "critic_lr", "tau", "batch_size", "updates_per_episode", "last_layer_init"
+) | _in_groups("learning_starts")
+#: Every field of the agents' groups but the warm-up, which the rollout reads.
+_ALL_BUT_WARMUP = frozenset(
+    f"{group}.{f.name}"
+    for group in AGENT_GROUPS
+    for f in dataclasses.fields(OPTION_GROUPS[group])
+    if f.name != "learning_starts"
 )
-_ALL_DDPG = frozenset(f"ddpg.{f.name}" for f in dataclasses.fields(DDPGConfig))
-#: The agents' own groups, whole (a config that does not run an agent keeps its group at the
+#: The agents' groups, whole (a config that does not run an agent keeps its group at the
 #: defaults, so listing a group where the stage ignores it costs nothing).
-_AGENT_GROUPS = frozenset({"td3", "sac"})
+_AGENT_GROUPS = frozenset(AGENT_GROUPS)
 
 
 #: What each stage does not read, by TrainConfig field ("ddpg.x": a DDPGConfig field; "layout":
@@ -63,9 +73,7 @@ _AGENT_GROUPS = frozenset({"td3", "sac"})
 #: staged driver against the single program (``train_trials``) would show.
 UNREAD_BY: dict[str, frozenset[str]] = {
     "act": frozenset(
-        {"layout", "replacement", "trials", "seed", "episodes", "eval_every"}
-        | _ALL_DDPG
-        | _AGENT_GROUPS
+        {"layout", "replacement", "trials", "seed", "episodes", "eval_every"} | _ALL_BUT_WARMUP
     ),
     # the passive TDE's errors read the agent's target (its own group included)
     "remember": frozenset(
@@ -73,28 +81,30 @@ UNREAD_BY: dict[str, frozenset[str]] = {
     ),
     # the updates learn from the memories: the writer and the passive observers are not read
     "update": frozenset(
-        {"writer", "observers", "exploration", "steps"}
+        {"writer", "observers", "exploration"}
         | _PHYSICS_CONSTANTS
-        | {"trials", "seed", "eval_every", "ddpg.last_layer_init"}
+        | {"trials", "seed", "eval_every"}
+        | _in_groups("last_layer_init")
     ),
     # a fresh trial: empty memories around given networks, key and knobs
     "assemble": frozenset(
         {"exploration", "replacement", "steps", "trials", "seed", "episodes", "eval_every"}
         | _PHYSICS_CONSTANTS
-        | _ALL_DDPG
         | _AGENT_GROUPS
     ),
     # the networks' init (its agent is the key): only their sizes are read (the layers'
     # bounds are the program's inputs); Adam's state starts at zero whatever the learning rate
     # (SAC's initial temperature is read)
     "init": frozenset(
-        {"ddpg.gamma", "td3", "sac.temperature_lr", "sac.target_entropy"} | _LEARNING
+        _in_groups("gamma")
+        | {"td3.policy_delay", "td3.target_noise", "td3.target_noise_clip"}
+        | {"sac.temperature_lr", "sac.target_entropy"}
+        | _LEARNING
     ),
     # the evaluation reports eq. 10, whatever the learner's reward (scale, rail penalty)
     "evaluate": frozenset(
         {"layout", "exploration", "replacement", "trials", "seed", "episodes", "eval_every"}
         | {"reward_scale", "rail_penalty"}
-        | _ALL_DDPG
         | _AGENT_GROUPS
     ),
 }

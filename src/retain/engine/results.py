@@ -27,6 +27,7 @@ import numpy as np
 
 import retain
 from retain.engine.config import TrainConfig
+from retain.envs.task import evaluation_sets, score_unit
 from retain.memory.policy import UnknownPolicyError
 from retain.numerics import fingerprint
 from retain.persist import check_record, remove_stale_staging, sha256, write_atomic_dir
@@ -99,16 +100,20 @@ class RunResult:
         return np.arange(self.config.evaluations) * self.config.eval_every
 
     def summary(self) -> str:
-        """One line: final task / generalization performance over trials, and the time."""
+        """One line: final task / generalization performance over trials in the task's unit
+        (:func:`~retain.envs.task.score_unit`), what each evaluation ran, and the time."""
         last = max(1, round(0.1 * self.task.shape[1]))
-        task = self.task[:, -last:].mean(axis=1)
-        general = self.generalization[:, -last:].mean(axis=1)
+        unit, factor = score_unit(self.config.params, self.config.steps)
+        task = factor * self.task[:, -last:].mean(axis=1)
+        general = factor * self.generalization[:, -last:].mean(axis=1)
+        on_task, on_general = evaluation_sets(self.config.params)
+        digits = 3 if factor == 1.0 else 1
         return (
             f"{self.config.label(self.config.memory)}: "
-            f"final task {task.mean():.3f} ± {task.std():.3f}, "
-            f"generalization {general.mean():.3f} ± {general.std():.3f} "
-            f"(mean ± sd over {self.task.shape[0]} trials, last {last} evaluation"
-            f"{'s' if last > 1 else ''}); "
+            f"final task {task.mean():.{digits}f} ± {task.std():.{digits}f} ({on_task}), "
+            f"generalization {general.mean():.{digits}f} ± {general.std():.{digits}f} "
+            f"({on_general}); {unit}, mean ± sd over {self.task.shape[0]} trials, last {last} "
+            f"evaluation{'s' if last > 1 else ''}; "
             f"{self.task.shape[0]} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
         )
 

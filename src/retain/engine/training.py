@@ -328,12 +328,15 @@ def _rollout(
     else:
         epsilon = scheduled_scale(inputs.schedule, episode)
     if not has_model(params):
-        return _episodic_rollout(config, params, actor, epsilon, noise, key)
+        return _episodic_rollout(config, params, actor, epsilon, noise, key, episode)
     keys = jax.random.split(key, config.steps)
 
-    def step(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], tuple]:
+    def step(carry: tuple[Array, Array], xs: tuple) -> tuple[tuple[Array, Array], tuple]:
         state, noise = carry
-        action, greedy, noise = _exploring(config, actor, state, noise, epsilon, k, params)
+        k, t = xs
+        action, greedy, noise = _exploring(
+            config, actor, state, noise, epsilon, k, params, episode, t
+        )
         current = params.action_box.denormalize(action)
         next_state, reward = params.transition(state, current)
         performance = params.score(state, current, next_state)
@@ -342,7 +345,7 @@ def _rollout(
 
     start = (jnp.asarray(params.task_start, F32), config.exploration.start(noise))
     (_, noise), (states, currents, rewards, next_states, performance, explored) = jax.lax.scan(
-        step, start, keys
+        step, start, (keys, _step_indices(config))
     )
     episode = core.as_experience(states, currents, rewards, next_states, False, explored)
     return episode, jnp.mean(performance), noise
@@ -356,17 +359,42 @@ def _exploring(
     epsilon: Array,
     key: Array,
     params: ControlTask | EpisodicTask,
+    episode: Array,
+    t: Array | None,
 ) -> tuple[Array, Array, Array]:
     """(exploring action, greedy action (both normalized, (A,)), next noise) at the physical
-    state or observation ``state``: the engine's noise process scaled by ε_k for a
-    deterministic agent, the agent's own sampling at scale ε_k otherwise."""
+    state or observation ``state``, step ``t`` of episode ``episode``: the engine's noise
+    process scaled by ε_k for a deterministic agent, the agent's own sampling at scale ε_k
+    otherwise, and within the warm-up a uniform action (``t`` None: the agent has none)."""
     agent = setup(config).agent
     obs = params.state_box.normalize(state)
     greedy = agent.policy(actor, obs)
     if agent.deterministic:
         noise = config.exploration.step(noise, key)
-        return jnp.clip(greedy + epsilon * noise, -1.0, 1.0), greedy, noise
-    return agent.explore(actor, obs, key, epsilon), greedy, noise
+        explored = (jnp.clip(greedy + epsilon * noise, -1.0, 1.0), greedy, noise)
+    else:
+        explored = (agent.explore(actor, obs, key, epsilon), greedy, noise)
+    return explored if t is None else _warming_up(config, explored, episode, t, key)
+
+
+def _step_indices(config: TrainConfig) -> Array | None:
+    """Steps 0..T-1 of an episode, scanned beside the rollout's keys where the agent has a
+    warm-up, (T,); None otherwise, so that a rollout without one is the program it was."""
+    if config.learner_settings.learning_starts == 0:
+        return None
+    return jnp.arange(config.steps, dtype=jnp.int32)
+
+
+def _warming_up(
+    config: TrainConfig, explored: tuple[Array, Array, Array], episode: Array, t: Array, key: Array
+) -> tuple[Array, Array, Array]:
+    """:func:`_exploring`'s result, its action replaced by a uniformly random one in [-1, 1]
+    while the trial's environment step episode·steps + t is within the agent's warm-up
+    (``learning_starts``)."""
+    action, greedy, noise = explored
+    uniform = jax.random.uniform(jax.random.fold_in(key, 1), action.shape, F32, -1.0, 1.0)
+    warm = episode * config.steps + t < config.learner_settings.learning_starts
+    return jnp.where(warm, uniform, action), greedy, noise
 
 
 def _episodic_rollout(
@@ -376,6 +404,7 @@ def _episodic_rollout(
     epsilon: Array,
     noise: Array,
     key: Array,
+    episode: Array,
 ) -> tuple[core.Experience, Array, Array]:
     """:func:`rollout` of an episodic task: ``config.steps`` steps from a reset, the task
     reset again whenever it terminates or truncates within them (the engine's episode ends in
@@ -384,10 +413,13 @@ def _episodic_rollout(
     k_start, k_steps = jax.random.split(key)
     env_state, obs = params.reset(k_start)
 
-    def step(carry: tuple, k: Array) -> tuple[tuple, tuple]:
+    def step(carry: tuple, xs: tuple) -> tuple[tuple, tuple]:
         env_state, obs, noise = carry
+        k, t = xs
         k_act, k_env, k_reset = jax.random.split(k, 3)
-        action, greedy, noise = _exploring(config, actor, obs, noise, epsilon, k_act, params)
+        action, greedy, noise = _exploring(
+            config, actor, obs, noise, epsilon, k_act, params, episode, t
+        )
         physical = params.action_box.denormalize(action)
         stepped, next_obs, reward, terminated, truncated = params.step(k_env, env_state, physical)
         reset_state, reset_obs = params.reset(k_reset)
@@ -400,8 +432,9 @@ def _episodic_rollout(
         return (env_state, carried, noise), (obs, physical, reward, next_obs, terminated, explored)
 
     start = (env_state, obs, config.exploration.start(noise))
+    keys = jax.random.split(k_steps, config.steps)
     (_, _, noise), (obs, actions, rewards, next_obs, terminated, explored) = jax.lax.scan(
-        step, start, jax.random.split(k_steps, config.steps)
+        step, start, (keys, _step_indices(config))
     )
     episode = core.as_experience(obs, actions, rewards, next_obs, terminated, explored)
     return episode, jnp.mean(rewards).astype(F32), noise
@@ -439,7 +472,8 @@ def _learn(
     s = setup(config)
     probabilities = s.layout.probabilities(episode, knob)
     samplers = tuple(m.sampler for m in s.layout.memories)
-    updates, batch_size = config.ddpg.updates_per_episode, config.ddpg.batch_size
+    updates, batch_size = config.updates_per_episode, config.learner_settings.batch_size
+    warmup = config.learner_settings.learning_starts
     progress = episode.astype(F32) / max(config.episodes - 1, 1)  # 0 first, 1 last
     drawn_each_update = config.replacement and not s.layout.plans_episodes
     if drawn_each_update:
@@ -466,7 +500,21 @@ def _learn(
             memories = core.count_replays(memories, batch.source, batch.indices)
         return (agent, memories), None
 
-    (agent, memories), _ = jax.lax.scan(one, (agent, memories), draws)
+    if warmup == 0:
+        (agent, memories), _ = jax.lax.scan(one, (agent, memories), draws)
+        return agent, memories
+
+    def after_warmup(carry: tuple[Any, tuple], xs: tuple) -> tuple[tuple, None]:
+        # update i of this episode stands for environment step episode·steps + (i+1)·steps/U;
+        # before the warm-up's end it is skipped (its draw is made, so the keys stay the same)
+        draw, i = xs
+        done = episode * config.steps + ((i + 1) * config.steps) // updates
+        stepped, _ = one(carry, draw)
+        kept = jax.tree_util.tree_map(lambda n, o: jnp.where(done > warmup, n, o), stepped, carry)
+        return kept, None
+
+    indices = jnp.arange(updates, dtype=jnp.int32)
+    (agent, memories), _ = jax.lax.scan(after_warmup, (agent, memories), (draws, indices))
     return agent, memories
 
 

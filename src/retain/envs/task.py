@@ -142,6 +142,26 @@ def float32_tree(tree: Any) -> Any:
     return jax.tree_util.tree_map(cast, tree)
 
 
+def score_unit(params: ControlTask | EpisodicTask, steps: int) -> tuple[str, float]:
+    """(name, factor) of the task's evaluation score as a user reads it: the engine records the
+    mean score per step of ``steps``-step noise-free episodes; a task with a model reports that
+    (Magman: the eq. 10 reward per step, the paper's unit), an episodic task its return per
+    episode (factor ``steps``: the steps after the episode ends count 0)."""
+    if has_model(params):
+        name = "eq. 10 reward per step" if params.name == "magman" else "reward per step"
+        return name, 1.0
+    return f"return per episode of {steps} steps", float(steps)
+
+
+def evaluation_sets(params: ControlTask | EpisodicTask) -> tuple[str, str]:
+    """What the task and the generalization evaluations run for ``params``, in words."""
+    if has_model(params):
+        starts = len(params.generalization_starts)
+        return "from the task start", f"averaged over {starts} generalization starts"
+    task, general = EVALUATION_RESETS
+    return f"over {task} held-out resets", f"over {general} other held-out resets"
+
+
 def has_model(params: ControlTask | EpisodicTask) -> bool:
     """Whether ``params`` is a :class:`ControlTask` (fixed starts, a model), rather than only
     an :class:`EpisodicTask`. Read off the class, so no property is evaluated (an adapter's

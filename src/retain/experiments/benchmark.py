@@ -30,8 +30,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from retain.agents.ddpg import DDPGConfig
-from retain.engine.config import TrainConfig
+from retain.engine.config import TrainConfig, paper_learner
 from retain.engine.exploration import ExplorationConfig
 from retain.envs.registry import task_names
 from retain.envs.task import has_model
@@ -270,7 +269,7 @@ def base_config(spec: BenchmarkScale, task: str, agent: str, regime: str, seed: 
         eval_every=spec.eval_every,
         steps=spec.steps,
         seed=seed,
-        ddpg=DDPGConfig(updates_per_episode=spec.updates_per_episode),
+        **paper_learner(agent, updates_per_episode=spec.updates_per_episode),
         exploration=exploration(agent, regime, spec.episodes),
     )
 
@@ -343,7 +342,7 @@ def estimate_seconds(spec: BenchmarkScale, workers: int = 1) -> tuple[float, int
         family = "brax" if cell.task.startswith("brax/") else "other"
         per_episode = (
             config.steps * SECONDS_PER_STEP[family]
-            + config.ddpg.updates_per_episode * SECONDS_PER_UPDATE[cell.agent]
+            + config.updates_per_episode * SECONDS_PER_UPDATE[cell.agent]
         )
         factor = KDE_FACTOR if config.memory in ("dual", "kde") else 1.0
         compute += config.trials * config.episodes * per_episode * factor

@@ -56,8 +56,11 @@ def learning_curves(
     level: float = 0.9,
     reference: tuple[float, float] | None = None,
     every_trial: bool = False,
+    unit: tuple[str, float] = ("mean reward per step", 1.0),
 ) -> list[Path]:
     """Task and generalization performance against episodes, mean (or IQM) and a band.
+    ``unit``: the y axis' label and the factor on the recorded per-step scores
+    (:func:`~retain.envs.task.score_unit`).
 
     ``band="t"``: mean and ``level`` t-interval over trials; ``band="iqm"``: interquartile mean
     and a bootstrap interval. ``reference``: (task, generalization) of the near-optimal
@@ -70,7 +73,7 @@ def learning_curves(
         (axes[1], "generalization", "(b) generalization performance"),
     ):
         for run, result in results:
-            curves = getattr(result, measure)
+            curves = unit[1] * getattr(result, measure)
             centre, low, high = (iqm_band if band == "iqm" else t_band)(curves, level)
             x = result.eval_episodes
             style = "--" if run.name == "fifo-4000" else "-"
@@ -85,7 +88,7 @@ def learning_curves(
             ax.axhline(value, color="black", linestyle="--", linewidth=1.0, label="MPC reference")
         ax.set_title(heading)
         ax.set_xlabel("episode")
-        ax.set_ylabel("mean reward per step")
+        ax.set_ylabel(unit[0])
         ax.grid(alpha=0.3)
     n = results[0][1].task.shape[0]
     what = "mean and" if band == "t" else "IQM and bootstrap"

@@ -13,6 +13,7 @@ import numpy as np
 
 from retain.engine.results import RunResult, read_result
 from retain.envs.planner import ReferenceResult
+from retain.envs.task import evaluation_sets, score_unit
 from retain.experiments import plots, stats
 from retain.experiments.figures import Run, runs
 from retain.experiments.optimal import cached_reference
@@ -338,16 +339,23 @@ def render_result(
     title = (
         f"{config.task}, memory {name}, {result.task.shape[0]} trials × {config.episodes} episodes"
     )
+    unit, factor = score_unit(config.params, config.steps)
     plots.learning_curves(
         [(Run(config.memory, name, config), result)],
         title,
         path / "learning_curves",
         band=band,
         every_trial=True,
+        unit=(unit, factor),
     )
+    on_task, on_general = evaluation_sets(config.params)
     table = [
-        ("untrained", _pm(result.task[:, 0]), _pm(result.generalization[:, 0])),
-        ("final (last 10%)", _pm(_final(result, "task")), _pm(_final(result, "generalization"))),
+        ("untrained", _pm(factor * result.task[:, 0]), _pm(factor * result.generalization[:, 0])),
+        (
+            "final (last 10%)",
+            _pm(factor * _final(result, "task")),
+            _pm(factor * _final(result, "generalization")),
+        ),
     ]
     lines = [
         f"# retain: {title}",
@@ -357,8 +365,8 @@ def render_result(
         "",
         "![learning curves](learning_curves.png)",
         "",
-        "Mean eq. 10 reward per step (the task's own reward for the pendulum), mean ± 90% "
-        "t-interval over trials.",
+        f"Noise-free evaluations, {unit}: the task {on_task}, the generalization "
+        f"{on_general}; mean ± 90% t-interval over trials.",
         "",
         "| | task | generalization |",
         "| --- | --- | --- |",

@@ -1,0 +1,61 @@
+"""The committed studies (docs/studies) still read: every results directory's config.json
+loads under this version of the config format (version-1 dicts converted), and the
+paper-settings benchmark finds every one of its jobs done, so a rerun resumes with 0 jobs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from retain.engine.config import CONFIG_VERSION, TrainConfig
+from retain.experiments.benchmark import cells, jobs_of, stored_benchmark
+from retain.experiments.jobs import is_done
+
+STUDIES = Path(__file__).resolve().parents[1] / "docs" / "studies"
+
+
+def test_every_committed_config_loads_and_round_trips():
+    paths = sorted(STUDIES.rglob("config.json"))
+    assert len(paths) > 100  # the studies are there
+    agents, needs_an_extra = set(), 0
+    for path in paths:
+        data = json.loads(path.read_text())
+        assert "version" not in data  # written before version 2: each is converted
+        try:
+            config = TrainConfig.from_dict(data)
+        except (ImportError, ValueError) as error:
+            if "pip install 'retain[" not in str(error):
+                raise
+            needs_an_extra += 1  # a gymnax or Brax task, its extra not installed (core suite)
+            continue
+        again = config.to_dict()
+        assert again["version"] == CONFIG_VERSION
+        assert TrainConfig.from_dict(json.loads(json.dumps(again))) == config, path
+        agents.add(config.agent)
+    assert needs_an_extra < len(paths) / 2
+    assert agents == {"ddpg", "td3", "sac"}
+
+
+def test_a_version_1_td3_config_keeps_the_paper_learner_it_ran():
+    config = TrainConfig.from_dict({"agent": "td3", "ddpg": {"batch_size": 32}})
+    assert config.td3.batch_size == 32
+    assert config.td3.actor_hidden == (50, 50) and config.td3.critic_state_hidden == 50
+    assert config.td3.learning_starts == 0 and config.td3.updates_per_episode == 100
+    assert config.ddpg == TrainConfig().ddpg
+    with pytest.raises(ValueError, match="version 3"):
+        TrainConfig.from_dict({"format": "retain.train-config", "version": 3})
+    with pytest.raises(ValueError, match="not a TrainConfig dict"):
+        TrainConfig.from_dict({"format": "retain.sweep", "version": 2})
+
+
+@pytest.mark.slow
+def test_the_committed_benchmark_finds_every_job_done():
+    pytest.importorskip("gymnax", reason="the committed benchmark has gymnax cells")
+    out = STUDIES / "benchmark-quick"
+    spec, _, seed = stored_benchmark(out)
+    jobs = jobs_of(cells(spec, seed), spec)
+    assert {job.run.config.agent for job in jobs} == {"ddpg", "td3", "sac"}
+    undone = [job.run.name for job in jobs if not is_done(job, out)]
+    assert not undone, undone[:5]
