@@ -11,6 +11,7 @@ comparison is of the arithmetic. Tolerances as in test_ddpg_reference: float32 r
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 
@@ -18,15 +19,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.extend.core import ClosedJaxpr
 
 from retain.agents import ddpg, sac, td3
 from retain.agents.learner import paper_settings
 from retain.agents.protocol import Agent, Transitions
 from retain.agents.registry import agent_names, build_agent, register_agent
-from retain.engine.config import TrainConfig
+from retain.engine import driver
+from retain.engine.config import TrainConfig, paper_learner
 from retain.engine.driver import run
 from retain.engine.exploration import ExplorationConfig
-from retain.engine.training import train_trials
+from retain.engine.programs import program_keys, structural
+from retain.engine.training import knobs, train, train_trials, trial_keys
 from test_ddpg_reference import _assert_close, _np, _zeros_like, actor, adam_step, critic
 
 S, A, B = 2, 3, 16
@@ -165,7 +169,7 @@ def _td3_updates_match_the_reference(delay, join):
         batch = _batch(jax.random.key(100 + t))
         want = _td3_reference(state, batch, options, t, moments)
         actor_w, critics_w, actor_t_w, critics_t_w, moments, td_w = want
-        state, td_got, _ = update(state, options, *_f32(batch))
+        state, td_got, _ = update(state, options, *_f32(batch), t - 1)
         np.testing.assert_allclose(np.asarray(td_got), td_w, rtol=1e-4, atol=1e-6)
         for i in range(2):
             _assert_close(state.critics[i], critics_w[i], f"update {t}: critic", CONFIG.critic_lr)
@@ -198,7 +202,7 @@ def test_td3_clips_its_smoothed_target_actions_at_both_ends():
         raw = np.asarray(actor(_np(state.actor_target), batch[3])) + noise
     assert (raw < -1).any() and (raw > 1).any()  # both bounds are in play
     *_, td_want = _td3_reference(state, batch, options, 1, moments)
-    _, td_got, _ = td3.update(state, options, *_f32(batch))
+    _, td_got, _ = td3.update(state, options, *_f32(batch), 0)
     np.testing.assert_allclose(np.asarray(td_got), td_want, rtol=1e-4, atol=1e-6)
 
 
@@ -215,7 +219,7 @@ def test_an_update_returns_float32_under_x64_with_float64_weights(agent):
         update = lambda w: ddpg.update(state, CONFIG, *batch, w)  # noqa: E731
     elif agent == "td3":
         state = _td3_state(jax.random.key(0))
-        update = lambda w: td3.update(state, _td3_config(), batch, w)  # noqa: E731
+        update = lambda w: td3.update(state, _td3_config(), batch, w, 1)  # noqa: E731
     else:
         options = _sac_config()
         state = _sac_state(jax.random.key(0), options)
@@ -232,14 +236,65 @@ def test_an_update_returns_float32_under_x64_with_float64_weights(agent):
 
 def test_td3_holds_its_actor_between_delayed_steps():
     state = _td3_state(jax.random.key(1))
-    first, _, _ = td3.update(state, _td3_config(), *_f32(_batch(jax.random.key(2))))
+    first, _, _ = td3.update(state, _td3_config(), *_f32(_batch(jax.random.key(2))), 0)
     for old, new in zip(jax.tree.leaves(state.actor), jax.tree.leaves(first.actor), strict=True):
         np.testing.assert_array_equal(old, new)
-    second, _, _ = td3.update(first, _td3_config(), *_f32(_batch(jax.random.key(3))))
+    second, _, _ = td3.update(first, _td3_config(), *_f32(_batch(jax.random.key(3))), 1)
     assert any(
         not np.array_equal(o, n)
         for o, n in zip(jax.tree.leaves(first.actor), jax.tree.leaves(second.actor), strict=True)
     )
+
+
+def _primitives(jaxpr) -> list[str]:
+    """Every primitive of a closed jaxpr, nested ones (scan bodies, cond branches) included."""
+    names = []
+    for eqn in jaxpr.jaxpr.eqns:
+        names.append(eqn.primitive.name)
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, tuple | list) else (param,):
+                if isinstance(sub, ClosedJaxpr):
+                    names += _primitives(sub)
+    return names
+
+
+def test_td3_skips_the_actor_step_under_vmap_instead_of_selecting_it():
+    """Over trials, with the update's index unbatched, the delayed actor step stays a branch
+    (a ``cond``): the updates that discard it do not compute it. A condition on the agent's
+    own (batched) counter would become a select, computing both sides."""
+    states = jax.vmap(_td3_state)(jax.random.split(jax.random.key(0), 3))
+    batch, w = _f32(_batch(jax.random.key(1)))
+
+    def trials(config):
+        step = lambda s, i: td3.update(s, config, batch, w, i)  # noqa: E731
+        return jax.make_jaxpr(lambda s, i: jax.vmap(step, in_axes=(0, None))(s, i))
+
+    assert "cond" in _primitives(trials(_td3_config())(states, jnp.int32(0)))
+    assert "cond" not in _primitives(trials(_td3_config(policy_delay=1))(states, jnp.int32(0)))
+    # and the engine hands the index over unbatched: in the single program, and in the driver's
+    # update stage, which takes the episode count as one scalar beside the batched trial state
+    config = TrainConfig(
+        agent="td3", trials=2, episodes=1, eval_every=1, steps=4, **paper_learner("td3")
+    )
+    delay_1 = dataclasses.replace(config, td3=dataclasses.replace(config.td3, policy_delay=1))
+    conds = []
+    with jax.enable_x64(True):
+        for c in (config, delay_1):
+            single = jax.make_jaxpr(jax.vmap(functools.partial(train, c)))(trial_keys(c))
+            trial = driver.compiled(c)[0](trial_keys(c), knobs(c))
+            stage = driver._compiled_stage("update", program_keys(structural(c))["update"], True)
+            args = (trial.agent, trial.memories, trial.knobs, np.int32(0), trial.key)
+            staged = jax.make_jaxpr(stage)(*args)
+            conds.append([_primitives(program).count("cond") for program in (single, staged)])
+    assert all(delayed > every for delayed, every in zip(*conds, strict=True)), conds
+
+
+def test_td3_reports_no_actor_objective_on_the_updates_that_skip_it():
+    state = _td3_state(jax.random.key(1))
+    batch, w = _f32(_batch(jax.random.key(2)))
+    skipped = td3.update(state, _td3_config(), batch, w, 0)[2]["actor_objective"]
+    stepped = td3.update(state, _td3_config(), batch, w, 1)[2]["actor_objective"]
+    assert np.isnan(skipped) and np.isfinite(stepped)
 
 
 def test_td3_td_errors_are_critic_ones_against_the_noise_free_twin_minimum():
@@ -463,7 +518,7 @@ def test_every_built_in_agent_meets_the_protocol(name):
     action = agent.explore(agent.acting(state), obs[0], jax.random.key(1), jnp.float32(1.0))
     assert action.shape == (A,) and np.all(np.abs(np.asarray(action)) <= 1)
     batch, w = _f32(_batch(jax.random.key(2)))
-    new, td, metrics = agent.update(state, batch, w)
+    new, td, metrics = agent.update(state, batch, w, jnp.int32(1))
     assert td.shape == (B,) and np.all(np.asarray(td) >= 0)
     assert jax.tree.structure(new) == jax.tree.structure(state)
     assert agent.td_errors(new, batch).shape == (B,)
@@ -560,8 +615,8 @@ class _FrozenDDPG(ddpg.DDPG):
     """A user's agent variant: DDPG whose updates compute everything and keep nothing,
     registered by name, with no edit to the engine or the config."""
 
-    def update(self, state, batch, weights):
-        _, td, metrics = super().update(state, batch, weights)
+    def update(self, state, batch, weights, index):
+        _, td, metrics = super().update(state, batch, weights, index)
         return state, td, metrics
 
 
@@ -611,6 +666,37 @@ def test_the_warm_up_holds_the_networks_and_then_one_update_per_step():
         assert counts == want, (warmup, counts)
 
 
+_SEEN_INDICES: list[int] = []
+
+
+@dataclasses.dataclass(frozen=True)
+class _IndexProbe(ddpg.DDPG):
+    """DDPG sending every update's ``index`` to the host (:data:`_SEEN_INDICES`)."""
+
+    def update(self, state, batch, weights, index):
+        jax.debug.callback(lambda i: _SEEN_INDICES.append(int(i)), index)
+        return super().update(state, batch, weights, index)
+
+
+register_agent("test-index-probe", lambda config: _IndexProbe(config.ddpg))
+
+
+def test_the_update_index_counts_the_trials_learning_updates_in_both_drivers():
+    """25-step episodes, one update per step, a 60-step warm-up: index 0 is the update of the
+    trial's 61st step (episode 2's 11th), and the count runs on across episodes, as SB3's
+    does (TD3's delayed actor keys on it). The single program computes the warm-up's updates
+    too (negative indices, discarded); the staged driver runs none of episodes 0 and 1's."""
+    settings = paper_settings(ddpg.DDPGConfig, updates_per_episode=None, learning_starts=60)
+    config = TrainConfig(
+        agent="test-index-probe", trials=2, episodes=4, eval_every=2, steps=25, ddpg=settings
+    )
+    for driven, want in ((run, range(-10, 40)), (train_trials, range(-60, 40))):
+        _SEEN_INDICES.clear()
+        jax.block_until_ready(driven(config, progress=False) if driven is run else driven(config))
+        jax.effects_barrier()
+        assert sorted(set(_SEEN_INDICES)) == list(want), driven.__name__
+
+
 def test_the_warm_up_acts_uniformly_whatever_the_actor():
     """Within the warm-up the actions are uniform draws that no actor changes; after it, the
     actor's (plus its noise)."""
@@ -648,9 +734,9 @@ class GainDDPG(ddpg.DDPG):
 
     config: GainConfig = dataclasses.field(default_factory=GainConfig)
 
-    def update(self, state, batch, weights):
+    def update(self, state, batch, weights, index):
         gained = batch._replace(reward=self.config.reward_gain * batch.reward)
-        return super().update(state, gained, weights)
+        return super().update(state, gained, weights, index)
 
 
 register_agent("test-gain", lambda config: GainDDPG(config.agent_options), options=GainConfig)

@@ -40,8 +40,8 @@ def test_an_explicit_layout_equals_its_preset_bit_for_bit():
 class _RewardAsTD(DDPG):
     """DDPG reporting 10 × reward as each element's |TD error|."""
 
-    def update(self, state, batch, weights):
-        state, _, metrics = super().update(state, batch, weights)
+    def update(self, state, batch, weights, index):
+        state, _, metrics = super().update(state, batch, weights, index)
         return state, 10.0 * batch.reward, metrics
 
 

@@ -309,9 +309,10 @@ class DDPG:
         return actor_apply(params, obs)
 
     def update(
-        self, state: AgentState, batch: Transitions, weights: Array
+        self, state: AgentState, batch: Transitions, weights: Array, index: Array
     ) -> tuple[AgentState, Array, dict[str, Array]]:
-        """:func:`update`: (state, |TD errors| (B,), critic loss and actor objective)."""
+        """:func:`update` (every update the same: ``index`` unread): (state, |TD errors| (B,),
+        critic loss and actor objective)."""
         new, info = update(state, self.config, *batch, weights)
         metrics = {"critic_loss": info.critic_loss, "actor_objective": info.actor_objective}
         return new, info.td_error, metrics

@@ -8,8 +8,8 @@ agent (``deterministic = True``: DDPG, TD3) is given clip(policy + ε_k n_t, -1,
 stochastic one (SAC) samples its own exploring actions, with ε_k as their scale.
 
 Randomness an update needs (TD3's target smoothing, SAC's sampled actions) comes from a key
-the agent keeps in its state, so that ``update`` is a function of (state, batch, weights)
-alone and DDPG draws nothing.
+the agent keeps in its state, so that ``update`` is a function of (state, batch, weights,
+index) alone and DDPG draws nothing.
 
 The built-in agents are :class:`~retain.agents.ddpg.DDPG`, :class:`~retain.agents.td3.TD3`
 and :class:`~retain.agents.sac.SAC`; :func:`~retain.agents.registry.register_agent` makes a
@@ -74,10 +74,17 @@ class Agent(Protocol):
         ...
 
     def update(
-        self, state: Any, batch: Transitions, weights: Array
+        self, state: Any, batch: Transitions, weights: Array, index: Array
     ) -> tuple[Any, Array, dict[str, Array]]:
         """One learning step on ``batch`` with importance ``weights`` (B,): (new state,
-        |TD errors| (B,) for samplers and retention that read them, scalar diagnostics)."""
+        |TD errors| (B,) for samplers and retention that read them, scalar diagnostics).
+
+        ``index`` (int32, ()) is this update's place among the trial's learning updates: 0 is
+        the first after the warm-up, and it counts on across episodes (the warm-up's updates,
+        which the engine computes in one program and discards, have negative ones). It is the
+        same in every trial of a compiled program (not batched under ``vmap``), so a schedule
+        keyed on it (TD3's delayed actor) can skip work with ``jax.lax.cond``, where a
+        condition on the agent's own state would compute both branches and select."""
         ...
 
     def td_errors(self, state: Any, batch: Transitions) -> Array:

@@ -258,9 +258,9 @@ class SAC:
         return sample(params, obs, key, scale)[0]
 
     def update(
-        self, state: SACState, batch: Transitions, weights: Array
+        self, state: SACState, batch: Transitions, weights: Array, index: Array
     ) -> tuple[SACState, Array, dict[str, Array]]:
-        """:func:`update`."""
+        """:func:`update` (every update the same: ``index`` unread)."""
         return update(state, self.config, batch, weights)
 
     def td_errors(self, state: SACState, batch: Transitions) -> Array:

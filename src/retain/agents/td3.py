@@ -5,11 +5,15 @@ a delayed actor, as pure JAX functions over plain pytrees.
 (:class:`~retain.agents.learner.LearnerConfig`) and what TD3 adds, with SB3's defaults (the
 TD3 paper's). One update (:func:`update`), following SB3's ``TD3.train``:
 
-    n ← n + 1
     ã' = clip(π⁻(s') + clip(N(0, σ̃²), -c, c), -1, 1)
     y  = r + γ (1 - terminated) min(Q₁⁻(s', ã'), Q₂⁻(s', ã'))
     both critics step on Σᵢ mean(w (y - Qᵢ(s, a))²)
-    if n mod d = 0: the actor steps along ∇ mean Q₁(s, π(s)), then every target tracks by τ
+    if (i + 1) mod d = 0: the actor steps along ∇ mean Q₁(s, π(s)), then every target tracks by τ
+
+where i is the update's index among the trial's learning updates, 0 first after the warm-up
+(the engine's ``index``; SB3's ``_n_updates`` is i + 1). The index is the same in every trial,
+so the other updates skip the actor's step (``jax.lax.cond``) instead of computing it under
+``vmap`` and throwing it away.
 
 The |TD error| it reports (for prioritized sampling and TD-error retention) is the larger of the
 two critics', as in LAP (Fujimoto et al. 2020). Actions are normalized: [-1, 1].
@@ -113,14 +117,14 @@ def td_errors(state: TD3State, config: TD3Config, batch: Transitions) -> Array:
 
 
 def update(
-    state: TD3State, config: TD3Config, batch: Transitions, weights: Array
+    state: TD3State, config: TD3Config, batch: Transitions, weights: Array, index: Array | int
 ) -> tuple[TD3State, Array, dict[str, Array]]:
-    """One TD3 step on a normalized batch (see the module docstring). Returns (state,
-    max_i |y - Qᵢ(s, a)| (B,), {critic_loss, actor_objective})."""
+    """One TD3 step on a normalized batch, the trial's ``index``-th (int32 ()) learning update
+    (see the module docstring). Returns (state, max_i |y - Qᵢ(s, a)| (B,), {critic_loss,
+    actor_objective}); actor_objective is NaN on the updates that skip the actor."""
     actor_optimizer, critic_optimizer = ddpg.optimizers(config)
     weights = weights.astype(F32)
     key, k_smooth = jax.random.split(state.key)
-    updates = state.updates + 1
 
     noise = config.target_noise * jax.random.normal(k_smooth, batch.action.shape, F32)
     noise = jnp.clip(noise, -config.target_noise_clip, config.target_noise_clip)
@@ -135,33 +139,38 @@ def update(
     steps, critic_opt = critic_optimizer.update(grads, state.critic_opt, state.critics)
     critics = optax.apply_updates(state.critics, steps)
 
-    def actor_objective(actor: Params) -> Array:
-        return jnp.mean(
-            ddpg.critic_apply(critics[0], batch.state, ddpg.actor_apply(actor, batch.state))
-        )
+    def actor_step(_: None) -> tuple:
+        def actor_objective(actor: Params) -> Array:
+            return jnp.mean(
+                ddpg.critic_apply(critics[0], batch.state, ddpg.actor_apply(actor, batch.state))
+            )
 
-    objective, grads = jax.value_and_grad(actor_objective)(state.actor)
-    grads = jax.tree_util.tree_map(jnp.negative, grads)  # ascend Q₁
-    steps, actor_opt = actor_optimizer.update(grads, state.actor_opt, state.actor)
-    actor = optax.apply_updates(state.actor, steps)
+        objective, grads = jax.value_and_grad(actor_objective)(state.actor)
+        grads = jax.tree_util.tree_map(jnp.negative, grads)  # ascend Q₁
+        steps, actor_opt = actor_optimizer.update(grads, state.actor_opt, state.actor)
+        actor = optax.apply_updates(state.actor, steps)
+        actor_target = ddpg.soft_update(config.tau, actor, state.actor_target)
+        critic_targets = ddpg.soft_update(config.tau, critics, state.critic_targets)
+        return actor, actor_opt, actor_target, critic_targets, objective.astype(F32)
 
-    # the delayed part: computed every update, kept on every d-th (a select, as vmap makes it)
-    delayed = updates % config.policy_delay == 0
-    keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
-        lambda n, o: jnp.where(delayed, n, o), new, old
-    )
+    def no_actor_step(_: None) -> tuple:
+        held = (state.actor, state.actor_opt, state.actor_target, state.critic_targets)
+        return (*held, jnp.asarray(jnp.nan, F32))
+
+    if config.policy_delay == 1:
+        delayed = actor_step(None)
+    else:  # index is not batched over trials, so the cond stays a branch under vmap
+        due = (jnp.asarray(index, jnp.int32) + 1) % config.policy_delay == 0
+        delayed = jax.lax.cond(due, actor_step, no_actor_step, None)
+    actor, actor_opt, actor_target, critic_targets, objective = delayed
     new = TD3State(
-        actor=keep(actor, state.actor),
+        actor=actor,
         critics=critics,
-        actor_target=keep(
-            ddpg.soft_update(config.tau, actor, state.actor_target), state.actor_target
-        ),
-        critic_targets=keep(
-            ddpg.soft_update(config.tau, critics, state.critic_targets), state.critic_targets
-        ),
-        actor_opt=keep(actor_opt, state.actor_opt),
+        actor_target=actor_target,
+        critic_targets=critic_targets,
+        actor_opt=actor_opt,
         critic_opt=critic_opt,
-        updates=updates,
+        updates=state.updates + 1,
         key=key,
     )
     metrics = {"critic_loss": loss, "actor_objective": objective}
@@ -199,10 +208,10 @@ class TD3:
         return ddpg.actor_apply(params, obs)
 
     def update(
-        self, state: TD3State, batch: Transitions, weights: Array
+        self, state: TD3State, batch: Transitions, weights: Array, index: Array
     ) -> tuple[TD3State, Array, dict[str, Array]]:
         """:func:`update`."""
-        return update(state, self.config, batch, weights)
+        return update(state, self.config, batch, weights, index)
 
     def td_errors(self, state: TD3State, batch: Transitions) -> Array:
         """:func:`td_errors`, (B,)."""

@@ -112,16 +112,23 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         episode wholly within the agent's warm-up runs no update program: the single program
         computes its updates and keeps none of them."""
         rewards = []
-        first = int(np.asarray(trial.episode).reshape(-1)[0]) if warmup else 0
+        first = int(np.asarray(trial.episode).reshape(-1)[0])  # every trial's
         for i in range(config.eval_every):
             warming = (first + i + 1) * config.steps <= warmup
-            update = _warming_up if warming else updating
+            episode = np.int32(first + i)
+            update = _warming_up if warming else _with_episode(updating, episode)
             trial, reward = episode_of(trial, acting, remembering, update, learner.acting)
             rewards.append(reward)
         task, general, saturated = evaluate_trial(trial)
         return trial, Metrics(task, general, jnp.stack(rewards, axis=-1), saturated)
 
     return init, evaluate_trial, step
+
+
+def _with_episode(updating: Callable, episode: np.int32) -> Callable:
+    """The compiled update stage given the episode count as one scalar, for all trials (the
+    stage takes it unbatched), in place of the trial state's per-trial copy."""
+    return lambda agent, memories, knob, _, key: updating(agent, memories, knob, episode, key)
 
 
 def _warming_up(agent: Any, memories: Any, knob: Any, episode: jax.Array, key: jax.Array) -> tuple:
@@ -158,8 +165,13 @@ def _compiled_stage(name: str, config: TrainConfig, vmapped: bool) -> Callable:
         donated = (0,)  # the memories are only read: they stay the caller's
     options = compiler_options(name, config)
     if name not in _TAKE_INPUTS:
+        # the update stage takes the episode count unbatched (the same in every trial), so the
+        # updates' indices are too and an agent's cond on them stays a branch
+        axes = (0, 0, 0, None, 0) if name == "update" else 0
         return jax.jit(
-            jax.vmap(stage) if vmapped else stage, donate_argnums=donated, compiler_options=options
+            jax.vmap(stage, in_axes=axes) if vmapped else stage,
+            donate_argnums=donated,
+            compiler_options=options,
         )
 
     def taking_inputs(inputs, *args):

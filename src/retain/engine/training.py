@@ -483,8 +483,9 @@ def _learn(
     else:  # the episode's batches planned at once, memories fixed during the updates
         draws = plan_without_replacement(memories, probabilities, key, updates, batch_size)
 
-    def one(carry: tuple[Any, tuple], draw: Array | tuple) -> tuple[tuple, None]:
+    def one(carry: tuple[Any, tuple], xs: tuple) -> tuple[tuple, None]:
         agent, memories = carry
+        draw, index = xs
         if drawn_each_update:
             batch = sample_mixture(memories, samplers, probabilities, draw, batch_size, progress)
         elif config.replacement:
@@ -493,29 +494,48 @@ def _learn(
         else:
             batch = gather_mixture(memories, *draw)
         transitions = Transitions(*normalized(s.params, batch))
-        agent, td_error, _ = s.agent.update(agent, transitions, batch.weights)
+        agent, td_error, _ = s.agent.update(agent, transitions, batch.weights, index)
         if s.layout.uses_td_errors:
             memories = core.route_td_errors(memories, batch.source, batch.indices, td_error)
         if s.layout.counts_replays:
             memories = core.count_replays(memories, batch.source, batch.indices)
         return (agent, memories), None
 
+    # each update's index among the trial's learning updates (0: the first after the warm-up),
+    # from the episode count and the scan's own counter: the same in every trial, so not
+    # batched under vmap (the driver passes the episode unbatched) and an agent may branch on it
+    first = first_learning_update(config.steps, updates, warmup)
+    indices = episode.astype(jnp.int32) * updates + jnp.arange(updates, dtype=jnp.int32) - first
     if warmup == 0:
-        (agent, memories), _ = jax.lax.scan(one, (agent, memories), draws)
+        (agent, memories), _ = jax.lax.scan(one, (agent, memories), (draws, indices))
         return agent, memories
 
     def after_warmup(carry: tuple[Any, tuple], xs: tuple) -> tuple[tuple, None]:
-        # update i of this episode stands for environment step episode·steps + (i+1)·steps/U;
-        # before the warm-up's end it is skipped (its draw is made, so the keys stay the same)
-        draw, i = xs
-        done = episode * config.steps + ((i + 1) * config.steps) // updates
-        stepped, _ = one(carry, draw)
-        kept = jax.tree_util.tree_map(lambda n, o: jnp.where(done > warmup, n, o), stepped, carry)
+        # an update before the warm-up's end (a negative index) is skipped; its draw is made,
+        # so the keys stay the same
+        stepped, _ = one(carry, xs)
+        learning = xs[1] >= 0
+        kept = jax.tree_util.tree_map(lambda n, o: jnp.where(learning, n, o), stepped, carry)
         return kept, None
 
-    indices = jnp.arange(updates, dtype=jnp.int32)
     (agent, memories), _ = jax.lax.scan(after_warmup, (agent, memories), (draws, indices))
     return agent, memories
+
+
+def first_learning_update(steps: int, updates: int, warmup: int) -> int:
+    """The index, counted over the whole trial (episode · ``updates`` + i), of its first update
+    after a warm-up of ``warmup`` environment steps, with ``updates`` updates per episode of
+    ``steps`` steps: update i of an episode stands for environment step episode · steps +
+    (i + 1) · steps / updates, and learns once that step is past the warm-up (without one,
+    every update learns)."""
+    if warmup == 0:  # every update learns
+        return 0
+    episode = warmup // steps
+    while True:  # the warm-up ends in this episode or at the start of the next
+        for i in range(updates):
+            if episode * steps + ((i + 1) * steps) // updates > warmup:
+                return episode * updates + i
+        episode += 1
 
 
 def _refresh_td_errors(
