@@ -1,14 +1,18 @@
 """The committed studies (docs/studies) still read: every results directory's config.json
-loads under this version of the config format (version-1 dicts converted), and the
-paper-settings benchmark finds every one of its jobs done, so a rerun resumes with 0 jobs."""
+loads under this version of the config format (version-1 dicts converted), the paper-settings
+benchmark finds every one of its jobs done, so a rerun resumes with 0 jobs, and `retain report`
+re-renders every study to the report committed with it."""
 
 from __future__ import annotations
 
 import json
+import re
+import shutil
 from pathlib import Path
 
 import pytest
 
+from retain.cli import main
 from retain.engine.config import CONFIG_VERSION, TrainConfig
 from retain.experiments.benchmark import cells, jobs_of, stored_benchmark
 from retain.experiments.jobs import is_done
@@ -59,3 +63,29 @@ def test_the_committed_benchmark_finds_every_job_done():
     assert {job.run.config.agent for job in jobs} == {"ddpg", "td3", "sac"}
     undone = [job.run.name for job in jobs if not is_done(job, out)]
     assert not undone, undone[:5]
+
+
+#: Report lines that say when (and how fast) a report was rendered, not what it found.
+_WHEN = re.compile(r"Generated \d{4}-\d\d-\d\d \d\d:\d\d by|Report rendered in \d+ s")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(p.name for p in STUDIES.iterdir() if p.is_dir()))
+def test_every_committed_study_re_renders_to_its_committed_report(name, tmp_path, capsys):
+    """`retain report` on a copy writes the committed report again, line for line but for the
+    rendering's date and time: the results, their configs (format 1, converted) and the jobs'
+    own numerics (not this machine's) all read back. A deliberate change of a report's layout
+    re-renders the committed ones (`retain report docs/studies/NAME`) in the same commit."""
+    if name == "benchmark-quick":
+        pytest.importorskip("gymnax", reason="the committed benchmark has gymnax cells")
+    copy = tmp_path / name
+    shutil.copytree(STUDIES / name, copy)
+    main(["report", str(copy)])
+    reports = [f for f in ("report.md", "study.md", "benchmark.md") if (copy / f).exists()]
+    assert reports, "no report written"
+    for report in reports:
+        want, got = ((d / report).read_text().splitlines() for d in (STUDIES / name, copy))
+        assert len(got) == len(want), report
+        for line_want, line_got in zip(want, got, strict=True):
+            if not (_WHEN.search(line_want) and _WHEN.search(line_got)):
+                assert line_got == line_want, report

@@ -543,11 +543,13 @@ def benchmark(command: BenchmarkCommand) -> None:
 @dataclasses.dataclass(frozen=True)
 class ReportCommand:
     """Re-render the figures and report.md of a reproduction directory from stored results (or
-    benchmark.md of a `retain benchmark` directory), or draw one `retain train --out` run's
-    learning curves and summary."""
+    benchmark.md of a `retain benchmark` directory, study.md of a `retain study` one, the
+    selection table of a `retain reproduce selection` one), or draw one `retain train --out`
+    run's learning curves and summary."""
 
     out: tyro.conf.Positional[Path]
-    """The directory a `retain reproduce`, `retain benchmark` or `retain train --out` wrote."""
+    """The directory a `retain reproduce`, `retain study`, `retain benchmark` or `retain train
+    --out` wrote."""
     band: Literal["t", "iqm"] = "t"
     """Confidence bands: mean and 90% t-interval, or IQM and a 90% bootstrap interval."""
     imports: Imports = ()
@@ -563,6 +565,16 @@ def report(command: ReportCommand) -> None:
         from retain.experiments.benchmark_report import render_benchmark
 
         print(f"benchmark report: {render_benchmark(command.out)}")
+        return
+    if (command.out / "study.json").exists():  # a `retain study` directory
+        from retain.experiments.study_report import render_study
+
+        print(f"study report: {render_study(command.out)}")
+        return
+    if (command.out / "selection.json").exists():  # a `retain reproduce selection` directory
+        from retain.experiments.selection import render_selection, stored_selection
+
+        print(f"selection report: {render_selection(command.out, *stored_selection(command.out))}")
         return
     if is_result_directory(command.out):  # one `retain train --out` run
         path, table = render_result(command.out, band=command.band)

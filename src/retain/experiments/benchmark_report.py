@@ -187,6 +187,9 @@ class Scores:
     """task -> "planner" or "best seen"."""
     seconds: dict[str, float]
     """run name -> seconds its jobs took."""
+    numerics: tuple[str, ...] = ()
+    """The numerics (version, ISA XLA targeted) the jobs were made under, as "version N, ISA",
+    each once; "not recorded" for jobs whose manifests name none."""
 
 
 def _normalize(value: np.ndarray, zero: float, one: float) -> np.ndarray:
@@ -237,6 +240,16 @@ def scores(out: str | os.PathLike, stored: tuple | None = None) -> Scores:
         one=one,
         one_source=source,
         seconds={cell.run.name: results[cell].seconds for cell in found},
+        numerics=tuple(
+            sorted(
+                {
+                    "not recorded"
+                    if r.numerics is None
+                    else f"version {r.numerics['numerics_version']}, {r.numerics['isa']}"
+                    for r in results.values()
+                }
+            )
+        ),
     )
 
 
@@ -511,14 +524,11 @@ VERDICTS = ("better", "worse", "not distinguishable")
 def render_benchmark(out: str | os.PathLike) -> Path:
     """Write ``out/benchmark.md``, the profiles and aggregates as PNG/PDF, and
     ``out/job_times.csv``; returns the report's path."""
-    from retain.numerics import fingerprint
-
     out = Path(out)
     began = time.perf_counter()
     stored = stored_benchmark(out)
     spec, scale, seed = stored
     scored = scores(out, stored)
-    numerics = fingerprint()
     tasks = _tasks(scored)
     drawn = figures(scored, out)
     total = sum(scored.seconds.values())
@@ -529,9 +539,8 @@ def render_benchmark(out: str | os.PathLike) -> Path:
         f"{len(scored.cells)} cells of {spec.trials} trials × {spec.episodes} episodes of "
         f"{spec.steps} steps ({spec.updates_per_episode} updates per episode), memories of "
         f"{spec.capacity} experiences (FULL: all {spec.episodes * spec.steps}), seed {seed}. "
-        f"Training took {total / 60:.1f} min of job time. Numerics: version "
-        f"{numerics['numerics_version']}, {numerics['host_isa']} "
-        "(docs/protocol.md).",
+        f"Training took {total / 60:.1f} min of job time. Numerics: "
+        f"{'; '.join(scored.numerics)} (docs/protocol.md).",
         "",
         "How to read it: docs/guide.md. Normalized score 0 = a uniformly random policy, 1 = the "
         "reference (below); final = the mean of a trial's last 10% of evaluations. Intervals "

@@ -181,10 +181,13 @@ def collect(r: Run, out: str | os.PathLike) -> RunResult:
         if parts and all(p.saturation is not None for p in parts)
         else None
     )
+    prints = [p.numerics for p in parts]
     return RunResult(
         config=r.config,
         seconds=sum(p.seconds for p in parts),
         passive=passive,
         saturation=saturation,
+        # the fingerprint that made every part; None if one lacks it or they differ
+        numerics=prints[0] if prints and all(n == prints[0] for n in prints) else None,
         **merged,
     )

@@ -29,6 +29,7 @@ from retain.engine.config import TrainConfig
 from retain.engine.exploration import ExplorationConfig
 from retain.engine.results import RunResult
 from retain.experiments.figures import Run
+from retain.experiments.jobs import is_done
 from retain.experiments.stats import greater
 from retain.experiments.sweep import Backend, Job, collect, execute_jobs, reference_tasks
 from retain.persist import read_checked, write_atomic, write_json
@@ -174,6 +175,34 @@ def _check_record(out: Path, scale: str, seed: int) -> None:
             f"{out} holds a selection study with scale={held.get('scale')!r}, "
             f"seed={held.get('seed')!r}; use another --out for scale={scale!r}, seed={seed!r}"
         )
+
+
+def stored_selection(
+    out: str | os.PathLike,
+) -> tuple[str, int, tuple[str, ...], tuple[str, ...]]:
+    """(scale, seed, tasks, samplings) of the selection study in ``out``: the scale and seed
+    its selection.json records, and the part of the table its jobs hold (the tasks with a
+    finished column, the samplings finished for each of them), as ``--tasks`` and
+    ``--samplings`` chose it. ValueError if there is no study or no finished column."""
+    out = Path(out)
+    path = out / "selection.json"
+    if not path.exists():
+        raise ValueError(f"{out} holds no selection study (no selection.json)")
+    held = read_checked(path, SELECTION_FORMAT, SELECTION_VERSION, "selection study")
+    scale, seed = held["scale"], held["seed"]
+    done = {
+        (task, sampling): all(
+            is_done(job, out)
+            for job in jobs_of(selection_runs(scale, seed, (task,), (sampling,)), scale)
+        )
+        for task in SELECTION_TASKS
+        for sampling in SAMPLING_NAMES
+    }
+    tasks = tuple(t for t in SELECTION_TASKS if any(done[t, s] for s in SAMPLING_NAMES))
+    samplings = tuple(s for s in SAMPLING_NAMES if tasks and all(done[t, s] for t in tasks))
+    if not samplings:
+        raise ValueError(f"{out}: no column of the selection table is finished for every task")
+    return scale, seed, tasks, samplings
 
 
 def execute_selection(
