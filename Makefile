@@ -15,7 +15,7 @@ LINTED := src tests benchmarks examples tools docs/make_api.py
 TEST_WORKERS ?= 2
 PYTEST := -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=12
 
-.PHONY: demo test test-other-python lint format bench mutation lock clean
+.PHONY: demo test test-fast test-other-python lint format bench mutation lock clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@PYTHON="$(PYTHON)" .ci/find-python >/dev/null  # says what is missing, and stops
@@ -31,6 +31,13 @@ test: $(STAMP)
 	$(BIN)/ruff check $(LINTED)
 	$(BIN)/ruff format --check $(LINTED)
 	$(BIN)/python $(PYTEST)
+
+# The inner loop: lint, then the suite less its long modules and slow tests (tests/conftest.py
+# LONGEST_MODULES); make test runs everything.
+test-fast: $(STAMP)
+	$(BIN)/ruff check $(LINTED)
+	$(BIN)/ruff format --check $(LINTED)
+	$(BIN)/python $(PYTEST) -m "not slow and not long_module"
 
 # The core suite (no torch, SB3 or Ray) on a second supported Python, if the machine has one.
 test-other-python: $(STAMP)

@@ -137,8 +137,12 @@ LONGEST_MODULES = (  # measured test time, cold compile cache, 2-core AMD EPYC (
 
 def pytest_collection_modifyitems(items):
     """Longest modules first (:data:`LONGEST_MODULES`); each module's tests stay together and in
-    their order (a stable sort), so module fixtures are made once."""
+    their order (a stable sort), so module fixtures are made once. Every test of those modules
+    is marked ``long_module``: `make test-fast` leaves them out, with the ``slow`` ones."""
     rank = {name: i for i, name in enumerate(LONGEST_MODULES)}
+    for item in items:
+        if item.path.name in rank:
+            item.add_marker(pytest.mark.long_module)
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
