@@ -13,8 +13,13 @@ Prints, measured in this run:
 
 With ``--one-core`` the engine runs pinned to one core, as each ``--workers`` job does, and is
 compared with the one-core peak (one such job per core then uses the machine in proportion).
+With ``--agent td3`` (or sac) the one configuration measured is that agent at its tuned
+settings on gymnax's Pendulum-v1 (src/retain/engine/tuned.toml: wide networks, batch 256, one
+update per step), every step a training step (no warm-up); an update's flops are the mean over
+its first eight indices (TD3's actor steps on every second).
 
     .venv/bin/python benchmarks/roofline.py [--trials 10] [--episodes 40] [--one-core]
+    .venv/bin/python benchmarks/roofline.py --agent td3 --trials 10 --episodes 2 --one-core
 """
 
 from __future__ import annotations
@@ -70,9 +75,27 @@ def timed(fn, *args, repeats: int = 5) -> float:
     return best
 
 
-def kind_configs(trials: int, episodes: int):
+#: The task of ``--agent``: the one with tuned TD3 and SAC settings.
+TUNED_TASK = "gymnax/Pendulum-v1"
+#: An update's flops are averaged over this many consecutive indices (Agent.update's index).
+INDICES = 8
+
+
+def kind_configs(trials: int, episodes: int, agent: str | None = None):
     from retain.engine.config import TrainConfig
 
+    if agent is not None:  # the agent at its tuned settings, every step a training step
+        from retain.engine.tuned import tuned_config
+
+        config, _ = tuned_config(TrainConfig(agent=agent, task=TUNED_TASK, trials=trials))
+        group = getattr(config, agent)
+        config = dataclasses.replace(
+            config,
+            episodes=episodes,
+            eval_every=episodes,
+            **{agent: dataclasses.replace(group, learning_starts=0)},
+        )
+        return {f"{agent}, tuned": config}
     base = TrainConfig(trials=trials, episodes=episodes, eval_every=20)
     return {
         "fifo": base,
@@ -85,8 +108,11 @@ def kind_configs(trials: int, episodes: int):
 
 def profile(config) -> dict[str, float]:
     """Per-episode seconds (all trials) of each phase, and the flops of one episode."""
-    from retain.agents import ddpg
+    import jax.numpy as jnp
+
+    from retain.agents.protocol import Transitions
     from retain.engine import training
+    from retain.envs.task import has_model
     from retain.memory import core
 
     keys = training.trial_keys(config)
@@ -110,31 +136,37 @@ def profile(config) -> dict[str, float]:
         "rollout": timed(rollout, trials, split(trials)),
         "memory inserts": timed(inserts, trials, experiences, split(trials)),
         "updates": timed(learn, trials, split(trials)),
-        "evaluation": timed(evaluate, trials.agent.actor) / config.eval_every,
+        "evaluation": timed(evaluate, s.agent.acting(trials.agent)) / config.eval_every,
     }
     # flops: one update (batch B), one rollout step, one insert, per trial
     one = jax.tree_util.tree_map(lambda x: x[0], trials)
-    b, sd, ad = config.ddpg.batch_size, s.params.state_box.dim, s.params.action_box.dim
+    b, sd, ad = config.learner_settings.batch_size, s.params.state_box.dim, s.params.action_box.dim
     zeros = lambda *shape: np.zeros(shape, np.float32)  # noqa: E731
-    f_update = flops(
-        lambda a: ddpg.update(
-            a,
-            config.ddpg,
-            zeros(b, sd),
-            zeros(b, ad),
-            zeros(b),
-            zeros(b, sd),
-            zeros(b) > 0,
-            np.ones(b, np.float32),
-        ),
-        one.agent,
+    batch = Transitions(zeros(b, sd), zeros(b, ad), zeros(b), zeros(b, sd), zeros(b) > 0)
+    weights = np.ones(b, np.float32)
+    f_update = np.mean(
+        [
+            # a constant index: XLA folds the agent's branch on it, so the count is the taken one's
+            flops(lambda a, i=i: s.agent.update(a, batch, weights, jnp.int32(i)), one.agent)
+            for i in range(INDICES)
+        ]
     )
+    actor = s.agent.acting(one.agent)
+    if has_model(s.params):
 
-    def step(actor, state):
-        action = training.policy(s.agent, s.params, actor, state)
-        return s.params.transition(state, action)
+        def step(actor, state):
+            action = training.policy(s.agent, s.params, actor, state)
+            return s.params.transition(state, action)
 
-    f_step = flops(step, one.agent.actor, zeros(sd))
+        f_step = flops(step, actor, zeros(sd))
+    else:  # an episodic task: the policy on the observation, then the environment's step
+        env_state, obs = s.params.reset(jax.random.key(0))
+
+        def step(actor, env_state, obs):
+            action = training.policy(s.agent, s.params, actor, obs)
+            return s.params.step(jax.random.key(1), env_state, action)
+
+        f_step = flops(step, actor, env_state, obs)
     item = jax.tree_util.tree_map(lambda x: x[0, 0], experiences)
     f_insert = sum(
         flops(
@@ -145,7 +177,7 @@ def profile(config) -> dict[str, float]:
         for spec, m in zip(s.layout.memories, one.memories, strict=True)
     )
     per_episode = (
-        config.ddpg.updates_per_episode * f_update + config.steps * f_step + config.steps * f_insert
+        config.updates_per_episode * f_update + config.steps * f_step + config.steps * f_insert
     )
     return {**seconds, "flops per episode (1 trial)": per_episode}
 
@@ -156,6 +188,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument(
         "--one-core", action="store_true", help="pin the engine to one core, as a worker runs"
+    )
+    parser.add_argument(
+        "--agent", choices=["td3", "sac"], help=f"that agent tuned on {TUNED_TASK} instead"
     )
     args = parser.parse_args()
     from retain.engine.driver import run
@@ -173,7 +208,8 @@ def main() -> None:
     )
     rows = []
     with jax.enable_x64(True):
-        for kind, config in kind_configs(args.trials, args.episodes).items():
+        configs = kind_configs(args.trials, args.episodes, args.agent)
+        for kind, config in configs.items():
             run(config, progress=False)  # compile
             result = run(config, progress=False)
             per_episode = result.seconds / config.episodes
@@ -192,8 +228,10 @@ def main() -> None:
             f"{kind:<18}{per_episode:>11.4f}{work / 1e6:>15,.1f}{gflops:>10.2f}"
             f"{100 * gflops / peak:>8.2f}%   {split}"
         )
+    settings = next(iter(configs.values()))
     print(
-        f"\n({args.trials} vmapped trials, paper settings: 200 steps, 100 updates of 16 per "
+        f"\n({args.trials} vmapped trials, {settings.steps} steps and "
+        f"{settings.updates_per_episode} updates of {settings.learner_settings.batch_size} per "
         "episode; the split times each phase alone, so it sums to about the episode time)"
     )
     if args.one_core:
