@@ -177,29 +177,37 @@ def sb3_run(agent: str, seeds: list[int], eval_steps: list[int]) -> dict:
     }
 
 
-def throughput(agent: str, trials: int, episodes: int) -> None:
-    """Training throughput at the tuned settings with every step a training step (no warm-up),
-    back to back in this process: the engine's trial-steps per second (its programs compiled
-    by a first run, then timed), and SB3's steps per second on one torch thread. Run it under
-    ``taskset -c 0`` to measure one core."""
+def every_step_training(agent: str, trials: int, episodes: int):
+    """``agent``'s TrainConfig with its tuned settings on :data:`TASK` for ``trials`` trials of
+    ``episodes`` episodes, evaluated once at the end, and no warm-up: every step trains (what
+    the throughput and benchmarks/roofline.py time)."""
     import dataclasses
 
-    import torch
-
     from retain.engine.config import TrainConfig
-    from retain.engine.driver import run
     from retain.engine.tuned import tuned_config
 
-    torch.set_num_threads(1)
-    cores = len(os.sched_getaffinity(0))
     config, _ = tuned_config(TrainConfig(agent=agent, task=TASK, trials=trials))
     group = getattr(config, agent)
-    config = dataclasses.replace(
+    return dataclasses.replace(
         config,
         episodes=episodes,
         eval_every=episodes,
         **{agent: dataclasses.replace(group, learning_starts=0)},
     )
+
+
+def throughput(agent: str, trials: int, episodes: int) -> None:
+    """Training throughput at the tuned settings with every step a training step (no warm-up),
+    back to back in this process: the engine's trial-steps per second (its programs compiled
+    by a first run, then timed), and SB3's steps per second on one torch thread. Run it under
+    ``taskset -c 0`` to measure one core."""
+    import torch
+
+    from retain.engine.driver import run
+
+    torch.set_num_threads(1)
+    cores = len(os.sched_getaffinity(0))
+    config = every_step_training(agent, trials, episodes)
     run(config, progress=False)  # compiles
     result = run(config, progress=False)
     engine = trials * episodes * config.steps / result.seconds

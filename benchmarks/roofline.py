@@ -75,8 +75,6 @@ def timed(fn, *args, repeats: int = 5) -> float:
     return best
 
 
-#: The task of ``--agent``: the one with tuned TD3 and SAC settings.
-TUNED_TASK = "gymnax/Pendulum-v1"
 #: An update's flops are averaged over this many consecutive indices (Agent.update's index).
 INDICES = 8
 
@@ -85,17 +83,9 @@ def kind_configs(trials: int, episodes: int, agent: str | None = None):
     from retain.engine.config import TrainConfig
 
     if agent is not None:  # the agent at its tuned settings, every step a training step
-        from retain.engine.tuned import tuned_config
+        from learners import every_step_training  # benchmarks/learners.py, beside this script
 
-        config, _ = tuned_config(TrainConfig(agent=agent, task=TUNED_TASK, trials=trials))
-        group = getattr(config, agent)
-        config = dataclasses.replace(
-            config,
-            episodes=episodes,
-            eval_every=episodes,
-            **{agent: dataclasses.replace(group, learning_starts=0)},
-        )
-        return {f"{agent}, tuned": config}
+        return {f"{agent}, tuned": every_step_training(agent, trials, episodes)}
     base = TrainConfig(trials=trials, episodes=episodes, eval_every=20)
     return {
         "fifo": base,
@@ -190,7 +180,7 @@ def main() -> None:
         "--one-core", action="store_true", help="pin the engine to one core, as a worker runs"
     )
     parser.add_argument(
-        "--agent", choices=["td3", "sac"], help=f"that agent tuned on {TUNED_TASK} instead"
+        "--agent", choices=["td3", "sac"], help="that agent, tuned, as learners.py runs it"
     )
     args = parser.parse_args()
     from retain.engine.driver import run
