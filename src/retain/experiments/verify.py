@@ -111,7 +111,7 @@ class Verification:
             f"claims with the re-run jobs in place of the stored ones: "
             f"{len(self.claims) - changed} of {len(self.claims)} verdicts unchanged"
             if self.claims
-            else "claims: none (a selection table decides no claims)",
+            else "claims: none (a selection table or a benchmark decides no claims)",
         ]
         for where, before, after in self.claims:
             verdict = lambda c: f"{'yes' if c.supported else 'no'} (p = {c.p_value:.2g})"  # noqa: E731
