@@ -1,20 +1,26 @@
 """Do retain's agents learn as SB3's do? The engine's TD3 or SAC against Stable-Baselines3's,
-side by side on Pendulum-v1, each with the settings `retain train` gives the pair (the tuned
-entry, src/retain/engine/tuned.toml: rl-baselines3-zoo's), the same budget, on this machine.
+side by side on one task, each with the settings `retain train` gives the pair (its tuned
+entry in src/retain/engine/tuned.toml, or the agent's defaults), the same budget, this machine.
 
-The engine runs gymnax's Pendulum-v1 (all trials vmapped, one program); SB3 runs Gymnasium's
-Pendulum-v1, one seed after another, torch on one thread (replacing the earlier
-benchmarks/agents.py, which gave every engine agent the 2016 paper's DDPG settings). Both are
-scored by noise-free (deterministic) episodes from the same 24 held-out start states at every
-evaluation: the engine's 8 + 16 resets (its task and generalization evaluations, pooled), from
-which SB3's Gymnasium env is started too (``engine_starts``). Printed: the mean return per
-episode ± its 90% interval at each evaluation and at the end, a one-sided
-Welch test of "the engine is worse than SB3" on the final returns, and each library's
-throughput (environment steps per second of wall time, per trial or seed, and per core used).
-``--out FILE.json`` keeps every curve; ``--figure FILE.png`` draws both libraries' curves.
+Tasks (``--task``): ``pendulum`` (gymnax's Pendulum-v1 for the engine, Gymnasium's for SB3;
+20,000 steps, the zoo's settings), ``mountaincar`` (MountainCarContinuous-v0 likewise; SAC
+only, 50,000 steps, the zoo's settings without gSDE, which the engine lacks: SB3 runs them the
+same way) and ``brax-pendulum`` (Brax's inverted_pendulum, both libraries on retain's adapter
+of it, SB3 through :class:`retain.envs.TaskEnv`; each agent's defaults, 10,000 steps).
+
+The engine runs all trials vmapped, one program; SB3 runs one seed after another, torch on
+one thread. Both are scored by noise-free (deterministic) episodes from the same 24 held-out
+start states at every evaluation: the engine's 8 + 16 resets (its task and generalization
+evaluations, pooled), from which SB3's env is started too (``engine_starts``; on Brax, SB3 is
+scored on the engine's task from its resets). Printed: the mean return per episode ± its 90%
+interval at each evaluation and at the end, a one-sided Welch test of "the engine is worse
+than SB3" on the final returns, and each library's throughput (environment steps per second
+of wall time, per trial or seed, and per core used). ``--out FILE.json`` keeps every curve;
+``--figure FILE.png`` draws both libraries' curves, one panel per (task, agent).
 
     python benchmarks/learners.py --agent td3 [--trials 10] [--sb3-seeds 5] [--out F.json]
     python benchmarks/learners.py --agent sac --sb3-seeds 0      # the engine alone
+    python benchmarks/learners.py --task mountaincar --agent sac --trials 5 --sb3-seeds 5
     python benchmarks/learners.py --from A.json B.json [--figure docs/figures/learners.png]
     taskset -c 0 python benchmarks/learners.py --agent td3 --trials 10 --throughput 5
 """
@@ -22,16 +28,42 @@ throughput (environment steps per second of wall time, per trial or seed, and pe
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from scipy import stats
 
-TASK = "gymnax/Pendulum-v1"
-GYM_ID = "Pendulum-v1"
+
+@dataclasses.dataclass(frozen=True)
+class Bench:
+    """One task of the benchmark: the engine's task, SB3's Gymnasium env (None: retain's
+    TaskEnv over the engine's task), and the run's length where the task has no tuned entry."""
+
+    task: str
+    title: str
+    gym_id: str | None
+    agents: tuple[str, ...]
+    episodes: int | None = None
+    eval_every: int | None = None
+
+
+BENCHES: dict[str, Bench] = {
+    "pendulum": Bench("gymnax/Pendulum-v1", "Pendulum-v1", "Pendulum-v1", ("td3", "sac")),
+    "mountaincar": Bench(
+        "gymnax/MountainCarContinuous-v0",
+        "MountainCarContinuous-v0",
+        "MountainCarContinuous-v0",
+        ("sac",),
+    ),
+    "brax-pendulum": Bench(
+        "brax/inverted_pendulum", "Brax inverted_pendulum", None, ("td3", "sac"), 50, 5
+    ),
+}
 
 
 def interval90(values: np.ndarray) -> tuple[float, float]:
@@ -43,15 +75,25 @@ def interval90(values: np.ndarray) -> tuple[float, float]:
     return float(values.mean()), float(half)
 
 
-def engine_run(agent: str, trials: int, seed: int) -> dict:
-    """The engine's tuned (or default) agent on gymnax's Pendulum-v1: per trial and evaluation
-    the held-out return per episode, (trials, evaluations), and the wall time."""
+def engine_config(bench: Bench, agent: str, trials: int = 1, seed: int = 0):
+    """The TrainConfig ``retain train`` gives ``agent`` on ``bench``'s task (its tuned entry, or
+    the agent's defaults with the bench's length), and the line saying which."""
     from retain.engine.config import TrainConfig
-    from retain.engine.driver import run
     from retain.engine.tuned import tuned_config
+
+    config = TrainConfig(agent=agent, task=bench.task, trials=trials, seed=seed)
+    if bench.episodes is not None:
+        config = dataclasses.replace(config, episodes=bench.episodes, eval_every=bench.eval_every)
+    return tuned_config(config)
+
+
+def engine_run(bench: Bench, agent: str, trials: int, seed: int) -> dict:
+    """The engine's tuned (or default) agent on ``bench``'s task: per trial and evaluation the
+    held-out return per episode, (trials, evaluations), and the wall time."""
+    from retain.engine.driver import run
     from retain.envs.task import EVALUATION_RESETS
 
-    config, line = tuned_config(TrainConfig(agent=agent, task=TASK, trials=trials, seed=seed))
+    config, line = engine_config(bench, agent, trials, seed)
     print(line, flush=True)
     start = time.perf_counter()
     result = run(config, progress=True)
@@ -60,6 +102,7 @@ def engine_run(agent: str, trials: int, seed: int) -> dict:
     per_step = (n_task * result.task + n_general * result.generalization) / (n_task + n_general)
     return {
         "library": "retain",
+        "task": bench.task,
         "agent": agent,
         "steps": (result.eval_episodes * config.steps).tolist(),
         "returns": (per_step * config.steps).tolist(),
@@ -70,57 +113,132 @@ def engine_run(agent: str, trials: int, seed: int) -> dict:
     }
 
 
-def _sb3_model(agent: str, seed: int):
-    """SB3's agent with the zoo's Pendulum-v1 settings (as the engine's tuned entry)."""
-    import gymnasium as gym
+def _sb3_model(bench: Bench, agent: str, seed: int, per_episode: bool = False):
+    """SB3's agent on ``bench``'s task with the settings the engine's pair runs: the zoo's
+    (Pendulum-v1; MountainCarContinuous-v0 without gSDE) or SB3's defaults, TD3 with the
+    N(0, 0.1²) action noise the engine's TD3 explores by (SB3's TD3 has none by default).
+    ``per_episode``: its updates at the end of each episode, one per step, as the engine's."""
+    model = _sb3_settings(bench, agent, seed)
+    if per_episode:
+        model.train_freq = type(model.train_freq)(1, type(model.train_freq.unit)("episode"))
+        model.gradient_steps = -1
+    return model
+
+
+def _sb3_settings(bench: Bench, agent: str, seed: int):
+    """SB3's agent on ``bench``'s task with its own update schedule (:func:`_sb3_model`)."""
     from stable_baselines3 import SAC, TD3
     from stable_baselines3.common.noise import NormalActionNoise
 
-    env = gym.make(GYM_ID)
-    if agent == "td3":
+    env = _sb3_env(bench)
+    noise = NormalActionNoise(np.zeros(1), 0.1 * np.ones(1))
+    common = {"seed": seed, "device": "cpu"}
+    if bench.task == "gymnax/Pendulum-v1" and agent == "td3":
         return TD3(
             "MlpPolicy",
             env,
             gamma=0.98,
             buffer_size=200_000,
             learning_starts=10_000,
-            action_noise=NormalActionNoise(np.zeros(1), 0.1 * np.ones(1)),
+            action_noise=noise,
             train_freq=(1, "episode"),
             gradient_steps=-1,
             learning_rate=1e-3,
             policy_kwargs={"net_arch": [400, 300]},
-            seed=seed,
-            device="cpu",
+            **common,
         )
-    return SAC("MlpPolicy", env, learning_rate=1e-3, seed=seed, device="cpu")
+    if bench.task == "gymnax/Pendulum-v1":
+        return SAC("MlpPolicy", env, learning_rate=1e-3, **common)
+    if bench.task == "gymnax/MountainCarContinuous-v0":
+        # the zoo's entry less use_sde (and log_std_init, which only gSDE reads)
+        return SAC(
+            "MlpPolicy",
+            env,
+            learning_rate=3e-4,
+            buffer_size=50_000,
+            batch_size=512,
+            ent_coef=0.1,
+            train_freq=32,
+            gradient_steps=32,
+            gamma=0.9999,
+            tau=0.01,
+            learning_starts=0,
+            policy_kwargs={"net_arch": [64, 64]},
+            **common,
+        )
+    if agent == "td3":
+        return TD3("MlpPolicy", env, action_noise=noise, **common)
+    return SAC("MlpPolicy", env, **common)
 
 
-def engine_starts() -> np.ndarray:
-    """(θ, θ̇) of the 8 + 16 held-out resets the engine's task and generalization evaluations
-    run on gymnax's Pendulum-v1 (its evaluation's keys, in its x64 mode), (24, 2): SB3 is
-    scored from the same start states, so the two differ by their policies alone."""
+def _sb3_env(bench: Bench):
+    """SB3's training env of ``bench``: Gymnasium's, or retain's TaskEnv over the engine's task
+    with the engine's episode length."""
+    import gymnasium as gym
+
+    if bench.gym_id is not None:
+        return gym.make(bench.gym_id)
+    from retain.envs import TaskEnv
+    from retain.envs.registry import task_params
+
+    config, _ = engine_config(bench, "td3")
+    return TaskEnv(task_params(bench.task), max_steps=config.steps)
+
+
+def _pendulum_state(obs: np.ndarray) -> np.ndarray:
+    """Gymnasium Pendulum-v1's state (θ, θ̇) of the observation (cos θ, sin θ, θ̇)."""
+    cos, sin, velocity = obs
+    return np.asarray([np.arctan2(sin, cos), velocity])
+
+
+#: Per Gymnasium env: its state from the engine's first observation (gymnax's observation of
+#: the same state), and its observation of that state as Gymnasium gives it.
+GYM_STATES: dict[str, tuple[Callable, Callable]] = {
+    "Pendulum-v1": (
+        _pendulum_state,
+        lambda s: np.array([np.cos(s[0]), np.sin(s[0]), s[1]], np.float32),
+    ),
+    "MountainCarContinuous-v0": (lambda obs: obs, lambda s: np.asarray(s, np.float32)),
+}
+
+
+def engine_resets(bench: Bench) -> list:
+    """The keys of the 8 + 16 held-out resets the engine's task and generalization evaluations
+    run (its evaluation's keys, in its x64 mode), each split as the evaluation splits it:
+    [(reset key, steps key)]."""
     import jax
 
-    from retain.envs.registry import task_params
     from retain.envs.task import EVALUATION_RESETS, EVALUATION_SEEDS
 
-    params = task_params(TASK)
-    starts = []
+    keys = []
     with jax.enable_x64(True):
         for seed, n in zip(EVALUATION_SEEDS, EVALUATION_RESETS, strict=True):
             for key in jax.random.split(jax.random.key(seed), n):
-                _, obs = params.reset(jax.random.split(key)[0])
-                cos, sin, velocity = np.asarray(obs, np.float64)
-                starts.append((np.arctan2(sin, cos), velocity))
-    return np.asarray(starts)
+                keys.append(tuple(jax.random.split(key)))
+    return keys
+
+
+def engine_starts(bench: Bench) -> np.ndarray:
+    """The Gymnasium states of the engine's 24 held-out resets (:func:`engine_resets`),
+    (24, state dim): SB3 is scored from the same start states, so the two differ by their
+    policies alone."""
+    import jax
+
+    from retain.envs.registry import task_params
+
+    params, (to_state, _) = task_params(bench.task), GYM_STATES[bench.gym_id]
+    with jax.enable_x64(True):
+        return np.asarray(
+            [to_state(np.asarray(params.reset(k)[1], np.float64)) for k, _ in engine_resets(bench)]
+        )
 
 
 def _return_from(model, env, start: np.ndarray) -> float:
-    """The return of one deterministic episode of ``model`` on Gymnasium's Pendulum-v1 from the
-    state ``start`` (θ, θ̇)."""
+    """The return of one deterministic episode of ``model`` on Gymnasium's env from the state
+    ``start``."""
     env.reset(seed=0)
     env.unwrapped.state = np.asarray(start, np.float64)
-    obs = np.array([np.cos(start[0]), np.sin(start[0]), start[1]], np.float32)
+    obs = GYM_STATES[env.spec.id][1](start)
     total, done = 0.0, False
     while not done:
         action, _ = model.predict(obs, deterministic=True)
@@ -129,18 +247,54 @@ def _return_from(model, env, start: np.ndarray) -> float:
     return total
 
 
-def sb3_run(agent: str, seeds: list[int], eval_steps: list[int]) -> dict:
+def task_scorer(bench: Bench) -> Callable:
+    """``score(model)``: the mean return of ``model``'s deterministic episodes on the engine's
+    own task from its 24 held-out resets, each ``steps`` long or until the task ends (as the
+    engine's evaluation counts them)."""
+    import jax
+
+    from retain.envs.registry import task_params
+
+    params = task_params(bench.task)
+    steps = engine_config(bench, "td3")[0].steps
+    reset, step = jax.jit(params.reset), jax.jit(params.step)
+    resets = engine_resets(bench)
+
+    def score(model) -> float:
+        returns = []
+        for k_reset, k_steps in resets:
+            state, obs = reset(k_reset)
+            total = 0.0
+            for k in jax.random.split(k_steps, steps):
+                action, _ = model.predict(np.asarray(obs), deterministic=True)
+                state, obs, reward, terminated, truncated = step(k, state, action)
+                total += float(reward)
+                if terminated or truncated:
+                    break
+            returns.append(total)
+        return float(np.mean(returns))
+
+    return score
+
+
+def sb3_run(
+    bench: Bench, agent: str, seeds: list[int], eval_steps: list[int], per_episode: bool = False
+) -> dict:
     """SB3's agent, one seed after another on one torch thread: the return at each of
-    ``eval_steps`` (environment steps done), (seeds, evaluations), and the wall time."""
+    ``eval_steps`` (environment steps done), (seeds, evaluations), and the wall time.
+    ``per_episode``: updates at episode ends (:func:`_sb3_model`), its library named so."""
     import gymnasium as gym
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
     torch.set_num_threads(1)
-    probe, starts = gym.make(GYM_ID), engine_starts()
+    if bench.gym_id is None:
+        score = task_scorer(bench)
+    else:
+        probe, starts = gym.make(bench.gym_id), engine_starts(bench)
 
-    def score(model) -> float:  # from the engine's evaluation starts, pooled as the engine's
-        return float(np.mean([_return_from(model, probe, start) for start in starts]))
+        def score(model) -> float:  # from the engine's evaluation starts, pooled as the engine's
+            return float(np.mean([_return_from(model, probe, start) for start in starts]))
 
     class Evaluate(BaseCallback):
         def __init__(self) -> None:
@@ -157,7 +311,7 @@ def sb3_run(agent: str, seeds: list[int], eval_steps: list[int]) -> dict:
 
     returns, seconds = [], 0.0
     for seed in seeds:
-        model = _sb3_model(agent, seed)
+        model = _sb3_model(bench, agent, seed, per_episode)
         callback = Evaluate()
         first = score(model)
         start = time.perf_counter()
@@ -166,7 +320,8 @@ def sb3_run(agent: str, seeds: list[int], eval_steps: list[int]) -> dict:
         returns.append([first, *callback.returns])
         print(f"SB3 {agent} seed {seed}: final return {returns[-1][-1]:.1f}", flush=True)
     return {
-        "library": "SB3",
+        "library": "SB3, updates after each episode" if per_episode else "SB3",
+        "task": bench.task,
         "agent": agent,
         "steps": [0, *eval_steps],
         "returns": returns,
@@ -178,15 +333,10 @@ def sb3_run(agent: str, seeds: list[int], eval_steps: list[int]) -> dict:
 
 
 def every_step_training(agent: str, trials: int, episodes: int):
-    """``agent``'s TrainConfig with its tuned settings on :data:`TASK` for ``trials`` trials of
+    """``agent``'s TrainConfig with its tuned settings on Pendulum-v1 for ``trials`` trials of
     ``episodes`` episodes, evaluated once at the end, and no warm-up: every step trains (what
     the throughput and benchmarks/roofline.py time)."""
-    import dataclasses
-
-    from retain.engine.config import TrainConfig
-    from retain.engine.tuned import tuned_config
-
-    config, _ = tuned_config(TrainConfig(agent=agent, task=TASK, trials=trials))
+    config, _ = engine_config(BENCHES["pendulum"], agent, trials)
     group = getattr(config, agent)
     return dataclasses.replace(
         config,
@@ -211,7 +361,7 @@ def throughput(agent: str, trials: int, episodes: int) -> None:
     run(config, progress=False)  # compiles
     result = run(config, progress=False)
     engine = trials * episodes * config.steps / result.seconds
-    model = _sb3_model(agent, 0)
+    model = _sb3_model(BENCHES["pendulum"], agent, 0)
     model.learning_starts = 0
     model.learn(config.steps)  # its first updates and allocations
     start = time.perf_counter()
@@ -241,20 +391,25 @@ def report(runs: list[dict]) -> None:
             f"{r['seconds']:.0f} s)\n  curve (steps: mean return): {curve}"
         )
     by_library = {r["library"]: np.asarray(r["returns"])[:, -1] for r in runs}
-    if {"retain", "SB3"} <= set(by_library) and len(by_library["SB3"]) > 1:
-        test = stats.ttest_ind(
-            by_library["retain"], by_library["SB3"], equal_var=False, alternative="less"
-        )
-        print(f"Welch test, H1 'retain's final return < SB3's': p = {test.pvalue:.3g}")
+    for library, final in by_library.items():
+        if library == "retain" or "retain" not in by_library or len(final) < 2:
+            continue
+        test = stats.ttest_ind(by_library["retain"], final, equal_var=False, alternative="less")
+        print(f"Welch test, H1 'retain's final return < {library}'s': p = {test.pvalue:.3g}")
+
+
+#: The task of a run in an --out file written before runs named theirs (Pendulum-v1 only).
+FIRST_TASK = "gymnax/Pendulum-v1"
 
 
 def merged(paths: list[Path]) -> list[dict]:
-    """The runs of the ``--out`` files ``paths``, those of one (library, agent) merged into
-    one: their returns stacked, their seconds and steps added (runs of one library share its
-    evaluation steps)."""
-    groups: dict[tuple[str, str], dict] = {}
+    """The runs of the ``--out`` files ``paths``, those of one (library, task, agent) merged
+    into one: their returns stacked, their seconds and steps added (runs of one library share
+    its evaluation steps)."""
+    groups: dict[tuple[str, str, str], dict] = {}
     for run in (r for p in paths for r in json.loads(p.read_text())):
-        key = (run["library"], run["agent"])
+        run = {"task": FIRST_TASK, **run}
+        key = (run["library"], run["task"], run["agent"])
         if key not in groups:
             groups[key] = {**run, "returns": list(run["returns"])}
             continue
@@ -268,16 +423,17 @@ def merged(paths: list[Path]) -> list[dict]:
 
 
 def figure(runs: list[dict], out: Path) -> None:
-    """Both libraries' curves (mean and 90% band) in one panel per agent."""
+    """Both libraries' curves (mean and 90% band) in one panel per (task, agent)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    agents = sorted({r["agent"] for r in runs})
-    fig, axes = plt.subplots(1, len(agents), figsize=(5 * len(agents), 3.6), squeeze=False)
-    for ax, agent in zip(axes[0], agents, strict=True):
-        for r in (r for r in runs if r["agent"] == agent):
+    titles = {b.task: b.title for b in BENCHES.values()}
+    panels = sorted({(r["task"], r["agent"]) for r in runs})
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6), squeeze=False)
+    for ax, (task, agent) in zip(axes[0], panels, strict=True):
+        for r in (r for r in runs if (r["task"], r["agent"]) == (task, agent)):
             returns = np.asarray(r["returns"])
             mean = returns.mean(axis=0)
             half = np.asarray([interval90(returns[:, i])[1] for i in range(returns.shape[1])])
@@ -285,7 +441,7 @@ def figure(runs: list[dict], out: Path) -> None:
             ax.plot(r["steps"], mean, label=label)
             ax.fill_between(r["steps"], mean - half, mean + half, alpha=0.2)
         ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:.0f}k")
-        ax.set(title=f"{agent.upper()} on Pendulum-v1", xlabel="environment steps")
+        ax.set(title=f"{agent.upper()} on {titles.get(task, task)}", xlabel="environment steps")
         ax.set(ylabel="return per episode (noise-free)")
         ax.legend(loc="lower right")
     fig.tight_layout()
@@ -295,11 +451,16 @@ def figure(runs: list[dict], out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", choices=sorted(BENCHES), default="pendulum")
     parser.add_argument("--agent", choices=["td3", "sac"], default="td3")
     parser.add_argument("--trials", type=int, default=10, help="engine trials (0: skip)")
     parser.add_argument("--sb3-seeds", type=int, default=5, help="SB3 seeds (0: skip)")
     parser.add_argument("--sb3-first-seed", type=int, default=0, help="SB3's seeds start here")
     parser.add_argument("--seed", type=int, default=0, help="the engine's seed")
+    parser.add_argument(
+        "--sb3-per-episode", action="store_true",
+        help="SB3 updates at the end of each episode (one per step), as the engine does",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, help="write the curves here (JSON)")
     parser.add_argument("--figure", type=Path, help="draw the curves of --from files here")
     parser.add_argument(
@@ -316,24 +477,25 @@ def main() -> None:
         return
     if args.sources:
         runs = merged(args.sources)
-        for agent in sorted({r["agent"] for r in runs}):
-            report([r for r in runs if r["agent"] == agent])
+        for task, agent in sorted({(r["task"], r["agent"]) for r in runs}):
+            print(f"== {agent} on {task}")
+            report([r for r in runs if (r["task"], r["agent"]) == (task, agent)])
         if args.figure is not None:
             figure(runs, args.figure)
         return
 
-    from retain.engine.config import TrainConfig
-    from retain.engine.tuned import tuned_config
-
-    config, _ = tuned_config(TrainConfig(agent=args.agent, task=TASK))
+    bench = BENCHES[args.task]
+    if args.agent not in bench.agents:
+        parser.error(f"--task {args.task} runs {' or '.join(bench.agents)}, not {args.agent}")
+    config, _ = engine_config(bench, args.agent)
     eval_steps = [e * config.steps for e in range(config.eval_every, config.episodes + 1)]
     eval_steps = eval_steps[:: config.eval_every]
     runs = []
     if args.trials:
-        runs.append(engine_run(args.agent, args.trials, args.seed))
+        runs.append(engine_run(bench, args.agent, args.trials, args.seed))
     if args.sb3_seeds:
         seeds = list(range(args.sb3_first_seed, args.sb3_first_seed + args.sb3_seeds))
-        runs.append(sb3_run(args.agent, seeds, eval_steps))
+        runs.append(sb3_run(bench, args.agent, seeds, eval_steps, args.sb3_per_episode))
     if args.out is not None:
         args.out.write_text(json.dumps(runs, indent=1))
     report(runs)

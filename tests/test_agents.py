@@ -484,6 +484,28 @@ def test_sac_temperature_steers_towards_the_entropy_minus_the_action_dimension(l
     )
 
 
+def test_sac_with_a_fixed_temperature_keeps_it_and_learns_the_rest_as_with_it_learned():
+    """learn_temperature=False (SB3's ent_coef given as a number): α stays where it started
+    step after step, and this step's critics and actor are those of the learned-α update,
+    which uses the α from before its own step too."""
+    learned = _sac_config(temperature_lr=1e-2)
+    fixed = dataclasses.replace(learned, learn_temperature=False)
+    state = _sac_state(jax.random.key(7), learned)
+    batch, weights = _f32(_batch(jax.random.key(8)))
+    with_learned, _, _ = sac.update(state, learned, batch, weights)
+    kept, _, metrics = sac.update(state, fixed, batch, weights)
+    assert float(with_learned.log_temperature) != float(state.log_temperature)
+    assert float(kept.log_temperature) == float(state.log_temperature)
+    assert float(metrics["temperature"]) == pytest.approx(0.3)  # _sac_state's α
+    for got, want in ((kept.actor, with_learned.actor), (kept.critics, with_learned.critics)):
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    again, _, _ = sac.update(kept, fixed, batch, weights)
+    assert float(again.log_temperature) == float(state.log_temperature)
+    with pytest.raises(ValueError, match="sac learn_temperature must be True or False"):
+        sac.SACConfig(learn_temperature="no")
+
+
 def test_sac_explores_around_its_mean_and_narrows_with_the_scale():
     agent = sac.SAC(_sac_config())
     state = agent.init(jax.random.key(0), S, A, agent.init_inputs(S, A))

@@ -3,6 +3,8 @@ terminations against truncations, and the agents training on it."""
 
 from __future__ import annotations
 
+import re
+
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
@@ -102,15 +104,18 @@ def test_mountain_car_terminates_at_the_goal_even_on_its_last_step():
         assert not bool(out[3]) and bool(out[4])
 
 
-def test_td3_trains_on_a_gymnax_task_with_both_memories():
-    # SAC trains on gymnax/Pendulum-v1 in test_learning.py
+def test_td3_trains_on_a_gymnax_task_with_both_memories(capsys):
+    """SAC trains on gymnax/Pendulum-v1 in test_learning.py. The progress bar shows the
+    evaluations as a return per episode (the task's unit), not the engine's reward per step."""
     config = TrainConfig(
         agent="td3", task="gymnax/Pendulum-v1", memory="dual", trials=2, episodes=2,
         eval_every=1, steps=50,
     )  # fmt: skip
-    result = run(config, progress=False)
+    result = run(config, progress=True)
     assert result.task.shape == (2, 3) and np.all(np.isfinite(result.task))
     assert np.all(result.task < 0)  # Pendulum-v1's reward is a cost
+    shown = re.findall(r"task=(-?[0-9.]+)", capsys.readouterr().err)[-1]
+    assert float(shown) == pytest.approx(50 * float(result.task[:, -1].mean()), abs=0.06)
 
 
 @pytest.mark.parametrize("name", ["gymnax/Pendulum-v1", "gymnax/MountainCarContinuous-v0"])

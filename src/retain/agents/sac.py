@@ -8,7 +8,7 @@ batches, update ratio and warm-up (:class:`~retain.agents.learner.LearnerConfig`
 adds, with SB3's defaults. One update (:func:`update`) follows SB3's ``SAC.train``: with
 a ~ π(s), a' ~ π(s') sampled and α the temperature before this step,
 
-    temperature: log α steps on -mean(log α (log π(a|s) + target entropy))
+    temperature: log α steps on -mean(log α (log π(a|s) + target entropy)) (unless fixed)
     critics:     y = r + γ (1 - terminated) (min_i Qᵢ⁻(s', a') - α log π(a'|s'))
                  both step on ½ Σᵢ mean(w (y - Qᵢ(s, a))²)
     actor:       steps on mean(α log π(a|s) - min_i Qᵢ(s, a)), the critics just updated
@@ -69,8 +69,11 @@ class SACConfig(SB3LearnerConfig):
     critic_lr: float = 3e-4
     init_temperature: float = 1.0
     """The temperature α at the start (SB3's ent_coef="auto" starts at 1)."""
+    learn_temperature: bool = True
+    """True: α is learned towards the target entropy (SB3's ent_coef="auto"); False: α stays
+    `init_temperature` throughout (SB3's ent_coef given as a number)."""
     temperature_lr: float = 3e-4
-    """Adam learning rate of log α (SB3's default learning rate)."""
+    """Adam learning rate of log α (SB3's default learning rate); read only when it is learned."""
     target_entropy: float | None = None
     """The entropy the temperature steers towards; None: -A (the action dimension)."""
 
@@ -78,6 +81,10 @@ class SACConfig(SB3LearnerConfig):
         super().__post_init__()
         require_positive("sac init_temperature", self.init_temperature)
         require_positive("sac temperature_lr", self.temperature_lr)
+        if not isinstance(self.learn_temperature, bool):
+            raise ValueError(
+                f"sac learn_temperature must be True or False, got {self.learn_temperature!r}"
+            )
         if self.target_entropy is not None:
             require_number("sac target_entropy", self.target_entropy)
 
@@ -190,9 +197,11 @@ def update(
     def temperature_loss(log_temperature: Array) -> Array:
         return -jnp.mean(log_temperature * jax.lax.stop_gradient(log_pi + entropy))
 
-    grad = jax.grad(temperature_loss)(state.log_temperature)
-    steps, temperature_opt = temperature_optimizer.update(grad, state.temperature_opt)
-    log_temperature = optax.apply_updates(state.log_temperature, steps)
+    log_temperature, temperature_opt = state.log_temperature, state.temperature_opt
+    if config.learn_temperature:
+        grad = jax.grad(temperature_loss)(state.log_temperature)
+        steps, temperature_opt = temperature_optimizer.update(grad, state.temperature_opt)
+        log_temperature = optax.apply_updates(state.log_temperature, steps)
 
     y = _target(state, config, batch, k_next, temperature)
 

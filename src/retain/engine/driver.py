@@ -34,6 +34,7 @@ from retain.engine.training import (
     episode_of,
     evaluate,
     evaluation_episodes,
+    first_learning_update,
     init_trial,
     knobs,
     observer_names,
@@ -45,6 +46,7 @@ from retain.engine.training import (
     update,
     updates_write_memories,
 )
+from retain.envs.task import score_unit
 
 __all__ = [
     "clear_compiled",
@@ -105,7 +107,10 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         """The evaluation of ``trial``'s agent (training.evaluate)."""
         return evaluating(learner.acting(trial.agent))
 
-    warmup = config.learner_settings.learning_starts
+    per_episode = config.updates_per_episode
+    first_learning = first_learning_update(
+        config.steps, per_episode, config.learner_settings.learning_starts
+    )
 
     def step(trial: TrialState) -> tuple[TrialState, Metrics]:
         """training.block, one stage program at a time (same bits as one program, tested). An
@@ -114,7 +119,7 @@ def _compiled(config: TrainConfig, vmapped: bool, lane_knobs: bool = False):
         rewards = []
         first = int(np.asarray(trial.episode).reshape(-1)[0])  # every trial's
         for i in range(config.eval_every):
-            warming = (first + i + 1) * config.steps <= warmup
+            warming = (first + i + 1) * per_episode <= first_learning  # no update learns
             episode = np.int32(first + i)
             update = _warming_up if warming else _with_episode(updating, episode)
             trial, reward = episode_of(trial, acting, remembering, update, learner.acting)
@@ -352,6 +357,8 @@ def _run_lanes(
     require_fits_in_memory(config, per_config * len(configs) if vmapped else 1)
     began = time.perf_counter()
     blocks = config.episodes // config.eval_every
+    factor = score_unit(config.params, config.steps)[1]  # the bar shows the task's unit
+    digits = 2 if factor == 1.0 else 1
     with jax.enable_x64(True):
         keys = jnp.concatenate([trial_keys(c)[i0:i1] for c in configs])
         init, ev, step = compiled(config, vmapped, lane_knobs=fused)
@@ -391,7 +398,10 @@ def _run_lanes(
                 bar.update(done)
                 if report is not None:
                     report(done)
-                bar.set_postfix(task=f"{float(jnp.mean(t)):.2f}", gen=f"{float(jnp.mean(g)):.2f}")
+                bar.set_postfix(
+                    task=f"{factor * float(jnp.mean(t)):.{digits}f}",
+                    gen=f"{factor * float(jnp.mean(g)):.{digits}f}",
+                )
             for i, mem in enumerate(trial.passive):
                 states = np.asarray(mem.storage.state)
                 sizes = np.atleast_1d(np.asarray(mem.size))
