@@ -140,3 +140,44 @@ def test_report_draws_one_train_runs_curves_and_summary(tmp_path, capsys):
     from retain.engine import read_result
 
     assert read_result(run).config == config  # the result itself is untouched
+
+
+def test_report_compares_train_runs_in_one_figure_and_tests_their_final_scores(tmp_path, capsys):
+    """`retain report A B C`: one figure, each run's final scores tested against A's by a
+    two-sided Welch test, a difference within the trials' noise called noise-sized."""
+    import numpy as np
+
+    from retain.engine import TrainConfig, write_result
+    from retain.engine.results import RunResult
+
+    rng = np.random.default_rng(0)
+
+    def written(name, final_task, trials=6, memory="fifo", **fields):
+        config = TrainConfig(
+            memory=memory, trials=trials, episodes=40, eval_every=4, steps=20, **fields
+        )
+        task = np.linspace(-3.0, final_task, 11, dtype=np.float32) + np.float32(
+            0.05
+        ) * rng.standard_normal((trials, 11)).astype(np.float32)
+        result = RunResult(config, task, task - 0.5, np.zeros((trials, 40), np.float32), 1.0)
+        return write_result(result, tmp_path / name)
+
+    fifo, same, better = written("fifo", -1.0), written("same", -1.0), written("dual", -0.5)
+    out = tmp_path / "compared"
+    cli.main(["report", str(fifo), str(same), str(better), "--to", str(out)])
+    text = capsys.readouterr().out
+    assert "same against fifo: task" in text and "noise-sized" in text.split("same against")[1]
+    dual_line = next(line for line in text.splitlines() if line.startswith("dual against fifo"))
+    assert "task +0.5" in dual_line and "higher (p = " in dual_line
+    assert (out / "comparison.png").stat().st_size > 10_000
+    report = (out / "comparison.md").read_text()
+    assert "| fifo | 6 |" in report and "(the baseline)" in report and "higher" in report
+
+    pendulum = written("pendulum", -1.0, task="pendulum")
+    with pytest.raises(SystemExit) as refused:
+        cli.main(["report", str(fifo), str(pendulum), "--to", str(out)])
+    assert refused.value.code == 2
+    assert "must share a task and episode length" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["report", str(fifo), str(tmp_path / "missing"), "--to", str(out)])
+    assert "is not a `retain train --out` results directory" in capsys.readouterr().err

@@ -57,10 +57,12 @@ def learning_curves(
     reference: tuple[float, float] | None = None,
     every_trial: bool = False,
     unit: tuple[str, float] = ("mean reward per step", 1.0),
+    colors: Sequence[str] | None = None,
 ) -> list[Path]:
     """Task and generalization performance against episodes, mean (or IQM) and a band.
     ``unit``: the y axis' label and the factor on the recorded per-step scores
-    (:func:`~retain.envs.task.score_unit`).
+    (:func:`~retain.envs.task.score_unit`). ``colors``: one per run (default: the house colour
+    of each run's name).
 
     ``band="t"``: mean and ``level`` t-interval over trials; ``band="iqm"``: interquartile mean
     and a bootstrap interval. ``reference``: (task, generalization) of the near-optimal
@@ -72,12 +74,12 @@ def learning_curves(
         (axes[0], "task", "(a) task performance"),
         (axes[1], "generalization", "(b) generalization performance"),
     ):
-        for run, result in results:
+        for i, (run, result) in enumerate(results):
             curves = unit[1] * getattr(result, measure)
             centre, low, high = (iqm_band if band == "iqm" else t_band)(curves, level)
             x = result.eval_episodes
             style = "--" if run.name == "fifo-4000" else "-"
-            color = COLORS.get(run.name)
+            color = COLORS.get(run.name) if colors is None else colors[i]
             if every_trial:
                 for curve in curves:
                     ax.plot(x, curve, "-", color=color or "#1f77b4", alpha=0.3, linewidth=0.6)

@@ -375,3 +375,125 @@ def render_result(
     report = path / "report.md"
     write_atomic(report, ("\n".join(lines) + "\n").encode())
     return report, table
+
+
+@dataclasses.dataclass(frozen=True)
+class Compared:
+    """One run of a comparison: its name, trials, final task and generalization scores (mean ±
+    90% t-interval, in the task's unit), and each measure's difference from the first run with
+    its two-sided Welch p (nan for the first run itself)."""
+
+    name: str
+    trials: int
+    task: str
+    generalization: str
+    task_difference: tuple[float, float]
+    generalization_difference: tuple[float, float]
+
+
+def verdict(difference: float, p_value: float, alpha: float = ALPHA) -> str:
+    """How a difference of final scores reads: higher or lower at level ``alpha`` (two-sided
+    Welch), else noise-sized."""
+    if not np.isfinite(p_value):
+        return "untested (fewer than 2 trials)"
+    if p_value < alpha:
+        return f"{'higher' if difference > 0 else 'lower'} (p = {p_value:.3g})"
+    return f"noise-sized (p = {p_value:.2g})"
+
+
+def run_names(paths: list[Path]) -> list[str]:
+    """A name per results directory: its own name, or its path where names repeat."""
+    names = [p.name for p in paths]
+    if len(set(names)) == len(names):
+        return names
+    return [str(p) for p in paths]
+
+
+def render_comparison(
+    paths: list[str | os.PathLike], out: str | os.PathLike, band: str = "t"
+) -> tuple[Path, list[Compared]]:
+    """Several ``retain train --out`` runs of one task in one figure, and their final scores
+    each tested against the first run's: writes ``out``/comparison.png (and .pdf) and
+    ``out``/comparison.md. ValueError if a directory is not one run's results, or the runs
+    are of different tasks or episode lengths (their scores would not compare).
+
+    Returns (report path, [Compared], the first run first)."""
+    paths = [Path(p) for p in paths]
+    if len(paths) < 2:
+        raise ValueError("a comparison needs at least two results directories")
+    for path in paths:
+        if not is_result_directory(path):
+            raise ValueError(f"{path} is not a `retain train --out` results directory")
+    results = [read_result(p) for p in paths]
+    kinds = {(r.config.task, r.config.steps) for r in results}
+    if len(kinds) > 1:
+        given = ", ".join(
+            f"{p}: {r.config.task}, {r.config.steps} steps"
+            for p, r in zip(paths, results, strict=True)
+        )
+        raise ValueError(f"the runs must share a task and episode length to compare ({given})")
+    config = results[0].config
+    unit, factor = score_unit(config.params, config.steps)
+    names = run_names(paths)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plots.learning_curves(
+        [(Run(n, n, r.config), r) for n, r in zip(names, results, strict=True)],
+        f"{config.task}: {', '.join(names)}",
+        out / "comparison",
+        band=band,
+        unit=(unit, factor),
+        colors=[f"C{i % 10}" for i in range(len(results))],
+    )
+    first = results[0]
+    rows = []
+    for name, result in zip(names, results, strict=True):
+        differences = [
+            stats.difference(factor * _final(result, measure), factor * _final(first, measure))
+            if result is not first
+            else (0.0, float("nan"))
+            for measure in ("task", "generalization")
+        ]
+        rows.append(
+            Compared(
+                name,
+                result.task.shape[0],
+                _pm(factor * _final(result, "task")),
+                _pm(factor * _final(result, "generalization")),
+                *differences,
+            )
+        )
+    on_task, on_general = evaluation_sets(config.params)
+    lines = [
+        f"# retain: {', '.join(names)} on {config.task}",
+        "",
+        f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `retain report` from "
+        + ", ".join(f"`{p}`" for p in paths)
+        + ".",
+        "",
+        "![learning curves](comparison.png)",
+        "",
+        f"Final scores (the last 10% of evaluations per trial), {unit}: the task {on_task}, the "
+        f"generalization {on_general}; mean ± 90% t-interval over trials. Each run is tested "
+        f"against {names[0]} by a two-sided Welch t-test at {ALPHA}: a difference it does not "
+        "call is noise-sized at these numbers of trials.",
+        "",
+        "| run | trials | task | generalization | task against the first | generalization "
+        "against the first |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for i, row in enumerate(rows):
+        if i == 0:
+            against = ("(the baseline)", "(the baseline)")
+        else:
+            against = tuple(
+                f"{d:+.3f}, {verdict(d, p)}"
+                for d, p in (row.task_difference, row.generalization_difference)
+            )
+        lines.append(
+            f"| {row.name} | {row.trials} | {row.task} | {row.generalization} | "
+            f"{against[0]} | {against[1]} |"
+        )
+    report = out / "comparison.md"
+    write_atomic(report, ("\n".join(lines) + "\n").encode())
+    return report, rows

@@ -128,6 +128,16 @@ def greater(
     )
 
 
+def difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(mean(a) - mean(b), two-sided Welch p of "the means are equal") of samples (n,), (m,);
+    p is nan when either sample has fewer than 2 values."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if len(a) < 2 or len(b) < 2:
+        return float(a.mean() - b.mean()), float("nan")
+    test = stats.ttest_ind(a, b, equal_var=False)
+    return float(a.mean() - b.mean()), float(test.pvalue)
+
+
 #: A trial collapses when its last-10% task performance is worse than its own best 10% window
 #: by more than this (eq. 10 reward per step; docs/protocol.md).
 COLLAPSE_MARGIN = 0.5
