@@ -30,6 +30,42 @@ from retain.memory.replay import ReplayMemory  # noqa: E402
 
 FUZZ_CASES: Counter[str] = Counter()
 
+#: What compiling cost this test process, summed from JAX's monitoring events: the programs
+#: compiled by XLA and those read from the persistent cache, and the seconds of each phase
+#: (tracing, lowering to MLIR, XLA compiling or reading the cache); the CLI subprocesses and
+#: sweep workers some tests start are not counted. The summary at the end of a run adds it up.
+COMPILING: Counter[str] = Counter()
+_COMPILE_EVENTS = {
+    "/jax/core/compile/jaxpr_trace_duration": "tracing s",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lowering s",
+    "/jax/core/compile/backend_compile_duration": "compiling s",
+}
+
+
+def _count_compile_seconds(event: str, seconds: float, **_: object) -> None:
+    if event in _COMPILE_EVENTS:
+        COMPILING[_COMPILE_EVENTS[event]] += seconds
+        if event.endswith("backend_compile_duration"):
+            COMPILING["programs"] += 1
+
+
+def _count_compile_events(event: str, **_: object) -> None:
+    if event == "/jax/compilation_cache/cache_hits":
+        COMPILING["from the cache"] += 1
+
+
+def _watch_compiling() -> None:
+    import time
+
+    import jax.monitoring
+
+    jax.monitoring.register_event_duration_secs_listener(_count_compile_seconds)
+    jax.monitoring.register_event_listener(_count_compile_events)
+    COMPILING["began"] = time.monotonic()
+
+
+_watch_compiling()
+
 
 @pytest.fixture(autouse=True, scope="module")
 def _free_compiled_programs():
@@ -146,12 +182,27 @@ def pytest_collection_modifyitems(items):
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
+def _process_seconds() -> float:
+    import time
+
+    return time.monotonic() - COMPILING["began"]
+
+
 def pytest_sessionfinish(session):
     # under pytest-xdist each worker sends its counts to the controller (pytest_testnodedown)
     workeroutput = getattr(session.config, "workeroutput", None)
     if workeroutput is not None:
         workeroutput["fuzz_cases"] = dict(FUZZ_CASES)
         workeroutput["golden_modes"] = list(GOLDEN_MODES)
+        workeroutput["compiling"] = {
+            **{k: v for k, v in COMPILING.items() if k != "began"},
+            "process s": _process_seconds(),
+        }
+
+
+#: Per xdist worker, its COMPILING counts and its process's seconds (the controller's own
+#: process compiles nothing of the tests').
+WORKERS_COMPILING: list[dict[str, float]] = []
 
 
 @pytest.hookimpl(optionalhook=True)  # a pytest-xdist hook: absent without it
@@ -159,9 +210,36 @@ def pytest_testnodedown(node, error):
     output = getattr(node, "workeroutput", {})
     FUZZ_CASES.update(output.get("fuzz_cases", {}))
     GOLDEN_MODES.extend(tuple(mode) for mode in output.get("golden_modes", []))
+    if "compiling" in output:
+        WORKERS_COMPILING.append(output["compiling"])
+
+
+def _compiling_summary() -> str | None:
+    """One line: the programs the test processes compiled or read from the cache, and the share
+    of the processes' time that tracing, lowering and XLA compiling took."""
+    parts = WORKERS_COMPILING or [
+        {**{k: v for k, v in COMPILING.items() if k != "began"}, "process s": _process_seconds()}
+    ]
+    total: Counter[str] = Counter()
+    for part in parts:
+        total.update(part)
+    if not total["programs"] or not total["process s"]:
+        return None
+    spent = total["tracing s"] + total["lowering s"] + total["compiling s"]
+    return (
+        f"{total['programs']:.0f} programs ({total['from the cache']:.0f} read from the "
+        f"persistent cache) in {len(parts)} test process(es): tracing {total['tracing s']:.0f} s, "
+        f"lowering {total['lowering s']:.0f} s, XLA compiling or cache reads "
+        f"{total['compiling s']:.0f} s; {100 * spent / total['process s']:.0f}% of the "
+        f"processes' {total['process s']:.0f} s (subprocesses the tests start not counted)"
+    )
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    compiling = _compiling_summary()
+    if compiling is not None:
+        terminalreporter.section("compiling")
+        terminalreporter.write_line(compiling)
     if GOLDEN_MODES:
         from retain.numerics import fingerprint_id
 
