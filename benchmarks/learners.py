@@ -92,6 +92,7 @@ def engine_run(bench: Bench, agent: str, trials: int, seed: int) -> dict:
     held-out return per episode, (trials, evaluations), and the wall time."""
     from retain.engine.driver import run
     from retain.envs.task import EVALUATION_RESETS
+    from retain.numerics import fingerprint_id
 
     config, line = engine_config(bench, agent, trials, seed)
     print(line, flush=True)
@@ -102,6 +103,7 @@ def engine_run(bench: Bench, agent: str, trials: int, seed: int) -> dict:
     per_step = (n_task * result.task + n_general * result.generalization) / (n_task + n_general)
     return {
         "library": "retain",
+        "numerics": fingerprint_id(),
         "task": bench.task,
         "agent": agent,
         "steps": (result.eval_episodes * config.steps).tolist(),
@@ -113,11 +115,35 @@ def engine_run(bench: Bench, agent: str, trials: int, seed: int) -> dict:
     }
 
 
-def _sb3_model(bench: Bench, agent: str, seed: int, per_episode: bool = False):
+def _sb3_model(bench: Bench, agent: str, seed: int, per_episode: bool = False, gsde: bool = False):
     """SB3's agent on ``bench``'s task with the settings the engine's pair runs: the zoo's
     (Pendulum-v1; MountainCarContinuous-v0 without gSDE) or SB3's defaults, TD3 with the
     N(0, 0.1²) action noise the engine's TD3 explores by (SB3's TD3 has none by default).
-    ``per_episode``: its updates at the end of each episode, one per step, as the engine's."""
+    ``per_episode``: its updates at the end of each episode, one per step, as the engine's;
+    ``gsde``: MountainCarContinuous-v0 with the zoo's gSDE exploration too (all its settings)."""
+    if gsde:
+        from stable_baselines3 import SAC
+
+        if bench.task != "gymnax/MountainCarContinuous-v0" or agent != "sac":
+            raise ValueError("--sb3-gsde is the zoo's SAC on MountainCarContinuous-v0 only")
+        settings = _sb3_settings(bench, agent, seed)
+        return SAC(
+            "MlpPolicy",
+            settings.env,
+            learning_rate=3e-4,
+            buffer_size=50_000,
+            batch_size=512,
+            ent_coef=0.1,
+            train_freq=32,
+            gradient_steps=32,
+            gamma=0.9999,
+            tau=0.01,
+            learning_starts=0,
+            use_sde=True,
+            policy_kwargs={"log_std_init": -3.67, "net_arch": [64, 64]},
+            seed=seed,
+            device="cpu",
+        )
     model = _sb3_settings(bench, agent, seed)
     if per_episode:
         model.train_freq = type(model.train_freq)(1, type(model.train_freq.unit)("episode"))
@@ -278,11 +304,16 @@ def task_scorer(bench: Bench) -> Callable:
 
 
 def sb3_run(
-    bench: Bench, agent: str, seeds: list[int], eval_steps: list[int], per_episode: bool = False
+    bench: Bench,
+    agent: str,
+    seeds: list[int],
+    eval_steps: list[int],
+    per_episode: bool = False,
+    gsde: bool = False,
 ) -> dict:
     """SB3's agent, one seed after another on one torch thread: the return at each of
     ``eval_steps`` (environment steps done), (seeds, evaluations), and the wall time.
-    ``per_episode``: updates at episode ends (:func:`_sb3_model`), its library named so."""
+    ``per_episode``, ``gsde``: as :func:`_sb3_model`, its library named so."""
     import gymnasium as gym
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
@@ -311,7 +342,7 @@ def sb3_run(
 
     returns, seconds = [], 0.0
     for seed in seeds:
-        model = _sb3_model(bench, agent, seed, per_episode)
+        model = _sb3_model(bench, agent, seed, per_episode, gsde)
         callback = Evaluate()
         first = score(model)
         start = time.perf_counter()
@@ -320,7 +351,9 @@ def sb3_run(
         returns.append([first, *callback.returns])
         print(f"SB3 {agent} seed {seed}: final return {returns[-1][-1]:.1f}", flush=True)
     return {
-        "library": "SB3, updates after each episode" if per_episode else "SB3",
+        "library": "SB3"
+        + (", updates after each episode" if per_episode else "")
+        + (" with gSDE" if gsde else ""),
         "task": bench.task,
         "agent": agent,
         "steps": [0, *eval_steps],
@@ -461,6 +494,10 @@ def main() -> None:
         "--sb3-per-episode", action="store_true",
         help="SB3 updates at the end of each episode (one per step), as the engine does",
     )  # fmt: skip
+    parser.add_argument(
+        "--sb3-gsde", action="store_true",
+        help="mountaincar: SB3 with the zoo's gSDE exploration too (the piece the engine lacks)",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, help="write the curves here (JSON)")
     parser.add_argument("--figure", type=Path, help="draw the curves of --from files here")
     parser.add_argument(
@@ -495,7 +532,9 @@ def main() -> None:
         runs.append(engine_run(bench, args.agent, args.trials, args.seed))
     if args.sb3_seeds:
         seeds = list(range(args.sb3_first_seed, args.sb3_first_seed + args.sb3_seeds))
-        runs.append(sb3_run(bench, args.agent, seeds, eval_steps, args.sb3_per_episode))
+        runs.append(
+            sb3_run(bench, args.agent, seeds, eval_steps, args.sb3_per_episode, args.sb3_gsde)
+        )
     if args.out is not None:
         args.out.write_text(json.dumps(runs, indent=1))
     report(runs)

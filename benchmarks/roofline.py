@@ -16,10 +16,12 @@ compared with the one-core peak (one such job per core then uses the machine in 
 With ``--agent td3`` (or sac) the one configuration measured is that agent at its tuned
 settings on gymnax's Pendulum-v1 (src/retain/engine/tuned.toml: wide networks, batch 256, one
 update per step), every step a training step (no warm-up); an update's flops are the mean over
-its first eight indices (TD3's actor steps on every second).
+its first eight indices (TD3's actor steps on every second). ``--settings tuned`` measures both
+agents so, one after the other.
 
     .venv/bin/python benchmarks/roofline.py [--trials 10] [--episodes 40] [--one-core]
     .venv/bin/python benchmarks/roofline.py --agent td3 --trials 10 --episodes 2 --one-core
+    .venv/bin/python benchmarks/roofline.py --one-core --settings tuned --episodes 2
 """
 
 from __future__ import annotations
@@ -79,13 +81,15 @@ def timed(fn, *args, repeats: int = 5) -> float:
 INDICES = 8
 
 
-def kind_configs(trials: int, episodes: int, agent: str | None = None):
+def kind_configs(trials: int, episodes: int, agents: tuple[str, ...] = ()):
+    """The configurations measured, by name: ``agents`` at their tuned settings, every step a
+    training step, or (none given) each memory kind at the paper's settings."""
     from retain.engine.config import TrainConfig
 
-    if agent is not None:  # the agent at its tuned settings, every step a training step
+    if agents:  # the agents at their tuned settings, every step a training step
         from learners import every_step_training  # benchmarks/learners.py, beside this script
 
-        return {f"{agent}, tuned": every_step_training(agent, trials, episodes)}
+        return {f"{agent}, tuned": every_step_training(agent, trials, episodes) for agent in agents}
     base = TrainConfig(trials=trials, episodes=episodes, eval_every=20)
     return {
         "fifo": base,
@@ -182,7 +186,14 @@ def main() -> None:
     parser.add_argument(
         "--agent", choices=["td3", "sac"], help="that agent, tuned, as learners.py runs it"
     )
+    parser.add_argument(
+        "--settings", choices=["paper", "tuned"], default="paper",
+        help="paper: each memory kind at the paper's DDPG settings; tuned: TD3 and SAC at "
+        "their tuned settings (as --agent td3, then --agent sac)",
+    )  # fmt: skip
     args = parser.parse_args()
+    tuned = ("td3", "sac") if args.settings == "tuned" else ()
+    agents = (args.agent,) if args.agent is not None else tuned
     from retain.engine.driver import run
 
     cores = sorted(os.sched_getaffinity(0))
@@ -198,7 +209,7 @@ def main() -> None:
     )
     rows = []
     with jax.enable_x64(True):
-        configs = kind_configs(args.trials, args.episodes, args.agent)
+        configs = kind_configs(args.trials, args.episodes, agents)
         for kind, config in configs.items():
             run(config, progress=False)  # compile
             result = run(config, progress=False)
