@@ -4,9 +4,10 @@ entry in src/retain/engine/tuned.toml, or the agent's defaults), the same budget
 
 Tasks (``--task``): ``pendulum`` (gymnax's Pendulum-v1 for the engine, Gymnasium's for SB3;
 20,000 steps, the zoo's settings), ``mountaincar`` (MountainCarContinuous-v0 likewise; SAC
-only, 50,000 steps, the zoo's settings without gSDE, which the engine lacks: SB3 runs them the
-same way) and ``brax-pendulum`` (Brax's inverted_pendulum, both libraries on retain's adapter
-of it, SB3 through :class:`retain.envs.TaskEnv`; each agent's defaults, 10,000 steps).
+only, 50,000 steps, the zoo's settings with gSDE exploration; ``--without-gsde`` runs both
+libraries without it) and ``brax-pendulum`` (Brax's inverted_pendulum, both libraries on
+retain's adapter of it, SB3 through :class:`retain.envs.TaskEnv`; each agent's defaults,
+10,000 steps).
 
 The engine runs all trials vmapped, one program; SB3 runs one seed after another, torch on
 one thread. Both are scored by noise-free (deterministic) episodes from the same 24 held-out
@@ -87,14 +88,22 @@ def engine_config(bench: Bench, agent: str, trials: int = 1, seed: int = 0):
     return tuned_config(config)
 
 
-def engine_run(bench: Bench, agent: str, trials: int, seed: int) -> dict:
+def engine_run(
+    bench: Bench, agent: str, trials: int, seed: int, without_gsde: bool = False
+) -> dict:
     """The engine's tuned (or default) agent on ``bench``'s task: per trial and evaluation the
-    held-out return per episode, (trials, evaluations), and the wall time."""
+    held-out return per episode, (trials, evaluations), and the wall time. ``without_gsde``:
+    SAC's own exploration in place of the entry's gSDE."""
+    from retain.agents.sac import SACConfig
     from retain.engine.driver import run
     from retain.envs.task import EVALUATION_RESETS
     from retain.numerics import fingerprint_id
 
     config, line = engine_config(bench, agent, trials, seed)
+    if without_gsde:
+        plain = {"use_sde": False, "log_std_init": SACConfig().log_std_init}
+        config = dataclasses.replace(config, sac=dataclasses.replace(config.sac, **plain))
+        line += "; without gSDE"
     print(line, flush=True)
     start = time.perf_counter()
     result = run(config, progress=True)
@@ -102,7 +111,7 @@ def engine_run(bench: Bench, agent: str, trials: int, seed: int) -> dict:
     n_task, n_general = EVALUATION_RESETS
     per_step = (n_task * result.task + n_general * result.generalization) / (n_task + n_general)
     return {
-        "library": "retain",
+        "library": "retain without gSDE" if without_gsde else "retain",
         "numerics": fingerprint_id(),
         "task": bench.task,
         "agent": agent,
@@ -115,43 +124,22 @@ def engine_run(bench: Bench, agent: str, trials: int, seed: int) -> dict:
     }
 
 
-def _sb3_model(bench: Bench, agent: str, seed: int, per_episode: bool = False, gsde: bool = False):
+def _sb3_model(
+    bench: Bench, agent: str, seed: int, per_episode: bool = False, without_gsde: bool = False
+):
     """SB3's agent on ``bench``'s task with the settings the engine's pair runs: the zoo's
-    (Pendulum-v1; MountainCarContinuous-v0 without gSDE) or SB3's defaults, TD3 with the
+    (Pendulum-v1; MountainCarContinuous-v0 with gSDE) or SB3's defaults, TD3 with the
     N(0, 0.1²) action noise the engine's TD3 explores by (SB3's TD3 has none by default).
     ``per_episode``: its updates at the end of each episode, one per step, as the engine's;
-    ``gsde``: MountainCarContinuous-v0 with the zoo's gSDE exploration too (all its settings)."""
-    if gsde:
-        from stable_baselines3 import SAC
-
-        if bench.task != "gymnax/MountainCarContinuous-v0" or agent != "sac":
-            raise ValueError("--sb3-gsde is the zoo's SAC on MountainCarContinuous-v0 only")
-        settings = _sb3_settings(bench, agent, seed)
-        return SAC(
-            "MlpPolicy",
-            settings.env,
-            learning_rate=3e-4,
-            buffer_size=50_000,
-            batch_size=512,
-            ent_coef=0.1,
-            train_freq=32,
-            gradient_steps=32,
-            gamma=0.9999,
-            tau=0.01,
-            learning_starts=0,
-            use_sde=True,
-            policy_kwargs={"log_std_init": -3.67, "net_arch": [64, 64]},
-            seed=seed,
-            device="cpu",
-        )
-    model = _sb3_settings(bench, agent, seed)
+    ``without_gsde``: MountainCarContinuous-v0 without gSDE (and its log_std_init)."""
+    model = _sb3_settings(bench, agent, seed, without_gsde)
     if per_episode:
         model.train_freq = type(model.train_freq)(1, type(model.train_freq.unit)("episode"))
         model.gradient_steps = -1
     return model
 
 
-def _sb3_settings(bench: Bench, agent: str, seed: int):
+def _sb3_settings(bench: Bench, agent: str, seed: int, without_gsde: bool = False):
     """SB3's agent on ``bench``'s task with its own update schedule (:func:`_sb3_model`)."""
     from stable_baselines3 import SAC, TD3
     from stable_baselines3.common.noise import NormalActionNoise
@@ -176,7 +164,7 @@ def _sb3_settings(bench: Bench, agent: str, seed: int):
     if bench.task == "gymnax/Pendulum-v1":
         return SAC("MlpPolicy", env, learning_rate=1e-3, **common)
     if bench.task == "gymnax/MountainCarContinuous-v0":
-        # the zoo's entry less use_sde (and log_std_init, which only gSDE reads)
+        gsde = {} if without_gsde else {"log_std_init": -3.67}
         return SAC(
             "MlpPolicy",
             env,
@@ -189,7 +177,8 @@ def _sb3_settings(bench: Bench, agent: str, seed: int):
             gamma=0.9999,
             tau=0.01,
             learning_starts=0,
-            policy_kwargs={"net_arch": [64, 64]},
+            use_sde=not without_gsde,
+            policy_kwargs={"net_arch": [64, 64], **gsde},
             **common,
         )
     if agent == "td3":
@@ -309,11 +298,11 @@ def sb3_run(
     seeds: list[int],
     eval_steps: list[int],
     per_episode: bool = False,
-    gsde: bool = False,
+    without_gsde: bool = False,
 ) -> dict:
     """SB3's agent, one seed after another on one torch thread: the return at each of
     ``eval_steps`` (environment steps done), (seeds, evaluations), and the wall time.
-    ``per_episode``, ``gsde``: as :func:`_sb3_model`, its library named so."""
+    ``per_episode``, ``without_gsde``: as :func:`_sb3_model`, its library named so."""
     import gymnasium as gym
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
@@ -342,7 +331,7 @@ def sb3_run(
 
     returns, seconds = [], 0.0
     for seed in seeds:
-        model = _sb3_model(bench, agent, seed, per_episode, gsde)
+        model = _sb3_model(bench, agent, seed, per_episode, without_gsde)
         callback = Evaluate()
         first = score(model)
         start = time.perf_counter()
@@ -353,7 +342,7 @@ def sb3_run(
     return {
         "library": "SB3"
         + (", updates after each episode" if per_episode else "")
-        + (" with gSDE" if gsde else ""),
+        + (" without gSDE" if without_gsde else ""),
         "task": bench.task,
         "agent": agent,
         "steps": [0, *eval_steps],
@@ -425,10 +414,13 @@ def report(runs: list[dict]) -> None:
         )
     by_library = {r["library"]: np.asarray(r["returns"])[:, -1] for r in runs}
     for library, final in by_library.items():
-        if library == "retain" or "retain" not in by_library or len(final) < 2:
+        # each SB3 run against the engine's of the same variant ("... without gSDE"), if any
+        engine = "retain" + library[len("SB3") :]
+        engine = engine if engine in by_library else "retain"
+        if not library.startswith("SB3") or engine not in by_library or len(final) < 2:
             continue
-        test = stats.ttest_ind(by_library["retain"], final, equal_var=False, alternative="less")
-        print(f"Welch test, H1 'retain's final return < {library}'s': p = {test.pvalue:.3g}")
+        test = stats.ttest_ind(by_library[engine], final, equal_var=False, alternative="less")
+        print(f"Welch test, H1 '{engine}'s final return < {library}'s': p = {test.pvalue:.3g}")
 
 
 #: The task of a run in an --out file written before runs named theirs (Pendulum-v1 only).
@@ -495,8 +487,8 @@ def main() -> None:
         help="SB3 updates at the end of each episode (one per step), as the engine does",
     )  # fmt: skip
     parser.add_argument(
-        "--sb3-gsde", action="store_true",
-        help="mountaincar: SB3 with the zoo's gSDE exploration too (the piece the engine lacks)",
+        "--without-gsde", action="store_true",
+        help="mountaincar: both libraries without the zoo's gSDE exploration",
     )  # fmt: skip
     parser.add_argument("--out", type=Path, help="write the curves here (JSON)")
     parser.add_argument("--figure", type=Path, help="draw the curves of --from files here")
@@ -522,6 +514,8 @@ def main() -> None:
         return
 
     bench = BENCHES[args.task]
+    if args.without_gsde and args.task != "mountaincar":
+        parser.error("--without-gsde belongs to --task mountaincar (its entry explores by gSDE)")
     if args.agent not in bench.agents:
         parser.error(f"--task {args.task} runs {' or '.join(bench.agents)}, not {args.agent}")
     config, _ = engine_config(bench, args.agent)
@@ -529,11 +523,11 @@ def main() -> None:
     eval_steps = eval_steps[:: config.eval_every]
     runs = []
     if args.trials:
-        runs.append(engine_run(bench, args.agent, args.trials, args.seed))
+        runs.append(engine_run(bench, args.agent, args.trials, args.seed, args.without_gsde))
     if args.sb3_seeds:
         seeds = list(range(args.sb3_first_seed, args.sb3_first_seed + args.sb3_seeds))
         runs.append(
-            sb3_run(bench, args.agent, seeds, eval_steps, args.sb3_per_episode, args.sb3_gsde)
+            sb3_run(bench, args.agent, seeds, eval_steps, args.sb3_per_episode, args.without_gsde)
         )
     if args.out is not None:
         args.out.write_text(json.dumps(runs, indent=1))

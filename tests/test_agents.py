@@ -506,6 +506,77 @@ def test_sac_with_a_fixed_temperature_keeps_it_and_learns_the_rest_as_with_it_le
         sac.SACConfig(learn_temperature="no")
 
 
+def _sde_state(key, **options):
+    config = _sac_config(use_sde=True, log_std_init=-1.0, **options)
+    return config, sac.init(key, config, S, A, ddpg.init_bounds(CONFIG, S, A))
+
+
+def test_gsde_log_probability_and_draws_follow_the_state_dependent_gaussian():
+    """gSDE (SB3's use_sde): u = clip(μ(s), ±2) + z(s) W, a = tanh(u), and log π is that of a
+    Gaussian of variance z² σ² + 1e-6 per action dimension, squashed; written out in float64."""
+    _, state = _sde_state(jax.random.key(3))
+    layers, log_std = state.actor
+    assert log_std.shape == (CONFIG.actor_hidden[-1], A) and np.all(np.asarray(log_std) == -1.0)
+    assert layers[-1][0].shape[-1] == A  # μ only: the spread is the matrix's
+    obs = np.asarray(jax.random.uniform(jax.random.key(4), (32, S), minval=-1, maxval=1))
+    noise = np.asarray(jax.random.normal(jax.random.key(5), log_std.shape)) * np.exp(-1.0)
+    action, log_pi = sac.sde_sample(state.actor, jnp.asarray(obs, jnp.float32), noise)
+    with jax.enable_x64(True):
+        h = obs
+        for w, b in _np(layers)[:-1]:
+            h = np.maximum(h @ w + b, 0.0)
+        w, b = _np(layers)[-1]
+        mean = np.clip(h @ w + b, -2.0, 2.0)
+        u = mean + h @ noise
+        std = np.sqrt((h**2) @ np.exp(2 * np.asarray(log_std, np.float64)) + 1e-6)
+        normal = np.exp(-0.5 * ((u - mean) / std) ** 2) / (std * np.sqrt(2 * np.pi))
+        want = np.sum(np.log(normal) - np.log(1.0 - np.tanh(u) ** 2), axis=-1)
+    np.testing.assert_allclose(np.asarray(action), np.tanh(u), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(log_pi), want, rtol=1e-4, atol=1e-4)
+
+
+def test_gsde_explores_along_one_noise_matrix_per_episode_and_learns_its_spread():
+    """The rollout's exploring action is a function of the state for a whole episode (the step
+    key unread), the mean action is the noise-free one, and an update moves log σ (its gradient
+    comes through the reparameterized matrix and the density) and draws the next episode's
+    matrix anew."""
+    config, state = _sde_state(jax.random.key(6), temperature_lr=1e-2)
+    agent = sac.SAC(config)
+    params = agent.acting(state)
+    obs = jnp.asarray([0.3, -0.2], jnp.float32)
+    first, again = (agent.explore(params, obs, jax.random.key(k), 1.0) for k in (0, 1))
+    np.testing.assert_array_equal(np.asarray(first), np.asarray(again))
+    np.testing.assert_array_equal(
+        np.asarray(agent.explore(params, obs, jax.random.key(0), 0.0)),
+        np.asarray(agent.policy(params, obs)),
+    )
+    assert not np.allclose(np.asarray(first), np.asarray(agent.policy(params, obs)))
+    batch, weights = _f32(_batch(jax.random.key(7)))
+    new, errors, _ = agent.update(state, batch, weights, jnp.int32(0))
+    assert np.all(np.isfinite(np.asarray(errors)))
+    assert not np.allclose(np.asarray(new.actor[1]), np.asarray(state.actor[1]))
+    after = agent.explore(agent.acting(new), obs, jax.random.key(0), 1.0)
+    assert not np.allclose(np.asarray(after), np.asarray(first))
+    with pytest.raises(ValueError, match="sac log_std_init is read only with use_sde=True"):
+        sac.SACConfig(log_std_init=-2.0)
+    with pytest.raises(ValueError, match="sac use_sde must be True or False"):
+        sac.SACConfig(use_sde=1)
+
+
+def test_gsde_sac_trains_in_the_engine():
+    config = TrainConfig(
+        agent="sac", trials=2, episodes=2, eval_every=1, steps=20,
+        sac=_sac_config(use_sde=True, learning_starts=0),
+    )  # fmt: skip
+    result = run(config, progress=False)
+    assert result.task.shape == (2, 3) and np.all(np.isfinite(result.task))
+    assert not np.array_equal(result.task[:, 0], result.task[:, -1])  # it learned something
+    # every stage holding the agent tells gSDE's policy from SAC's own
+    plain = dataclasses.replace(config, sac=dataclasses.replace(config.sac, use_sde=False))
+    gsde_keys, plain_keys = program_keys(config), program_keys(plain)
+    assert all(gsde_keys[stage] != plain_keys[stage] for stage in gsde_keys)
+
+
 def test_sac_explores_around_its_mean_and_narrows_with_the_scale():
     agent = sac.SAC(_sac_config())
     state = agent.init(jax.random.key(0), S, A, agent.init_inputs(S, A))
@@ -601,8 +672,9 @@ def test_configs_round_trip():
             {"memory": "hypothetical", "exploration": ExplorationConfig(process="gaussian")},
         ),
         ("sac", {"memory": "tde", "sampling": "prioritized", "passive": True}),
+        ("sac", {"sac": sac.SACConfig(use_sde=True, log_std_init=-2.0, learning_starts=0)}),
     ],
-    ids=["td3-gaussian-hypothetical", "sac-prioritized-passive"],
+    ids=["td3-gaussian-hypothetical", "sac-prioritized-passive", "sac-gsde"],
 )
 def test_the_staged_driver_runs_the_single_programs_algorithm_for_every_agent(agent, extra):
     """The driver's stages and the one-program ``train_trials`` compute the same trial. For

@@ -14,6 +14,15 @@ a ~ π(s), a' ~ π(s') sampled and α the temperature before this step,
     actor:       steps on mean(α log π(a|s) - min_i Qᵢ(s, a)), the critics just updated
     targets:     Qᵢ⁻ track by τ
 
+**gSDE** (``use_sde``; Raffin et al. 2022, SB3's ``use_sde=True`` with ``full_std``): the
+actor's last hidden layer z(s) (its gradient stopped) sets the exploration. A learned matrix
+log σ (Z, A), starting at ``log_std_init``, gives u = μ(s) + z(s) W with W ~ N(0, σ²) drawn once
+for a whole engine episode (at init and after each update, from the agent's key: an episode
+explores along one smooth function of the state), and once per update for the update's actions (one
+matrix for the batch, its states and next states, as SB3 resets it per gradient step); the
+policy's density is N(μ, z² σ² + 1e-6) per action dimension; μ is clipped to ±2 (SB3's
+``clip_mean``).
+
 **Decaying exploration** (the paper's premise) means for SAC that its *behaviour* narrows:
 an exploring action is tanh(μ + ε_k σ ξ), so ε_k = 1 is SAC's own sampling and ε_k = 0 its mean
 action (what the evaluation runs). The learning rule is unchanged: its targets and its actor
@@ -46,12 +55,18 @@ __all__ = [
     "LOG_STD_MAX",
     "LOG_STD_MIN",
     "SAC",
+    "SDE_CLIP_MEAN",
+    "SDE_EPSILON",
     "SACConfig",
     "SACState",
+    "exploring_noise",
     "gaussian",
     "init",
     "log_prob",
     "sample",
+    "sde_gaussian",
+    "sde_log_prob",
+    "sde_sample",
     "td_errors",
     "update",
 ]
@@ -76,6 +91,12 @@ class SACConfig(SB3LearnerConfig):
     """Adam learning rate of log α (SB3's default learning rate); read only when it is learned."""
     target_entropy: float | None = None
     """The entropy the temperature steers towards; None: -A (the action dimension)."""
+    use_sde: bool = False
+    """Generalized state-dependent exploration (gSDE, SB3's use_sde): explore along the actor's
+    last hidden features with a learned noise matrix, drawn once per episode (module
+    docstring); False: SAC's own Gaussian of a state-dependent σ, drawn at every step."""
+    log_std_init: float = -3.0
+    """gSDE only: the start of every entry of the learned log σ matrix (SB3's default -3)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -87,12 +108,24 @@ class SACConfig(SB3LearnerConfig):
             )
         if self.target_entropy is not None:
             require_number("sac target_entropy", self.target_entropy)
+        if not isinstance(self.use_sde, bool):
+            raise ValueError(f"sac use_sde must be True or False, got {self.use_sde!r}")
+        require_number("sac log_std_init", self.log_std_init)
+        if not self.use_sde and self.log_std_init != -3.0:
+            raise ValueError("sac log_std_init is read only with use_sde=True (gSDE)")
+
+
+#: gSDE's bound on the actor's mean action before tanh (SB3's clip_mean).
+SDE_CLIP_MEAN = 2.0
+#: gSDE's floor added to the policy's variance (SB3's StateDependentNoiseDistribution).
+SDE_EPSILON = 1e-6
 
 
 class SACState(NamedTuple):
-    """Actor, two critics and their targets, log α, optimizer states, and the sampling key."""
+    """Actor, two critics and their targets, log α, optimizer states, and the sampling key.
+    With gSDE the actor is (its layers, the log σ matrix (Z, A)), optimized together."""
 
-    actor: Params
+    actor: Any
     critics: tuple[Params, Params]
     critic_targets: tuple[Params, Params]
     log_temperature: Array  # float32 ()
@@ -100,6 +133,14 @@ class SACState(NamedTuple):
     critic_opt: Any
     temperature_opt: Any
     key: Array
+    exploring: Array | None = None
+    """gSDE only: the next episode's noise matrix W ~ N(0, σ²) (Z, A), drawn at init and after
+    every update (:func:`exploring_noise`); None without gSDE."""
+
+
+def exploring_noise(log_std: Array, key: Array) -> Array:
+    """gSDE's noise matrix for an episode: W = σ ξ, ξ ~ N(0, 1) from ``key``'s fold 2, (Z, A)."""
+    return jnp.exp(log_std) * jax.random.normal(jax.random.fold_in(key, 2), log_std.shape, F32)
 
 
 def init(
@@ -110,9 +151,15 @@ def init(
     bounds: InitBounds,
 ) -> SACState:
     """Fresh networks (critic targets equal to them), log α = log ``init_temperature``,
-    optimizer states. The actor has DDPG's hidden layers and 2A outputs (μ, log σ)."""
+    optimizer states. The actor has DDPG's hidden layers and 2A outputs (μ, log σ); with gSDE
+    A outputs (μ) and the log σ matrix (Z, A) at ``log_std_init``."""
     k_actor, k_q1, k_q2, k_sample = jax.random.split(key, 4)
-    actor = ddpg.init_actor(k_actor, config, state_dim, 2 * action_dim, bounds.actor)
+    if config.use_sde:
+        layers = ddpg.init_actor(k_actor, config, state_dim, action_dim, bounds.actor)
+        log_std = jnp.full((config.actor_hidden[-1], action_dim), config.log_std_init, F32)
+        actor: Any = (layers, log_std)
+    else:
+        actor = ddpg.init_actor(k_actor, config, state_dim, 2 * action_dim, bounds.actor)
     critics = tuple(
         ddpg.init_critic(k, config, state_dim, action_dim, bounds.critic) for k in (k_q1, k_q2)
     )
@@ -127,6 +174,7 @@ def init(
         critic_opt=critic_opt.init(critics),
         temperature_opt=optax.adam(config.temperature_lr).init(log_temperature),
         key=k_sample,
+        exploring=exploring_noise(actor[1], k_sample) if config.use_sde else None,
     )
 
 
@@ -157,11 +205,52 @@ def sample(
     return jnp.tanh(u), log_prob(mean, log_std, u)
 
 
+def sde_gaussian(layers: Params, obs: Array) -> tuple[Array, Array]:
+    """gSDE's (μ clipped to ±:data:`SDE_CLIP_MEAN`, the last hidden features z with their
+    gradient stopped), (..., A) and (..., Z)."""
+    h = obs.astype(F32)
+    for w, b in layers[:-1]:
+        h = jax.nn.relu(h @ w + b)
+    w, b = layers[-1]
+    mean = jnp.clip(h @ w + b, -SDE_CLIP_MEAN, SDE_CLIP_MEAN)
+    return mean, jax.lax.stop_gradient(h)
+
+
+def sde_log_prob(mean: Array, features: Array, log_std: Array, pre_tanh: Array) -> Array:
+    """log π(tanh(u)) under gSDE at u = ``pre_tanh``: per action dimension a Gaussian of mean
+    μ and variance z² σ² + :data:`SDE_EPSILON` (z: ``features``, σ = exp(``log_std``) (Z, A)),
+    less tanh's Σ log(1 - tanh(u)²) as in :func:`log_prob`. (..., A) -> (...)."""
+    variance = (features**2) @ jnp.exp(2.0 * log_std) + SDE_EPSILON
+    gauss = -0.5 * (pre_tanh - mean) ** 2 / variance - 0.5 * jnp.log(2 * math.pi * variance)
+    squash = 2.0 * (math.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
+    return jnp.sum(gauss - squash, axis=-1)
+
+
+def sde_sample(actor: Any, obs: Array, noise: Array, scale: Array | float = 1.0) -> tuple:
+    """A gSDE action tanh(μ + ``scale`` z W) for the noise matrix W = ``noise`` (Z, A), and its
+    log π under the full-width policy. ``actor``: (layers, log σ). (..., S) -> ((..., A),
+    (...))."""
+    layers, log_std = actor
+    mean, features = sde_gaussian(layers, obs)
+    u = mean + scale * features @ noise
+    return jnp.tanh(u), sde_log_prob(mean, features, log_std, u)
+
+
+def _draw(config: SACConfig, actor: Any, obs: Array, key: Array) -> tuple[Array, Array]:
+    """(a ~ π(s), log π(a|s)) for a batch of states (B, S): SAC's own sampling (:func:`sample`)
+    or, with gSDE, one noise matrix W ~ N(0, σ²) from ``key`` for the batch (reparameterized:
+    its gradient reaches log σ)."""
+    if not config.use_sde:
+        return sample(actor, obs, key)
+    log_std = actor[1]
+    return sde_sample(actor, obs, jnp.exp(log_std) * jax.random.normal(key, log_std.shape, F32))
+
+
 def _target(
     state: SACState, config: SACConfig, batch: Transitions, key: Array, temperature: Array
 ) -> Array:
     """y = r + γ (1 - terminated) (min_i Qᵢ⁻(s', a') - α log π(a'|s')), a' ~ π(s'), (B,)."""
-    next_action, next_log_prob = sample(state.actor, batch.next_state, key)
+    next_action, next_log_prob = _draw(config, state.actor, batch.next_state, key)
     q1, q2 = (ddpg.critic_apply(c, batch.next_state, next_action) for c in state.critic_targets)
     soft = jnp.minimum(q1, q2) - temperature * next_log_prob
     bootstrap = config.gamma * (1.0 - batch.terminated.astype(F32)) * soft
@@ -189,8 +278,8 @@ def update(
     entropy = -float(action_dim) if config.target_entropy is None else config.target_entropy
     temperature = jnp.exp(state.log_temperature)  # this step's α, before its own update
 
-    def policy_sample(actor: Params) -> tuple[Array, Array]:
-        return sample(actor, batch.state, k_pi)
+    def policy_sample(actor: Any) -> tuple[Array, Array]:
+        return _draw(config, actor, batch.state, k_pi)
 
     _, log_pi = policy_sample(state.actor)
 
@@ -203,7 +292,8 @@ def update(
         steps, temperature_opt = temperature_optimizer.update(grad, state.temperature_opt)
         log_temperature = optax.apply_updates(state.log_temperature, steps)
 
-    y = _target(state, config, batch, k_next, temperature)
+    # gSDE: the update's one noise matrix serves its next states too (SB3 draws it per step)
+    y = _target(state, config, batch, k_pi if config.use_sde else k_next, temperature)
 
     def critic_loss(critics: tuple[Params, Params]) -> tuple[Array, Array]:
         errors = jnp.stack([y - ddpg.critic_apply(c, batch.state, batch.action) for c in critics])
@@ -213,7 +303,7 @@ def update(
     steps, critic_opt = critic_optimizer.update(grads, state.critic_opt, state.critics)
     critics = optax.apply_updates(state.critics, steps)
 
-    def actor_loss(actor: Params) -> Array:
+    def actor_loss(actor: Any) -> Array:
         action, log_prob_ = policy_sample(actor)
         q1, q2 = (ddpg.critic_apply(c, batch.state, action) for c in critics)
         return jnp.mean(temperature * log_prob_ - jnp.minimum(q1, q2))
@@ -231,6 +321,7 @@ def update(
         critic_opt=critic_opt,
         temperature_opt=temperature_opt,
         key=key,
+        exploring=exploring_noise(actor[1], key) if config.use_sde else None,
     )
     metrics = {"critic_loss": loss, "actor_loss": objective, "temperature": temperature}
     return new, jnp.max(jnp.abs(errors), axis=0), metrics
@@ -254,16 +345,26 @@ class SAC:
         """DDPG's layer bounds for an actor of 2A outputs and the critics."""
         return ddpg.init_bounds(self.config, state_dim, action_dim)
 
-    def acting(self, state: SACState) -> Params:
-        """The actor's parameters."""
-        return state.actor
+    def acting(self, state: SACState) -> Any:
+        """The actor's parameters; with gSDE (its layers, this episode's noise matrix W (Z, A),
+        :attr:`SACState.exploring`)."""
+        if not self.config.use_sde:
+            return state.actor
+        return state.actor[0], state.exploring
 
-    def policy(self, params: Params, obs: Array) -> Array:
+    def policy(self, params: Any, obs: Array) -> Array:
         """The mean action tanh(μ(s)). (..., S) -> (..., A)."""
+        if self.config.use_sde:
+            return jnp.tanh(sde_gaussian(params[0], obs)[0])
         return jnp.tanh(gaussian(params, obs)[0])
 
-    def explore(self, params: Params, obs: Array, key: Array, scale: Array) -> Array:
-        """tanh(μ + ``scale`` σ ξ). (S,) -> (A,)."""
+    def explore(self, params: Any, obs: Array, key: Array, scale: Array) -> Array:
+        """tanh(μ + ``scale`` σ ξ); with gSDE tanh(μ + ``scale`` z(s) W), the episode's W (the
+        step's ``key`` unread). (S,) -> (A,)."""
+        if self.config.use_sde:
+            layers, noise = params
+            mean, features = sde_gaussian(layers, obs)
+            return jnp.tanh(mean + scale * features @ noise)
         return sample(params, obs, key, scale)[0]
 
     def update(

@@ -54,16 +54,23 @@ def _in_groups(*names: str) -> frozenset[str]:
 _LEARNING = _in_groups(
     "actor_lr", "critic_lr", "tau", "batch_size", "updates_per_episode", "last_layer_init"
 ) | _in_groups("learning_starts")
-#: Every field of the agents' groups but the warm-up, which the rollout reads.
-_ALL_BUT_WARMUP = frozenset(
-    f"{group}.{f.name}"
-    for group in AGENT_GROUPS
-    for f in dataclasses.fields(OPTION_GROUPS[group])
-    if f.name != "learning_starts"
+#: The agent fields that decide the form of its acting parameters and policy (SAC's gSDE:
+#: its layers and a noise matrix), which every stage holding or running the agent reads.
+_POLICY_FORM = frozenset({"sac.use_sde"})
+#: Every field of the agents' groups (a config that does not run an agent keeps its group at
+#: the defaults, so listing a group's field where the stage ignores it costs nothing) but
+#: those of the policy's form.
+_AGENT_FIELDS = (
+    frozenset(
+        f"{group}.{f.name}"
+        for group in AGENT_GROUPS
+        for f in dataclasses.fields(OPTION_GROUPS[group])
+    )
+    - _POLICY_FORM
 )
-#: The agents' groups, whole (a config that does not run an agent keeps its group at the
-#: defaults, so listing a group where the stage ignores it costs nothing).
-_AGENT_GROUPS = frozenset(AGENT_GROUPS)
+#: Every field of the agents' groups but the warm-up, which the rollout reads, and the
+#: policy's form.
+_ALL_BUT_WARMUP = _AGENT_FIELDS - _in_groups("learning_starts")
 
 
 #: What each stage does not read, by TrainConfig field ("ddpg.x": a DDPGConfig field; "layout":
@@ -90,7 +97,7 @@ UNREAD_BY: dict[str, frozenset[str]] = {
     "assemble": frozenset(
         {"exploration", "replacement", "steps", "trials", "seed", "episodes", "eval_every"}
         | _PHYSICS_CONSTANTS
-        | _AGENT_GROUPS
+        | _AGENT_FIELDS
     ),
     # the networks' init (its agent is the key): only their sizes are read (the layers'
     # bounds are the program's inputs); Adam's state starts at zero whatever the learning rate
@@ -105,7 +112,7 @@ UNREAD_BY: dict[str, frozenset[str]] = {
     "evaluate": frozenset(
         {"layout", "exploration", "replacement", "trials", "seed", "episodes", "eval_every"}
         | {"reward_scale", "rail_penalty"}
-        | _AGENT_GROUPS
+        | _AGENT_FIELDS
     ),
 }
 
