@@ -465,7 +465,7 @@ def figure(runs: list[dict], out: Path) -> None:
             label = f"{r['library']} ({r['runs']} runs)"
             ax.plot(r["steps"], mean, label=label)
             ax.fill_between(r["steps"], mean - half, mean + half, alpha=0.2)
-        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:.0f}k")
+        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k")
         ax.set(title=f"{agent.upper()} on {titles.get(task, task)}", xlabel="environment steps")
         ax.set(ylabel="return per episode (noise-free)")
         ax.legend(loc="lower right")
