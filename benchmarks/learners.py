@@ -101,7 +101,11 @@ def engine_run(
 
     config, line = engine_config(bench, agent, trials, seed)
     if without_gsde:
-        plain = {"use_sde": False, "log_std_init": SACConfig().log_std_init}
+        plain = {
+            "use_sde": False,
+            "log_std_init": SACConfig().log_std_init,
+            "sde_sample_freq": None,
+        }
         config = dataclasses.replace(config, sac=dataclasses.replace(config.sac, **plain))
         line += "; without gSDE"
     print(line, flush=True)

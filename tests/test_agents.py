@@ -544,10 +544,13 @@ def test_gsde_explores_along_one_noise_matrix_per_episode_and_learns_its_spread(
     agent = sac.SAC(config)
     params = agent.acting(state)
     obs = jnp.asarray([0.3, -0.2], jnp.float32)
-    first, again = (agent.explore(params, obs, jax.random.key(k), 1.0) for k in (0, 1))
+    first, again = (
+        agent.explore(params, obs, jax.random.key(k), 1.0, jnp.int32(t))
+        for k, t in ((0, 0), (1, 7))
+    )
     np.testing.assert_array_equal(np.asarray(first), np.asarray(again))
     np.testing.assert_array_equal(
-        np.asarray(agent.explore(params, obs, jax.random.key(0), 0.0)),
+        np.asarray(agent.explore(params, obs, jax.random.key(0), 0.0, jnp.int32(0))),
         np.asarray(agent.policy(params, obs)),
     )
     assert not np.allclose(np.asarray(first), np.asarray(agent.policy(params, obs)))
@@ -555,10 +558,21 @@ def test_gsde_explores_along_one_noise_matrix_per_episode_and_learns_its_spread(
     new, errors, _ = agent.update(state, batch, weights, jnp.int32(0))
     assert np.all(np.isfinite(np.asarray(errors)))
     assert not np.allclose(np.asarray(new.actor[1]), np.asarray(state.actor[1]))
-    after = agent.explore(agent.acting(new), obs, jax.random.key(0), 1.0)
+    after = agent.explore(agent.acting(new), obs, jax.random.key(0), 1.0, jnp.int32(0))
     assert not np.allclose(np.asarray(after), np.asarray(first))
+    # every sde_sample_freq steps a new matrix: steps 0-3 share one, step 4 has the next
+    every_4 = sac.SAC(dataclasses.replace(config, sde_sample_freq=4))
+    at = [
+        np.asarray(every_4.explore(params, obs, jax.random.key(0), 1.0, jnp.int32(t)))
+        for t in (0, 3, 4)
+    ]
+    np.testing.assert_array_equal(at[0], at[1])
+    assert not np.allclose(at[0], at[2])
+    np.testing.assert_array_equal(at[0], np.asarray(first))  # segment 0 is the episode's
     with pytest.raises(ValueError, match="sac log_std_init is read only with use_sde=True"):
         sac.SACConfig(log_std_init=-2.0)
+    with pytest.raises(ValueError, match="sac sde_sample_freq is read only with use_sde=True"):
+        sac.SACConfig(sde_sample_freq=8)
     with pytest.raises(ValueError, match="sac use_sde must be True or False"):
         sac.SACConfig(use_sde=1)
 
@@ -566,13 +580,14 @@ def test_gsde_explores_along_one_noise_matrix_per_episode_and_learns_its_spread(
 def test_gsde_sac_trains_in_the_engine():
     config = TrainConfig(
         agent="sac", trials=2, episodes=2, eval_every=1, steps=20,
-        sac=_sac_config(use_sde=True, learning_starts=0),
+        sac=_sac_config(use_sde=True, learning_starts=0, sde_sample_freq=8),
     )  # fmt: skip
     result = run(config, progress=False)
     assert result.task.shape == (2, 3) and np.all(np.isfinite(result.task))
     assert not np.array_equal(result.task[:, 0], result.task[:, -1])  # it learned something
     # every stage holding the agent tells gSDE's policy from SAC's own
-    plain = dataclasses.replace(config, sac=dataclasses.replace(config.sac, use_sde=False))
+    plain_sac = dataclasses.replace(config.sac, use_sde=False, sde_sample_freq=None)
+    plain = dataclasses.replace(config, sac=plain_sac)
     gsde_keys, plain_keys = program_keys(config), program_keys(plain)
     assert all(gsde_keys[stage] != plain_keys[stage] for stage in gsde_keys)
 
@@ -584,7 +599,7 @@ def test_sac_explores_around_its_mean_and_narrows_with_the_scale():
     keys = jax.random.split(jax.random.key(1), 4000)
     draws = {
         scale: np.asarray(
-            jax.vmap(lambda k, sc=scale: agent.explore(state.actor, obs[0], k, sc))(keys)
+            jax.vmap(lambda k, sc=scale: agent.explore(state.actor, obs[0], k, sc, 0))(keys)
         )
         for scale in (0.0, 0.3, 1.0)
     }
@@ -608,7 +623,9 @@ def test_every_built_in_agent_meets_the_protocol(name):
     state = agent.init(jax.random.key(0), S, A, agent.init_inputs(S, A))
     obs = jnp.zeros((5, S), jnp.float32)
     assert agent.policy(agent.acting(state), obs).shape == (5, A)
-    action = agent.explore(agent.acting(state), obs[0], jax.random.key(1), jnp.float32(1.0))
+    action = agent.explore(
+        agent.acting(state), obs[0], jax.random.key(1), jnp.float32(1.0), jnp.int32(0)
+    )
     assert action.shape == (A,) and np.all(np.abs(np.asarray(action)) <= 1)
     batch, w = _f32(_batch(jax.random.key(2)))
     new, td, metrics = agent.update(state, batch, w, jnp.int32(1))

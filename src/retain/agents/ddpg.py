@@ -304,7 +304,7 @@ class DDPG:
         """:func:`actor_apply`. (..., S) -> (..., A)."""
         return actor_apply(params, obs)
 
-    def explore(self, params: Params, obs: Array, key: Array, scale: Array) -> Array:
+    def explore(self, params: Params, obs: Array, key: Array, scale: Array, step: Array) -> Array:
         """The policy's action: the engine adds the exploration noise. (S,) -> (A,)."""
         return actor_apply(params, obs)
 

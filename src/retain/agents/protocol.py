@@ -68,9 +68,11 @@ class Agent(Protocol):
         """The noise-free action in [-1, 1], (..., S) -> (..., A)."""
         ...
 
-    def explore(self, params: Any, obs: Array, key: Array, scale: Array) -> Array:
+    def explore(self, params: Any, obs: Array, key: Array, scale: Array, step: Array) -> Array:
         """An exploring action in [-1, 1] at exploration scale ``scale`` (ε_k; 0 gives
-        :meth:`policy`), (S,) -> (A,). Deterministic agents return :meth:`policy`."""
+        :meth:`policy`), (S,) -> (A,), at ``step`` (int32 (): the step's index within the
+        episode, for noise that changes every few steps). Deterministic agents return
+        :meth:`policy`."""
         ...
 
     def update(

@@ -17,8 +17,9 @@ a ~ π(s), a' ~ π(s') sampled and α the temperature before this step,
 **gSDE** (``use_sde``; Raffin et al. 2022, SB3's ``use_sde=True`` with ``full_std``): the
 actor's last hidden layer z(s) (its gradient stopped) sets the exploration. A learned matrix
 log σ (Z, A), starting at ``log_std_init``, gives u = μ(s) + z(s) W with W ~ N(0, σ²) drawn once
-for a whole engine episode (at init and after each update, from the agent's key: an episode
-explores along one smooth function of the state), and once per update for the update's actions (one
+for a whole engine episode or every ``sde_sample_freq`` steps of it (from a key renewed at
+init and after each update: a stretch of steps explores along one smooth function of the
+state), and once per update for the update's actions (one
 matrix for the batch, its states and next states, as SB3 resets it per gradient step); the
 policy's density is N(μ, z² σ² + 1e-6) per action dimension; μ is clipped to ±2 (SB3's
 ``clip_mean``).
@@ -39,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from retain._checks import require_number, require_positive
+from retain._checks import require_int, require_number, require_positive
 from retain.agents import ddpg
 from retain.agents.ddpg import InitBounds, Params
 from retain.agents.learner import SB3LearnerConfig
@@ -97,6 +98,10 @@ class SACConfig(SB3LearnerConfig):
     docstring); False: SAC's own Gaussian of a state-dependent σ, drawn at every step."""
     log_std_init: float = -3.0
     """gSDE only: the start of every entry of the learned log σ matrix (SB3's default -3)."""
+    sde_sample_freq: int | None = None
+    """gSDE only: draw the exploring noise matrix anew every this many steps of an episode;
+    None: once per episode (SB3's sde_sample_freq=-1, once per rollout: the engine's rollout is
+    the episode; SB3's off-policy rollout is train_freq steps)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -113,6 +118,10 @@ class SACConfig(SB3LearnerConfig):
         require_number("sac log_std_init", self.log_std_init)
         if not self.use_sde and self.log_std_init != -3.0:
             raise ValueError("sac log_std_init is read only with use_sde=True (gSDE)")
+        if self.sde_sample_freq is not None:
+            require_int("sac sde_sample_freq", self.sde_sample_freq, 1)
+            if not self.use_sde:
+                raise ValueError("sac sde_sample_freq is read only with use_sde=True (gSDE)")
 
 
 #: gSDE's bound on the actor's mean action before tanh (SB3's clip_mean).
@@ -134,13 +143,15 @@ class SACState(NamedTuple):
     temperature_opt: Any
     key: Array
     exploring: Array | None = None
-    """gSDE only: the next episode's noise matrix W ~ N(0, σ²) (Z, A), drawn at init and after
-    every update (:func:`exploring_noise`); None without gSDE."""
+    """gSDE only: the key of the next episode's noise matrices W ~ N(0, σ²) (Z, A), renewed at
+    init and after every update (:func:`exploring_noise` draws them); None without gSDE."""
 
 
-def exploring_noise(log_std: Array, key: Array) -> Array:
-    """gSDE's noise matrix for an episode: W = σ ξ, ξ ~ N(0, 1) from ``key``'s fold 2, (Z, A)."""
-    return jnp.exp(log_std) * jax.random.normal(jax.random.fold_in(key, 2), log_std.shape, F32)
+def exploring_noise(log_std: Array, key: Array, segment: Array | int = 0) -> Array:
+    """gSDE's noise matrix of an episode's ``segment`` (its steps of one draw): W = σ ξ,
+    ξ ~ N(0, 1) from ``key`` folded with the segment, (Z, A)."""
+    xi = jax.random.normal(jax.random.fold_in(key, segment), log_std.shape, F32)
+    return jnp.exp(log_std) * xi
 
 
 def init(
@@ -174,7 +185,7 @@ def init(
         critic_opt=critic_opt.init(critics),
         temperature_opt=optax.adam(config.temperature_lr).init(log_temperature),
         key=k_sample,
-        exploring=exploring_noise(actor[1], k_sample) if config.use_sde else None,
+        exploring=jax.random.fold_in(k_sample, 2) if config.use_sde else None,
     )
 
 
@@ -321,7 +332,7 @@ def update(
         critic_opt=critic_opt,
         temperature_opt=temperature_opt,
         key=key,
-        exploring=exploring_noise(actor[1], key) if config.use_sde else None,
+        exploring=jax.random.fold_in(key, 2) if config.use_sde else None,
     )
     metrics = {"critic_loss": loss, "actor_loss": objective, "temperature": temperature}
     return new, jnp.max(jnp.abs(errors), axis=0), metrics
@@ -346,11 +357,11 @@ class SAC:
         return ddpg.init_bounds(self.config, state_dim, action_dim)
 
     def acting(self, state: SACState) -> Any:
-        """The actor's parameters; with gSDE (its layers, this episode's noise matrix W (Z, A),
+        """The actor's parameters; with gSDE (its layers, log σ, this episode's noise key
         :attr:`SACState.exploring`)."""
         if not self.config.use_sde:
             return state.actor
-        return state.actor[0], state.exploring
+        return (*state.actor, state.exploring)
 
     def policy(self, params: Any, obs: Array) -> Array:
         """The mean action tanh(μ(s)). (..., S) -> (..., A)."""
@@ -358,13 +369,16 @@ class SAC:
             return jnp.tanh(sde_gaussian(params[0], obs)[0])
         return jnp.tanh(gaussian(params, obs)[0])
 
-    def explore(self, params: Any, obs: Array, key: Array, scale: Array) -> Array:
-        """tanh(μ + ``scale`` σ ξ); with gSDE tanh(μ + ``scale`` z(s) W), the episode's W (the
-        step's ``key`` unread). (S,) -> (A,)."""
+    def explore(self, params: Any, obs: Array, key: Array, scale: Array, step: Array) -> Array:
+        """tanh(μ + ``scale`` σ ξ); with gSDE tanh(μ + ``scale`` z(s) W), W the noise matrix of
+        the episode or of ``step``'s segment (``sde_sample_freq``; the step's ``key`` unread).
+        (S,) -> (A,)."""
         if self.config.use_sde:
-            layers, noise = params
+            layers, log_std, noise_key = params
+            freq = self.config.sde_sample_freq
+            segment = 0 if freq is None else jnp.asarray(step, jnp.int32) // freq
             mean, features = sde_gaussian(layers, obs)
-            return jnp.tanh(mean + scale * features @ noise)
+            return jnp.tanh(mean + scale * features @ exploring_noise(log_std, noise_key, segment))
         return sample(params, obs, key, scale)[0]
 
     def update(

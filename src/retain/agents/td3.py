@@ -203,7 +203,7 @@ class TD3:
         """π(s) in [-1, 1]. (..., S) -> (..., A)."""
         return ddpg.actor_apply(params, obs)
 
-    def explore(self, params: Params, obs: Array, key: Array, scale: Array) -> Array:
+    def explore(self, params: Params, obs: Array, key: Array, scale: Array, step: Array) -> Array:
         """The policy's action: the engine adds the exploration noise. (S,) -> (A,)."""
         return ddpg.actor_apply(params, obs)
 

@@ -54,9 +54,10 @@ def _in_groups(*names: str) -> frozenset[str]:
 _LEARNING = _in_groups(
     "actor_lr", "critic_lr", "tau", "batch_size", "updates_per_episode", "last_layer_init"
 ) | _in_groups("learning_starts")
-#: The agent fields that decide the form of its acting parameters and policy (SAC's gSDE:
-#: its layers and a noise matrix), which every stage holding or running the agent reads.
-_POLICY_FORM = frozenset({"sac.use_sde"})
+#: The agent fields that decide the form of its acting parameters and how it explores (SAC's
+#: gSDE: its layers, log σ and a noise key, a matrix drawn every so many steps), which every
+#: stage holding or running the agent reads.
+_POLICY_FORM = frozenset({"sac.use_sde", "sac.sde_sample_freq"})
 #: Every field of the agents' groups (a config that does not run an agent keeps its group at
 #: the defaults, so listing a group's field where the stage ignores it costs nothing) but
 #: those of the policy's form.

@@ -365,7 +365,8 @@ def _exploring(
     """(exploring action, greedy action (both normalized, (A,)), next noise) at the physical
     state or observation ``state``, step ``t`` of episode ``episode``: the engine's noise
     process scaled by ε_k for a deterministic agent, the agent's own sampling at scale ε_k
-    otherwise, and within the warm-up a uniform action (``t`` None: the agent has none)."""
+    otherwise, and within the warm-up a uniform action (``t`` None: a deterministic agent
+    without one, :func:`_step_indices`)."""
     agent = setup(config).agent
     obs = params.state_box.normalize(state)
     greedy = agent.policy(actor, obs)
@@ -373,14 +374,18 @@ def _exploring(
         noise = config.exploration.step(noise, key)
         explored = (jnp.clip(greedy + epsilon * noise, -1.0, 1.0), greedy, noise)
     else:
-        explored = (agent.explore(actor, obs, key, epsilon), greedy, noise)
-    return explored if t is None else _warming_up(config, explored, episode, t, key)
+        explored = (agent.explore(actor, obs, key, epsilon, t), greedy, noise)
+    if config.learner_settings.learning_starts == 0:
+        return explored
+    return _warming_up(config, explored, episode, t, key)
 
 
 def _step_indices(config: TrainConfig) -> Array | None:
     """Steps 0..T-1 of an episode, scanned beside the rollout's keys where the agent has a
-    warm-up, (T,); None otherwise, so that a rollout without one is the program it was."""
-    if config.learner_settings.learning_starts == 0:
+    warm-up or samples its own exploring actions (:meth:`Agent.explore` reads the step), (T,);
+    None otherwise, so that a deterministic agent's rollout without one is the program it
+    was."""
+    if config.learner_settings.learning_starts == 0 and setup(config).agent.deterministic:
         return None
     return jnp.arange(config.steps, dtype=jnp.int32)
 
