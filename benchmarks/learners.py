@@ -134,10 +134,13 @@ def _sb3_model(
     """SB3's agent on ``bench``'s task with the settings the engine's pair runs: the zoo's
     (Pendulum-v1; MountainCarContinuous-v0 with gSDE) or SB3's defaults, TD3 with the
     N(0, 0.1²) action noise the engine's TD3 explores by (SB3's TD3 has none by default).
-    ``per_episode``: its updates at the end of each episode, one per step, as the engine's;
-    ``without_gsde``: MountainCarContinuous-v0 without gSDE (and its log_std_init)."""
+    ``per_episode``: its updates at the end of each episode, one per step, as the engine's
+    (gSDE's noise still drawn every train_freq steps, as before); ``without_gsde``:
+    MountainCarContinuous-v0 without gSDE (and its log_std_init)."""
     model = _sb3_settings(bench, agent, seed, without_gsde)
     if per_episode:
+        if model.use_sde and model.sde_sample_freq == -1:  # it drew at each rollout's start
+            model.sde_sample_freq = model.train_freq.frequency
         model.train_freq = type(model.train_freq)(1, type(model.train_freq.unit)("episode"))
         model.gradient_steps = -1
     return model
@@ -460,9 +463,14 @@ def figure(runs: list[dict], out: Path) -> None:
 
     titles = {b.task: b.title for b in BENCHES.values()}
     panels = sorted({(r["task"], r["agent"]) for r in runs})
-    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.0), squeeze=False)
     for ax, (task, agent) in zip(axes[0], panels, strict=True):
-        for r in (r for r in runs if (r["task"], r["agent"]) == (task, agent)):
+        shown = [r for r in runs if (r["task"], r["agent"]) == (task, agent)]
+        values = np.concatenate([np.ravel(r["returns"]) for r in shown])
+        pad = 0.05 * (values.max() - values.min() or 1.0)
+        # a band of 2 or 3 runs reaches far past every return: the axis shows the returns
+        ax.set_ylim(values.min() - pad, values.max() + pad)
+        for r in shown:
             returns = np.asarray(r["returns"])
             mean = returns.mean(axis=0)
             half = np.asarray([interval90(returns[:, i])[1] for i in range(returns.shape[1])])
