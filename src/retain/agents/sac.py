@@ -15,8 +15,9 @@ a ~ π(s), a' ~ π(s') sampled and α the temperature before this step,
     targets:     Qᵢ⁻ track by τ
 
 **gSDE** (``use_sde``; Raffin et al. 2022, SB3's ``use_sde=True`` with ``full_std``): the
-actor's last hidden layer z(s) (its gradient stopped) sets the exploration. A learned matrix
-log σ (Z, A), starting at ``log_std_init``, gives u = μ(s) + z(s) W with W ~ N(0, σ²) drawn once
+actor's last hidden layer z(s) sets the exploration (and learns through it, as SB3's SAC). A
+learned matrix log σ (Z, A), starting at ``log_std_init``, gives u = μ(s) + z(s) W with
+W ~ N(0, σ²) drawn once
 for a whole engine episode or every ``sde_sample_freq`` steps of it (from a key renewed at
 init and after each update: a stretch of steps explores along one smooth function of the
 state), and once per update for the update's actions (one
@@ -217,14 +218,15 @@ def sample(
 
 
 def sde_gaussian(layers: Params, obs: Array) -> tuple[Array, Array]:
-    """gSDE's (μ clipped to ±:data:`SDE_CLIP_MEAN`, the last hidden features z with their
-    gradient stopped), (..., A) and (..., Z)."""
+    """gSDE's (μ clipped to ±:data:`SDE_CLIP_MEAN`, the last hidden features z), (..., A) and
+    (..., Z). The features are learned through the noise and the density too (SB3's SAC
+    actor: ``learn_features=True``)."""
     h = obs.astype(F32)
     for w, b in layers[:-1]:
         h = jax.nn.relu(h @ w + b)
     w, b = layers[-1]
     mean = jnp.clip(h @ w + b, -SDE_CLIP_MEAN, SDE_CLIP_MEAN)
-    return mean, jax.lax.stop_gradient(h)
+    return mean, h
 
 
 def sde_log_prob(mean: Array, features: Array, log_std: Array, pre_tanh: Array) -> Array:
