@@ -19,6 +19,13 @@ def require_int(name: str, value: Any, least: int, most: int | None = None) -> i
     return value
 
 
+def require_bool(name: str, value: Any) -> bool:
+    """``value`` if it is True or False, else ValueError naming ``name``."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return value
+
+
 def require_number(
     name: str,
     value: Any,

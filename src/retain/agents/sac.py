@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from retain._checks import require_int, require_number, require_positive
+from retain._checks import require_bool, require_int, require_number, require_positive
 from retain.agents import ddpg
 from retain.agents.ddpg import InitBounds, Params
 from retain.agents.learner import SB3LearnerConfig
@@ -65,6 +65,7 @@ __all__ = [
     "gaussian",
     "init",
     "log_prob",
+    "noise_matrix",
     "sample",
     "sde_gaussian",
     "sde_log_prob",
@@ -108,14 +109,10 @@ class SACConfig(SB3LearnerConfig):
         super().__post_init__()
         require_positive("sac init_temperature", self.init_temperature)
         require_positive("sac temperature_lr", self.temperature_lr)
-        if not isinstance(self.learn_temperature, bool):
-            raise ValueError(
-                f"sac learn_temperature must be True or False, got {self.learn_temperature!r}"
-            )
+        require_bool("sac learn_temperature", self.learn_temperature)
         if self.target_entropy is not None:
             require_number("sac target_entropy", self.target_entropy)
-        if not isinstance(self.use_sde, bool):
-            raise ValueError(f"sac use_sde must be True or False, got {self.use_sde!r}")
+        require_bool("sac use_sde", self.use_sde)
         require_number("sac log_std_init", self.log_std_init)
         if not self.use_sde and self.log_std_init != -3.0:
             raise ValueError("sac log_std_init is read only with use_sde=True (gSDE)")
@@ -148,11 +145,16 @@ class SACState(NamedTuple):
     init and after every update (:func:`exploring_noise` draws them); None without gSDE."""
 
 
+def noise_matrix(log_std: Array, key: Array) -> Array:
+    """A gSDE noise matrix W = σ ξ, ξ ~ N(0, 1) from ``key``, σ = exp(``log_std``), (Z, A);
+    reparameterized, so its gradient reaches log σ."""
+    return jnp.exp(log_std) * jax.random.normal(key, log_std.shape, F32)
+
+
 def exploring_noise(log_std: Array, key: Array, segment: Array | int = 0) -> Array:
-    """gSDE's noise matrix of an episode's ``segment`` (its steps of one draw): W = σ ξ,
-    ξ ~ N(0, 1) from ``key`` folded with the segment, (Z, A)."""
-    xi = jax.random.normal(jax.random.fold_in(key, segment), log_std.shape, F32)
-    return jnp.exp(log_std) * xi
+    """gSDE's noise matrix of an episode's ``segment`` (its steps of one draw): a
+    :func:`noise_matrix` from ``key`` folded with the segment, (Z, A)."""
+    return noise_matrix(log_std, jax.random.fold_in(key, segment))
 
 
 def init(
@@ -221,12 +223,9 @@ def sde_gaussian(layers: Params, obs: Array) -> tuple[Array, Array]:
     """gSDE's (μ clipped to ±:data:`SDE_CLIP_MEAN`, the last hidden features z), (..., A) and
     (..., Z). The features are learned through the noise and the density too (SB3's SAC
     actor: ``learn_features=True``)."""
-    h = obs.astype(F32)
-    for w, b in layers[:-1]:
-        h = jax.nn.relu(h @ w + b)
+    features = jax.nn.relu(ddpg.actor_preactivation(layers[:-1], obs))
     w, b = layers[-1]
-    mean = jnp.clip(h @ w + b, -SDE_CLIP_MEAN, SDE_CLIP_MEAN)
-    return mean, h
+    return jnp.clip(features @ w + b, -SDE_CLIP_MEAN, SDE_CLIP_MEAN), features
 
 
 def sde_log_prob(mean: Array, features: Array, log_std: Array, pre_tanh: Array) -> Array:
@@ -255,8 +254,7 @@ def _draw(config: SACConfig, actor: Any, obs: Array, key: Array) -> tuple[Array,
     its gradient reaches log σ)."""
     if not config.use_sde:
         return sample(actor, obs, key)
-    log_std = actor[1]
-    return sde_sample(actor, obs, jnp.exp(log_std) * jax.random.normal(key, log_std.shape, F32))
+    return sde_sample(actor, obs, noise_matrix(actor[1], key))
 
 
 def _target(

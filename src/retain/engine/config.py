@@ -10,7 +10,13 @@ import dataclasses
 from collections.abc import Callable
 from typing import Any, Literal
 
-from retain._checks import refuse_ignored, require_int, require_number, require_positive
+from retain._checks import (
+    refuse_ignored,
+    require_bool,
+    require_int,
+    require_number,
+    require_positive,
+)
 from retain.agents.ddpg import DDPGConfig
 from retain.agents.learner import (
     LEARNER_FIELDS,
@@ -287,8 +293,7 @@ class TrainConfig:
             require_number(name, getattr(self, name), 0.0)
         require_positive("fis_reuse", self.fis_reuse)
         for name in ("passive", "replacement"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+            require_bool(name, getattr(self, name))
         # after the values' own checks: a bad value is named as bad, not as ignored
         refuse_ignored(self, READ_WHEN, f"memory={self.memory!r}, sampling={self.sampling!r}")
         _ = self.params  # the physics fields (coil_origin, rail_*, reward_scale) are its checks
