@@ -151,7 +151,7 @@ def _sb3_settings(bench: Bench, agent: str, seed: int, without_gsde: bool = Fals
     from stable_baselines3 import SAC, TD3
     from stable_baselines3.common.noise import NormalActionNoise
 
-    env = _sb3_env(bench)
+    env = _sb3_env(bench, agent)
     noise = NormalActionNoise(np.zeros(1), 0.1 * np.ones(1))
     common = {"seed": seed, "device": "cpu"}
     if bench.task == "gymnax/Pendulum-v1" and agent == "td3":
@@ -193,7 +193,7 @@ def _sb3_settings(bench: Bench, agent: str, seed: int, without_gsde: bool = Fals
     return SAC("MlpPolicy", env, **common)
 
 
-def _sb3_env(bench: Bench):
+def _sb3_env(bench: Bench, agent: str):
     """SB3's training env of ``bench``: Gymnasium's, or retain's TaskEnv over the engine's task
     with the engine's episode length."""
     import gymnasium as gym
@@ -203,7 +203,7 @@ def _sb3_env(bench: Bench):
     from retain.envs import TaskEnv
     from retain.envs.registry import task_params
 
-    config, _ = engine_config(bench, "td3")
+    config, _ = engine_config(bench, agent)
     return TaskEnv(task_params(bench.task), max_steps=config.steps)
 
 
@@ -224,7 +224,7 @@ GYM_STATES: dict[str, tuple[Callable, Callable]] = {
 }
 
 
-def engine_resets(bench: Bench) -> list:
+def engine_resets() -> list:
     """The keys of the 8 + 16 held-out resets the engine's task and generalization evaluations
     run (its evaluation's keys, in its x64 mode), each split as the evaluation splits it:
     [(reset key, steps key)]."""
@@ -251,7 +251,7 @@ def engine_starts(bench: Bench) -> np.ndarray:
     params, (to_state, _) = task_params(bench.task), GYM_STATES[bench.gym_id]
     with jax.enable_x64(True):
         return np.asarray(
-            [to_state(np.asarray(params.reset(k)[1], np.float64)) for k, _ in engine_resets(bench)]
+            [to_state(np.asarray(params.reset(k)[1], np.float64)) for k, _ in engine_resets()]
         )
 
 
@@ -269,7 +269,7 @@ def _return_from(model, env, start: np.ndarray) -> float:
     return total
 
 
-def task_scorer(bench: Bench) -> Callable:
+def task_scorer(bench: Bench, agent: str) -> Callable:
     """``score(model)``: the mean return of ``model``'s deterministic episodes on the engine's
     own task from its 24 held-out resets, each ``steps`` long or until the task ends (as the
     engine's evaluation counts them)."""
@@ -278,9 +278,9 @@ def task_scorer(bench: Bench) -> Callable:
     from retain.envs.registry import task_params
 
     params = task_params(bench.task)
-    steps = engine_config(bench, "td3")[0].steps
+    steps = engine_config(bench, agent)[0].steps
     reset, step = jax.jit(params.reset), jax.jit(params.step)
-    resets = engine_resets(bench)
+    resets = engine_resets()
 
     def score(model) -> float:
         returns = []
@@ -316,7 +316,7 @@ def sb3_run(
 
     torch.set_num_threads(1)
     if bench.gym_id is None:
-        score = task_scorer(bench)
+        score = task_scorer(bench, agent)
     else:
         probe, starts = gym.make(bench.gym_id), engine_starts(bench)
 

@@ -445,24 +445,22 @@ def render_comparison(
         unit=(unit, factor),
         colors=[f"C{i % 10}" for i in range(len(results))],
     )
-    first = results[0]
-    rows = []
-    for name, result in zip(names, results, strict=True):
-        differences = [
-            stats.difference(factor * _final(result, measure), factor * _final(first, measure))
-            if result is not first
-            else (0.0, float("nan"))
-            for measure in ("task", "generalization")
-        ]
-        rows.append(
-            Compared(
-                name,
-                result.task.shape[0],
-                _pm(factor * _final(result, "task")),
-                _pm(factor * _final(result, "generalization")),
-                *differences,
-            )
+    measures = ("task", "generalization")
+    finals = [{m: factor * _final(r, m) for m in measures} for r in results]
+    rows = [
+        Compared(
+            name,
+            len(final["task"]),
+            _pm(final["task"]),
+            _pm(final["generalization"]),
+            # the first run against itself: no test
+            *(
+                stats.difference(final[m], finals[0][m]) if i else (0.0, float("nan"))
+                for m in measures
+            ),
         )
+        for i, (name, final) in enumerate(zip(names, finals, strict=True))
+    ]
     on_task, on_general = evaluation_sets(config.params)
     lines = [
         f"# retain: {', '.join(names)} on {config.task}",
