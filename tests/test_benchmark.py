@@ -318,3 +318,136 @@ def test_spec_round_trips_through_the_record(smoke):
     spec, scale, seed = bench.stored_benchmark(smoke)
     assert (spec, scale, seed) == (bench.BENCHMARK_SCALES["smoke"], "smoke", 0)
     assert dataclasses.asdict(spec)["capacity"] == 100
+
+
+# ------------------------------------------------------------------ the learners, the sizes
+
+
+def test_tuned_cells_take_each_agents_settings_and_size_memories_by_the_run():
+    spec = bench.choose("quick", learner="tuned", tasks=("magman", "pendulum"))
+    found = bench.cells(spec)
+    assert {c.agent for c in found} == {"td3", "sac"}
+    for cell in found:
+        config = cell.run.config
+        episodes, steps, eval_every = spec.budget(cell.task)
+        assert (config.episodes, config.steps, config.eval_every) == (episodes, steps, eval_every)
+        run = episodes * steps
+        share = 0.1 if cell.regime == "decay" else 0.025
+        held = config.capacity + (config.uniform_capacity if config.memory == "dual" else 0)
+        assert held == (run if cell.memory == "full" else round(share * run)), cell.run.name
+        # no tuned entry for these pairs: the agent's own defaults (SB3's), not the paper's
+        settings = config.learner_settings
+        assert settings == type(settings)(), cell.run.name
+        assert settings.batch_size == 256 and config.updates_per_episode == steps
+        # the regime's schedule over the agent's own noise: TD3's Gaussian σ = 0.1
+        noise = config.exploration
+        assert (noise.schedule, noise.stop_episode) == ("linear", round(0.6 * episodes))
+        if cell.agent == "td3":
+            assert (noise.process, noise.sigma) == ("gaussian", 0.1)
+    assert bench.memory_shares(spec, "decay") == "1/10"
+    assert bench.memory_shares(spec, "small-memory") == "1/40"
+    assert bench.memory_shares(bench.BENCHMARK_SCALES["quick"], "small-memory") == "1/120"
+
+
+@needs_gymnax
+def test_a_tuned_cell_starts_from_its_pairs_tuned_entry_with_the_tasks_budget():
+    spec = bench.TUNED_SCALES["quick"]
+    found = bench.cells(spec)
+    td3 = next(c for c in found if (c.task, c.agent) == ("gymnax/Pendulum-v1", "td3"))
+    config = td3.run.config
+    assert (config.td3.gamma, config.td3.learning_starts) == (0.98, 10_000)  # the zoo's
+    assert (config.episodes, config.steps) == (100, 200)
+    car = next(
+        c for c in found if (c.task, c.agent) == ("gymnax/MountainCarContinuous-v0", "sac")
+    )
+    assert (car.run.config.episodes, car.run.config.steps) == (50, 1000)
+    assert car.run.config.sac.use_sde
+
+
+def test_choose_sets_trials_episodes_and_capacity_and_refuses_bad_ones():
+    spec = bench.choose("smoke", trials=3, episodes=8, capacity=60)
+    assert (spec.trials, spec.trial_batch, spec.episodes, spec.capacity) == (3, 2, 8, 60)
+    assert {c.run.config.trials for c in bench.cells(spec)} == {3}
+    shared = bench.choose("smoke", capacity_fraction=0.5)
+    assert {c.run.config.capacity for c in bench.cells(shared) if c.memory == "fifo"} == {120}
+    with pytest.raises(ValueError, match=r"episodes \(5\) must be a multiple of eval_every \(2\)"):
+        bench.choose("smoke", episodes=5)
+    with pytest.raises(ValueError, match="capacity or capacity_fraction, not both"):
+        bench.choose("smoke", capacity=10, capacity_fraction=0.1)
+    with pytest.raises(ValueError, match=r"capacity_fraction must lie in \(0, 1\]"):
+        bench.choose("smoke", capacity_fraction=1.5)
+    for name, value in (("trials", 0), ("capacity", 1)):
+        with pytest.raises(ValueError, match=name):
+            bench.choose("smoke", **{name: value})
+    with pytest.raises(ValueError, match="unknown learner 'zoo'"):
+        bench.choose("smoke", learner="zoo")
+
+
+def test_the_cost_model_counts_each_agents_weights():
+    from retain.engine.config import TrainConfig
+
+    td3 = TrainConfig(task="pendulum", agent="td3")
+    state, action = td3.params.state_box.dim, td3.params.action_box.dim
+    actor = state * 400 + 400 * 300 + 300 * action
+    critic = (state + action) * 400 + 400 * 300 + 300
+    assert bench.network_weights(td3) == actor + 2 * critic
+    # the paper's small update is its fixed cost; TD3's own is its products'
+    paper = TrainConfig(task="pendulum", agent="ddpg")
+    assert bench.update_seconds(paper) == bench.SECONDS_PER_UPDATE["ddpg"]
+    assert bench.update_seconds(td3) == pytest.approx(
+        256 * (actor + 2 * critic) * bench.SECONDS_PER_ROW_WEIGHT["td3"]
+    )
+    paper_quick, tuned_quick = (
+        bench.estimate_seconds(bench.choose("quick", learner=learner, tasks=("magman",)))[0]
+        for learner in ("paper", "tuned")
+    )
+    assert tuned_quick > 5 * paper_quick
+
+
+def test_a_record_written_before_the_learner_axis_is_a_paper_scale(tmp_path):
+    record = json.loads(
+        (Path(__file__).parents[1] / "docs/studies/benchmark-quick/benchmark.json").read_text()
+    )
+    assert "learner" not in record["spec"]
+    spec = bench.BenchmarkScale.from_dict(record["spec"])
+    assert spec == bench.BENCHMARK_SCALES["quick"] and spec.learner == "paper"
+    tuned = bench.TUNED_SCALES["quick"]
+    assert bench.BenchmarkScale.from_dict(json.loads(json.dumps(tuned.to_dict()))) == tuned
+
+
+@pytest.fixture(scope="module")
+def tuned_smoke(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("benchmark") / "tuned"
+    cli.main([*SMOKE, "--learner", "tuned", "--out", str(out)])
+    return out
+
+
+def test_tuned_smoke_runs_and_its_report_states_learners_and_memory_shares(tuned_smoke, capsys):
+    text = (tuned_smoke / "benchmark.md").read_text()
+    assert "Learners: tuned, each agent with its tuned entry" in text
+    assert "| task | episodes × steps | experiences | C, decay | C, persistent |" in text
+    assert "| pendulum | 4 × 40 | 160 | 40 (1/4) | 40 (1/4) |" in text
+    assert "| sac | decay (C 1/4) |" in text
+    spec, scale, _ = bench.stored_benchmark(tuned_smoke)
+    assert (spec, scale) == (bench.TUNED_SCALES["smoke"], "smoke")
+    config = bench.cells(spec)[0].run.config
+    assert config.sac.batch_size == 256 and config.sac.actor_hidden == (256, 256)
+    # the same directory with the paper's learners is another benchmark: refused, unchanged
+    before = (tuned_smoke / "benchmark.json").read_bytes()
+    with pytest.raises(SystemExit):
+        cli.main([*SMOKE, "--out", str(tuned_smoke), "--tasks", "pendulum", "--agents", "sac"])
+    assert "(tuned learners)" in capsys.readouterr().err
+    assert (tuned_smoke / "benchmark.json").read_bytes() == before
+
+
+def test_a_registered_agent_is_a_benchmark_agent_with_either_learner():
+    from retain.agents import ddpg
+    from retain.agents.registry import agent_names, register_agent
+
+    if "test-bench-ddpg" not in agent_names():
+        register_agent("test-bench-ddpg", lambda config: ddpg.DDPG(config.ddpg))
+    for learner in ("paper", "tuned"):
+        spec = bench.choose("smoke", learner=learner, agents=("test-bench-ddpg",))
+        found = bench.cells(spec)
+        assert found and {c.run.config.agent for c in found} == {"test-bench-ddpg"}
+        assert all(".test-bench-ddpg." in c.run.name for c in found)

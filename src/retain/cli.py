@@ -480,9 +480,13 @@ class BenchmarkCommand:
     interruption: finished jobs are kept, the rest is done."""
 
     scale: Literal["smoke", "quick", "full"] = "quick"
-    """quick: 3 tasks x 3 agents x 3 regimes x 8 memories, 10 trials x 300 episodes per cell
-    (47 min on 2 cores with --workers 2); full: every task, memory and regime, for Ray or a
-    GPU; smoke: tests."""
+    """With paper learners, quick: 3 tasks x 3 agents x 3 regimes x 8 memories, 10 trials x
+    300 episodes per cell; with tuned learners, the cut docs/benchmark.md describes; full:
+    every task, memory and regime, for Ray or a GPU; smoke: tests."""
+    learner: Literal["paper", "tuned"] = "paper"
+    """paper: every agent with the 2016 paper's DDPG learner settings (the committed run);
+    tuned: each agent's tuned entry for the task or its own defaults (batch 256, one update
+    per environment step)."""
     out: Path = Path("runs/benchmark")
     """Directory for the results of every job, the figures and benchmark.md."""
     tasks: tuple[str, ...] | None = None
@@ -495,6 +499,16 @@ class BenchmarkCommand:
     expl-0.5, reservoir, full); fifo, the baseline, is always kept."""
     regimes: tuple[str, ...] | None = None
     """Exploration regimes instead of the scale's (decay, persistent, small-memory)."""
+    trials: int | None = None
+    """Trials per cell instead of the scale's."""
+    episodes: int | None = None
+    """Episodes per run instead of the scale's, on every task (each keeps its steps per
+    episode and eval_every, which it must be a multiple of)."""
+    capacity: int | None = None
+    """C, every memory's total capacity in experiences, instead of the scale's (small-memory:
+    C/4; FULL: every experience of the run)."""
+    capacity_fraction: float | None = None
+    """C as this share of each run's experiences instead (e.g. 0.1: a tenth of the run)."""
     seed: int = 0
     """The one seed of every run."""
     backend: Literal["local", "ray"] = "local"
@@ -520,7 +534,16 @@ def benchmark(command: BenchmarkCommand) -> None:
 
     import_policies(command.imports)
     spec = bench.choose(
-        command.scale, command.tasks, command.agents, command.memories, command.regimes
+        command.scale,
+        command.tasks,
+        command.agents,
+        command.memories,
+        command.regimes,
+        learner=command.learner,
+        trials=command.trials,
+        episodes=command.episodes,
+        capacity=command.capacity,
+        capacity_fraction=command.capacity_fraction,
     )
     workers = resolve_workers(command.workers) if command.backend == "local" else 1
     print(f"benchmark {command.scale}: {bench.cost_line(spec, workers)}", flush=True)

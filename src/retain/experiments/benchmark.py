@@ -23,6 +23,7 @@ The regimes differ only in the schedule's values, which the engine takes as prog
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import os
 import re
@@ -30,20 +31,26 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Literal
 
+from retain._checks import require_int
+from retain.agents.registry import agent_names
 from retain.engine.config import TrainConfig, paper_learner
 from retain.engine.exploration import ExplorationConfig
+from retain.engine.tuned import tuned_config
 from retain.envs.registry import task_names
 from retain.envs.task import has_model
 from retain.experiments.figures import Run
 from retain.experiments.sweep import Backend, Job, execute_jobs, reference_tasks
+from retain.memory.core import MAX_CAPACITY
 from retain.persist import read_checked, write_json
 
 __all__ = [
     "AGENTS",
     "BENCHMARK_SCALES",
+    "LEARNERS",
     "MEMORIES",
     "REGIMES",
     "TASKS",
+    "TUNED_SCALES",
     "BenchmarkScale",
     "Cell",
     "cells",
@@ -107,9 +114,21 @@ REGIMES: dict[str, tuple[str, float, bool]] = {
 EXPLORING_SHARE = 0.6
 
 
+#: The learner settings a benchmark trains its agents with (``--learner``).
+LEARNERS: dict[str, str] = {
+    "paper": (
+        "every agent with the 2016 paper's DDPG learner settings (50-50 networks, batch 16, γ 0.95)"
+    ),
+    "tuned": (
+        "each agent with its tuned entry for the task (tuned.toml) or, for an untuned pair, "
+        "its own defaults (TD3 and SAC: SB3's, batch 256 and one update per step)"
+    ),
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class BenchmarkScale:
-    """How big a benchmark is: which cells, and how long each trains."""
+    """How big a benchmark is: which cells, how long each trains, with which learners."""
 
     tasks: tuple[str, ...]
     agents: tuple[str, ...]
@@ -119,17 +138,75 @@ class BenchmarkScale:
     """The memories run in the small-memory regime (a subset of ``memories``)."""
     trials: int
     episodes: int
+    """Episodes of a task without its own entry in ``budgets``."""
     eval_every: int
     steps: int
-    updates_per_episode: int
+    updates_per_episode: int | None
+    """paper learners: gradient steps after each episode; tuned: None (each agent's own)."""
     capacity: int
-    """C: every memory's total capacity (FULL's: every experience of the run)."""
+    """C: every memory's total capacity (FULL's: every experience of the run), unless
+    ``capacity_fraction`` sets it per task."""
     trial_batch: int
+    learner: str = "paper"
+    """A name of :data:`LEARNERS`."""
+    capacity_fraction: float | None = None
+    """If set, C of each task is this share of its run's experiences (episodes × steps)."""
+    budgets: tuple[tuple[str, int, int, int], ...] = ()
+    """(task, episodes, steps, eval_every) of the tasks whose run length is their own (chosen
+    from the learners' curves on that task); the others run the scale's."""
+    left_out: tuple[tuple[str, str], ...] = ()
+    """(task, agent) pairs the scale does not run (docs/benchmark.md says why)."""
+
+    def __post_init__(self) -> None:
+        if self.learner not in LEARNERS:
+            raise ValueError(f"unknown learner {self.learner!r}; choose from {list(LEARNERS)}")
+        if (self.updates_per_episode is None) != (self.learner == "tuned"):
+            raise ValueError(
+                "updates_per_episode is the paper learners' (an int); tuned learners take "
+                "their own (None)"
+            )
+        if self.capacity_fraction is not None and not 0.0 < self.capacity_fraction <= 1.0:
+            raise ValueError(
+                f"capacity_fraction must lie in (0, 1], got {self.capacity_fraction!r}"
+            )
+        for task in self.tasks:
+            episodes, _, eval_every = self.budget(task)
+            if episodes % eval_every:
+                raise ValueError(
+                    f"{task}: episodes ({episodes}) must be a multiple of eval_every ({eval_every})"
+                )
+
+    def budget(self, task: str) -> tuple[int, int, int]:
+        """(episodes, steps per episode, eval_every) of ``task``'s runs."""
+        for name, episodes, steps, eval_every in self.budgets:
+            if name == task:
+                return episodes, steps, eval_every
+        return self.episodes, self.steps, self.eval_every
+
+    def memory_capacity(self, task: str) -> int:
+        """C on ``task``: ``capacity``, or ``capacity_fraction`` of the run's experiences."""
+        if self.capacity_fraction is None:
+            return self.capacity
+        episodes, steps, _ = self.budget(task)
+        return max(2, round(self.capacity_fraction * episodes * steps))
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form ``benchmark.json`` records (tuples as lists)."""
         fields = dataclasses.asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in fields.items()}
+        nested = ("budgets", "left_out")
+        return {
+            k: [list(b) for b in v] if k in nested else list(v) if isinstance(v, tuple) else v
+            for k, v in fields.items()
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> BenchmarkScale:
+        """Inverse of :meth:`to_dict`, also of records written before the learner axis (which
+        were paper-learner scales); TypeError or ValueError on a damaged record."""
+        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        for name in ("budgets", "left_out"):
+            fields[name] = tuple(tuple(b) for b in fields.get(name, ()))
+        return cls(**fields)
 
 
 BENCHMARK_SCALES: dict[str, BenchmarkScale] = {
@@ -181,6 +258,72 @@ BENCHMARK_SCALES: dict[str, BenchmarkScale] = {
 }
 
 
+#: The scales with tuned learners (``--learner tuned``): each agent's own settings, one update
+#: per environment step, so a cell costs far more than at paper settings (docs/benchmark.md:
+#: the measured cost per cell and how the quick scale was cut to fit).
+TUNED_SCALES: dict[str, BenchmarkScale] = {
+    # tests: one task, one agent, two memories, two regimes (2 programs, 4 cells)
+    "smoke": BenchmarkScale(
+        tasks=("pendulum",),
+        agents=("sac",),
+        memories=("fifo", "dual-b0.25"),
+        regimes=("decay", "persistent"),
+        small_memories=(),
+        trials=2,
+        episodes=4,
+        eval_every=2,
+        steps=40,
+        updates_per_episode=None,
+        capacity=40,
+        trial_batch=2,
+        learner="tuned",
+        capacity_fraction=0.25,
+    ),
+    "quick": BenchmarkScale(
+        tasks=("gymnax/Pendulum-v1", "gymnax/MountainCarContinuous-v0", "magman"),
+        agents=("td3", "sac"),
+        memories=("fifo", "dual-b0.25", "full"),
+        regimes=("decay", "small-memory"),
+        small_memories=("fifo", "dual-b0.25"),
+        trials=5,
+        episodes=100,
+        eval_every=10,
+        steps=200,
+        updates_per_episode=None,
+        capacity=2000,
+        trial_batch=5,
+        learner="tuned",
+        capacity_fraction=0.1,
+        budgets=(("gymnax/MountainCarContinuous-v0", 50, 1000, 5),),
+    ),
+    "full": BenchmarkScale(
+        tasks=TASKS,
+        agents=AGENTS,
+        memories=tuple(MEMORIES),
+        regimes=tuple(REGIMES),
+        small_memories=tuple(MEMORIES),
+        trials=10,
+        episodes=100,
+        eval_every=10,
+        steps=200,
+        updates_per_episode=None,
+        capacity=2000,
+        trial_batch=10,
+        learner="tuned",
+        capacity_fraction=0.1,
+        budgets=(("gymnax/MountainCarContinuous-v0", 50, 1000, 5),),
+    ),
+}
+
+
+def scales(learner: str) -> dict[str, BenchmarkScale]:
+    """The named scales of ``learner`` (paper: :data:`BENCHMARK_SCALES`; tuned:
+    :data:`TUNED_SCALES`); ValueError on an unknown learner."""
+    if learner not in LEARNERS:
+        raise ValueError(f"unknown learner {learner!r}; choose from {list(LEARNERS)}")
+    return BENCHMARK_SCALES if learner == "paper" else TUNED_SCALES
+
+
 @dataclasses.dataclass(frozen=True)
 class Cell:
     """One configuration of the benchmark."""
@@ -202,17 +345,22 @@ def slug(task: str) -> str:
     return re.sub(r"[^A-Za-z0-9._+-]", "-", task)
 
 
-def exploration(agent: str, regime: str, episodes: int) -> ExplorationConfig:
-    """The regime's schedule ε_k with the agent's own noise process."""
+def _schedule(regime: str, episodes: int) -> dict[str, Any]:
+    """The regime's schedule ε_k over ``episodes``, as ExplorationConfig fields."""
     decays = REGIMES[regime][2]
     stop = max(1, round(EXPLORING_SHARE * episodes))
-    schedule: dict[str, Any] = {
+    return {
         "schedule": "linear",
         "epsilon0": 1.0,
         "floor": 0.0,
         "slope": 1.0 / stop if decays else 0.0,
         "stop_episode": stop if decays else None,
     }
+
+
+def exploration(agent: str, regime: str, episodes: int) -> ExplorationConfig:
+    """The regime's schedule ε_k with the agent's own noise process (paper learners)."""
+    schedule = _schedule(regime, episodes)
     if agent == "td3":
         schedule.update(process="gaussian", sigma=0.1)
     return ExplorationConfig(**schedule)
@@ -232,17 +380,27 @@ def choose(
     agents: tuple[str, ...] | None = None,
     memories: tuple[str, ...] | None = None,
     regimes: tuple[str, ...] | None = None,
+    learner: str = "paper",
+    trials: int | None = None,
+    episodes: int | None = None,
+    capacity: int | None = None,
+    capacity_fraction: float | None = None,
 ) -> BenchmarkScale:
-    """The scale ``scale`` with its tasks, agents, memories or regimes replaced (None keeps the
-    scale's). Any registered task may be chosen (``register_task``; ``--import``). ValueError
-    on an unknown name; the FIFO baseline is always kept, since every score compares to it."""
-    if scale not in BENCHMARK_SCALES:
-        raise ValueError(f"unknown benchmark scale {scale!r}; choose from {list(BENCHMARK_SCALES)}")
-    spec = BENCHMARK_SCALES[scale]
+    """The scale ``scale`` of ``learner`` (:func:`scales`) with what is given replaced (None
+    keeps the scale's): its tasks, agents, memories or regimes; its trials; every task's
+    episodes (each keeps its steps and eval_every); C, as a number of experiences
+    (``capacity``) or as a share of each run (``capacity_fraction``). Any registered task or
+    agent may be chosen (``register_task``, ``register_agent``; ``--import``). ValueError on
+    an unknown name or a bad value; the FIFO baseline is always kept, since every score
+    compares to it."""
+    named = scales(learner)
+    if scale not in named:
+        raise ValueError(f"unknown benchmark scale {scale!r}; choose from {list(named)}")
+    spec = named[scale]
     changes: dict[str, Any] = {}
     for kind, chosen, known in (
         ("tasks", tasks, task_names()),
-        ("agents", agents, AGENTS),
+        ("agents", agents, agent_names()),
         ("memories", memories, tuple(MEMORIES)),
         ("regimes", regimes, tuple(REGIMES)),
     ):
@@ -256,22 +414,47 @@ def choose(
         changes["small_memories"] = tuple(
             m for m in spec.small_memories if m in changes["memories"]
         ) or (BASELINE,)
-    return dataclasses.replace(spec, **changes)
+    if trials is not None:
+        require_int("trials", trials, 1)
+        changes["trials"] = trials
+        changes["trial_batch"] = min(spec.trial_batch, trials)
+    if episodes is not None:
+        require_int("episodes", episodes, 1)
+        changes["episodes"] = episodes
+        changes["budgets"] = tuple((t, episodes, s, e) for t, _, s, e in spec.budgets)
+    if capacity is not None and capacity_fraction is not None:
+        raise ValueError("give capacity or capacity_fraction, not both")
+    if capacity is not None:
+        require_int("capacity", capacity, 2, MAX_CAPACITY)
+        changes.update(capacity=capacity, capacity_fraction=None)
+    if capacity_fraction is not None:
+        changes["capacity_fraction"] = capacity_fraction
+    try:
+        return dataclasses.replace(spec, **changes)
+    except ValueError as error:
+        raise ValueError(f"benchmark {scale!r} ({learner} learners): {error}") from None
 
 
 def base_config(spec: BenchmarkScale, task: str, agent: str, regime: str, seed: int) -> TrainConfig:
-    """A cell's config before its memory: the task, the agent, the regime's exploration."""
-    return TrainConfig(
-        task=task,
-        agent=agent,
-        trials=spec.trials,
-        episodes=spec.episodes,
-        eval_every=spec.eval_every,
-        steps=spec.steps,
-        seed=seed,
-        **paper_learner(agent, updates_per_episode=spec.updates_per_episode),
-        exploration=exploration(agent, regime, spec.episodes),
+    """A cell's config before its memory: the task and its budget, the agent with the scale's
+    learner settings, the regime's exploration (laid over the agent's own noise)."""
+    episodes, steps, eval_every = spec.budget(task)
+    run = {"trials": spec.trials, "episodes": episodes, "eval_every": eval_every, "steps": steps}
+    if spec.learner == "paper":
+        return TrainConfig(
+            task=task,
+            agent=agent,
+            seed=seed,
+            **run,
+            **paper_learner(agent, updates_per_episode=spec.updates_per_episode),
+            exploration=exploration(agent, regime, episodes),
+        )
+    config, _ = tuned_config(TrainConfig(task=task, agent=agent, seed=seed))
+    # the schedule's fields replace the entry's (decay: read only by an exponential schedule)
+    noise = dataclasses.replace(
+        config.exploration, decay=ExplorationConfig().decay, **_schedule(regime, episodes)
     )
+    return dataclasses.replace(config, **run, exploration=noise)
 
 
 def cells(spec: BenchmarkScale, seed: int = 0) -> list[Cell]:
@@ -292,12 +475,15 @@ def cells(spec: BenchmarkScale, seed: int = 0) -> list[Cell]:
 
 def _task_cells(spec: BenchmarkScale, task: str, seed: int) -> list[Cell]:
     found = []
+    episodes, steps, _ = spec.budget(task)
+    every = episodes * steps
+    exploring = max(1, round(EXPLORING_SHARE * episodes))
     for agent in spec.agents:
+        if (task, agent) in spec.left_out:
+            continue
         for regime in spec.regimes:
             base = base_config(spec, task, agent, regime, seed)
-            capacity = max(2, round(spec.capacity * REGIMES[regime][1]))
-            every = spec.episodes * spec.steps
-            exploring = max(1, round(EXPLORING_SHARE * spec.episodes))
+            capacity = max(2, round(spec.memory_capacity(task) * REGIMES[regime][1]))
             memories = spec.small_memories if regime == "small-memory" else spec.memories
             for memory in memories:
                 label, overrides = MEMORIES[memory]
@@ -308,6 +494,19 @@ def _task_cells(spec: BenchmarkScale, task: str, seed: int) -> list[Cell]:
                     raise ValueError(f"benchmark cell {name}: {error}") from error
                 found.append(Cell(task, agent, regime, memory, Run(name, label, config)))
     return found
+
+
+def memory_shares(spec: BenchmarkScale, regime: str) -> str:
+    """C of ``regime`` as a share of the run's experiences, e.g. "1/40" (one per distinct
+    value over the tasks, joined by ", ")."""
+    shares = []
+    for task in spec.tasks:
+        episodes, steps, _ = spec.budget(task)
+        capacity = max(2, round(spec.memory_capacity(task) * REGIMES[regime][1]))
+        share = f"1/{episodes * steps / capacity:.3g}"
+        if share not in shares:
+            shares.append(share)
+    return ", ".join(shares)
 
 
 def jobs_of(found: list[Cell], spec: BenchmarkScale) -> list[Job]:
@@ -323,12 +522,42 @@ def jobs_of(found: list[Cell], spec: BenchmarkScale) -> list[Job]:
 
 #: The cost model, measured on a 2-core AMD EPYC (AVX2) with one job per core
 #: (docs/benchmark.md): seconds per trial and environment step (Brax's physics: from one
-#: inverted-pendulum measurement), per trial and update (by agent), the factor of a KDE
-#: memory's inserts, and seconds to compile one (task, agent, layout).
+#: inverted-pendulum measurement); per trial and update at the paper's small settings, where
+#: an update's fixed cost dominates (by agent); per trial, update, batch row and network weight
+#: at the tuned settings, where the products dominate (by agent; TD3 and SAC on gymnax
+#: Pendulum-v1); the factor of a KDE memory's inserts; seconds to compile one (task, agent,
+#: layout).
 SECONDS_PER_STEP = {"brax": 3.0e-4, "other": 1.0e-5}
 SECONDS_PER_UPDATE = {"ddpg": 1.1e-4, "td3": 1.3e-4, "sac": 1.9e-4}
+SECONDS_PER_ROW_WEIGHT = {"ddpg": 1.4e-10, "td3": 1.4e-10, "sac": 1.7e-10}
 KDE_FACTOR = 1.2
 COMPILE_SECONDS = {"brax": 45.0, "other": 15.0}
+
+
+def network_weights(config: TrainConfig) -> int:
+    """The weights an update of ``config``'s agent trains: its actor's and its critics' (two
+    for td3 and sac), from the networks' sizes."""
+    settings = config.learner_settings
+    state, action = config.params.state_box.dim, config.params.action_box.dim
+
+    def dense(sizes: tuple[int, ...]) -> int:
+        return sum(n_in * n_out for n_in, n_out in itertools.pairwise(sizes))
+
+    actor = dense((state, *settings.actor_hidden, action))
+    if settings.critic_state_hidden is None:
+        critic = dense((state + action, *settings.critic_hidden, 1))
+    else:
+        joined = settings.critic_state_hidden + action
+        critic = state * settings.critic_state_hidden + dense((joined, *settings.critic_hidden, 1))
+    return actor + (2 if config.agent in ("td3", "sac") else 1) * critic
+
+
+def update_seconds(config: TrainConfig) -> float:
+    """Seconds per trial of one of ``config``'s updates here: the larger of the update's
+    fixed cost and its products' (batch rows × weights) cost."""
+    agent = config.agent if config.agent in SECONDS_PER_UPDATE else "ddpg"
+    rows = config.learner_settings.batch_size * network_weights(config)
+    return max(SECONDS_PER_UPDATE[agent], rows * SECONDS_PER_ROW_WEIGHT[agent])
 
 
 def estimate_seconds(spec: BenchmarkScale, workers: int = 1) -> tuple[float, int]:
@@ -340,10 +569,9 @@ def estimate_seconds(spec: BenchmarkScale, workers: int = 1) -> tuple[float, int
     for cell in cells(spec):
         config = cell.run.config
         family = "brax" if cell.task.startswith("brax/") else "other"
-        per_episode = (
-            config.steps * SECONDS_PER_STEP[family]
-            + config.updates_per_episode * SECONDS_PER_UPDATE[cell.agent]
-        )
+        per_episode = config.steps * SECONDS_PER_STEP[
+            family
+        ] + config.updates_per_episode * update_seconds(config)
         factor = KDE_FACTOR if config.memory in ("dual", "kde") else 1.0
         compute += config.trials * config.episodes * per_episode * factor
         programs.add((cell.task, cell.agent, config.memory, config.capacity))
@@ -374,7 +602,7 @@ def read_benchmark_file(out: str | os.PathLike) -> dict[str, Any]:
         BENCHMARK_VERSION,
         "benchmark",
         lambda held: (
-            held.get("scale") in BENCHMARK_SCALES
+            isinstance(held.get("scale"), str)
             and isinstance(held.get("seed"), int)
             and isinstance(held.get("spec"), Mapping)
         ),
@@ -385,9 +613,9 @@ def stored_benchmark(out: str | os.PathLike) -> tuple[BenchmarkScale, str, int]:
     """(spec, scale name, seed) recorded in a benchmark directory."""
     held = read_benchmark_file(out)
     try:
-        spec = BenchmarkScale(
-            **{k: tuple(v) if isinstance(v, list) else v for k, v in held["spec"].items()}
-        )
+        spec = BenchmarkScale.from_dict(held["spec"])
+        if held["scale"] not in scales(spec.learner):
+            raise ValueError(f"unknown scale {held['scale']!r}")
         cells(spec, held["seed"])
     except (TypeError, ValueError) as error:
         raise ValueError(f"{out}/benchmark.json is damaged or unknown here: {error}") from error
@@ -410,11 +638,12 @@ def execute_benchmark(
     out = Path(out)
     found = cells(spec, seed)
     if (out / "benchmark.json").exists():
-        held = read_benchmark_file(out)
-        if (held["scale"], held["seed"], dict(held["spec"])) != (scale, seed, spec.to_dict()):
+        held, held_scale, held_seed = stored_benchmark(out)
+        if (held_scale, held_seed, held) != (scale, seed, spec):
             raise ValueError(
-                f"{out} holds a benchmark at scale {held['scale']!r}, seed {held['seed']} "
-                f"with other cells; use another --out for this one (scale {scale!r}, seed {seed})"
+                f"{out} holds a benchmark at scale {held_scale!r} ({held.learner} learners), "
+                f"seed {held_seed} with other cells; use another --out for this one (scale "
+                f"{scale!r}, {spec.learner} learners, seed {seed})"
             )
     jobs = jobs_of(found, spec)
     model_jobs = [job for job in jobs if has_model(job.run.config.params)]
@@ -446,7 +675,8 @@ def cost_line(spec: BenchmarkScale, workers: int) -> str:
     when = f"{hours:.1f} h" if hours >= 1 else f"{math.ceil(seconds / 60)} min"
     return (
         f"{len(found)} cells ({len(spec.tasks)} tasks x {len(spec.agents)} agents x regimes x "
-        f"memories), {len(jobs_of(found, spec))} jobs, {programs} programs to compile; "
+        f"memories, {spec.learner} learners), {len(jobs_of(found, spec))} jobs, {programs} "
+        "programs to compile; "
         f"estimated {when} with {workers} worker(s) on a 2-core AVX2 machine like the one "
         "that measured the cost model (docs/benchmark.md)"
     )

@@ -37,15 +37,18 @@ from scipy import stats as scipy_stats
 
 from retain.engine.config import TrainConfig
 from retain.engine.results import RunResult
-from retain.envs.task import EVALUATION_RESETS, EVALUATION_SEEDS, has_model
+from retain.envs.task import EVALUATION_RESETS, EVALUATION_SEEDS, has_model, score_unit
 from retain.experiments import stats
 from retain.experiments.benchmark import (
     BASELINE,
+    LEARNERS,
     MEMORIES,
     PAPER_METHOD,
+    BenchmarkScale,
     Cell,
     cells,
     jobs_of,
+    memory_shares,
     stored_benchmark,
 )
 from retain.experiments.optimal import cached_reference
@@ -190,6 +193,13 @@ class Scores:
     numerics: tuple[str, ...] = ()
     """The numerics (version, ISA XLA targeted) the jobs were made under, as "version N, ISA",
     each once; "not recorded" for jobs whose manifests name none."""
+    shares: dict[str, str] = dataclasses.field(default_factory=dict)
+    """regime -> its memories' capacity C as a share of the run's experiences ("1/40")."""
+
+    def regime(self, regime: str) -> str:
+        """``regime`` as the tables name it: with its memories' share of the run."""
+        share = self.shares.get(regime)
+        return f"{regime} (C {share})" if share else regime
 
 
 def _normalize(value: np.ndarray, zero: float, one: float) -> np.ndarray:
@@ -240,6 +250,7 @@ def scores(out: str | os.PathLike, stored: tuple | None = None) -> Scores:
         one=one,
         one_source=source,
         seconds={cell.run.name: results[cell].seconds for cell in found},
+        shares={regime: memory_shares(spec, regime) for regime in spec.regimes},
         numerics=tuple(
             sorted(
                 {
@@ -372,7 +383,12 @@ def _tasks(scored: Scores) -> list[str]:
 
 
 def _per_task(scored: Scores, agent: str, regime: str, memory: str, metric: str) -> list:
-    return [scored.final[(t, agent, regime, memory)][metric] for t in _tasks(scored)]
+    """One array per task that ran (agent, regime, memory): a scale may leave a pair out."""
+    return [
+        scored.final[(t, agent, regime, memory)][metric]
+        for t in _tasks(scored)
+        if (t, agent, regime, memory) in scored.final
+    ]
 
 
 def aggregate_table(scored: Scores, metric: str) -> list[str]:
@@ -391,7 +407,7 @@ def aggregate_table(scored: Scores, metric: str) -> list[str]:
                 continue
             point, low, high = iqm_interval(_per_task(scored, agent, regime, memory, metric))
             row.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
-        lines.append(f"| {agent} | {regime} | " + " | ".join(row) + " |")
+        lines.append(f"| {agent} | {scored.regime(regime)} | " + " | ".join(row) + " |")
     return lines
 
 
@@ -416,7 +432,33 @@ def improvement_table(scored: Scores, metric: str) -> list[str]:
             )
             text = f"{p:.2f} [{low:.2f}, {high:.2f}]"
             row.append(f"**{text}**" if low > 0.5 or high < 0.5 else text)
-        lines.append(f"| {agent} | {regime} | " + " | ".join(row) + " |")
+        lines.append(f"| {agent} | {scored.regime(regime)} | " + " | ".join(row) + " |")
+    return lines
+
+
+def budget_table(scored: Scores, spec: BenchmarkScale) -> list[str]:
+    """Markdown rows: each task's run (episodes × steps, experiences) and its memories'
+    capacity C per regime, with C's share of the run."""
+    regimes = list(scored.shares)
+    lines = [
+        "| task | episodes × steps | experiences | "
+        + " | ".join(f"C, {regime}" for regime in regimes)
+        + " |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in regimes) + " |",
+    ]
+    for task in _tasks(scored):
+        episodes, steps, _ = spec.budget(task)
+        run = episodes * steps
+        sizes = []
+        for regime in regimes:
+            held = [
+                c.run.config
+                for c in scored.cells
+                if (c.task, c.regime, c.memory) == (task, regime, BASELINE)
+            ]
+            capacity = held[0].capacity if held else None
+            sizes.append(f"{capacity:,} (1/{run / capacity:.3g})" if capacity else "")
+        lines.append(f"| {task} | {episodes} × {steps} | {run:,} | " + " | ".join(sizes) + " |")
     return lines
 
 
@@ -440,7 +482,7 @@ def task_table(scored: Scores, task: str) -> list[str]:
             if broke.any():
                 text += f" · {int(broke.sum())}/{len(broke)}"
             row.append(text)
-        lines.append(f"| {agent} | {regime} | " + " | ".join(row) + " |")
+        lines.append(f"| {agent} | {scored.regime(regime)} | " + " | ".join(row) + " |")
     return lines
 
 
@@ -465,7 +507,7 @@ def collapse_table(scored: Scores) -> list[str]:
                 continue
             broke = np.concatenate(held)
             row.append(f"{int(broke.sum())}/{len(broke)}")
-        lines.append(f"| {agent} | {regime} | " + " | ".join(row) + " |")
+        lines.append(f"| {agent} | {scored.regime(regime)} | " + " | ".join(row) + " |")
     return lines
 
 
@@ -536,11 +578,13 @@ def render_benchmark(out: str | os.PathLike) -> Path:
         f"# Which memory for my problem: benchmark at scale `{scale}`",
         "",
         f"{len(tasks)} tasks × {len(spec.agents)} agents × {len(spec.regimes)} regimes; "
-        f"{len(scored.cells)} cells of {spec.trials} trials × {spec.episodes} episodes of "
-        f"{spec.steps} steps ({spec.updates_per_episode} updates per episode), memories of "
-        f"{spec.capacity} experiences (FULL: all {spec.episodes * spec.steps}), seed {seed}. "
-        f"Training took {total / 60:.1f} min of job time. Numerics: "
+        f"{len(scored.cells)} cells of {spec.trials} trials; seed {seed}. Learners: "
+        f"{spec.learner}, {LEARNERS[spec.learner]}"
+        + (f", {spec.updates_per_episode} updates per episode" if spec.updates_per_episode else "")
+        + f". Training took {total / 60:.1f} min of job time. Numerics: "
         f"{'; '.join(scored.numerics)} (docs/protocol.md).",
+        "",
+        *budget_table(scored, spec),
         "",
         "How to read it: docs/guide.md. Normalized score 0 = a uniformly random policy, 1 = the "
         "reference (below); final = the mean of a trial's last 10% of evaluations. Intervals "
@@ -595,12 +639,15 @@ def render_benchmark(out: str | os.PathLike) -> Path:
     ]
     for task in tasks:
         zero, one = scored.zero[task], scored.one[task]
+        config = next(c.run.config for c in scored.cells if c.task == task)
+        unit, factor = score_unit(config.params, config.steps)
         lines += [
             f"### {task}",
             "",
-            f"0 = random policy (task {zero['task']:.4g}, generalization "
-            f"{zero['generalization']:.4g}); 1 = {scored.one_source[task]} (task "
-            f"{one['task']:.4g}, generalization {one['generalization']:.4g}), reward per step.",
+            f"0 = random policy (task {zero['task'] * factor:.4g}, generalization "
+            f"{zero['generalization'] * factor:.4g}); 1 = {scored.one_source[task]} (task "
+            f"{one['task'] * factor:.4g}, generalization {one['generalization'] * factor:.4g}), "
+            f"{unit}.",
             "",
             *task_table(scored, task),
             "",
