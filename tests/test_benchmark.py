@@ -357,9 +357,7 @@ def test_a_tuned_cell_starts_from_its_pairs_tuned_entry_with_the_tasks_budget():
     config = td3.run.config
     assert (config.td3.gamma, config.td3.learning_starts) == (0.98, 10_000)  # the zoo's
     assert (config.episodes, config.steps) == (100, 200)
-    car = next(
-        c for c in found if (c.task, c.agent) == ("gymnax/MountainCarContinuous-v0", "sac")
-    )
+    car = next(c for c in found if (c.task, c.agent) == ("gymnax/MountainCarContinuous-v0", "sac"))
     assert (car.run.config.episodes, car.run.config.steps) == (50, 1000)
     assert car.run.config.sac.use_sde
 
