@@ -279,8 +279,9 @@ TUNED_SCALES: dict[str, BenchmarkScale] = {
         learner="tuned",
         capacity_fraction=0.25,
     ),
+    # about 3.3 h on 2 cores with --workers 2 (docs/benchmark.md: the cost per cell, the cut)
     "quick": BenchmarkScale(
-        tasks=("gymnax/Pendulum-v1", "gymnax/MountainCarContinuous-v0", "magman"),
+        tasks=("gymnax/Pendulum-v1", "magman", "gymnax/MountainCarContinuous-v0"),
         agents=("td3", "sac"),
         memories=("fifo", "dual-b0.25", "full"),
         regimes=("decay", "small-memory"),
@@ -295,6 +296,7 @@ TUNED_SCALES: dict[str, BenchmarkScale] = {
         learner="tuned",
         capacity_fraction=0.1,
         budgets=(("gymnax/MountainCarContinuous-v0", 50, 1000, 5),),
+        left_out=(("gymnax/MountainCarContinuous-v0", "td3"),),
     ),
     "full": BenchmarkScale(
         tasks=TASKS,
