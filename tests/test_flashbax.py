@@ -12,6 +12,7 @@ import pytest
 fbx = pytest.importorskip("flashbax", reason="the flashbax extra is not installed")
 
 from retain.integrations.flashbax import (  # noqa: E402
+    kernel_health,
     make_dual_buffer,
     make_retention_buffer,
     set_beta,
@@ -109,6 +110,25 @@ def test_kde_keeps_the_early_states_that_fifo_forgets():
                 state = add(state, batch)
             kept[name] = np.asarray(state.memories[0].items["obs"][:, 0])
     assert kept["fifo"].min() > 0.5 and kept["kde"].min() < -0.5, kept
+
+
+def test_kernel_health_of_the_dual_buffers_kde_memory_is_eq7s_on_its_items():
+    from retain.memory.diagnostics import kernel_health as health_of
+
+    buffer = make_dual_buffer(KDE3, 30, 8, 40, add_batches=True)
+    with jax.enable_x64(True):
+        state = buffer.init(EXAMPLE)
+        for batch in _batches(8, 16, drift=0.05):
+            state = jax.jit(buffer.add)(state, batch)
+    items = state.memories[1].items
+    x = np.concatenate([np.asarray(items["obs"]), np.asarray(items["action"])], axis=1)
+    squared = ((x[:, None] - x[None]) ** 2).sum(-1)
+    want = health_of(np.exp(-0.5 * KDE3.C * squared).mean(axis=1))
+    got = kernel_health(state, KDE3)
+    assert got.neighbours == pytest.approx(want.neighbours, rel=1e-5)
+    assert got.isolated == want.isolated
+    with pytest.raises(ValueError, match="keeps densities"):
+        kernel_health(state, FIFO(), memory=0)
 
 
 def test_the_dual_buffers_beta_is_traced_one_program_for_every_beta():

@@ -88,6 +88,8 @@ def test_kde_keeps_the_early_states_that_round_robin_forgets():
             rb.extend(items(16, 16 * i, drift=0.003))
         kept[name] = rb.storage[:64]["observation"][:, 0].numpy()
     assert kept["fifo"].min() > 0.5 and kept["kde"].min() < -0.5, kept
+    health = rb._writer.memory.kernel_health  # the writer's memory's diagnostic
+    assert 0.0 <= health.isolated <= 1.0 and health.neighbours > 0.0
 
 
 def test_the_writer_state_survives_dumps_loads_and_state_dict(tmp_path):

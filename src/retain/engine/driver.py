@@ -47,6 +47,7 @@ from retain.engine.training import (
     updates_write_memories,
 )
 from retain.envs.task import score_unit
+from retain.memory.diagnostics import kernel_health
 
 __all__ = [
     "clear_compiled",
@@ -384,6 +385,7 @@ def _run_lanes(
         parts: list[Metrics] = []
         observers = observer_names(config)
         passive: list[list[np.ndarray]] = [[] for _ in observers]
+        kernels: list[dict[str, np.ndarray]] = []
         for batch_keys, batch_knobs in batches:
             trial = init(batch_keys, batch_knobs)
             task0, general0, saturation0 = ev(trial)
@@ -407,6 +409,7 @@ def _run_lanes(
                 sizes = np.atleast_1d(np.asarray(mem.size))
                 states = states.reshape(-1, *states.shape[-2:])[:, : int(sizes.min())]
                 passive[i].append(states)
+            kernels.append(kernel_health_of(config, trial, vmapped))
             stack = lambda xs: np.atleast_2d(np.stack([np.asarray(x) for x in xs], axis=-1))  # noqa: E731
             parts.append(
                 Metrics(
@@ -421,6 +424,7 @@ def _run_lanes(
         bar.close()
     merged = Metrics(*(np.concatenate(fields, axis=0) for fields in zip(*parts, strict=True)))
     held = {name: np.concatenate(p, axis=0) for name, p in zip(observers, passive, strict=True)}
+    kernel = {name: np.concatenate([k[name] for k in kernels]) for name in kernels[0]}
     seconds = (time.perf_counter() - began) / len(configs)
     results = []
     for k, c in enumerate(configs):
@@ -435,6 +439,42 @@ def _run_lanes(
                 seconds=seconds,
                 first_trial=i0,
                 passive={name: states[rows] for name, states in held.items()},
+                kernel={name: health[rows] for name, health in kernel.items()},
             )
         )
     return results
+
+
+def kernel_health_of(
+    config: TrainConfig, trial: TrialState, vmapped: bool
+) -> dict[str, np.ndarray]:
+    """The :class:`~retain.memory.diagnostics.KernelHealth` of every memory of ``trial`` whose
+    retention keeps eq. 7's densities (KDE, RunningKDE), learning ones ("memory-1-kde": the
+    second memory of the layout) and passive ones ("passive-kde"), as (trials, 2) float64
+    arrays of (neighbours, isolated); NaN for a trial whose memory is empty. ``trial`` holds
+    a batch of trials if ``vmapped``, else one."""
+    layout = config.layout
+    memories = [
+        (f"memory-{i}-{spec.retention.name}", spec.retention, mem)
+        for i, (spec, mem) in enumerate(zip(layout.memories, trial.memories, strict=True))
+    ]
+    memories += [
+        (f"passive-{spec.retention.name}", spec.retention, mem)
+        for spec, mem in zip(layout.observers, trial.passive, strict=True)
+    ]
+    found = {}
+    with jax.enable_x64(True):
+        for name, retention, mem in memories:
+            densities = (jax.vmap(retention.densities) if vmapped else retention.densities)(mem)
+            if densities is None:  # a policy without densities
+                continue
+            values = np.atleast_2d(np.asarray(densities))
+            sizes = np.atleast_1d(np.asarray(mem.size))
+            found[name] = np.array(
+                [
+                    tuple(kernel_health(row[:size])) if size else (np.nan, np.nan)
+                    for row, size in zip(values, sizes, strict=True)
+                ],
+                np.float64,
+            ).reshape(-1, 2)
+    return found

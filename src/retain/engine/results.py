@@ -28,6 +28,7 @@ import numpy as np
 import retain
 from retain.engine.config import TrainConfig
 from retain.envs.task import evaluation_sets, score_unit
+from retain.memory.diagnostics import KernelHealth
 from retain.memory.policy import UnknownPolicyError
 from retain.numerics import fingerprint
 from retain.persist import check_record, remove_stale_staging, sha256, write_atomic_dir
@@ -93,6 +94,11 @@ class RunResult:
     numerics: dict[str, Any] | None = None
     """The numerics fingerprint recorded with a result read back (:mod:`retain.numerics`); None
     for results written before fingerprints were recorded, and for a result not yet written."""
+    kernel: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """At the end of training, each density-keeping memory's kernel health
+    (:func:`~retain.memory.diagnostics.kernel_health`) by name ("memory-1-kde": the layout's
+    second memory; "passive-kde"): (trials, 2) of (median neighbours' kernel mass, share of
+    isolated experiences). Empty in results written before it was recorded."""
 
     @property
     def eval_episodes(self) -> np.ndarray:
@@ -115,7 +121,16 @@ class RunResult:
             f"({on_general}); {unit}, mean ± sd over {self.task.shape[0]} trials, last {last} "
             f"evaluation{'s' if last > 1 else ''}; "
             f"{self.task.shape[0]} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
+            + "".join(
+                f"; kernel of {name}: {self.kernel_health(name).describe()}" for name in self.kernel
+            )
         )
+
+    def kernel_health(self, name: str) -> KernelHealth:
+        """Memory ``name``'s kernel health over the trials (:attr:`kernel`): the median of the
+        trials' neighbours' mass and the mean of their isolated shares."""
+        held = self.kernel[name]
+        return KernelHealth(float(np.nanmedian(held[:, 0])), float(np.nanmean(held[:, 1])))
 
 
 #: Column names of the tidy table (:func:`tidy_columns`).
@@ -185,6 +200,7 @@ def estimate_result_bytes(config: TrainConfig, trials: int | None = None) -> int
     per_trial_values = 3 * evaluations + config.episodes  # task, generalization, saturation
     passive = 3 * config.capacity * config.params.state_box.dim if config.passive else 0
     npz = 4 * trials * (per_trial_values + evaluations + passive)  # + eval_episodes, float32
+    npz += 16 * trials * (len(config.layout.memories) + len(config.layout.observers))  # kernel
     return RESULT_OVERHEAD_BYTES + npz + CSV_ROW_BYTES * trials * per_trial_values
 
 
@@ -199,6 +215,7 @@ def write_result(result: RunResult, out: str | os.PathLike) -> Path:
         eval_episodes=result.eval_episodes,
         **({} if result.saturation is None else {"saturation": result.saturation}),
         **{f"passive_{name}": states for name, states in result.passive.items()},
+        **{f"kernel_{name}": health for name, health in result.kernel.items()},
     )
     files = {
         "config.json": json.dumps(result.config.to_dict(), indent=2).encode(),
@@ -262,6 +279,9 @@ def read_result(path: str | os.PathLike) -> RunResult:
         raise ValueError(f"{path} is damaged: its metrics do not match its config")
     if "saturation" in arrays and arrays["saturation"].shape != arrays["task"].shape:
         raise ValueError(f"{path} is damaged: its saturation does not match its metrics")
+    kernel = {k[len("kernel_") :]: v for k, v in arrays.items() if k.startswith("kernel_")}
+    if any(v.shape != (arrays["task"].shape[0], 2) for v in kernel.values()):
+        raise ValueError(f"{path} is damaged: its kernel health does not match its metrics")
     return RunResult(
         config=config,
         task=arrays["task"],
@@ -272,4 +292,5 @@ def read_result(path: str | os.PathLike) -> RunResult:
         passive={k[len("passive_") :]: v for k, v in arrays.items() if k.startswith("passive_")},
         saturation=arrays.get("saturation"),
         numerics=manifest.get("numerics"),
+        kernel=kernel,
     )

@@ -181,12 +181,18 @@ def collect(r: Run, out: str | os.PathLike) -> RunResult:
         if parts and all(p.saturation is not None for p in parts)
         else None
     )
+    kernel = {
+        name: np.concatenate([p.kernel[name] for p in parts], axis=0)
+        for name in (parts[0].kernel if parts else {})
+        if all(name in p.kernel for p in parts)
+    }
     prints = [p.numerics for p in parts]
     return RunResult(
         config=r.config,
         seconds=sum(p.seconds for p in parts),
         passive=passive,
         saturation=saturation,
+        kernel=kernel,
         # the fingerprint that made every part; None if one lacks it or they differ
         numerics=prints[0] if prints and all(n == prints[0] for n in prints) else None,
         **merged,

@@ -25,10 +25,12 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from retain._checks import require_int, require_number
-from retain.memory import core
+from retain.memory import core, diagnostics
 from retain.memory import items as item_memory
+from retain.memory.diagnostics import KernelHealth
 from retain.memory.items import ItemMemory, View, transition_view
 from retain.memory.policy import RetentionPolicy
 from retain.memory.retention import FIFO
@@ -47,6 +49,7 @@ Array = jax.Array
 __all__ = [
     "RetentionBufferSample",
     "RetentionBufferState",
+    "kernel_health",
     "make_dual_buffer",
     "make_retention_buffer",
     "set_beta",
@@ -231,3 +234,21 @@ def update_td_errors(
     )
     mems = tuple(m._replace(index=i) for m, i in zip(state.memories, indexes, strict=True))
     return state._replace(memories=mems)
+
+
+def kernel_health(
+    state: RetentionBufferState, retention: RetentionPolicy, memory: int = -1
+) -> KernelHealth:
+    """Whether memory ``memory`` (default the last: a dual buffer's KDE memory) still tells its
+    items apart: :func:`retain.memory.diagnostics.kernel_health` of ``retention``'s densities
+    (the policy the buffer was made with: KDE or RunningKDE). Host-side, one buffer (not a
+    vmapped batch of them); ValueError for a policy without densities or an empty memory."""
+    index = state.memories[memory].index
+    with jax.enable_x64(True):
+        densities = retention.densities(index)
+    if densities is None:
+        raise ValueError(f"kernel_health needs a policy that keeps densities, not {retention!r}")
+    size = int(index.size)
+    if size == 0:
+        raise ValueError("kernel_health needs a memory that holds an item")
+    return diagnostics.kernel_health(np.asarray(densities)[:size])

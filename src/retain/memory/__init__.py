@@ -7,7 +7,7 @@ it); a set of memories is a :class:`MemoryLayout` of :class:`MemorySpec`.
 """
 
 from retain.memory import core, diagnostics
-from retain.memory.diagnostics import coverage, density_map
+from retain.memory.diagnostics import KernelHealth, coverage, density_map, kernel_health
 from retain.memory.hypothetical import Hypothetical
 from retain.memory.layout import Knobs, MemoryLayout, MemorySpec
 from retain.memory.mixture import MixtureMemory
@@ -45,6 +45,7 @@ __all__ = [
     "Expl",
     "Full",
     "Hypothetical",
+    "KernelHealth",
     "Knobs",
     "Linear",
     "MemoryLayout",
@@ -66,6 +67,7 @@ __all__ = [
     "coverage",
     "density_map",
     "diagnostics",
+    "kernel_health",
     "register_retention",
     "register_sampling",
     "registered_retention",

@@ -1,8 +1,10 @@
-"""What a memory holds: grid coverage and a kernel density estimate of its contents (Fig. 4)."""
+"""What a memory holds: grid coverage and a kernel density estimate of its contents (Fig. 4),
+and whether a KDE memory's kernel still tells its experiences apart (:func:`kernel_health`)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -81,3 +83,63 @@ def density_map(
     xs = low[0] + (grid + 1.0) / 2.0 * (high[0] - low[0])
     ys = low[1] + (grid + 1.0) / 2.0 * (high[1] - low[1])
     return xs, ys, density.reshape(resolution, resolution)
+
+
+#: Neighbours' kernel mass below which a stored experience counts as isolated: its density is
+#: its own self-term (1) to within 1%, so eq. 7 cannot tell it from any other isolated one.
+ISOLATED_MASS = 0.01
+#: Median neighbours' mass below which a kernel has degenerated: most densities are near-ties
+#: of their self-term, and "overwrite the densest" is an arbitrary choice among them.
+DEGENERATE_MASS = 0.1
+
+
+class KernelHealth(NamedTuple):
+    """How much a KDE memory's kernel sees of each stored experience's neighbours.
+
+    Attributes:
+        neighbours: the median, over the stored experiences, of the kernel mass each gets from
+            all the others, Σ_{j≠i} k(x_i, x_j) (its density without its self-term of 1).
+        isolated: the share of stored experiences whose neighbours' mass is below
+            :data:`ISOLATED_MASS`.
+    """
+
+    neighbours: float
+    isolated: float
+
+    @property
+    def degenerate(self) -> bool:
+        """Whether the median neighbours' mass is below :data:`DEGENERATE_MASS`."""
+        return self.neighbours < DEGENERATE_MASS
+
+    def describe(self) -> str:
+        """One phrase for summaries, with a hint when the kernel has degenerated."""
+        text = (
+            f"median neighbours' kernel mass {self.neighbours:.3g}, "
+            f"{self.isolated:.0%} of experiences isolated"
+        )
+        if self.degenerate:
+            text += (
+                " (degenerate: densities are near-ties; a wider kernel, a smaller C, "
+                "separates them)"
+            )
+        return text
+
+
+def kernel_health(densities: np.ndarray) -> KernelHealth:
+    """The :class:`KernelHealth` of a memory from eq. 7's densities of its n stored
+    experiences, d_i = (1/n) Σ_j k(x_i, x_j) with k(x, x) = 1 (KDE's and RunningKDE's
+    ``densities``; :meth:`retain.memory.ReplayMemory.densities`).
+
+    Args:
+        densities: shape (n,), the filled slots only; n ≥ 1.
+    Returns:
+        neighbours' mass n d_i - 1: its median, and the share below :data:`ISOLATED_MASS`.
+    """
+    values = np.asarray(densities, np.float64)
+    if values.ndim != 1 or values.size == 0 or not np.all(np.isfinite(values)):
+        raise ValueError(
+            f"kernel_health needs the finite densities of a non-empty memory, shape (n,); got "
+            f"shape {values.shape}"
+        )
+    mass = np.maximum(values.size * values - 1.0, 0.0)  # rounding can leave -1e-16
+    return KernelHealth(float(np.median(mass)), float(np.mean(mass < ISOLATED_MASS)))

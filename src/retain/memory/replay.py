@@ -26,6 +26,7 @@ import numpy as np
 
 from retain._checks import require_flags, require_int, require_real_array
 from retain.memory import core, memory_file
+from retain.memory.diagnostics import KernelHealth, kernel_health
 from retain.memory.policy import (
     RetentionPolicy,
     SamplingPolicy,
@@ -295,6 +296,15 @@ class ReplayMemory:
                 f"RunningKDE), not {self._retention!r}"
             )
         return self._filled(values)
+
+    @property
+    def kernel_health(self) -> KernelHealth:
+        """Whether this memory's kernel still tells its experiences apart
+        (:func:`~retain.memory.diagnostics.kernel_health` of :attr:`densities`); ValueError for
+        a retention policy without densities or an empty memory."""
+        if len(self) == 0:
+            raise ValueError("kernel_health needs a memory that holds an experience")
+        return kernel_health(self.densities)
 
     # -- writing -------------------------------------------------------------------------
     def add(
