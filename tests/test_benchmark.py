@@ -449,3 +449,16 @@ def test_a_registered_agent_is_a_benchmark_agent_with_either_learner():
         found = bench.cells(spec)
         assert found and {c.run.config.agent for c in found} == {"test-bench-ddpg"}
         assert all(".test-bench-ddpg." in c.run.name for c in found)
+
+
+def test_estimate_states_every_count_lists_the_cells_and_sizes_the_output(tmp_path, capsys):
+    out = tmp_path / "est"
+    args = ["benchmark", "--scale", "quick", "--tasks", "magman", "pendulum", "--estimate"]
+    cli.main([*args, "--out", str(out)])
+    lines = capsys.readouterr().out.splitlines()
+    assert "108 cells (2 tasks x 3 agents x 3 regimes x 8 memories (2 in small-memory)" in lines[0]
+    assert f"results in {out}, at most " in lines[0] and "with 1 worker(s)" in lines[0]
+    assert len(lines) == 1 + 6  # one line per task and agent
+    assert lines[1].startswith("  magman · ddpg, 300 x 200 steps: decay (C 2,000): fifo ")
+    assert "small-memory (C 500): fifo dual-b0.25" in lines[1]
+    assert not out.exists()

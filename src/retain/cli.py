@@ -519,7 +519,8 @@ class BenchmarkCommand:
     """local only: jobs run at once, each in its own process pinned to its own cores; auto =
     one per core."""
     estimate: bool = False
-    """Print the cells and the estimated time, and stop."""
+    """Print the cells (one line per task and agent), the estimated time and disk space, and
+    stop."""
     imports: Imports = ()
     """Modules that register your own tasks or policies, imported first."""
     progress: bool = True
@@ -546,8 +547,9 @@ def benchmark(command: BenchmarkCommand) -> None:
         capacity_fraction=command.capacity_fraction,
     )
     workers = resolve_workers(command.workers) if command.backend == "local" else 1
-    print(f"benchmark {command.scale}: {bench.cost_line(spec, workers)}", flush=True)
+    print(f"benchmark {command.scale}: {bench.cost_line(spec, workers, command.out)}", flush=True)
     if command.estimate:
+        print("\n".join(bench.cell_lines(spec)))
         return
     done = bench.execute_benchmark(
         spec,

@@ -35,6 +35,7 @@ from retain._checks import require_int
 from retain.agents.registry import agent_names
 from retain.engine.config import TrainConfig, paper_learner
 from retain.engine.exploration import ExplorationConfig
+from retain.engine.results import estimate_result_bytes
 from retain.engine.tuned import tuned_config
 from retain.envs.registry import task_names
 from retain.envs.task import has_model
@@ -669,16 +670,49 @@ def _one_per_task(jobs: list[Job]) -> list[Job]:
     return list(seen.values())
 
 
-def cost_line(spec: BenchmarkScale, workers: int) -> str:
-    """One line: the cells, jobs and programs of ``spec`` and its estimated wall time here."""
+def result_bytes(spec: BenchmarkScale) -> int:
+    """An upper bound of the disk space the results of every job of ``spec`` take."""
+    return sum(
+        estimate_result_bytes(job.run.config, job.last - job.first)
+        for job in jobs_of(cells(spec), spec)
+    )
+
+
+def cost_line(spec: BenchmarkScale, workers: int, out: str | os.PathLike | None = None) -> str:
+    """One line: the cells of ``spec`` with every count, its jobs and programs, its estimated
+    wall time here with ``workers``, and (with ``out``) where the results go and their size."""
     seconds, programs = estimate_seconds(spec, workers)
     found = cells(spec)
     hours = seconds / 3600
     when = f"{hours:.1f} h" if hours >= 1 else f"{math.ceil(seconds / 60)} min"
-    return (
-        f"{len(found)} cells ({len(spec.tasks)} tasks x {len(spec.agents)} agents x regimes x "
-        f"memories, {spec.learner} learners), {len(jobs_of(found, spec))} jobs, {programs} "
-        "programs to compile; "
-        f"estimated {when} with {workers} worker(s) on a 2-core AVX2 machine like the one "
-        "that measured the cost model (docs/benchmark.md)"
+    small = (
+        f" ({len(spec.small_memories)} in small-memory)"
+        if "small-memory" in spec.regimes and spec.small_memories != spec.memories
+        else ""
     )
+    left = f", {len(spec.left_out)} task-agent pair(s) left out" if spec.left_out else ""
+    where = ""
+    if out is not None:
+        where = f"; results in {out}, at most {result_bytes(spec) / 2**20:.0f} MiB"
+    return (
+        f"{len(found)} cells ({len(spec.tasks)} tasks x {len(spec.agents)} agents x "
+        f"{len(spec.regimes)} regimes x {len(spec.memories)} memories{small}{left}, "
+        f"{spec.learner} learners), {len(jobs_of(found, spec))} jobs, {programs} programs to "
+        f"compile; estimated {when} with {workers} worker(s) on a 2-core AVX2 machine like the "
+        f"one that measured the cost model (docs/benchmark.md){where}"
+    )
+
+
+def cell_lines(spec: BenchmarkScale) -> list[str]:
+    """One line per (task, agent) of ``spec``: its run, and per regime C and the memories."""
+    found = cells(spec)
+    lines = []
+    for task, agent in dict.fromkeys((c.task, c.agent) for c in found):
+        episodes, steps, _ = spec.budget(task)
+        parts = []
+        for regime in spec.regimes:
+            held = [c for c in found if (c.task, c.agent, c.regime) == (task, agent, regime)]
+            fifo = next(c.run.config.capacity for c in held if c.memory == BASELINE)
+            parts.append(f"{regime} (C {fifo:,}): {' '.join(c.memory for c in held)}")
+        lines.append(f"  {task} · {agent}, {episodes} x {steps} steps: " + "; ".join(parts))
+    return lines
