@@ -332,7 +332,7 @@ def test_tuned_cells_take_each_agents_settings_and_size_memories_by_the_run():
         episodes, steps, eval_every = spec.budget(cell.task)
         assert (config.episodes, config.steps, config.eval_every) == (episodes, steps, eval_every)
         run = episodes * steps
-        share = 0.1 if cell.regime == "decay" else 0.025
+        share = 0.025 if cell.regime == "small-memory" else 0.1
         held = config.capacity + (config.uniform_capacity if config.memory == "dual" else 0)
         assert held == (run if cell.memory == "full" else round(share * run)), cell.run.name
         # no tuned entry for these pairs: the agent's own defaults (SB3's), not the paper's
@@ -341,7 +341,8 @@ def test_tuned_cells_take_each_agents_settings_and_size_memories_by_the_run():
         assert settings.batch_size == 256 and config.updates_per_episode == steps
         # the regime's schedule over the agent's own noise: TD3's Gaussian σ = 0.1
         noise = config.exploration
-        assert (noise.schedule, noise.stop_episode) == ("linear", round(0.6 * episodes))
+        stop = None if cell.regime == "persistent" else round(0.6 * episodes)
+        assert (noise.schedule, noise.stop_episode) == ("linear", stop)
         if cell.agent == "td3":
             assert (noise.process, noise.sigma) == ("gaussian", 0.1)
     assert bench.memory_shares(spec, "decay") == "1/10"
@@ -462,3 +463,15 @@ def test_estimate_states_every_count_lists_the_cells_and_sizes_the_output(tmp_pa
     assert lines[1].startswith("  magman · ddpg, 300 x 200 steps: decay (C 2,000): fifo ")
     assert "small-memory (C 500): fifo dual-b0.25" in lines[1]
     assert not out.exists()
+
+
+def test_a_regime_may_run_fewer_memories_and_choosing_memories_keeps_that():
+    spec = bench.choose("quick", learner="tuned", tasks=("magman",), agents=("sac",))
+    by_regime = {r: [c.memory for c in bench.cells(spec) if c.regime == r] for r in spec.regimes}
+    assert by_regime == {
+        "decay": ["fifo", "dual-b0.25", "full"],
+        "persistent": ["fifo"],
+        "small-memory": ["fifo", "dual-b0.25"],
+    }
+    fewer = bench.choose("quick", learner="tuned", tasks=("magman",), memories=("full",))
+    assert (fewer.persistent_memories, fewer.small_memories) == (("fifo",), ("fifo",))

@@ -157,6 +157,8 @@ class BenchmarkScale:
     from the learners' curves on that task); the others run the scale's."""
     left_out: tuple[tuple[str, str], ...] = ()
     """(task, agent) pairs the scale does not run (docs/benchmark.md says why)."""
+    persistent_memories: tuple[str, ...] | None = None
+    """The memories run in the persistent regime (a subset of ``memories``; None: all)."""
 
     def __post_init__(self) -> None:
         if self.learner not in LEARNERS:
@@ -176,6 +178,14 @@ class BenchmarkScale:
                 raise ValueError(
                     f"{task}: episodes ({episodes}) must be a multiple of eval_every ({eval_every})"
                 )
+
+    def regime_memories(self, regime: str) -> tuple[str, ...]:
+        """The memories run in ``regime``."""
+        if regime == "small-memory":
+            return self.small_memories
+        if regime == "persistent" and self.persistent_memories is not None:
+            return self.persistent_memories
+        return self.memories
 
     def budget(self, task: str) -> tuple[int, int, int]:
         """(episodes, steps per episode, eval_every) of ``task``'s runs."""
@@ -280,12 +290,12 @@ TUNED_SCALES: dict[str, BenchmarkScale] = {
         learner="tuned",
         capacity_fraction=0.25,
     ),
-    # about 3.3 h on 2 cores with --workers 2 (docs/benchmark.md: the cost per cell, the cut)
+    # about 4 h on 2 cores with --workers 2 (docs/benchmark.md: the cost per cell, the cut)
     "quick": BenchmarkScale(
         tasks=("gymnax/Pendulum-v1", "magman", "gymnax/MountainCarContinuous-v0"),
         agents=("td3", "sac"),
         memories=("fifo", "dual-b0.25", "full"),
-        regimes=("decay", "small-memory"),
+        regimes=("decay", "persistent", "small-memory"),
         small_memories=("fifo", "dual-b0.25"),
         trials=5,
         episodes=100,
@@ -298,6 +308,7 @@ TUNED_SCALES: dict[str, BenchmarkScale] = {
         capacity_fraction=0.1,
         budgets=(("gymnax/MountainCarContinuous-v0", 50, 1000, 5),),
         left_out=(("gymnax/MountainCarContinuous-v0", "td3"),),
+        persistent_memories=("fifo",),  # the learners' check: FIFO's score under persistent ε
     ),
     "full": BenchmarkScale(
         tasks=TASKS,
@@ -417,6 +428,10 @@ def choose(
         changes["small_memories"] = tuple(
             m for m in spec.small_memories if m in changes["memories"]
         ) or (BASELINE,)
+        if spec.persistent_memories is not None:
+            changes["persistent_memories"] = tuple(
+                m for m in spec.persistent_memories if m in changes["memories"]
+            ) or (BASELINE,)
     if trials is not None:
         require_int("trials", trials, 1)
         changes["trials"] = trials
@@ -487,7 +502,7 @@ def _task_cells(spec: BenchmarkScale, task: str, seed: int) -> list[Cell]:
         for regime in spec.regimes:
             base = base_config(spec, task, agent, regime, seed)
             capacity = max(2, round(spec.memory_capacity(task) * REGIMES[regime][1]))
-            memories = spec.small_memories if regime == "small-memory" else spec.memories
+            memories = spec.regime_memories(regime)
             for memory in memories:
                 label, overrides = MEMORIES[memory]
                 name = f"{slug(task)}.{agent}.{regime}/{memory}"
@@ -685,11 +700,12 @@ def cost_line(spec: BenchmarkScale, workers: int, out: str | os.PathLike | None 
     found = cells(spec)
     hours = seconds / 3600
     when = f"{hours:.1f} h" if hours >= 1 else f"{math.ceil(seconds / 60)} min"
-    small = (
-        f" ({len(spec.small_memories)} in small-memory)"
-        if "small-memory" in spec.regimes and spec.small_memories != spec.memories
-        else ""
-    )
+    fewer = [
+        f"{len(spec.regime_memories(r))} in {r}"
+        for r in spec.regimes
+        if spec.regime_memories(r) != spec.memories
+    ]
+    small = f" ({', '.join(fewer)})" if fewer else ""
     left = f", {len(spec.left_out)} task-agent pair(s) left out" if spec.left_out else ""
     where = ""
     if out is not None:
