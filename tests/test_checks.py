@@ -228,3 +228,30 @@ def test_a_choice_laid_over_a_base_resets_what_the_base_set_for_the_old_choice()
         )
     with pytest.raises(ValueError, match=r"method y: .*would ignore beta"):
         apply_overrides(base, {"memory": "fifo", "beta": 0.3}, "method y")
+
+
+def test_an_unknown_name_gets_the_closest_known_one():
+    from retain.engine import TrainConfig
+
+    for field, value, hint in (
+        ("memory", "dula", "'dual'"),
+        ("task", "Pendulum-v1", "'gymnax/Pendulum-v1'"),
+        ("agent", "td4", "'td3'"),
+        ("sampling", "prioritised", "'prioritized'"),
+    ):
+        with pytest.raises(ValueError, match=rf"{value!r} \(did you mean {hint}\?\); choose"):
+            TrainConfig(**{field: value})
+    with pytest.raises(ValueError, match=r"unknown task 'cartpole'; choose"):  # nothing close
+        TrainConfig(task="cartpole")
+    with pytest.raises(ValueError, match=r"set eval_every \(--eval-every\) to a divisor of 4"):
+        TrainConfig(episodes=4)
+
+
+def test_a_saved_policy_of_a_scripts_own_is_told_to_move_to_a_module():
+    from retain.memory.policy import UnknownPolicyError
+
+    script = UnknownPolicyError("retention", "mine", "__main__", ["fifo"])
+    assert "move the class into a module of its own" in str(script)
+    assert "--import __main__" not in str(script)
+    module = UnknownPolicyError("retention", "mine", "my_lab", ["fifo"])
+    assert "pass `--import my_lab`" in str(module)

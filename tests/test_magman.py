@@ -282,9 +282,11 @@ def test_render_rgb_array():
 def test_bounds_of_action_space_are_accepted():
     env = MagmanEnv()
     env.reset()
-    env.step(env.action_space.high)
-    env.step(env.action_space.low)
-    env.step([0.6, 0.0, 0.3])  # python floats, exactly the limit
+    for action in (env.action_space.high, env.action_space.low, [0.6, 0.0, 0.3]):
+        # the box's own limits, then python floats exactly at the limit: a normal step each
+        obs, reward, terminated, truncated, _ = env.step(action)
+        assert env.observation_space.contains(obs), action
+        assert np.isfinite(reward) and not terminated and not truncated, action
 
 
 # -------------------------------------------------------------------------------- bad input

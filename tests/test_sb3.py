@@ -207,6 +207,9 @@ def test_bad_options_get_clear_errors():
         DualReplayBuffer(10, OBS, ACT, device="cpu", beta=1.5)
     with pytest.raises(ValueError, match="kde_size"):
         DualReplayBuffer(10, OBS, ACT, device="cpu", kde_size=0)
+    for cls in (KDEReplayBuffer, DualReplayBuffer):
+        with pytest.raises(ValueError, match="seed"):
+            cls(10, OBS, ACT, device="cpu", seed=-1)
     with pytest.raises(ValueError, match="TD errors"):
         KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.TDE())
     with pytest.raises(ValueError, match="TD errors"):

@@ -3,11 +3,23 @@
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+
+
+def did_you_mean(value: Any, names: Any) -> str:
+    """ "; did you mean 'x'?" for the name of ``names`` closest to ``value`` (a name that ends
+    with it, as gymnax/Pendulum-v1 for Pendulum-v1, first), or "" if none is close."""
+    if not isinstance(value, str):
+        return ""
+    names = [str(n) for n in names]
+    ends = [n for n in names if n.lower().endswith("/" + value.lower())]
+    close = ends or difflib.get_close_matches(value, names, n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def require_int(name: str, value: Any, least: int, most: int | None = None) -> int:

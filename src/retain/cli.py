@@ -210,8 +210,8 @@ def _train_command_class() -> type:
     command = dataclasses.make_dataclass("TrainCommand", fields, frozen=True)
     command.__module__ = __name__
     command.__doc__ = (
-        "Train an agent (DDPG, TD3, SAC) on a control task (the magnetic manipulator or the "
-        "pendulum): all trials of one configuration, vmapped."
+        "Train an agent (DDPG, TD3, SAC, or yours) on a task (the magnetic manipulator, the "
+        "pendulum swing-up, gymnax, Brax, or yours): all trials of one configuration, vmapped."
     )
     return command
 

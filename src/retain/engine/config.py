@@ -11,6 +11,7 @@ from collections.abc import Callable
 from typing import Any, Literal
 
 from retain._checks import (
+    did_you_mean,
     refuse_ignored,
     require_bool,
     require_int,
@@ -246,8 +247,8 @@ class TrainConfig:
         ):
             if not isinstance(value, str) or value not in names:
                 raise ValueError(
-                    f"unknown {kind} {value!r}; choose one of {names} (or --import the module "
-                    "that registers a policy of that name)"
+                    f"unknown {kind} {value!r}{did_you_mean(value, names)}; choose one of "
+                    f"{names} (or --import the module that registers a policy of that name)"
                 )
         for name in ("capacity", "uniform_capacity"):
             require_int(name, getattr(self, name), 1, MAX_CAPACITY)
@@ -258,7 +259,10 @@ class TrainConfig:
         require_int("seed", self.seed, 0)
         require_int("n_coils", self.n_coils, 1, 4)
         if not isinstance(self.task, str) or self.task not in task_names():
-            raise ValueError(f"unknown task {self.task!r}; choose one of {list(task_names())}")
+            raise ValueError(
+                f"unknown task {self.task!r}{did_you_mean(self.task, task_names())}; choose one "
+                f"of {list(task_names())}"
+            )
         if self.task_params is not None:
             self._check_task_params()
         if self.task not in MODEL_TASKS and self.substeps != 2:
@@ -279,7 +283,8 @@ class TrainConfig:
                 )
         if self.episodes % self.eval_every:
             raise ValueError(
-                f"episodes ({self.episodes}) must be a multiple of eval_every ({self.eval_every})"
+                f"episodes ({self.episodes}) must be a multiple of eval_every ({self.eval_every}); "
+                f"set eval_every (--eval-every) to a divisor of {self.episodes}"
             )
         for name in ("beta", "alpha"):
             require_number(name, getattr(self, name), 0.0, 1.0)
@@ -321,7 +326,10 @@ class TrainConfig:
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}")
         if not isinstance(self.agent, str) or self.agent not in agent_names():
-            raise ValueError(f"unknown agent {self.agent!r}; choose one of {list(agent_names())}")
+            raise ValueError(
+                f"unknown agent {self.agent!r}{did_you_mean(self.agent, agent_names())}; choose "
+                f"one of {list(agent_names())}"
+            )
         settings = self.learner_settings
         for name in AGENT_GROUPS:
             group = getattr(self, name)

@@ -368,7 +368,7 @@ def _run_lanes(
         bar = tqdm(
             total=config.episodes * len(keys),
             desc=f"train {names} ({len(keys)} trials)",
-            unit="ep",
+            unit="trial-ep",
             disable=not progress,
             unit_scale=True,
         )

@@ -293,7 +293,12 @@ class UnknownPolicyError(ValueError):
     ):
         self.policy_kind, self.name, self.module, self.known = policy_kind, name, module, known
         where = f" (registered by module `{module}`)" if module else ""
-        if module:
+        if module == "__main__":  # a script's own policy: no other process can import it
+            how = (
+                "it was defined in a script, which no other process can import: move the class "
+                "into a module of its own and register it there, then `--import` that module"
+            )
+        elif module:
             how = f"pass `--import {module}` or install the package that declares it"
             how += f" ({ENTRY_POINTS} entry point); in Python, `import {module}` first"
         else:

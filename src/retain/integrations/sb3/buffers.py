@@ -388,7 +388,7 @@ class KDEReplayBuffer(ReplayBuffer):
         require_int("buffer_size", buffer_size, 1)
         if retention is None:
             retention = kde_retention(observation_space, action_space, low, high, C)
-        seed = _default_seed(action_space) if seed is None else seed
+        seed = _default_seed(action_space) if seed is None else require_int("seed", seed, 0)
         # SB3's arrays live beside the retain memory (in ``part``), kept in step with its slots.
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs)
         self.optimize_memory_usage = False
