@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 from typing import ClassVar
 
 import jax
@@ -172,6 +174,8 @@ def test_a_python_branch_on_a_traced_value_gets_the_policy_named_and_the_way_out
 
 OLDEST_HALF = '''
 import dataclasses
+import hashlib
+import json
 from typing import ClassVar
 
 import jax.numpy as jnp
@@ -386,3 +390,28 @@ def test_a_users_retention_is_costed_by_its_hook_and_named_on_the_command_line()
         r"'slot'.*goes in a MemoryLayout",
     ):
         _ = TrainConfig(memory="needs-a-field").layout
+
+
+def test_a_config_naming_an_unimported_policy_as_its_memory_says_import_not_damaged(tmp_path):
+    """`--memory largest-reward` (a registered name) saved; read where nothing registers it."""
+    from retain.engine import TrainConfig, read_result, write_result
+    from retain.engine.results import RunResult
+    from retain.memory.policy import UnknownPolicyError
+
+    data = TrainConfig().to_dict()
+    for field, kind in (("memory", "retention"), ("sampling", "sampling")):
+        with pytest.raises(UnknownPolicyError, match=rf"unknown {kind} policy 'largest-reward'"):
+            TrainConfig.from_dict({**data, field: "largest-reward"})
+    config = TrainConfig(trials=1, episodes=2, eval_every=1, steps=10)
+    zeros = np.zeros((1, 3), np.float32)
+    out = write_result(RunResult(config, zeros, zeros, np.zeros((1, 2)), 1.0), tmp_path / "run")
+    held = json.loads((out / "config.json").read_text())
+    (out / "config.json").write_text(json.dumps({**held, "memory": "largest-reward"}))
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["files"]["config.json"] = hashlib.sha256(
+        (out / "config.json").read_bytes()
+    ).hexdigest()
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(UnknownPolicyError, match="is fine, but holds an unknown retention") as err:
+        read_result(out)
+    assert "damaged" not in str(err.value) and "--import MODULE" in str(err.value)

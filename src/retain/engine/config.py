@@ -42,6 +42,7 @@ from retain.memory.layout import MemoryLayout, MemorySpec
 from retain.memory.policy import (
     RetentionPolicy,
     SamplingPolicy,
+    UnknownPolicyError,
     policy_from_dict,
     registered_retention,
     registered_sampling,
@@ -504,6 +505,14 @@ class TrainConfig:
             data["task_params"] = _task_params_from_dict(
                 data.get("task", "magman"), data["task_params"]
             )
+        for field, kind, names in (
+            ("memory", "retention", memory_names()),
+            ("sampling", "sampling", sampling_names()),
+        ):
+            value = data.get(field)
+            if isinstance(value, str) and value not in names:
+                # a policy registered by a module this process has not imported, not damage
+                raise UnknownPolicyError(kind, value, None, list(names))
         if data.get("memories") is not None:
             # the writer's simulator is this config's simulator: build the rest first
             physics = cls(**{**data, "memory": "fifo", "memories": None})
