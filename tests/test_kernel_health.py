@@ -1,5 +1,6 @@
-"""Whether a KDE memory's kernel still tells its experiences apart: kernel_health on known
-point sets, on a ReplayMemory against eq. 7 written in numpy, and in the engine's results."""
+"""What the memories hold at the end of a run: whether a KDE memory's kernel still tells its
+experiences apart (kernel_health on known point sets, on a ReplayMemory against eq. 7 written
+in numpy, and in the engine's results), and whether a memory ever filled."""
 
 from __future__ import annotations
 
@@ -103,3 +104,17 @@ def test_a_kernel_too_narrow_for_its_memory_is_called_degenerate():
     assert not usual.kernel_health("memory-0-kde").degenerate
     assert "(degenerate" not in usual.summary()
     assert run(TrainConfig(memory="fifo", **SMALL), progress=False).kernel == {}
+
+
+def test_a_memory_that_never_filled_is_said_to_have_never_chosen(tmp_path):
+    """A memory larger than the run never overwrites anything: retention never decides, and
+    the summary says so (a user's select is then never called)."""
+    big = run(TrainConfig(memory="fifo", capacity=400, **SMALL), progress=False)
+    np.testing.assert_array_equal(big.filled["memory-0-fifo"], [0.4, 0.4])  # 160 of 400
+    assert "memory-0-fifo never filled (it held 40% of its slots" in big.summary()
+    small = run(TrainConfig(memory="dual", capacity=100, uniform_capacity=400, **SMALL))
+    assert small.filled["memory-0-fifo"].tolist() == [1.0, 1.0]
+    assert "memory-0-fifo never" not in small.summary()
+    assert "memory-1-kde never filled" in small.summary()
+    back = read_result(write_result(big, tmp_path / "run"))
+    np.testing.assert_array_equal(back.filled["memory-0-fifo"], big.filled["memory-0-fifo"])

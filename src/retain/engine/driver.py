@@ -386,6 +386,7 @@ def _run_lanes(
         observers = observer_names(config)
         passive: list[list[np.ndarray]] = [[] for _ in observers]
         kernels: list[dict[str, np.ndarray]] = []
+        fills: list[dict[str, np.ndarray]] = []
         for batch_keys, batch_knobs in batches:
             trial = init(batch_keys, batch_knobs)
             task0, general0, saturation0 = ev(trial)
@@ -410,6 +411,7 @@ def _run_lanes(
                 states = states.reshape(-1, *states.shape[-2:])[:, : int(sizes.min())]
                 passive[i].append(states)
             kernels.append(kernel_health_of(config, trial, vmapped))
+            fills.append(fill_of(config, trial))
             stack = lambda xs: np.atleast_2d(np.stack([np.asarray(x) for x in xs], axis=-1))  # noqa: E731
             parts.append(
                 Metrics(
@@ -425,6 +427,7 @@ def _run_lanes(
     merged = Metrics(*(np.concatenate(fields, axis=0) for fields in zip(*parts, strict=True)))
     held = {name: np.concatenate(p, axis=0) for name, p in zip(observers, passive, strict=True)}
     kernel = {name: np.concatenate([k[name] for k in kernels]) for name in kernels[0]}
+    filled = {name: np.concatenate([f[name] for f in fills]) for name in fills[0]}
     seconds = (time.perf_counter() - began) / len(configs)
     results = []
     for k, c in enumerate(configs):
@@ -440,9 +443,27 @@ def _run_lanes(
                 first_trial=i0,
                 passive={name: states[rows] for name, states in held.items()},
                 kernel={name: health[rows] for name, health in kernel.items()},
+                filled={name: share[rows] for name, share in filled.items()},
             )
         )
     return results
+
+
+def memory_names(config: TrainConfig) -> list[str]:
+    """The names results give the memories ``config`` learns from, in layout order:
+    "memory-I-RETENTION" ("memory-1-kde": the layout's second memory, a KDE)."""
+    return [f"memory-{i}-{spec.retention.name}" for i, spec in enumerate(config.layout.memories)]
+
+
+def fill_of(config: TrainConfig, trial: TrialState) -> dict[str, np.ndarray]:
+    """The share of its slots each memory ``config`` learns from holds at the end of
+    ``trial`` (one trial or a vmapped batch), by :func:`memory_names`: (trials,) float64."""
+    return {
+        name: np.atleast_1d(np.asarray(mem.size, np.float64)) / spec.capacity
+        for name, spec, mem in zip(
+            memory_names(config), config.layout.memories, trial.memories, strict=True
+        )
+    }
 
 
 def kernel_health_of(
@@ -455,8 +476,10 @@ def kernel_health_of(
     a batch of trials if ``vmapped``, else one."""
     layout = config.layout
     memories = [
-        (f"memory-{i}-{spec.retention.name}", spec.retention, mem)
-        for i, (spec, mem) in enumerate(zip(layout.memories, trial.memories, strict=True))
+        (name, spec.retention, mem)
+        for name, spec, mem in zip(
+            memory_names(config), layout.memories, trial.memories, strict=True
+        )
     ]
     memories += [
         (f"passive-{spec.retention.name}", spec.retention, mem)

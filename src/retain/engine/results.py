@@ -99,6 +99,10 @@ class RunResult:
     (:func:`~retain.memory.diagnostics.kernel_health`) by name ("memory-1-kde": the layout's
     second memory; "passive-kde"): (trials, 2) of (median neighbours' kernel mass, share of
     isolated experiences). Empty in results written before it was recorded."""
+    filled: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """At the end of training, the share of its slots each learning memory holds, by the same
+    names: (trials,). Below 1 the memory never filled, so its retention never chose what to
+    overwrite. Empty in results written before it was recorded."""
 
     @property
     def eval_episodes(self) -> np.ndarray:
@@ -123,6 +127,12 @@ class RunResult:
             f"{self.task.shape[0]} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
             + "".join(
                 f"; kernel of {name}: {self.kernel_health(name).describe()}" for name in self.kernel
+            )
+            + "".join(
+                f"; {name} never filled (it held {share.mean():.0%} of its slots at the end): its "
+                "retention never chose what to overwrite"
+                for name, share in self.filled.items()
+                if np.all(share < 1.0)
             )
         )
 
@@ -200,7 +210,7 @@ def estimate_result_bytes(config: TrainConfig, trials: int | None = None) -> int
     per_trial_values = 3 * evaluations + config.episodes  # task, generalization, saturation
     passive = 3 * config.capacity * config.params.state_box.dim if config.passive else 0
     npz = 4 * trials * (per_trial_values + evaluations + passive)  # + eval_episodes, float32
-    npz += 16 * trials * (len(config.layout.memories) + len(config.layout.observers))  # kernel
+    npz += 24 * trials * (len(config.layout.memories) + len(config.layout.observers))  # kernel
     return RESULT_OVERHEAD_BYTES + npz + CSV_ROW_BYTES * trials * per_trial_values
 
 
@@ -216,6 +226,7 @@ def write_result(result: RunResult, out: str | os.PathLike) -> Path:
         **({} if result.saturation is None else {"saturation": result.saturation}),
         **{f"passive_{name}": states for name, states in result.passive.items()},
         **{f"kernel_{name}": health for name, health in result.kernel.items()},
+        **{f"filled_{name}": share for name, share in result.filled.items()},
     )
     files = {
         "config.json": json.dumps(result.config.to_dict(), indent=2).encode(),
@@ -282,6 +293,9 @@ def read_result(path: str | os.PathLike) -> RunResult:
     kernel = {k[len("kernel_") :]: v for k, v in arrays.items() if k.startswith("kernel_")}
     if any(v.shape != (arrays["task"].shape[0], 2) for v in kernel.values()):
         raise ValueError(f"{path} is damaged: its kernel health does not match its metrics")
+    filled = {k[len("filled_") :]: v for k, v in arrays.items() if k.startswith("filled_")}
+    if any(v.shape != arrays["task"].shape[:1] for v in filled.values()):
+        raise ValueError(f"{path} is damaged: its memories' fill does not match its metrics")
     return RunResult(
         config=config,
         task=arrays["task"],
@@ -293,4 +307,5 @@ def read_result(path: str | os.PathLike) -> RunResult:
         saturation=arrays.get("saturation"),
         numerics=manifest.get("numerics"),
         kernel=kernel,
+        filled=filled,
     )

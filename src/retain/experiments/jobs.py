@@ -186,6 +186,11 @@ def collect(r: Run, out: str | os.PathLike) -> RunResult:
         for name in (parts[0].kernel if parts else {})
         if all(name in p.kernel for p in parts)
     }
+    filled = {
+        name: np.concatenate([p.filled[name] for p in parts], axis=0)
+        for name in (parts[0].filled if parts else {})
+        if all(name in p.filled for p in parts)
+    }
     prints = [p.numerics for p in parts]
     return RunResult(
         config=r.config,
@@ -193,6 +198,7 @@ def collect(r: Run, out: str | os.PathLike) -> RunResult:
         passive=passive,
         saturation=saturation,
         kernel=kernel,
+        filled=filled,
         # the fingerprint that made every part; None if one lacks it or they differ
         numerics=prints[0] if prints and all(n == prints[0] for n in prints) else None,
         **merged,
