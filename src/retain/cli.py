@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import re
+import shutil
 import sys
 import time
 import typing
@@ -22,7 +23,9 @@ import numpy as np
 import tyro
 from tqdm.auto import tqdm
 
+from retain._checks import require_number
 from retain.compile_cache import enable_compile_cache
+from retain.engine.checkpoint import CHECKPOINT_SECONDS
 from retain.engine.config import MODEL_TASKS, TrainConfig
 from retain.engine.profiles import PROFILES, ProfileName, profile_config
 from retain.envs.magman import GENERALIZATION_STARTS, TASK_START, MagmanEnv
@@ -196,6 +199,7 @@ def _train_command_class() -> type:
         fields.append((group, kind, dataclasses.field(default_factory=options)))
     for name, kind, default in (
         ("out", Path | None, None),
+        ("checkpoint_seconds", float, CHECKPOINT_SECONDS),
         ("progress", bool, True),
         ("profile", ProfileName, "paper-text"),
     ):
@@ -218,7 +222,9 @@ def _train_command_class() -> type:
 
 _TRAIN_EXTRAS = {
     "out": "Results directory (config.json, metrics.npz, metrics.csv.gz, manifest.json); "
-    "written atomically.",
+    "written atomically. While training, the run's state is checkpointed beside it in "
+    "OUT.checkpoint: the same command run again after a kill resumes there, bit for bit.",
+    "checkpoint_seconds": "With --out: seconds between checkpoints of the run's state.",
     "progress": "Show a progress bar.",
     "profile": "Start from this profile's values (docs/protocol.md); flags given explicitly win.",
     "imports": "Import these modules first, so that the agents (and memory policies) they "
@@ -296,15 +302,24 @@ def train(command: Any) -> None:
     from retain.engine.driver import run
     from retain.engine.results import estimate_result_bytes, write_result
 
+    checkpoint = None
     if command.out is not None:  # refused before training, not after it
         require_room(command.out, estimate_result_bytes(config), "the results")
-    result = run(config, progress=command.progress)
+        # a killed run resumes from here when the same command runs again
+        checkpoint = Path(f"{command.out}.checkpoint")
+    result = run(
+        config,
+        progress=command.progress,
+        checkpoint=checkpoint,
+        checkpoint_seconds=require_number("checkpoint_seconds", command.checkpoint_seconds, 0.0),
+    )
     print(result.summary())
     if command.out is not None:
         try:
             print(f"results written to {write_result(result, command.out)}")
         except OutputError as error:  # the disk filled while training: keep the trained run
             raise OutputError(f"{error}; {_rescue(result)}") from error
+        shutil.rmtree(checkpoint, ignore_errors=True)  # the results are kept
 
 
 def _rescue(result: Any) -> str:

@@ -12,6 +12,7 @@ directories are written and read by :mod:`retain.engine.results`.
 from __future__ import annotations
 
 import functools
+import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -23,6 +24,7 @@ from tqdm.auto import tqdm
 
 from retain._resources import require_fits, tree_bytes
 from retain.agents.protocol import Agent
+from retain.engine.checkpoint import CHECKPOINT_SECONDS, Checkpoint
 from retain.engine.config import TrainConfig
 from retain.engine.programs import compiler_options, program_keys, stage_inputs, structural
 from retain.engine.results import RunResult
@@ -302,6 +304,8 @@ def run(
     vmapped: bool = True,
     trials: tuple[int, int] | None = None,
     report: Callable[[int], None] | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    checkpoint_seconds: float = CHECKPOINT_SECONDS,
 ) -> RunResult:
     """Train the trials of ``config`` with a progress bar; returns numpy metrics.
 
@@ -309,8 +313,16 @@ def run(
     so a sweep can split a configuration into jobs. ``vmapped=False`` runs the trials one after
     the other (the per-trial loop the benchmark compares against). ``report(n)`` is called
     after each block with the trial-episodes it trained (a worker's progress, for its driver).
+
+    ``checkpoint``: a directory where the run's state is written after a block of episodes
+    once ``checkpoint_seconds`` have passed since the last write (:mod:`.checkpoint`); a run
+    started with a checkpoint of the same config and trials there resumes from it, bit for
+    bit. The caller removes it once the results are kept. Vmapped trials only.
     """
-    return _run_lanes([config], progress, vmapped, trials, fused=False, report=report)[0]
+    if checkpoint is not None and not vmapped:
+        raise ValueError("checkpoint needs vmapped trials (vmapped=True)")
+    saving = None if checkpoint is None else (checkpoint, checkpoint_seconds)
+    return _run_lanes([config], progress, vmapped, trials, False, report, saving)[0]
 
 
 def fusable(a: TrainConfig, b: TrainConfig) -> bool:
@@ -349,9 +361,11 @@ def _run_lanes(
     trials: tuple[int, int] | None,
     fused: bool,
     report: Callable[[int], None] | None = None,
+    saving: tuple[str | os.PathLike, float] | None = None,
 ) -> list[RunResult]:
     config = configs[0]
     i0, i1 = (0, config.trials) if trials is None else trials
+    checkpoint = None if saving is None else Checkpoint(saving[0], config, (i0, i1))
     if not 0 <= i0 < i1 <= config.trials:
         raise ValueError(f"trials must be a range within [0, {config.trials}], got {trials}")
     per_config = i1 - i0
@@ -389,22 +403,38 @@ def _run_lanes(
         fills: list[dict[str, np.ndarray]] = []
         for batch_keys, batch_knobs in batches:
             trial = init(batch_keys, batch_knobs)
-            task0, general0, saturation0 = ev(trial)
-            task, general, rewards, saturated = [task0], [general0], [], [saturation0]
-            for _ in range(blocks):
+            held = None if checkpoint is None else checkpoint.read(trial)
+            per_block = config.eval_every * (len(batch_keys) if vmapped else 1)
+            if held is None:
+                task0, general0, saturation0 = ev(trial)
+                task, general, rewards, saturated = [task0], [general0], [], [saturation0]
+                first = 0
+            else:  # a checkpoint of this run: its state and the metrics of its blocks
+                trial, first, kept = held
+                task, general = kept["task"], kept["generalization"]
+                rewards, saturated = kept["train_reward"], kept["saturation"]
+                bar.write(f"resuming from {checkpoint.path}: {first} of {blocks} blocks done")
+                bar.update(first * per_block)
+            saved = time.perf_counter()
+            for block in range(first, blocks):
                 trial, (t, g, r, sat) = step(trial)
                 task.append(t)
                 general.append(g)
                 rewards.append(r)
                 saturated.append(sat)
-                done = config.eval_every * (len(batch_keys) if vmapped else 1)
-                bar.update(done)
+                bar.update(per_block)
                 if report is not None:
-                    report(done)
+                    report(per_block)
                 bar.set_postfix(
                     task=f"{factor * float(jnp.mean(t)):.{digits}f}",
                     gen=f"{factor * float(jnp.mean(g)):.{digits}f}",
                 )
+                due = time.perf_counter() - saved >= saving[1] if saving else False
+                if due and block + 1 < blocks:
+                    kept = {"task": task, "generalization": general}
+                    kept.update(train_reward=rewards, saturation=saturated)
+                    checkpoint.write(trial, block + 1, kept)
+                    saved = time.perf_counter()
             for i, mem in enumerate(trial.passive):
                 states = np.asarray(mem.storage.state)
                 sizes = np.atleast_1d(np.asarray(mem.size))
