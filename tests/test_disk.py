@@ -52,7 +52,8 @@ def test_train_on_a_full_disk_is_refused_before_training(monkeypatch, capsys, tm
     _no_training(monkeypatch)
     out = tmp_path / "run"
     err = _one_line_exit_1(capsys, lambda: cli.main([*TRAIN, "--no-progress", "--out", str(out)]))
-    assert err.startswith(f"retain train: not enough disk space for the results at {out}: ")
+    what = "the results and the run's checkpoint"
+    assert err.startswith(f"retain train: not enough disk space for {what} at {out}: ")
     assert "8.0 KiB free" in err and "KiB needed" in err
     assert list(tmp_path.iterdir()) == []
 
@@ -73,7 +74,8 @@ def test_train_into_an_unwritable_place_is_refused_before_training(
         (tmp_path / "a-file").write_text("")
         out, expected = tmp_path / "a-file" / "run", "is a file, not a folder"
     err = _one_line_exit_1(capsys, lambda: cli.main([*TRAIN, "--no-progress", "--out", str(out)]))
-    assert err.startswith(f"retain train: cannot write the results to {out}: ") and expected in err
+    what = "the results and the run's checkpoint"
+    assert err.startswith(f"retain train: cannot write {what} to {out}: ") and expected in err
 
 
 def test_a_write_that_fails_for_space_loses_nothing_and_leaves_nothing_half_written(

@@ -299,14 +299,15 @@ def train(command: Any) -> None:
     import_policies(command.imports)  # before the config: it may name an agent they register
     config = train_config(command)
     print(f"{describe(config)}; flags given explicitly win")
-    from retain.engine.driver import run
+    from retain.engine.driver import estimate_bytes, run
     from retain.engine.results import estimate_result_bytes, write_result
 
     checkpoint = None
     if command.out is not None:  # refused before training, not after it
-        require_room(command.out, estimate_result_bytes(config), "the results")
         # a killed run resumes from here when the same command runs again
         checkpoint = Path(f"{command.out}.checkpoint")
+        need = estimate_result_bytes(config) + estimate_bytes(config)
+        require_room(command.out, need, "the results and the run's checkpoint")
     result = run(
         config,
         progress=command.progress,
