@@ -151,7 +151,7 @@ def one_sweep_kernel_sums(
     """``retention.incremental_kernel_sums`` with both kernel rows (the overwritten vector's and
     the new one's) computed in one sweep over the features, as a (2, N) array, instead of one
     sweep per row. The same bits (checked when timed); a lever measured and not kept
-    (docs/benchmarks.md)."""
+    (docs/performance.md)."""
     slots = jnp.arange(features.shape[1])
     valid, overwrites = slots < size, slot < size
     points = jnp.stack([features[:, slot], x_new])  # (2, D)

@@ -276,7 +276,7 @@ def estimate_bytes(config: TrainConfig, trials: int | None = None) -> int:
 def relative_cost(config: TrainConfig) -> float:
     """Estimated compute of one trial of ``config``, in arbitrary units, for scheduling (not
     a time): per episode, the updates' batch rows plus the KDE inserts (O(capacity) each) plus
-    the passive TDE refresh (O(capacity)); docs/benchmarks.md compares it with measured job
+    the passive TDE refresh (O(capacity)); docs/performance.md compares it with measured job
     times."""
     layout = config.layout
     per_episode = config.updates_per_episode * config.learner_settings.batch_size

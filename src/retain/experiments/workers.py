@@ -142,7 +142,7 @@ def worker_cores(workers: int) -> list[tuple[int, ...] | None]:
 
     Pinned, each worker's XLA sizes its thread pool to its own cores; XLA's threads gain little
     on these small networks, so pinned workers finish sooner than workers sharing every core
-    (benchmarks/workers.py; docs/benchmarks.md has the times)."""
+    (benchmarks/workers.py; docs/performance.md has the times)."""
     cores = _affinity()
     if cores is None or len(cores) < workers:
         return [None] * workers
@@ -172,7 +172,7 @@ def pin_worker(cores: multiprocessing.Queue, parent: int) -> None:
 
 #: Seconds a worker's core takes to compile each kind of program (Magman at smoke scale;
 #: "side": a report's reference), and to train one trial for one unit of
-#: :func:`relative_cost` (paper scale); how they were measured: docs/benchmarks.md.
+#: :func:`relative_cost` (paper scale); how they were measured: docs/performance.md.
 #: Only the scheduler reads them, to guess how long a task will take and how long a started job
 #: keeps a program in flight, during which another worker starting it would compile it again.
 COMPILE_SECONDS = {

@@ -47,7 +47,7 @@ MAX_CAPACITY = 2**31 - 1
 #: engine compile theirs. A write is long element-wise sweeps over the slots (a KDE insert's
 #: two kernel rows), which 512-bit vectors run faster with the same bits, where the CPU
 #: has them (AVX-512). It is no general switch: in a program of float32 reductions (network
-#: updates) it changed the rounding. docs/benchmarks.md has both measurements.
+#: updates) it changed the rounding. docs/performance.md has both measurements.
 WRITE_COMPILER_OPTIONS: dict[str, int] = {"xla_cpu_prefer_vector_width": 512}
 
 __all__ = [

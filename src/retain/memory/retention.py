@@ -105,7 +105,7 @@ class KDEAux(NamedTuple):
 
 
 #: Slots of KDE kernel rows that cost about one mini-batch row of a network update (the unit of
-#: :meth:`RetentionPolicy.insert_cost`; docs/benchmarks.md compares the costs with job times).
+#: :meth:`RetentionPolicy.insert_cost`; docs/performance.md compares the costs with job times).
 KERNEL_ROWS_PER_BATCH_ROW = 500
 
 

@@ -140,7 +140,7 @@ def first_index_of_max(values: Array) -> Array:
 
     Two levels: the maximum of each row of 32, the first row that holds the overall maximum,
     the first index in that row. XLA's CPU backend runs a flat argmax over N as several passes
-    that each write an N-long array; this reads the values once (docs/benchmarks.md has the
+    that each write an N-long array; this reads the values once (docs/performance.md has the
     speed-up). Exact: the same index as a flat search (NaN-free values; tested).
     """
     n = values.shape[-1]
