@@ -384,6 +384,7 @@ def test_choose_sets_trials_episodes_and_capacity_and_refuses_bad_ones():
 
 def test_the_cost_model_counts_each_agents_weights():
     from retain.engine.config import TrainConfig
+    from retain.experiments.cost import cost_model
 
     td3 = TrainConfig(task="pendulum", agent="td3")
     state, action = td3.params.state_box.dim, td3.params.action_box.dim
@@ -392,9 +393,10 @@ def test_the_cost_model_counts_each_agents_weights():
     assert bench.network_weights(td3) == actor + 2 * critic
     # the paper's small update is its fixed cost; TD3's own is its products'
     paper = TrainConfig(task="pendulum", agent="ddpg")
-    assert bench.update_seconds(paper) == bench.SECONDS_PER_UPDATE["ddpg"]
+    model = cost_model()
+    assert bench.update_seconds(paper) == model.seconds_per_update["ddpg"]
     assert bench.update_seconds(td3) == pytest.approx(
-        256 * (actor + 2 * critic) * bench.SECONDS_PER_ROW_WEIGHT["td3"]
+        256 * (actor + 2 * critic) * model.seconds_per_row_weight["td3"]
     )
     paper_quick, tuned_quick = (
         bench.estimate_seconds(bench.choose("quick", learner=learner, tasks=("magman",)))[0]
@@ -475,3 +477,26 @@ def test_a_regime_may_run_fewer_memories_and_choosing_memories_keeps_that():
     }
     fewer = bench.choose("quick", learner="tuned", tasks=("magman",), memories=("full",))
     assert (fewer.persistent_memories, fewer.small_memories) == (("fifo",), ("fifo",))
+
+
+def test_the_cost_model_is_data_and_this_machines_own_wins(tmp_path, monkeypatch):
+    from retain.experiments import cost
+
+    default = cost.read_cost_model(cost.DEFAULT_COST_MODEL)
+    assert default.is_default and "default cost model" in default.describe()
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert cost.cost_model() == default  # nothing measured here yet
+    mine = dataclasses.replace(
+        default, machine="my laptop", measured="today", seconds_per_step={"brax": 1.0, "other": 1.0}
+    )
+    path = cost.user_cost_model_path()
+    path.parent.mkdir(parents=True)
+    path.write_text(mine.to_toml())
+    held = cost.cost_model()
+    assert held.seconds_per_step == {"brax": 1.0, "other": 1.0} and not held.is_default
+    assert held.describe().startswith("the cost model measured on my laptop, today")
+    slower = bench.estimate_seconds(bench.choose("smoke"), model=held)[0]
+    assert slower > 10 * bench.estimate_seconds(bench.choose("smoke"), model=default)[0]
+    path.write_text("machine = 'x'\n[seconds_per_step]\nbrax = 1.0\n")
+    with pytest.raises(ValueError, match=r"cost_model.toml is not a retain cost model"):
+        cost.read_cost_model(path)

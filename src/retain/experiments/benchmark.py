@@ -39,6 +39,7 @@ from retain.engine.results import estimate_result_bytes
 from retain.engine.tuned import tuned_config
 from retain.envs.registry import task_names
 from retain.envs.task import has_model
+from retain.experiments.cost import CostModel, cost_model
 from retain.experiments.figures import Run
 from retain.experiments.sweep import Backend, Job, execute_jobs, reference_tasks
 from retain.memory.core import MAX_CAPACITY
@@ -538,19 +539,6 @@ def jobs_of(found: list[Cell], spec: BenchmarkScale) -> list[Job]:
 
 # ----------------------------------------------------------------------------- the cost
 
-#: The cost model, measured on a 2-core AMD EPYC (AVX2) with one job per core
-#: (docs/benchmark.md): seconds per trial and environment step (Brax's physics: from one
-#: inverted-pendulum measurement); per trial and update at the paper's small settings, where
-#: an update's fixed cost dominates (by agent); per trial, update, batch row and network weight
-#: at the tuned settings, where the products dominate (by agent; TD3 and SAC on gymnax
-#: Pendulum-v1); the factor of a KDE memory's inserts; seconds to compile one (task, agent,
-#: layout).
-SECONDS_PER_STEP = {"brax": 3.0e-4, "other": 1.0e-5}
-SECONDS_PER_UPDATE = {"ddpg": 1.1e-4, "td3": 1.3e-4, "sac": 1.9e-4}
-SECONDS_PER_ROW_WEIGHT = {"ddpg": 1.4e-10, "td3": 1.4e-10, "sac": 1.7e-10}
-KDE_FACTOR = 1.2
-COMPILE_SECONDS = {"brax": 45.0, "other": 15.0}
-
 
 def network_weights(config: TrainConfig) -> int:
     """The weights an update of ``config``'s agent trains: its actor's and its critics' (two
@@ -570,31 +558,39 @@ def network_weights(config: TrainConfig) -> int:
     return actor + (2 if config.agent in ("td3", "sac") else 1) * critic
 
 
-def update_seconds(config: TrainConfig) -> float:
-    """Seconds per trial of one of ``config``'s updates here: the larger of the update's
-    fixed cost and its products' (batch rows × weights) cost."""
-    agent = config.agent if config.agent in SECONDS_PER_UPDATE else "ddpg"
+def update_seconds(config: TrainConfig, model: CostModel | None = None) -> float:
+    """Seconds per trial of one of ``config``'s updates under ``model`` (default
+    :func:`~retain.experiments.cost.cost_model`): the larger of the update's fixed cost and its
+    products' (batch rows × weights) cost."""
+    model = cost_model() if model is None else model
+    fixed = model.seconds_per_update
+    agent = config.agent if config.agent in fixed else "ddpg"
+    per_weight = model.seconds_per_row_weight.get(agent, model.seconds_per_row_weight["ddpg"])
     rows = config.learner_settings.batch_size * network_weights(config)
-    return max(SECONDS_PER_UPDATE[agent], rows * SECONDS_PER_ROW_WEIGHT[agent])
+    return max(fixed[agent], rows * per_weight)
 
 
-def estimate_seconds(spec: BenchmarkScale, workers: int = 1) -> tuple[float, int]:
-    """(seconds of wall time, distinct programs) that ``spec`` should take here with
-    ``workers`` jobs at once: a cost model measured on a 2-core AMD EPYC (AVX2), so a guide to
-    the order of magnitude elsewhere, not a promise."""
+def estimate_seconds(
+    spec: BenchmarkScale, workers: int = 1, model: CostModel | None = None
+) -> tuple[float, int]:
+    """(seconds of wall time, distinct programs) that ``spec`` should take with ``workers`` jobs
+    at once under ``model`` (default :func:`~retain.experiments.cost.cost_model`: this
+    machine's if measured, else the project machine's): a guide, not a promise."""
+    model = cost_model() if model is None else model
     compute = 0.0
     programs: set[tuple[str, str, str, int]] = set()
     for cell in cells(spec):
         config = cell.run.config
         family = "brax" if cell.task.startswith("brax/") else "other"
-        per_episode = config.steps * SECONDS_PER_STEP[
+        per_episode = config.steps * model.seconds_per_step[
             family
-        ] + config.updates_per_episode * update_seconds(config)
-        factor = KDE_FACTOR if config.memory in ("dual", "kde") else 1.0
+        ] + config.updates_per_episode * update_seconds(config, model)
+        factor = model.kde_factor if config.memory in ("dual", "kde") else 1.0
         compute += config.trials * config.episodes * per_episode * factor
         programs.add((cell.task, cell.agent, config.memory, config.capacity))
     compile_total = sum(
-        COMPILE_SECONDS["brax" if task.startswith("brax/") else "other"] for task, *_ in programs
+        model.compile_seconds["brax" if task.startswith("brax/") else "other"]
+        for task, *_ in programs
     )
     return (compute + compile_total) / max(1, workers), len(programs)
 
@@ -714,8 +710,7 @@ def cost_line(spec: BenchmarkScale, workers: int, out: str | os.PathLike | None 
         f"{len(found)} cells ({len(spec.tasks)} tasks x {len(spec.agents)} agents x "
         f"{len(spec.regimes)} regimes x {len(spec.memories)} memories{small}{left}, "
         f"{spec.learner} learners), {len(jobs_of(found, spec))} jobs, {programs} programs to "
-        f"compile; estimated {when} with {workers} worker(s) on a 2-core AVX2 machine like the "
-        f"one that measured the cost model (docs/benchmark.md){where}"
+        f"compile; estimated {when} with {workers} worker(s) by {cost_model().describe()}{where}"
     )
 
 
