@@ -500,3 +500,29 @@ def test_the_cost_model_is_data_and_this_machines_own_wins(tmp_path, monkeypatch
     path.write_text("machine = 'x'\n[seconds_per_step]\nbrax = 1.0\n")
     with pytest.raises(ValueError, match=r"cost_model.toml is not a retain cost model"):
         cost.read_cost_model(path)
+
+
+def test_the_estimate_counts_no_updates_in_a_warm_up():
+    spec = bench.choose("smoke", learner="tuned", regimes=("decay",), memories=("fifo",))
+    (cell,) = [c for c in bench.cells(spec) if c.memory == "fifo"]
+    config = cell.run.config
+    run_steps = config.episodes * config.steps
+    assert config.learner_settings.learning_starts == 100 < run_steps  # SAC's own warm-up
+    seconds = bench.estimate_seconds(spec, model=_flat_model())[0]
+    # 1 s per step and per update, nothing to compile: steps + updates after the warm-up
+    assert seconds == pytest.approx(spec.trials * (run_steps + (run_steps - 100)))
+
+
+def _flat_model():
+    from retain.experiments.cost import DEFAULT_COST_MODEL, read_cost_model
+
+    one = {"brax": 1.0, "other": 1.0}
+    agents = {"ddpg": 1.0, "td3": 1.0, "sac": 1.0}
+    return dataclasses.replace(
+        read_cost_model(DEFAULT_COST_MODEL),
+        seconds_per_step=one,
+        seconds_per_update=agents,
+        seconds_per_row_weight={k: 0.0 for k in agents},
+        compile_seconds={"brax": 0.0, "other": 0.0},
+        kde_factor=1.0,
+    )

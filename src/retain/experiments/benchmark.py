@@ -291,7 +291,7 @@ TUNED_SCALES: dict[str, BenchmarkScale] = {
         learner="tuned",
         capacity_fraction=0.25,
     ),
-    # about 4 h on 2 cores with --workers 2 (docs/benchmark.md: the cost per cell, the cut)
+    # about 3.6 h on 2 cores with --workers 2 (docs/benchmark.md: the cost per cell, the cut)
     "quick": BenchmarkScale(
         tasks=("gymnax/Pendulum-v1", "magman", "gymnax/MountainCarContinuous-v0"),
         agents=("td3", "sac"),
@@ -582,11 +582,13 @@ def estimate_seconds(
     for cell in cells(spec):
         config = cell.run.config
         family = "brax" if cell.task.startswith("brax/") else "other"
-        per_episode = config.steps * model.seconds_per_step[
-            family
-        ] + config.updates_per_episode * update_seconds(config, model)
+        run_steps = config.episodes * config.steps
+        # the warm-up's steps act uniformly and train nothing
+        learning = max(0.0, 1.0 - config.learner_settings.learning_starts / run_steps)
+        updates = config.episodes * config.updates_per_episode * learning
+        stepping = run_steps * model.seconds_per_step[family]
         factor = model.kde_factor if config.memory in ("dual", "kde") else 1.0
-        compute += config.trials * config.episodes * per_episode * factor
+        compute += config.trials * (stepping + updates * update_seconds(config, model)) * factor
         programs.add((cell.task, cell.agent, config.memory, config.capacity))
     compile_total = sum(
         model.compile_seconds["brax" if task.startswith("brax/") else "other"]
