@@ -270,6 +270,19 @@ BENCHMARK_SCALES: dict[str, BenchmarkScale] = {
 }
 
 
+#: The runs of the tuned scales: 20,000 steps (the zoo's budget on Pendulum-v1; Magman's
+#: learners' curves), MountainCar the zoo's 50,000 steps; memories a tenth of the run.
+_TUNED_RUNS: dict[str, Any] = {
+    "episodes": 100,
+    "eval_every": 10,
+    "steps": 200,
+    "budgets": (("gymnax/MountainCarContinuous-v0", 50, 1000, 5),),
+    "updates_per_episode": None,
+    "learner": "tuned",
+    "capacity": 2000,
+    "capacity_fraction": 0.1,
+}
+
 #: The scales with tuned learners (``--learner tuned``): each agent's own settings, one update
 #: per environment step, so a cell costs far more than at paper settings (docs/benchmark.md:
 #: the measured cost per cell and how the quick scale was cut to fit).
@@ -299,17 +312,10 @@ TUNED_SCALES: dict[str, BenchmarkScale] = {
         regimes=("decay", "persistent", "small-memory"),
         small_memories=("fifo", "dual-b0.25"),
         trials=5,
-        episodes=100,
-        eval_every=10,
-        steps=200,
-        updates_per_episode=None,
-        capacity=2000,
         trial_batch=5,
-        learner="tuned",
-        capacity_fraction=0.1,
-        budgets=(("gymnax/MountainCarContinuous-v0", 50, 1000, 5),),
         left_out=(("gymnax/MountainCarContinuous-v0", "td3"),),
         persistent_memories=("fifo",),  # the learners' check: FIFO's score under persistent ε
+        **_TUNED_RUNS,
     ),
     "full": BenchmarkScale(
         tasks=TASKS,
@@ -318,15 +324,8 @@ TUNED_SCALES: dict[str, BenchmarkScale] = {
         regimes=tuple(REGIMES),
         small_memories=tuple(MEMORIES),
         trials=10,
-        episodes=100,
-        eval_every=10,
-        steps=200,
-        updates_per_episode=None,
-        capacity=2000,
         trial_batch=10,
-        learner="tuned",
-        capacity_fraction=0.1,
-        budgets=(("gymnax/MountainCarContinuous-v0", 50, 1000, 5),),
+        **_TUNED_RUNS,
     ),
 }
 
