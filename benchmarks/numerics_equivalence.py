@@ -100,6 +100,7 @@ def compare(out: Path, trials: int, scale: str, compared: list[str], shared: lis
     from retain.experiments import figures, stats
     from retain.experiments.jobs import collect
     from retain.experiments.report import claims
+    from retain.intervals import mean_ci
 
     figures.SCALE_SPECS[scale] = dataclasses.replace(figures.SCALE_SPECS[scale], trials=trials)
     named = {}
@@ -117,7 +118,7 @@ def compare(out: Path, trials: int, scale: str, compared: list[str], shared: lis
             results[side][name] = result
             row[f"{side}_seconds"] = result.seconds  # its jobs' seconds, summed
             for measure in ("task", "generalization"):
-                mean, half = stats.mean_ci(stats.final(getattr(result, measure)))
+                mean, half = mean_ci(stats.final(getattr(result, measure)))
                 row[f"{side}_{measure}"] = (mean, half)
         for measure in ("task", "generalization"):
             (a, ha), (b, hb) = row[f"old_{measure}"], row[f"new_{measure}"]

@@ -28,6 +28,7 @@ import numpy as np
 import retain
 from retain.engine.config import TrainConfig
 from retain.envs.task import evaluation_sets, score_unit
+from retain.intervals import LEVEL, mean_ci
 from retain.memory.diagnostics import KernelHealth
 from retain.memory.policy import UnknownPolicyError
 from retain.numerics import fingerprint
@@ -114,15 +115,16 @@ class RunResult:
         (:func:`~retain.envs.task.score_unit`), what each evaluation ran, and the time."""
         last = max(1, round(0.1 * self.task.shape[1]))
         unit, factor = score_unit(self.config.params, self.config.steps)
-        task = factor * self.task[:, -last:].mean(axis=1)
-        general = factor * self.generalization[:, -last:].mean(axis=1)
+        task = mean_ci(factor * self.task[:, -last:].mean(axis=1))
+        general = mean_ci(factor * self.generalization[:, -last:].mean(axis=1))
         on_task, on_general = evaluation_sets(self.config.params)
         digits = 3 if factor == 1.0 else 1
         return (
             f"{self.config.label(self.config.memory)}: "
-            f"final task {task.mean():.{digits}f} ± {task.std():.{digits}f} ({on_task}), "
-            f"generalization {general.mean():.{digits}f} ± {general.std():.{digits}f} "
-            f"({on_general}); {unit}, mean ± sd over {self.task.shape[0]} trials, last {last} "
+            f"final task {task[0]:.{digits}f} ± {task[1]:.{digits}f} ({on_task}), "
+            f"generalization {general[0]:.{digits}f} ± {general[1]:.{digits}f} "
+            f"({on_general}); {unit}, mean ± {LEVEL:.0%} t-interval over {self.task.shape[0]} "
+            f"trials, last {last} "
             f"evaluation{'s' if last > 1 else ''}; "
             f"{self.task.shape[0]} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
             + "".join(

@@ -18,6 +18,7 @@ from retain.experiments import plots, stats
 from retain.experiments.figures import Run, runs
 from retain.experiments.optimal import cached_reference
 from retain.experiments.sweep import collect, read_sweep_file
+from retain.intervals import mean_ci
 from retain.persist import write_atomic
 
 ALPHA = 0.05
@@ -153,7 +154,7 @@ def _duration(seconds: float) -> str:
 
 
 def _pm(values: np.ndarray) -> str:
-    mean, half = stats.mean_ci(values)
+    mean, half = mean_ci(values)
     return f"{mean:.3f} ± {half:.3f}"
 
 

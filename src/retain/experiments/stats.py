@@ -72,15 +72,6 @@ def window(curves: np.ndarray, start: float, stop: float) -> np.ndarray:
     return curves[:, a:b].mean(axis=1)
 
 
-def mean_ci(values: np.ndarray, level: float = 0.9) -> tuple[float, float]:
-    """(mean, half-width of the two-sided ``level`` t-interval) of a sample."""
-    values = np.asarray(values, dtype=np.float64)
-    if len(values) < 2:
-        return float(values.mean()), float("nan")
-    half = stats.t.ppf(0.5 + level / 2, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
-    return float(values.mean()), float(half)
-
-
 @dataclasses.dataclass(frozen=True)
 class Comparison:
     """A one-sided test that sample ``a`` is greater than sample ``b``."""

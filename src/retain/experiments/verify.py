@@ -34,6 +34,7 @@ from retain.engine.results import RunResult, estimate_result_bytes, read_result
 from retain.experiments import stats
 from retain.experiments.report import Claim
 from retain.experiments.sweep import Job, collect, execute_jobs, is_done
+from retain.intervals import mean_ci
 from retain.numerics import fingerprint, fingerprint_id, same_numerics
 from retain.persist import read_checked, require_room
 
@@ -251,7 +252,7 @@ def _check(
     for measure in MEASURES:
         everything = stats.final(getattr(stored_config, measure))
         again = stats.final(getattr(rerun, measure))
-        summary[measure] = stats.mean_ci(everything)
+        summary[measure] = mean_ci(everything)
         means[measure] = float(again.mean())
         if identical:
             p_values[measure] = 1.0
