@@ -114,9 +114,8 @@ def measure() -> CostModel:
         print(f"brax step {steps['brax']:.3g} s, compile {compile_brax:.0f} s", flush=True)
     _, fifo = per_trial_episode(paper("ddpg", 100))
     _, dual = per_trial_episode(paper("ddpg", 100, memory="dual"))
-    cpu = platform.processor() or platform.machine()
     return CostModel(
-        machine=f"{cpu} ({machine_id()}), one job per core",
+        machine=f"{cpu_name()}, {os.cpu_count()} cores ({machine_id()}), one job per core",
         measured=time.strftime("%Y-%m-%d"),
         source="benchmarks/cost_model.py",
         seconds_per_step=steps,
@@ -126,6 +125,18 @@ def measure() -> CostModel:
         kde_factor=dual / fifo,
         path=user_cost_model_path(),
     )
+
+
+def cpu_name() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo), else the architecture."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def main() -> None:
