@@ -119,12 +119,16 @@ class RunResult:
         general = mean_ci(factor * self.generalization[:, -last:].mean(axis=1))
         on_task, on_general = evaluation_sets(self.config.params)
         digits = 3 if factor == 1.0 else 1
+        trials = self.task.shape[0]
+
+        def shown(value: tuple[float, float]) -> str:  # one trial has no interval
+            return f"{value[0]:.{digits}f}" + (f" ± {value[1]:.{digits}f}" if trials > 1 else "")
+
+        over = f"mean ± {LEVEL:.0%} t-interval over {trials} trials" if trials > 1 else "one trial"
         return (
             f"{self.config.label(self.config.memory)}: "
-            f"final task {task[0]:.{digits}f} ± {task[1]:.{digits}f} ({on_task}), "
-            f"generalization {general[0]:.{digits}f} ± {general[1]:.{digits}f} "
-            f"({on_general}); {unit}, mean ± {LEVEL:.0%} t-interval over {self.task.shape[0]} "
-            f"trials, last {last} "
+            f"final task {shown(task)} ({on_task}), generalization {shown(general)} "
+            f"({on_general}); {unit}, {over}, last {last} "
             f"evaluation{'s' if last > 1 else ''}; "
             f"{self.task.shape[0]} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
             + "".join(
