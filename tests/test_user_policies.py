@@ -393,20 +393,24 @@ def test_a_users_retention_is_costed_by_its_hook_and_named_on_the_command_line()
 
 
 def test_a_config_naming_an_unimported_policy_as_its_memory_says_import_not_damaged(tmp_path):
-    """`--memory largest-reward` (a registered name) saved; read where nothing registers it."""
+    """A result whose memory is a registered policy's name, read where nothing registers it."""
     from retain.engine import TrainConfig, read_result, write_result
     from retain.engine.results import RunResult
     from retain.memory.policy import UnknownPolicyError
 
     data = TrainConfig().to_dict()
+    name = "never-registered-anywhere"
     for field, kind in (("memory", "retention"), ("sampling", "sampling")):
-        with pytest.raises(UnknownPolicyError, match=rf"unknown {kind} policy 'largest-reward'"):
-            TrainConfig.from_dict({**data, field: "largest-reward"})
+        with pytest.raises(UnknownPolicyError, match=rf"unknown {kind} policy '{name}'"):
+            TrainConfig.require_known_policies({**data, field: name})
+    # a typo in a config given directly stays a bad value, with the closest known name
+    with pytest.raises(ValueError, match=r"unknown memory kind 'dula' \(did you mean 'dual'"):
+        TrainConfig.from_dict({**data, "memory": "dula"})
     config = TrainConfig(trials=1, episodes=2, eval_every=1, steps=10)
     zeros = np.zeros((1, 3), np.float32)
     out = write_result(RunResult(config, zeros, zeros, np.zeros((1, 2)), 1.0), tmp_path / "run")
     held = json.loads((out / "config.json").read_text())
-    (out / "config.json").write_text(json.dumps({**held, "memory": "largest-reward"}))
+    (out / "config.json").write_text(json.dumps({**held, "memory": name}))
     manifest = json.loads((out / "manifest.json").read_text())
     manifest["files"]["config.json"] = hashlib.sha256(
         (out / "config.json").read_bytes()

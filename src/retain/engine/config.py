@@ -475,6 +475,19 @@ class TrainConfig:
                 data[f.name] = value
         return data
 
+    @staticmethod
+    def require_known_policies(data: dict[str, Any]) -> None:
+        """UnknownPolicyError if a stored config dict's ``memory`` or ``sampling`` names a
+        policy this process does not know: one registered by a module it has not imported (the
+        file is fine), rather than a bad value."""
+        for field, kind, names in (
+            ("memory", "retention", memory_names()),
+            ("sampling", "sampling", sampling_names()),
+        ):
+            value = data.get(field) if isinstance(data, dict) else None
+            if isinstance(value, str) and value not in names:
+                raise UnknownPolicyError(kind, value, None, list(names))
+
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         """Inverse of :meth:`to_dict`, also of the dicts of earlier versions (converted by
@@ -505,14 +518,6 @@ class TrainConfig:
             data["task_params"] = _task_params_from_dict(
                 data.get("task", "magman"), data["task_params"]
             )
-        for field, kind, names in (
-            ("memory", "retention", memory_names()),
-            ("sampling", "sampling", sampling_names()),
-        ):
-            value = data.get(field)
-            if isinstance(value, str) and value not in names:
-                # a policy registered by a module this process has not imported, not damage
-                raise UnknownPolicyError(kind, value, None, list(names))
         if data.get("memories") is not None:
             # the writer's simulator is this config's simulator: build the rest first
             physics = cls(**{**data, "memory": "fifo", "memories": None})

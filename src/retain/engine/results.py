@@ -279,7 +279,9 @@ def read_result(path: str | os.PathLike) -> RunResult:
         if checksums.get(name) != sha256(data):
             raise ValueError(f"{path / name} is corrupted: its checksum does not match")
     try:
-        config = TrainConfig.from_dict(json.loads(raw["config.json"]))
+        stored = json.loads(raw["config.json"])
+        TrainConfig.require_known_policies(stored)  # an import missing, not damage
+        config = TrainConfig.from_dict(stored)
         with np.load(io.BytesIO(raw["metrics.npz"]), allow_pickle=False) as data:
             arrays: dict[str, Any] = {k: data[k] for k in data.files}
         seconds, first_trial = float(manifest["seconds"]), int(manifest["trials"][0])
