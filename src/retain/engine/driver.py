@@ -27,7 +27,7 @@ from retain.agents.protocol import Agent
 from retain.engine.checkpoint import CHECKPOINT_SECONDS, Checkpoint
 from retain.engine.config import TrainConfig
 from retain.engine.programs import compiler_options, program_keys, stage_inputs, structural
-from retain.engine.results import RunResult
+from retain.engine.results import RunResult, join_named
 from retain.engine.training import (
     Metrics,
     TrialState,
@@ -456,8 +456,7 @@ def _run_lanes(
         bar.close()
     merged = Metrics(*(np.concatenate(fields, axis=0) for fields in zip(*parts, strict=True)))
     held = {name: np.concatenate(p, axis=0) for name, p in zip(observers, passive, strict=True)}
-    kernel = {name: np.concatenate([k[name] for k in kernels]) for name in kernels[0]}
-    filled = {name: np.concatenate([f[name] for f in fills]) for name in fills[0]}
+    kernel, filled = join_named(kernels), join_named(fills)
     seconds = (time.perf_counter() - began) / len(configs)
     results = []
     for k, c in enumerate(configs):

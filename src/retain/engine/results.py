@@ -67,6 +67,7 @@ __all__ = [
     "csv_bytes",
     "estimate_result_bytes",
     "installed_versions",
+    "join_named",
     "read_result",
     "remove_stale_staging",
     "tidy_columns",
@@ -130,7 +131,7 @@ class RunResult:
             f"final task {shown(task)} ({on_task}), generalization {shown(general)} "
             f"({on_general}); {unit}, {over}, last {last} "
             f"evaluation{'s' if last > 1 else ''}; "
-            f"{self.task.shape[0]} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
+            f"{trials} trials x {self.config.episodes} episodes in {self.seconds:.0f} s"
             + "".join(
                 f"; kernel of {name}: {self.kernel_health(name).describe()}" for name in self.kernel
             )
@@ -147,6 +148,18 @@ class RunResult:
         trials' neighbours' mass and the mean of their isolated shares."""
         held = self.kernel[name]
         return KernelHealth(float(np.nanmedian(held[:, 0])), float(np.nanmean(held[:, 1])))
+
+
+def join_named(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Per-name arrays of several parts of one run (trial batches, jobs) joined along their
+    leading trials axis: the names every part holds, in the first part's order."""
+    if not parts:
+        return {}
+    return {
+        name: np.concatenate([part[name] for part in parts], axis=0)
+        for name in parts[0]
+        if all(name in part for part in parts)
+    }
 
 
 #: Column names of the tidy table (:func:`tidy_columns`).
@@ -298,10 +311,14 @@ def read_result(path: str | os.PathLike) -> RunResult:
         raise ValueError(f"{path} is damaged: its metrics do not match its config")
     if "saturation" in arrays and arrays["saturation"].shape != arrays["task"].shape:
         raise ValueError(f"{path} is damaged: its saturation does not match its metrics")
-    kernel = {k[len("kernel_") :]: v for k, v in arrays.items() if k.startswith("kernel_")}
+
+    def named(prefix: str) -> dict[str, np.ndarray]:  # the members "PREFIX_NAME" by NAME
+        return {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
+
+    kernel = named("kernel_")
     if any(v.shape != (arrays["task"].shape[0], 2) for v in kernel.values()):
         raise ValueError(f"{path} is damaged: its kernel health does not match its metrics")
-    filled = {k[len("filled_") :]: v for k, v in arrays.items() if k.startswith("filled_")}
+    filled = named("filled_")
     if any(v.shape != arrays["task"].shape[:1] for v in filled.values()):
         raise ValueError(f"{path} is damaged: its memories' fill does not match its metrics")
     return RunResult(
@@ -311,7 +328,7 @@ def read_result(path: str | os.PathLike) -> RunResult:
         train_reward=arrays["train_reward"],
         seconds=seconds,
         first_trial=first_trial,
-        passive={k[len("passive_") :]: v for k, v in arrays.items() if k.startswith("passive_")},
+        passive=named("passive_"),
         saturation=arrays.get("saturation"),
         numerics=manifest.get("numerics"),
         kernel=kernel,

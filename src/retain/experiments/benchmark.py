@@ -202,6 +202,10 @@ class BenchmarkScale:
         episodes, steps, _ = self.budget(task)
         return max(2, round(self.capacity_fraction * episodes * steps))
 
+    def regime_capacity(self, task: str, regime: str) -> int:
+        """C of ``regime``'s memories on ``task``: its share of :meth:`memory_capacity`."""
+        return max(2, round(self.memory_capacity(task) * REGIMES[regime][1]))
+
     def to_dict(self) -> dict[str, Any]:
         """The JSON form ``benchmark.json`` records (tuples as lists)."""
         fields = dataclasses.asdict(self)
@@ -425,13 +429,13 @@ def choose(
     if "memories" in changes:
         if BASELINE not in changes["memories"]:
             changes["memories"] = (BASELINE, *changes["memories"])
-        changes["small_memories"] = tuple(
-            m for m in spec.small_memories if m in changes["memories"]
-        ) or (BASELINE,)
+
+        def kept(subset: tuple[str, ...]) -> tuple[str, ...]:  # a regime's, of those chosen
+            return tuple(m for m in subset if m in changes["memories"]) or (BASELINE,)
+
+        changes["small_memories"] = kept(spec.small_memories)
         if spec.persistent_memories is not None:
-            changes["persistent_memories"] = tuple(
-                m for m in spec.persistent_memories if m in changes["memories"]
-            ) or (BASELINE,)
+            changes["persistent_memories"] = kept(spec.persistent_memories)
     if trials is not None:
         require_int("trials", trials, 1)
         changes["trials"] = trials
@@ -501,7 +505,7 @@ def _task_cells(spec: BenchmarkScale, task: str, seed: int) -> list[Cell]:
             continue
         for regime in spec.regimes:
             base = base_config(spec, task, agent, regime, seed)
-            capacity = max(2, round(spec.memory_capacity(task) * REGIMES[regime][1]))
+            capacity = spec.regime_capacity(task, regime)
             memories = spec.regime_memories(regime)
             for memory in memories:
                 label, overrides = MEMORIES[memory]
@@ -520,8 +524,7 @@ def memory_shares(spec: BenchmarkScale, regime: str) -> str:
     shares = []
     for task in spec.tasks:
         episodes, steps, _ = spec.budget(task)
-        capacity = max(2, round(spec.memory_capacity(task) * REGIMES[regime][1]))
-        share = f"1/{episodes * steps / capacity:.3g}"
+        share = f"1/{episodes * steps / spec.regime_capacity(task, regime):.3g}"
         if share not in shares:
             shares.append(share)
     return ", ".join(shares)

@@ -24,7 +24,7 @@ import numpy as np
 
 from retain.engine.driver import relative_cost
 from retain.engine.profiles import PROFILES
-from retain.engine.results import RunResult, read_result
+from retain.engine.results import RunResult, join_named, read_result
 from retain.experiments.figures import FIGURES, SCALE_SPECS, Run, all_runs, figures
 from retain.persist import read_checked, write_json
 
@@ -172,33 +172,19 @@ def collect(r: Run, out: str | os.PathLike) -> RunResult:
         name: np.concatenate([getattr(p, name) for p in parts], axis=0)
         for name in ("task", "generalization", "train_reward")
     }
-    passive = {
-        name: np.concatenate([p.passive[name] for p in parts], axis=0)
-        for name in (parts[0].passive if parts else {})
-    }
     saturation = (
         np.concatenate([p.saturation for p in parts], axis=0)
         if parts and all(p.saturation is not None for p in parts)
         else None
     )
-    kernel = {
-        name: np.concatenate([p.kernel[name] for p in parts], axis=0)
-        for name in (parts[0].kernel if parts else {})
-        if all(name in p.kernel for p in parts)
-    }
-    filled = {
-        name: np.concatenate([p.filled[name] for p in parts], axis=0)
-        for name in (parts[0].filled if parts else {})
-        if all(name in p.filled for p in parts)
-    }
     prints = [p.numerics for p in parts]
     return RunResult(
         config=r.config,
         seconds=sum(p.seconds for p in parts),
-        passive=passive,
+        passive=join_named([p.passive for p in parts]),
         saturation=saturation,
-        kernel=kernel,
-        filled=filled,
+        kernel=join_named([p.kernel for p in parts]),
+        filled=join_named([p.filled for p in parts]),
         # the fingerprint that made every part; None if one lacks it or they differ
         numerics=prints[0] if prints and all(n == prints[0] for n in prints) else None,
         **merged,
