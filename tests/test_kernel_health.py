@@ -83,14 +83,15 @@ def test_the_engine_reports_each_kde_memorys_kernel_at_the_end(tmp_path):
     result = run(config, progress=False)
     assert set(result.kernel) == {"memory-1-kde", "passive-kde"}  # FIFO and TDE keep none
     for health in result.kernel.values():
-        assert health.shape == (2, 2) and np.all(health[:, 0] > 0) and np.all(health[:, 1] <= 1)
+        assert health.shape == (2, 3) and np.all(health[:, 0] > 0) and np.all(health[:, 1] <= 1)
+        np.testing.assert_array_equal(health[:, 2], 10.0)  # the given C, recorded
     # the trial-after-trial loop measures the same memories (its float32 programs round
     # differently from the vmapped ones: 1.3e-6 relative measured)
     looped = run(config, progress=False, vmapped=False)
     for name, health in result.kernel.items():
         np.testing.assert_allclose(looped.kernel[name], health, rtol=1e-4, err_msg=name)
     assert not np.allclose(health[0], health[1])  # each trial its own row
-    assert "kernel of memory-1-kde: median neighbours' kernel mass" in result.summary()
+    assert "kernel of memory-1-kde: C 10, median neighbours' kernel mass" in result.summary()
     back = read_result(write_result(result, tmp_path / "run"))
     for name, health in result.kernel.items():
         np.testing.assert_array_equal(back.kernel[name], health)

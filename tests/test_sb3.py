@@ -517,7 +517,7 @@ def test_bound_free_one_liner_on_an_unbounded_observation_env():
     np.testing.assert_allclose(buffer.memory.densities.mean(), mean_density(retained), rtol=1e-4)
     health = buffer.memory.kernel_health  # the buffer's diagnostic: 4-D, C = 10, not degenerate
     print(f"D_U kernel: {health.describe()}")
-    assert health == retain.memory.kernel_health(buffer.memory.densities)
+    assert health == retain.memory.kernel_health(buffer.memory.densities, C=10.0)
     assert not health.degenerate
     assert mean_density(retained) < mean_density(recent)
     assert retain.memory.coverage(plane(retained), box) > retain.memory.coverage(plane(recent), box)

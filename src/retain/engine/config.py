@@ -142,8 +142,9 @@ class TrainConfig:
     """hypothetical only: what a synthetic experience draws uniformly. S+A: state and action
     (the paper's); S: the state (action: the current policy's); A: the action (state: the
     visited one). Next state and reward come from the true model (JMLR 2018)."""
-    kde_c: float = dataclasses.field(default=10.0, metadata=PRESET)
-    """KDE kernel constant C (C_d = 2 / C on normalized coordinates)."""
+    kde_c: float | Literal["auto"] = dataclasses.field(default=10.0, metadata=PRESET)
+    """KDE kernel constant C (C_d = 2 / C on normalized coordinates); auto: chosen from the
+    memory's contents after each episode by the spacing rule (docs/memory.md)."""
     rank_alpha: float = dataclasses.field(default=1.2, metadata=PRESET)
     """expl, tde-rank only: rank exponent α (rank i overwritten ∝ (1/i)^α; `steps` segments)."""
     sampling: str = dataclasses.field(default="uniform", metadata=PRESET)
@@ -291,7 +292,10 @@ class TrainConfig:
             require_number(name, getattr(self, name), 0.0, 1.0)
         if self.beta_final is not None:
             require_number("beta_final", self.beta_final, 0.0, 1.0)
-        require_positive("kde_c", self.kde_c)
+        if self.kde_c != "auto":
+            if isinstance(self.kde_c, str):
+                raise ValueError(f"kde_c must be a positive number or 'auto', got {self.kde_c!r}")
+            require_positive("kde_c", self.kde_c)
         require_number("rank_alpha", self.rank_alpha, 0.0)
         require_number("per_alpha", self.per_alpha, 0.0)
         require_number("per_beta", self.per_beta, 0.0)

@@ -500,8 +500,8 @@ def kernel_health_of(
 ) -> dict[str, np.ndarray]:
     """The :class:`~retain.memory.diagnostics.KernelHealth` of every memory of ``trial`` whose
     retention keeps eq. 7's densities (KDE, RunningKDE), learning ones ("memory-1-kde": the
-    second memory of the layout) and passive ones ("passive-kde"), as (trials, 2) float64
-    arrays of (neighbours, isolated); NaN for a trial whose memory is empty. ``trial`` holds
+    second memory of the layout) and passive ones ("passive-kde"), as (trials, 3) float64
+    arrays of (neighbours, isolated, C); NaN for a trial whose memory is empty. ``trial`` holds
     a batch of trials if ``vmapped``, else one."""
     layout = config.layout
     memories = [
@@ -522,11 +522,17 @@ def kernel_health_of(
                 continue
             values = np.atleast_2d(np.asarray(densities))
             sizes = np.atleast_1d(np.asarray(mem.size))
+            held = (jax.vmap(retention.kernel_constant) if vmapped else retention.kernel_constant)(
+                mem
+            )
+            constants = np.broadcast_to(
+                np.nan if held is None else np.asarray(held, np.float64), sizes.shape
+            )
             found[name] = np.array(
                 [
-                    tuple(kernel_health(row[:size])) if size else (np.nan, np.nan)
-                    for row, size in zip(values, sizes, strict=True)
+                    tuple(kernel_health(row[:size], C)) if size else (np.nan, np.nan, C)
+                    for row, size, C in zip(values, sizes, constants, strict=True)
                 ],
                 np.float64,
-            ).reshape(-1, 2)
+            ).reshape(-1, 3)
     return found

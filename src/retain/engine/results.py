@@ -19,6 +19,7 @@ import json
 import os
 import platform
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -99,8 +100,9 @@ class RunResult:
     kernel: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     """At the end of training, each density-keeping memory's kernel health
     (:func:`~retain.memory.diagnostics.kernel_health`) by name ("memory-1-kde": the layout's
-    second memory; "passive-kde"): (trials, 2) of (median neighbours' kernel mass, share of
-    isolated experiences). Empty in results written before it was recorded."""
+    second memory; "passive-kde"): (trials, 3) of (median neighbours' kernel mass, share of
+    isolated experiences, the kernel constant C; NaN where not recorded). Empty in results
+    written before it was recorded."""
     filled: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     """At the end of training, the share of its slots each learning memory holds, by the same
     names: (trials,). Below 1 the memory never filled, so its retention never chose what to
@@ -145,9 +147,15 @@ class RunResult:
 
     def kernel_health(self, name: str) -> KernelHealth:
         """Memory ``name``'s kernel health over the trials (:attr:`kernel`): the median of the
-        trials' neighbours' mass and the mean of their isolated shares."""
+        trials' neighbours' mass, the mean of their isolated shares, the median of their C."""
         held = self.kernel[name]
-        return KernelHealth(float(np.nanmedian(held[:, 0])), float(np.nanmean(held[:, 1])))
+        with warnings.catch_warnings():  # a column of NaN (not recorded) stays NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return KernelHealth(
+                float(np.nanmedian(held[:, 0])),
+                float(np.nanmean(held[:, 1])),
+                float(np.nanmedian(held[:, 2])),
+            )
 
 
 def join_named(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -316,8 +324,13 @@ def read_result(path: str | os.PathLike) -> RunResult:
         return {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
 
     kernel = named("kernel_")
-    if any(v.shape != (arrays["task"].shape[0], 2) for v in kernel.values()):
+    if any(v.shape not in {(arrays["task"].shape[0], k) for k in (2, 3)} for v in kernel.values()):
         raise ValueError(f"{path} is damaged: its kernel health does not match its metrics")
+    # results written before the kernel constant was recorded: not known
+    kernel = {
+        name: v if v.shape[1] == 3 else np.pad(v, ((0, 0), (0, 1)), constant_values=np.nan)
+        for name, v in kernel.items()
+    }
     filled = named("filled_")
     if any(v.shape != arrays["task"].shape[:1] for v in filled.values()):
         raise ValueError(f"{path} is damaged: its memories' fill does not match its metrics")

@@ -16,10 +16,18 @@ each item's view, by default its flattened observation and action
 FIFO memory and a retention memory fed the same items, mixed per batch element with a β held in
 the state (``set_beta``), so every β, or a schedule of them, is one compiled program; flashbax's
 ``make_mixer`` fixes its proportions at construction.
+
+A policy with periodic work (``refresh_period``: :class:`~retain.memory.rank.Expl`'s re-ranking,
+an ``"auto"`` KDE kernel's re-estimate) is refreshed by ``add`` once when its offers pass a
+multiple of the period, after the batch that passes it. Under ``vmap`` (a loop vmapped over
+seeds) the test is per seed, so every ``add`` computes the refresh and keeps it or not: an
+``"auto"`` KDE's refresh costs O(N²·D), so vmapped loops that add every step are better served
+by a given C.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -121,7 +129,7 @@ def _make(
             batch = jax.tree.map(lambda x: x[None], batch)
         key, *keys = jax.random.split(state.key, len(state.memories) + 1)
         mems = tuple(
-            item_memory.add(r, m, batch, k, view)[0]
+            _refreshed(r, m.index.count, item_memory.add(r, m, batch, k, view)[0])
             for r, m, k in zip(retentions, state.memories, keys, strict=True)
         )
         return state._replace(memories=mems, key=key)
@@ -142,6 +150,19 @@ def _make(
         return state.memories[0].index.count >= min_length
 
     return TrajectoryBuffer(init=init, add=add, sample=sample, can_sample=can_sample)
+
+
+def _refreshed(retention: RetentionPolicy, offered_before: Array, mem: ItemMemory) -> ItemMemory:
+    """``mem`` after its policy's refresh if its offers passed a multiple of the policy's
+    ``refresh_period`` since ``offered_before`` (int32 ()); unchanged for a policy without
+    one."""
+    period = retention.refresh_period
+    if period is None:
+        return mem
+    passed = mem.index.count // period > offered_before // period
+    return jax.lax.cond(
+        passed, lambda m: m._replace(index=core.refresh(retention, m.index)), lambda m: m, mem
+    )
 
 
 def make_retention_buffer(
@@ -246,9 +267,12 @@ def kernel_health(
     index = state.memories[memory].index
     with jax.enable_x64(True):
         densities = retention.densities(index)
+        C = retention.kernel_constant(index)
     if densities is None:
         raise ValueError(f"kernel_health needs a policy that keeps densities, not {retention!r}")
     size = int(index.size)
     if size == 0:
         raise ValueError("kernel_health needs a memory that holds an item")
-    return diagnostics.kernel_health(np.asarray(densities)[:size])
+    return diagnostics.kernel_health(
+        np.asarray(densities)[:size], math.nan if C is None else float(C)
+    )

@@ -7,7 +7,13 @@ it); a set of memories is a :class:`MemoryLayout` of :class:`MemorySpec`.
 """
 
 from retain.memory import core, diagnostics
-from retain.memory.diagnostics import KernelHealth, coverage, density_map, kernel_health
+from retain.memory.diagnostics import (
+    KernelHealth,
+    coverage,
+    coverage_gap,
+    density_map,
+    kernel_health,
+)
 from retain.memory.hypothetical import Hypothetical
 from retain.memory.layout import Knobs, MemoryLayout, MemorySpec
 from retain.memory.mixture import MixtureMemory
@@ -65,6 +71,7 @@ __all__ = [
     "core",
     "counts_replays",
     "coverage",
+    "coverage_gap",
     "density_map",
     "diagnostics",
     "kernel_health",

@@ -3,6 +3,7 @@ and whether a KDE memory's kernel still tells its experiences apart (:func:`kern
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -44,6 +45,40 @@ def coverage(
         np.unique(np.ravel_multi_index(cells.T, (bins,) * cells.shape[1])) if len(cells) else []
     )
     return len(occupied) / bins ** unit.shape[1]
+
+
+def coverage_gap(
+    points: np.ndarray,
+    box: Box | tuple[Sequence[float], Sequence[float]],
+    samples: int = 4096,
+    seed: int = 0,
+) -> float:
+    """How far the box's points lie from the memory, in any dimension: the mean, over
+    ``samples`` points drawn uniformly in the box, of the distance to the nearest stored point,
+    in normalized units (each dimension's [low, high] mapped to [-1, 1]). Smaller is better
+    covered; :func:`coverage`'s grid needs bins^D cells, this works at D = 13 too.
+
+    Args:
+        points: shape (n, D), n ≥ 1, e.g. a memory's states and actions side by side.
+        box: the :class:`~retain.box.Box` (or a (low, high) pair), D dimensions.
+        samples: uniform reference points.
+        seed: the reference points' seed (the same seed, the same points).
+    Returns:
+        a distance ≥ 0 (at most 2√D).
+    """
+    require_int("samples", samples, 1)
+    require_int("seed", seed, 0)
+    box = _box(box)
+    normalized = box.normalize(box.require_points(points)).astype(np.float64)
+    if len(normalized) == 0:
+        raise ValueError("coverage_gap needs at least one point")
+    reference = np.random.default_rng(seed).uniform(-1.0, 1.0, (samples, box.dim))
+    nearest = np.full(samples, np.inf)
+    for start in range(0, len(normalized), 1024):  # bounded memory for large memories
+        chunk = normalized[start : start + 1024]
+        squared = ((reference[:, None, :] - chunk[None, :, :]) ** 2).sum(-1)
+        nearest = np.minimum(nearest, squared.min(axis=1))
+    return float(np.sqrt(nearest).mean())
 
 
 def density_map(
@@ -101,10 +136,13 @@ class KernelHealth(NamedTuple):
             all the others, Σ_{j≠i} k(x_i, x_j) (its density without its self-term of 1).
         isolated: the share of stored experiences whose neighbours' mass is below
             :data:`ISOLATED_MASS`.
+        C: the kernel constant the densities are under (an ``"auto"`` kernel's choice); NaN
+            where it is not known.
     """
 
     neighbours: float
     isolated: float
+    C: float = math.nan
 
     @property
     def degenerate(self) -> bool:
@@ -114,7 +152,8 @@ class KernelHealth(NamedTuple):
     def describe(self) -> str:
         """One phrase for summaries, with a hint when the kernel has degenerated."""
         text = (
-            f"median neighbours' kernel mass {self.neighbours:.3g}, "
+            ("" if math.isnan(self.C) else f"C {self.C:.3g}, ")
+            + f"median neighbours' kernel mass {self.neighbours:.3g}, "
             f"{self.isolated:.0%} of experiences isolated"
         )
         if self.degenerate:
@@ -125,13 +164,14 @@ class KernelHealth(NamedTuple):
         return text
 
 
-def kernel_health(densities: np.ndarray) -> KernelHealth:
+def kernel_health(densities: np.ndarray, C: float = math.nan) -> KernelHealth:
     """The :class:`KernelHealth` of a memory from eq. 7's densities of its n stored
     experiences, d_i = (1/n) Σ_j k(x_i, x_j) with k(x, x) = 1 (KDE's and RunningKDE's
     ``densities``; :meth:`retain.memory.ReplayMemory.densities`).
 
     Args:
         densities: shape (n,), the filled slots only; n ≥ 1.
+        C: the kernel constant they are under, recorded as given (NaN: not known).
     Returns:
         neighbours' mass n d_i - 1: its median, and the share below :data:`ISOLATED_MASS`.
     """
@@ -142,4 +182,4 @@ def kernel_health(densities: np.ndarray) -> KernelHealth:
             f"shape {values.shape}"
         )
     mass = np.maximum(values.size * values - 1.0, 0.0)  # rounding can leave -1e-16
-    return KernelHealth(float(np.median(mass)), float(np.mean(mass < ISOLATED_MASS)))
+    return KernelHealth(float(np.median(mass)), float(np.mean(mass < ISOLATED_MASS)), float(C))

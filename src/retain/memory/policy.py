@@ -103,6 +103,12 @@ class RetentionPolicy(Protocol):
         None: the policy has none."""
         return None
 
+    def kernel_constant(self, mem: MemoryState) -> Array | None:
+        """The kernel constant C the :meth:`densities` are under now, float (), for a policy
+        whose kernel has one (KDE: its given C, or the one an ``"auto"`` kernel chose). Default
+        None: the policy has none."""
+        return None
+
     def insert_cost(self, capacity: int) -> float:
         """The compute of one write into a full memory of ``capacity`` slots, relative to one
         mini-batch row of a network update; the sweep scheduler orders and packs jobs by it

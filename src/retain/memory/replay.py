@@ -16,6 +16,7 @@ densities are float64 and exact; stored experiences are float32.
 from __future__ import annotations
 
 import functools
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -304,7 +305,9 @@ class ReplayMemory:
         a retention policy without densities or an empty memory."""
         if len(self) == 0:
             raise ValueError("kernel_health needs a memory that holds an experience")
-        return kernel_health(self.densities)
+        with jax.enable_x64(True):
+            C = self._retention.kernel_constant(self._mem)
+        return kernel_health(self.densities, math.nan if C is None else float(C))
 
     # -- writing -------------------------------------------------------------------------
     def add(

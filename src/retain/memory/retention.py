@@ -9,7 +9,8 @@ memory is filling, every policy writes the next free slot.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, ClassVar, NamedTuple
+import math
+from typing import Any, ClassVar, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -178,6 +179,70 @@ def exact_kernel_sums(features: Array, valid: Array, C: float) -> Array:
     return jnp.where(valid, jax.lax.map(one, jnp.arange(features.shape[1])), 0.0)
 
 
+#: The spelling of a kernel constant chosen from the memory's contents (:func:`spacing_constant`).
+AUTO = "auto"
+
+#: A dimension's spread (normalized units) below which :func:`spacing_constant` counts it as
+#: this: a constant dimension separates no points, and must not make the kernel infinitely
+#: narrow.
+MIN_SPREAD = 0.01
+
+#: Offers between two re-estimates of an ``"auto"`` kernel in
+#: :class:`~retain.memory.replay.ReplayMemory` and the flashbax buffers: one episode of the
+#: paper's tasks (the engine re-estimates after each episode's writes).
+AUTO_REFRESH_OFFERS = 200
+
+
+def spacing_constant(features: Array, size: Array) -> Array:
+    """The kernel constant C of the spacing rule for the first ``size`` of ``features``.
+
+    The kernel's standard deviation h = 1/sqrt(C) is set to the spacing n points would have if
+    spread uniformly over a box with the contents' per-dimension standard deviations σ_d (a
+    uniform distribution of standard deviation σ spans √12 σ): h = √12 (Π_d σ_d)^(1/D) n^(-1/D),
+    each σ_d at least :data:`MIN_SPREAD`. So every stored experience has a few neighbours
+    within one kernel width in any dimension D; a fixed C does not (docs/memory.md).
+
+    Args:
+        features: normalized vectors, feature-major, shape (D, N).
+        size: the filled slots (the first ``size`` of N), int ().
+    Returns:
+        C, float32 ().
+    """
+    dtype = density_dtype()
+    dim = features.shape[0]
+    valid = (jnp.arange(features.shape[1]) < size).astype(dtype)
+    n = jnp.maximum(size, 1).astype(dtype)
+    values = features.astype(dtype)
+    mean = (values * valid).sum(axis=1) / n
+    variance = (((values - mean[:, None]) ** 2) * valid).sum(axis=1) / n
+    spread = jnp.sqrt(jnp.maximum(variance, MIN_SPREAD**2))
+    width = math.sqrt(12.0) * jnp.exp(jnp.mean(jnp.log(spread))) * n ** (-1.0 / dim)
+    return (1.0 / width**2).astype(KERNEL_DTYPE)
+
+
+class AdaptiveKDEAux(NamedTuple):
+    """KDE retention state with the kernel constant chosen from the contents (``C="auto"``).
+
+    Attributes:
+        features, kernel_sums: as :class:`KDEAux`'s, the sums under ``C``.
+        C: the kernel constant in use, float32 (); re-estimated by each refresh.
+    """
+
+    features: Array
+    kernel_sums: Array
+    C: Array
+
+
+def _require_constant(owner: str, C: Any) -> float | str:
+    """A positive number as a float, or :data:`AUTO`; ValueError naming ``owner`` otherwise."""
+    if C == AUTO:
+        return AUTO
+    if isinstance(C, str):
+        raise ValueError(f"{owner} C must be a positive number or {AUTO!r}, got {C!r}")
+    require_positive(f"{owner} C", C)
+    return float(C)
+
+
 @register_retention
 @dataclasses.dataclass(frozen=True)
 class KDE(RetentionPolicy):
@@ -200,26 +265,29 @@ class KDE(RetentionPolicy):
     Args:
         C: kernel constant; the kernel's standard deviation is 1/sqrt(C) in normalized units.
             Default 10 (σ ≈ 0.32, about a sixth of each range): near the nearest-neighbour
-            spacing of a few thousand points in 5 dimensions.
+            spacing of a few thousand points in 5 dimensions. ``"auto"``: chosen from the
+            memory's contents by the spacing rule (:func:`spacing_constant`) at each refresh
+            (after each episode in the engine, every :data:`AUTO_REFRESH_OFFERS` offers in the
+            facades), every density then recomputed under it, O(N²·D).
         low: lower bound of each dimension, state dimensions first, then action dimensions.
         high: upper bound of each dimension, same order.
     """
 
     low: tuple[float, ...]
     high: tuple[float, ...]
-    C: float = 10.0
+    C: float | Literal["auto"] = 10.0
 
     name: ClassVar[str] = "kde"
 
     def __post_init__(self) -> None:
         box = Box.of(self.low, self.high, "KDE")
-        require_positive("KDE C", self.C)
+        C = _require_constant("KDE", self.C)
         object.__setattr__(self, "low", box.low)
         object.__setattr__(self, "high", box.high)
-        object.__setattr__(self, "C", float(self.C))
+        object.__setattr__(self, "C", C)
 
     @classmethod
-    def from_box(cls, box: Box, C: float = 10.0) -> KDE:
+    def from_box(cls, box: Box, C: float | Literal["auto"] = 10.0) -> KDE:
         """KDE retention over the state-action :class:`~retain.box.Box` ``box``."""
         return cls(low=box.low, high=box.high, C=C)
 
@@ -233,6 +301,20 @@ class KDE(RetentionPolicy):
         """Dimension D of the state-action space."""
         return len(self.low)
 
+    @property
+    def adaptive(self) -> bool:
+        """Whether the kernel constant is chosen from the contents (``C="auto"``)."""
+        return self.C == AUTO
+
+    @property
+    def refresh_period(self) -> int | None:  # type: ignore[override]
+        """Offers between re-estimates of an ``"auto"`` kernel; None for a given C."""
+        return AUTO_REFRESH_OFFERS if self.adaptive else None
+
+    def kernel_constant(self, mem: MemoryState) -> Array:
+        """The C the densities are under now, float32 ()."""
+        return mem.aux.C if self.adaptive else jnp.asarray(self.C, KERNEL_DTYPE)
+
     def features(self, state: Array, action: Array) -> Array:
         """Normalized state-action vectors in [-1, 1]: shapes (..., S), (..., A) -> (..., D).
 
@@ -242,45 +324,63 @@ class KDE(RetentionPolicy):
         x = jnp.concatenate([jnp.asarray(state, dtype), jnp.asarray(action, dtype)], axis=-1)
         return self.box.normalize_exact(x, dtype)
 
-    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> KDEAux:
+    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> KDEAux | AdaptiveKDEAux:
         if state_dim + action_dim != self.dim:
             raise ValueError(
                 f"KDE has {self.dim} bounds but the memory has state_dim + action_dim = "
                 f"{state_dim} + {action_dim} = {state_dim + action_dim}"
             )
-        return KDEAux(
-            jnp.zeros((self.dim, capacity), KERNEL_DTYPE),
-            jnp.zeros((capacity,), density_dtype()),
-        )
+        features = jnp.zeros((self.dim, capacity), KERNEL_DTYPE)
+        sums = jnp.zeros((capacity,), density_dtype())
+        if self.adaptive:
+            # Until the first refresh the memory is filling, so no choice reads the sums; the
+            # paper's constant keeps them finite and meaningful meanwhile.
+            return AdaptiveKDEAux(features, sums, jnp.asarray(10.0, KERNEL_DTYPE))
+        return KDEAux(features, sums)
 
     def select(self, mem: MemoryState, item: Experience, key: Array) -> tuple[Array, Array]:
         # Only a full memory's choice is used (see core.add_one): every slot is filled, so
         # no mask over the slots is needed (it cost a pass writing N values per insert).
         return first_index_of_max(mem.aux.kernel_sums), jnp.bool_(True)
 
-    def update_aux(self, mem: MemoryState, slot: Array, write: Array, item: Experience) -> KDEAux:
-        features, sums = mem.aux
+    def update_aux(
+        self, mem: MemoryState, slot: Array, write: Array, item: Experience
+    ) -> KDEAux | AdaptiveKDEAux:
+        features, sums = mem.aux.features, mem.aux.kernel_sums
+        C = mem.aux.C if self.adaptive else self.C
         x_new = self.features(item.state, item.action).astype(features.dtype)
-        sums = incremental_kernel_sums(features, x_new, slot, mem.size, sums, self.C)
+        sums = incremental_kernel_sums(features, x_new, slot, mem.size, sums, C)
         # The column write must follow every read of the old features. Making the written value
         # depend on the new sums (x + 0 * s, exact for finite s) tells XLA so; otherwise it
         # copies the whole (D, N) feature array each insert to be safe.
         x_new = x_new + (0.0 * sums[0]).astype(x_new.dtype)
         # KDE always writes (``write`` is always true), so no O(N) select on it is needed.
-        return KDEAux(set_index(features, slot, x_new, axis=1), sums)
+        features = set_index(features, slot, x_new, axis=1)
+        return mem.aux._replace(features=features, kernel_sums=sums)
+
+    def refresh(self, mem: MemoryState) -> KDEAux | AdaptiveKDEAux:
+        """An ``"auto"`` kernel's C re-estimated from the contents and every density
+        recomputed under it (O(N²·D)); a given C's state unchanged."""
+        if not self.adaptive:
+            return mem.aux
+        C = spacing_constant(mem.aux.features, mem.size)
+        valid = jnp.arange(mem.capacity) < mem.size
+        return AdaptiveKDEAux(mem.aux.features, exact_kernel_sums(mem.aux.features, valid, C), C)
 
     def exact_kernel_sums(self, mem: MemoryState) -> Array:
         """Σ_j k(x_i, x_j) recomputed from scratch, O(N²·D), shape (capacity,)."""
         valid = jnp.arange(mem.capacity) < mem.size
-        return exact_kernel_sums(mem.aux.features, valid, self.C)
+        return exact_kernel_sums(mem.aux.features, valid, self.kernel_constant(mem))
 
     def densities(self, mem: MemoryState) -> Array:
         """Eq. 7's density of each slot, (1/|D|) Σ_j k(x_i, x_j); 0 for empty slots. (capacity,)."""
         return mem.aux.kernel_sums / jnp.maximum(mem.size, 1)
 
     def insert_cost(self, capacity: int) -> float:
-        """Two kernel rows over the ``capacity`` slots per insert: O(capacity)."""
-        return capacity / KERNEL_ROWS_PER_BATCH_ROW
+        """Two kernel rows over the ``capacity`` slots per insert: O(capacity); an ``"auto"``
+        kernel adds its refresh's ``capacity`` rows, spread over a refresh period."""
+        rows = 2 + (capacity / AUTO_REFRESH_OFFERS if self.adaptive else 0)
+        return rows / 2 * capacity / KERNEL_ROWS_PER_BATCH_ROW
 
 
 class RunningKDEAux(NamedTuple):
@@ -296,6 +396,18 @@ class RunningKDEAux(NamedTuple):
     kernel_sums: Array
     low: Array
     high: Array
+
+
+class AdaptiveRunningKDEAux(NamedTuple):
+    """Running-range KDE state with the kernel constant chosen from the contents
+    (``C="auto"``): :class:`RunningKDEAux`'s fields and ``C``, float32 (), re-estimated by
+    each refresh."""
+
+    raw: Array
+    kernel_sums: Array
+    low: Array
+    high: Array
+    C: Array
 
 
 @register_retention
@@ -315,25 +427,45 @@ class RunningKDE(RetentionPolicy):
     in the vmapped engine.
 
     Args:
-        C: kernel constant, as in :class:`KDE`.
+        C: kernel constant, as in :class:`KDE`; ``"auto"``: chosen by the spacing rule under
+            the current range at each refresh (a widening range keeps the C in use until the
+            next one).
     """
 
-    C: float = 10.0
+    C: float | Literal["auto"] = 10.0
 
     name: ClassVar[str] = "running-kde"
 
     def __post_init__(self) -> None:
-        require_positive("RunningKDE C", self.C)
-        object.__setattr__(self, "C", float(self.C))
+        object.__setattr__(self, "C", _require_constant("RunningKDE", self.C))
 
-    def init_aux(self, capacity: int, state_dim: int, action_dim: int) -> RunningKDEAux:
+    @property
+    def adaptive(self) -> bool:
+        """Whether the kernel constant is chosen from the contents (``C="auto"``)."""
+        return self.C == AUTO
+
+    @property
+    def refresh_period(self) -> int | None:  # type: ignore[override]
+        """Offers between re-estimates of an ``"auto"`` kernel; None for a given C."""
+        return AUTO_REFRESH_OFFERS if self.adaptive else None
+
+    def kernel_constant(self, mem: MemoryState) -> Array:
+        """The C the densities are under now, float32 ()."""
+        return mem.aux.C if self.adaptive else jnp.asarray(self.C, KERNEL_DTYPE)
+
+    def init_aux(
+        self, capacity: int, state_dim: int, action_dim: int
+    ) -> RunningKDEAux | AdaptiveRunningKDEAux:
         dtype, dim = density_dtype(), state_dim + action_dim
-        return RunningKDEAux(
+        held = (
             jnp.zeros((dim, capacity), dtype),
             jnp.zeros((capacity,), dtype),
             jnp.full((dim,), jnp.inf, dtype),
             jnp.full((dim,), -jnp.inf, dtype),
         )
+        if self.adaptive:  # as KDE's: the paper's constant until the first refresh
+            return AdaptiveRunningKDEAux(*held, jnp.asarray(10.0, KERNEL_DTYPE))
+        return RunningKDEAux(*held)
 
     @staticmethod
     def _normalize(raw: Array, low: Array, high: Array) -> Array:
@@ -352,8 +484,9 @@ class RunningKDE(RetentionPolicy):
 
     def update_aux(
         self, mem: MemoryState, slot: Array, write: Array, item: Experience
-    ) -> RunningKDEAux:
-        raw, sums, low, high = mem.aux
+    ) -> RunningKDEAux | AdaptiveRunningKDEAux:
+        raw, sums, low, high = mem.aux.raw, mem.aux.kernel_sums, mem.aux.low, mem.aux.high
+        C = mem.aux.C if self.adaptive else self.C
         x = jnp.concatenate([item.state, item.action], axis=-1).astype(raw.dtype)
         new_low, new_high = jnp.minimum(low, x), jnp.maximum(high, x)
         raw_after = set_index(raw, slot, x, axis=1)
@@ -362,15 +495,25 @@ class RunningKDE(RetentionPolicy):
 
         def renormalized(_: None) -> Array:
             features = self._normalize(raw_after, new_low, new_high)
-            return exact_kernel_sums(features, valid_after, self.C)
+            return exact_kernel_sums(features, valid_after, C)
 
         def incremental(_: None) -> Array:
             features, x_new = self._normalize(raw, low, high), self._normalize(x, low, high)
-            return incremental_kernel_sums(features, x_new, slot, mem.size, sums, self.C)
+            return incremental_kernel_sums(features, x_new, slot, mem.size, sums, C)
 
         grew = jnp.any(new_low < low) | jnp.any(new_high > high)
         sums = jax.lax.cond(grew, renormalized, incremental, None)
-        return RunningKDEAux(raw_after, sums, new_low, new_high)
+        return mem.aux._replace(raw=raw_after, kernel_sums=sums, low=new_low, high=new_high)
+
+    def refresh(self, mem: MemoryState) -> RunningKDEAux | AdaptiveRunningKDEAux:
+        """An ``"auto"`` kernel's C re-estimated under the current range and every density
+        recomputed under it (O(N²·D)); a given C's state unchanged."""
+        if not self.adaptive:
+            return mem.aux
+        features = self._normalize(mem.aux.raw, mem.aux.low, mem.aux.high)
+        C = spacing_constant(features, mem.size)
+        valid = jnp.arange(mem.capacity) < mem.size
+        return mem.aux._replace(kernel_sums=exact_kernel_sums(features, valid, C), C=C)
 
     def densities(self, mem: MemoryState) -> Array:
         """Eq. 7's density of each slot under the current range; 0 for empty slots. (capacity,)."""
@@ -378,7 +521,8 @@ class RunningKDE(RetentionPolicy):
 
     def insert_cost(self, capacity: int) -> float:
         """As :class:`KDE`'s (a widening range's exact recomputation, O(capacity²), is rare)."""
-        return capacity / KERNEL_ROWS_PER_BATCH_ROW
+        rows = 2 + (capacity / AUTO_REFRESH_OFFERS if self.adaptive else 0)
+        return rows / 2 * capacity / KERNEL_ROWS_PER_BATCH_ROW
 
 
 def resync(retention: KDE, mem: MemoryState) -> MemoryState:

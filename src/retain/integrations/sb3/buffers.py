@@ -4,7 +4,7 @@ action's exploration effect (see :mod:`retain.integrations.sb3` for their conven
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -350,7 +350,8 @@ class KDEReplayBuffer(ReplayBuffer):
 
     Args (after SB3's own, which SB3 passes itself):
         low, high: KDE bounds per flattened observation then action dimension (see module).
-        C: KDE kernel constant (default 10).
+        C: KDE kernel constant (default 10), or ``"auto"`` (chosen from the contents every
+            200 offers, :class:`~retain.memory.retention.KDE`).
         retention: another retain retention policy instead of KDE (FIFO, Reservoir, Full, or
             ``Expl(α)`` with ``callback=RecordExploration()`` in ``learn``).
         seed: seed of the memory's randomness (default: follows SB3's ``seed=``).
@@ -378,7 +379,7 @@ class KDEReplayBuffer(ReplayBuffer):
         *,
         low: Any = None,
         high: Any = None,
-        C: float = 10.0,
+        C: float | Literal["auto"] = 10.0,
         retention: RetentionPolicy | None = None,
         seed: int | None = None,
         n_steps: int = 1,
@@ -485,7 +486,7 @@ class DualReplayBuffer(ReplayBuffer):
         beta: float | Constant | Linear = 0.25,
         low: Any = None,
         high: Any = None,
-        C: float = 10.0,
+        C: float | Literal["auto"] = 10.0,
         seed: int | None = None,
         n_steps: int = 1,
         gamma: float = 0.99,

@@ -4,7 +4,7 @@ unbounded and no bounds are given."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from gymnasium import spaces
@@ -68,7 +68,7 @@ def kde_retention(
     action_space: spaces.Box,
     low: Any = None,
     high: Any = None,
-    C: float = 10.0,
+    C: float | Literal["auto"] = 10.0,
 ) -> KDE | RunningKDE:
     """The buffers' retention: :class:`KDE` over :func:`kde_box` where the box is known (given,
     or every observation dimension bounded); :class:`RunningKDE` (running-range normalization)
