@@ -174,3 +174,18 @@ def test_the_link_check_finds_a_missing_page_and_a_missing_heading(tmp_path):
         "c.md: (a.md#not-a-heading): no heading #not-a-heading in a.md",
         "c.md: (a.md#not-a-heading-1): no heading #not-a-heading-1 in a.md",
     ]
+
+
+def test_the_readmes_claims_table_is_what_the_committed_studies_decide():
+    """README.md's table between its markers is tools/claims_table.py's output on the committed
+    studies: a re-rendered study or a changed test shows up here, not as a stale README."""
+    text = (ROOT / "README.md").read_text()
+    held = re.search(r"<!-- claims table:[^\n]*-->\n(.*?)<!-- end of claims table -->", text, re.S)
+    assert held, "README.md lacks the claims table's markers"
+    found = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "claims_table.py")],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert held.group(1) == found

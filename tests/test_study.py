@@ -6,6 +6,7 @@ import dataclasses
 import itertools
 import json
 import re
+import shutil
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -125,6 +126,61 @@ def test_rerun_resumes_and_other_scale_is_refused(tiny, tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli.main(["study", str(source), "--scale", "screen", "--out", str(tiny), "--no-progress"])
     assert "holds study 'tiny' at scale 'smoke'" in capsys.readouterr().err
+
+
+def test_an_extended_cell_keeps_its_trials_and_adds_new_seeds(tiny, tmp_path, capsys):
+    out = tmp_path / "extended"
+    shutil.copytree(tiny, out)
+    source = write(tmp_path, TOML)
+    base = ["study", str(source), "--scale", "smoke", "--out", str(out), "--no-progress"]
+    cli.main([*base, "--extend", "default/fifo", "--trials", "4"])
+    assert "1 job(s) run, 4 already done" in capsys.readouterr().out
+    held = json.loads((out / "study.json").read_text())["study"]
+    assert held["trials"] == {"default/fifo": 4}
+    results, _, _ = decide(out)
+    fifo, stored = results["default"]["fifo"], collect_smoke(tiny)
+    assert fifo.task.shape[0] == 4 and results["reward"]["fifo"].task.shape[0] == 2
+    np.testing.assert_array_equal(fifo.task[:2], stored.task)  # the stored trials are kept
+    assert not np.array_equal(fifo.task[2:], stored.task)  # the added ones are new seeds
+    # the added trials are those a 4-trial run trains from the start: trial i's key is the
+    # i-th of the seed's split whatever the count
+    again = run(fifo.config, progress=False, trials=(2, 4))
+    np.testing.assert_array_equal(again.task, fifo.task[2:])
+    assert "2 trials (4 in default/fifo: new seeds)" in (out / "study.md").read_text()
+    cli.main(base)  # a rerun without --extend keeps the extension
+    assert "0 job(s) run, 5 already done" in capsys.readouterr().out
+    assert json.loads((out / "study.json").read_text())["study"]["trials"] == {"default/fifo": 4}
+    for extra, match in (
+        (["--extend", "default/lifo", "--trials", "4"], "unknown cell 'default/lifo'"),
+        (["--extend", "default/fifo", "--trials", "1"], "fewer than the smoke scale's 2"),
+        (["--extend", "default/fifo"], "--extend CELL... and --trials N go together"),
+    ):
+        with pytest.raises(SystemExit):
+            cli.main([*base, *extra])
+        assert match in capsys.readouterr().err
+
+
+def collect_smoke(out: Path):
+    """The default variant's FIFO of a smoke study directory, as stored."""
+    study, scale, seed = studies.stored_study(out)
+    cell = next(r for v, m, r in studies.runs(study, scale, seed) if r.name == "default/fifo")
+    return collect(cell, out)
+
+
+def test_kernel_width_shares_fifo_and_refuses_a_width_no_method_reads():
+    study = studies.load_study("kernel-width")
+    assert [v.name for v in study.variants] == ["c1", "c3", "c10", "c30", "auto"]
+    cells = studies.runs(study, "smoke")
+    fifo = {r.name for v, m, r in cells if m.name == "fifo"}
+    assert fifo == {"c1/fifo"}  # FIFO reads no kernel: one run, read by every variant
+    assert next(r for v, m, r in cells if m.name == "fifo").config.kde_c == 10.0
+    widths = {v.name: r.config.kde_c for v, m, r in cells if m.name == "dual-b0.25"}
+    assert widths == {"c1": 1.0, "c3": 3.0, "c10": 10.0, "c30": 30.0, "auto": "auto"}
+    jobs = studies.plan(study, "smoke")
+    assert len(jobs) == len({job.path(Path(".")) for job in jobs}) == 11
+    only_fifo = studies.select(study, methods=("fifo",))
+    with pytest.raises(ValueError, match=r"variant 'c1': no method .* reads 'kde_c'"):
+        studies.runs(only_fifo, "smoke")
 
 
 def test_collapse_criterion():

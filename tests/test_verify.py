@@ -1,5 +1,6 @@
 """`retain verify DIR`: bit-exact on the fingerprint that made a directory, statistical on any
-other, exit code 1 on a disagreement, the stored directory never written."""
+other, exit code 1 where a job disagrees and 2 where only a verdict moved, the stored
+directory never written."""
 
 from __future__ import annotations
 
@@ -125,3 +126,36 @@ def test_jobs_are_drawn_from_as_many_configurations_as_possible():
     assert sample_jobs(jobs, 6, seed=1) == chosen
     assert len({job.run.name for job in sample_jobs(jobs, 12, seed=2)}) == 6
     assert len(set(sample_jobs(jobs, 40))) == len(jobs)
+
+
+def _flipped(claim):
+    """The claim with every test's p moved to the other side of 0.05."""
+    p = 0.5 if claim.supported else 0.001
+    return dataclasses.replace(
+        claim, tests=tuple(dataclasses.replace(t, p_value=p) for t in claim.tests)
+    )
+
+
+def test_a_verdict_that_moves_while_every_job_agrees_is_told_from_a_job_that_differs(
+    stored, monkeypatch, capsys
+):
+    """Two failures, two exit codes: 2 where only a (fragile) verdict moved, 1 where this
+    machine's trials differ (whatever the verdicts do)."""
+    found = verify(stored, jobs=1, progress=False)
+    assert found.outcome == "agrees"
+    where, before, after = found.claims[0]
+    moved = dataclasses.replace(found, claims=[(where, before, _flipped(after))])
+    assert moved.outcome == "verdict moved" and not moved.agrees
+    assert "a fragile verdict near its threshold moved" in moved.table()
+    check = dataclasses.replace(found.checks[0], agrees=False)
+    differs = dataclasses.replace(moved, checks=[check])
+    assert differs.outcome == "differs"
+    assert "this machine's trials differ" in differs.table()
+    import retain.experiments.verify as verify_module
+
+    for found_here, code in ((moved, 2), (differs, 1)):
+        monkeypatch.setattr(verify_module, "verify", lambda *a, _f=found_here, **k: _f)
+        with pytest.raises(SystemExit) as exit_:
+            cli.main(["verify", str(stored), "--jobs", "1", "--no-progress"])
+        assert exit_.value.code == code
+    capsys.readouterr()

@@ -439,7 +439,8 @@ class StudyCommand:
     Rerun the same command after an interruption: finished jobs are kept, the rest is done."""
 
     study: tyro.conf.Positional[str] = "open-choices"
-    """A built-in study (open-choices) or a study file (.toml / .json; see docs/study.md)."""
+    """A built-in study (open-choices, kernel-width) or a study file (.toml / .json; see
+    docs/study.md)."""
     scale: Literal["smoke", "screen", "confirm"] = "screen"
     """screen: 10 trials x 2000 episodes per cell; confirm: 30 x 2000; smoke: tests."""
     methods: tuple[str, ...] | None = None
@@ -449,6 +450,11 @@ class StudyCommand:
     """Run only these variants of the study (by name)."""
     profile: ProfileName | None = None
     """Profile under every run, instead of the study's own."""
+    extend: tuple[str, ...] = ()
+    """Cells ("variant/method", e.g. noise/fifo) to train with --trials trials instead of the
+    scale's: the added trials get new seeds, the stored ones are kept (docs/study.md)."""
+    trials: int | None = None
+    """With --extend: the extended cells' trial count."""
     out: Path = Path("runs/study")
     """Directory for the results of every job, the figures and study.md."""
     seed: int = 0
@@ -472,6 +478,10 @@ def study(command: StudyCommand) -> None:
     chosen = studies.select(
         studies.load_study(command.study), command.methods, command.variants, command.profile
     )
+    if (command.trials is None) != (not command.extend):
+        raise ValueError("--extend CELL... and --trials N go together")
+    if command.extend:
+        chosen = studies.extend(chosen, dict.fromkeys(command.extend, command.trials))
     done = studies.execute(
         chosen,
         command.scale,
@@ -787,7 +797,8 @@ class VerifyCommand:
     """Re-run a sample of a stored reproduction's or study's jobs on this machine and compare:
     bit for bit where the numerics fingerprint is the one that made them, else their
     distributions (Welch tests against the stored trials) and the claims' verdicts. Exit code
-    1 on a disagreement."""
+    1 where a job disagrees (this machine's trials differ), 2 where every job agrees but a
+    fragile verdict moved."""
 
     dir: tyro.conf.Positional[Path]
     """A directory `retain reproduce` or `retain study` wrote (e.g. docs/studies/...)."""
@@ -804,7 +815,8 @@ class VerifyCommand:
 
 
 def verify(command: VerifyCommand) -> None:
-    """Run ``retain verify``: print the table, exit 1 on a disagreement."""
+    """Run ``retain verify``: print the table; exit 1 where a job disagrees, 2 where only a
+    verdict moved."""
     from retain.experiments.verify import verify as verify_directory
 
     found = verify_directory(
@@ -816,8 +828,8 @@ def verify(command: VerifyCommand) -> None:
         keep=command.keep,
     )
     print(found.table())
-    if not found.agrees:
-        raise SystemExit(1)
+    if found.outcome != "agrees":
+        raise SystemExit(1 if found.outcome == "differs" else 2)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -38,7 +38,7 @@ from scipy import stats as scipy_stats
 from retain.engine.config import TrainConfig
 from retain.engine.results import RunResult
 from retain.envs.task import EVALUATION_RESETS, EVALUATION_SEEDS, has_model, score_unit
-from retain.experiments import stats
+from retain.experiments import robustness, stats
 from retain.experiments.benchmark import (
     BASELINE,
     LEARNERS,
@@ -317,14 +317,9 @@ def profile(per_task: list[np.ndarray], taus: np.ndarray = TAUS) -> np.ndarray:
 
 
 def holm(p_values: list[float], alpha: float = ALPHA) -> list[bool]:
-    """Holm-Bonferroni: which of the hypotheses are rejected at family-wise level ``alpha``."""
-    order = np.argsort(p_values, kind="stable")
-    rejected = [False] * len(p_values)
-    for rank, index in enumerate(order):
-        if not p_values[index] < alpha / (len(p_values) - rank):
-            break
-        rejected[index] = True
-    return rejected
+    """Holm-Bonferroni: which of the hypotheses are rejected at family-wise level ``alpha``
+    (their adjusted p, :func:`retain.experiments.robustness.holm`, below it)."""
+    return [bool(p < alpha) for p in robustness.holm(p_values)]
 
 
 @dataclasses.dataclass(frozen=True)

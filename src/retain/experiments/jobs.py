@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from retain.engine.config import TrainConfig
 from retain.engine.driver import relative_cost
 from retain.engine.profiles import PROFILES
 from retain.engine.results import RunResult, join_named, read_result
@@ -39,6 +40,7 @@ __all__ = [
     "plan",
     "read_sweep_file",
     "reference_tasks",
+    "same_run",
     "write_sweep_file",
 ]
 
@@ -78,7 +80,16 @@ def is_done(job: Job, out: Path) -> bool:
         result = read_result(path)
     except ValueError:
         return False  # damaged or incomplete: redo
-    return result.config == job.run.config and result.first_trial == job.first
+    return same_run(result.config, job.run.config) and result.first_trial == job.first
+
+
+def same_run(held: TrainConfig, wanted: TrainConfig) -> bool:
+    """Whether results trained under ``held`` are trials of ``wanted``: the same config but
+    perhaps another trial count (trial i's key does not depend on it, so a run extended to
+    more trials keeps the jobs it has)."""
+    if held.trials == wanted.trials:
+        return held == wanted
+    return dataclasses.replace(held, trials=wanted.trials) == wanted
 
 
 def read_sweep_file(out: str | os.PathLike) -> dict:
@@ -161,7 +172,11 @@ def collect(r: Run, out: str | os.PathLike) -> RunResult:
         (read_result(path) for path in folder.glob("trials-*") if path.is_dir()),
         key=lambda result: result.first_trial,
     )
-    parts = [p for p in parts if p.config == r.config]
+    parts = [
+        p
+        for p in parts
+        if same_run(p.config, r.config) and p.first_trial + p.task.shape[0] <= r.config.trials
+    ]
     covered = sum(p.task.shape[0] for p in parts)
     if covered != r.config.trials:
         raise ValueError(

@@ -32,6 +32,8 @@ class Claim:
     """A short name (the study report's column)."""
     statement: str
     tests: tuple[stats.Comparison, ...]
+    reads: tuple[str, ...] = ()
+    """The names of the runs its tests read."""
 
     @property
     def supported(self) -> bool:
@@ -84,6 +86,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
                         paired=True,
                     ),
                 ),
+                ("fifo",),
             )
         )
     if has("fifo", "hypothetical-a0.5", "hypothetical-a1"):
@@ -98,7 +101,12 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
             for other in ("α = 0", "α = 1")
         )
         out.append(
-            Claim("α=0.5 best", "α = 0.5 is best on both measures (final performance)", tests)
+            Claim(
+                "α=0.5 best",
+                "α = 0.5 is best on both measures (final performance)",
+                tests,
+                ("fifo", "hypothetical-a0.5", "hypothetical-a1"),
+            )
         )
         out.append(
             Claim(
@@ -108,6 +116,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
                     _beats(r["α = 1"], r["α = 0"], ("α = 1", "α = 0"), "generalization"),
                     _beats(r["α = 0"], r["α = 1"], ("α = 0", "α = 1"), "task"),
                 ),
+                ("fifo", "hypothetical-a1"),
             )
         )
     if has("fig4-passive"):
@@ -125,6 +134,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
                     )
                     for o in ("fifo", "tde")
                 ),
+                ("fig4-passive",),
             )
         )
     if has("fifo", "dual-b0.25"):
@@ -136,6 +146,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
                     _beats(results["dual-b0.25"], results["fifo"], ("β = 0.25", "FIFO"), m)
                     for m in ("task", "generalization")
                 ),
+                ("dual-b0.25", "fifo"),
             )
         )
     if has("fifo", "tde"):
@@ -144,6 +155,7 @@ def claims(results: dict[str, RunResult]) -> list[Claim]:
                 "TDE worse",
                 "TDE retention with a small memory is worse than FIFO (task)",
                 (_beats(results["fifo"], results["tde"], ("FIFO", "TDE"), "task"),),
+                ("fifo", "tde"),
             )
         )
     return out

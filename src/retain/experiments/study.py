@@ -21,10 +21,12 @@ import json
 import os
 import re
 import tomllib
+import types
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
+from retain.engine.config import READ_WHEN, TrainConfig
 from retain.engine.profiles import FACTORS, PROFILES, apply_overrides, flatten, profile_config
 from retain.experiments.figures import SCALE_SPECS, Run, ScaleSpec
 from retain.experiments.sweep import Backend, Job, execute_jobs, reference_tasks
@@ -93,16 +95,20 @@ class Study:
     variants: tuple[Arm, ...]
     methods: tuple[Arm, ...]
     profile: str = "paper-text"
+    trials: tuple[tuple[str, int], ...] = ()
+    """Cells ("variant/method") trained with more trials than the scale's, and how many: the
+    added trials have new seeds, the scale's are kept (:func:`extend`)."""
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able description (what ``study.json`` records)."""
         arm = lambda a: {"name": a.name, "label": a.label, "overrides": a.as_dict()}  # noqa: E731
-        return {
+        held = {
             "name": self.name,
             "profile": self.profile,
             "variants": [arm(v) for v in self.variants],
             "methods": [arm(m) for m in self.methods],
         }
+        return {**held, "trials": dict(self.trials)} if self.trials else held
 
 
 # --------------------------------------------------------------------------- studies
@@ -140,7 +146,29 @@ def builtin_methods(names: tuple[str, ...] | list[str]) -> tuple[Arm, ...]:
     return tuple(arms)
 
 
-BUILTIN_STUDIES = ("open-choices",)
+#: The kernel widths of the built-in study ``kernel-width`` (C of eq. 7; "auto": the spacing
+#: rule, retain.memory.retention.spacing_constant).
+KERNEL_WIDTHS: tuple[float | str, ...] = (1.0, 3.0, 10.0, 30.0, "auto")
+#: Its methods: the runs whose results read C (KDE's passive coverage, FIFO + KDE), and FIFO,
+#: which does not, for the β claim.
+KERNEL_WIDTH_METHODS: tuple[str, ...] = ("fifo", "fig4-passive", "dual-b0.25")
+
+
+def kernel_width(methods: tuple[str, ...] = KERNEL_WIDTH_METHODS) -> Study:
+    """The built-in study of KDE's kernel constant: one variant per C of :data:`KERNEL_WIDTHS`
+    (``c10`` is the paper-text default, so its cells equal the default variant's)."""
+    variants = tuple(
+        Arm(
+            "auto" if C == "auto" else f"c{C:g}",
+            "C = auto (spacing rule)" if C == "auto" else f"C = {C:g}",
+            (("kde_c", C),),
+        )
+        for C in KERNEL_WIDTHS
+    )
+    return Study("kernel-width", variants, builtin_methods(methods))
+
+
+BUILTIN_STUDIES = {"open-choices": open_choices, "kernel-width": kernel_width}
 
 
 def load_study(source: str | os.PathLike) -> Study:
@@ -161,11 +189,11 @@ def load_study(source: str | os.PathLike) -> Study:
     anything it does not know, naming it.
     """
     if str(source) in BUILTIN_STUDIES:
-        return open_choices()
+        return BUILTIN_STUDIES[str(source)]()
     path = Path(source)
     if not path.is_file():
         raise ValueError(
-            f"{source!r} is neither a built-in study {BUILTIN_STUDIES} nor a readable file"
+            f"{source!r} is neither a built-in study {tuple(BUILTIN_STUDIES)} nor a readable file"
         )
     try:
         text = path.read_text()
@@ -181,7 +209,7 @@ def study_from_dict(data: Any, where: str = "study") -> Study:
     """A :class:`Study` from its dict form (a parsed study file)."""
     if not isinstance(data, dict):
         raise ValueError(f"{where}: a study must be a table, got {type(data).__name__}")
-    unknown = set(data) - {"name", "profile", "variants", "methods"}
+    unknown = set(data) - {"name", "profile", "variants", "methods", "trials"}
     if unknown:
         raise ValueError(f"{where}: unknown study key(s) {sorted(unknown)}")
     name = data.get("name", Path(where).stem)
@@ -203,7 +231,28 @@ def study_from_dict(data: Any, where: str = "study") -> Study:
     if not method_arms:
         raise ValueError(f"{where}: needs at least one method")
     variant_arms = tuple(_arm(n, o, None, "variant") for n, o in variants.items())
-    return Study(name, variant_arms, method_arms, profile)
+    trials = data.get("trials", {})
+    if not isinstance(trials, dict):
+        raise ValueError(f"{where}: trials must be a table of cell ('variant/method') -> trials")
+    study = Study(name, variant_arms, method_arms, profile)
+    return extend(study, trials) if trials else study
+
+
+def extend(study: Study, trials: Mapping[str, int]) -> Study:
+    """``study`` with the cells of ``trials`` ("variant/method" -> trials) trained with that
+    many trials instead of the scale's. Trials beyond the scale's get new seeds (trial i's key
+    is the i-th of the seed's split, whatever the count); the stored ones are kept, so a
+    finished study grows by the added jobs only. ValueError on an unknown cell or a count
+    that is not a positive integer."""
+    cells = {f"{v.name}/{m.name}" for v in study.variants for m in study.methods}
+    for cell, count in trials.items():
+        if cell not in cells:
+            raise ValueError(f"unknown cell {cell!r}; study {study.name!r} has {sorted(cells)}")
+        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+            raise ValueError(f"cell {cell!r}: trials must be a positive integer, got {count!r}")
+    return dataclasses.replace(
+        study, trials=tuple(sorted({**dict(study.trials), **trials}.items()))
+    )
 
 
 def select(
@@ -232,22 +281,69 @@ def select(
     return study
 
 
+def _cell_config(base: TrainConfig, variant: Arm, method: Arm) -> TrainConfig:
+    """``base`` under ``variant`` then ``method``. A variant's setting that the cell never reads
+    (READ_WHEN: ``kde_c`` on FIFO) is left out of it, so the cell is the plain method; a
+    setting that none of the study's cells would read is still refused, by the config."""
+    where = f"method {method.name!r} of variant {variant.name!r}"
+    gated = {k: v for k, v in variant.overrides if k in READ_WHEN and k not in method.as_dict()}
+    plain = {k: v for k, v in variant.overrides if k not in gated}
+    probe = apply_overrides(base, {**plain, **method.as_dict()}, where)
+    # the tests read plain fields; a namespace, because the config itself refuses what it ignores
+    seen = types.SimpleNamespace(
+        **{**{f.name: getattr(probe, f.name) for f in dataclasses.fields(probe)}, **gated}
+    )
+    read = {k: v for k, v in gated.items() if READ_WHEN[k][1](seen)}
+    return apply_overrides(base, {**plain, **read, **method.as_dict()}, where)
+
+
 def runs(study: Study, scale: str, seed: int = 0) -> list[tuple[Arm, Arm, Run]]:
     """(variant, method, run) for every cell, methods outermost (FIFO of every variant first).
 
-    Every config is built here, so a bad override fails before any work."""
+    A cell whose config equals an earlier cell's is that cell's run (trained once, read by
+    both): FIFO under every kernel width of ``kernel-width``. Every config is built here, so a
+    bad override fails before any work; a variant none of whose settings any cell reads is
+    refused."""
     if scale not in STUDY_SCALES:
         raise ValueError(f"unknown study scale {scale!r}; choose from {sorted(STUDY_SCALES)}")
     base = profile_config(STUDY_SCALES[scale].base(seed), study.profile)
-    cells = []
-    for method in study.methods:
-        for variant in study.variants:
-            config = apply_overrides(base, variant.as_dict(), f"variant {variant.name!r}")
-            config = apply_overrides(
-                config, method.as_dict(), f"method {method.name!r} of variant {variant.name!r}"
+    more = dict(study.trials)
+    for cell, count in more.items():
+        if count < base.trials:
+            raise ValueError(
+                f"cell {cell!r}: {count} trials is fewer than the {scale} scale's {base.trials}"
             )
-            cells.append(
-                (variant, method, Run(f"{variant.name}/{method.name}", method.label, config))
+    built = [
+        (variant, method, _cell_config(base, variant, method))
+        for method in study.methods
+        for variant in study.variants
+    ]
+    # a run shared by cells (equal configs) has the most trials any of them asks
+    count: dict[TrainConfig, int] = {}
+    for variant, method, config in built:
+        asked = more.get(f"{variant.name}/{method.name}", config.trials)
+        count[config] = max(count.get(config, config.trials), asked)
+    cells = []
+    first_of: dict[TrainConfig, Run] = {}
+    for variant, method, config in built:
+        extended = dataclasses.replace(config, trials=count[config])
+        run = first_of.setdefault(
+            config, Run(f"{variant.name}/{method.name}", method.label, extended)
+        )
+        cells.append((variant, method, run))
+    for variant in study.variants:
+        unread = {k for k, _ in variant.overrides if k in READ_WHEN} - {
+            k
+            for v, m, run in cells
+            if v is variant
+            for k, _ in variant.overrides
+            if k in READ_WHEN and READ_WHEN[k][1](run.config)
+        }
+        if unread:
+            key = sorted(unread)[0]
+            raise ValueError(
+                f"variant {variant.name!r}: no method of study {study.name!r} reads {key!r} "
+                f"(read only with {READ_WHEN[key][0]})"
             )
     return cells
 
@@ -255,9 +351,10 @@ def runs(study: Study, scale: str, seed: int = 0) -> list[tuple[Arm, Arm, Run]]:
 def plan(study: Study, scale: str, seed: int = 0) -> list[Job]:
     """Every job of the study: each run split into trial batches."""
     batch = STUDY_SCALES[scale].trial_batch
+    held = {run.name: run for _, _, run in runs(study, scale, seed)}  # each run once
     return [
         Job(run, first, min(first + batch, run.config.trials))
-        for _, _, run in runs(study, scale, seed)
+        for run in held.values()
         for first in range(0, run.config.trials, batch)
     ]
 
@@ -293,6 +390,7 @@ def stored_study(out: str | os.PathLike) -> tuple[Study, str, int]:
             "profile": data.get("profile"),
             "variants": variants,
             "methods": methods,
+            "trials": data.get("trials", {}),
         },
         f"{out}/study.json",
     )
@@ -316,16 +414,16 @@ def execute(
     """Run every unfinished job of ``study`` into ``out`` (resuming); refuses a directory that
     holds another study, scale or seed. Returns {"done", "ran", "seconds"}."""
     out = Path(out)
-    jobs = plan(study, scale, seed)
-    record = {
-        "format": STUDY_FORMAT,
-        "version": STUDY_VERSION,
-        "scale": scale,
-        "seed": seed,
-        "study": study.to_dict(),
-    }
     if (out / "study.json").exists():  # the same study may change (cells kept by config)
         held = read_study_file(out)
+        kept = {  # cells extended earlier stay extended unless extended again
+            cell: count
+            for cell, count in held["study"].get("trials", {}).items()
+            if cell not in dict(study.trials)
+            and cell in {f"{v.name}/{m.name}" for v in study.variants for m in study.methods}
+        }
+        if kept:
+            study = extend(study, kept)
         same = (held["study"].get("name"), held["scale"], held["seed"]) == (
             study.name,
             scale,
@@ -337,6 +435,15 @@ def execute(
                 f"seed {held['seed']}; use another --out for {study.name!r} at scale "
                 f"{scale!r}, seed {seed}"
             )
+
+    jobs = plan(study, scale, seed)
+    record = {
+        "format": STUDY_FORMAT,
+        "version": STUDY_VERSION,
+        "scale": scale,
+        "seed": seed,
+        "study": study.to_dict(),
+    }
 
     def write_record() -> None:
         out.mkdir(parents=True, exist_ok=True)

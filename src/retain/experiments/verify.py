@@ -8,8 +8,13 @@ table's jobs here, and say whether this machine agrees with it.
   trials of its configuration (their mean and 90% interval are shown) by a two-sided Welch
   test; a p-value under ``alpha`` / (number of tests) (Bonferroni) is a disagreement.
 * Either way the paper's claims are decided again with the re-run jobs in place of the stored
-  ones; a changed verdict is a disagreement (near the 5% threshold a claim may flip by chance:
-  its p-values before and after are printed).
+  ones, and their p-values before and after are printed.
+
+The outcome (:attr:`Verification.outcome`) tells two failures apart: ``"differs"``, a job
+disagrees (this machine's trials differ from the stored ones), and ``"verdict moved"``, every
+job agrees but a verdict near its threshold crossed it (a *fragile* verdict: trials that agree
+as a distribution can still move a p of 0.03 past 0.05; the study report's stability column
+says which verdicts one job can flip). ``retain verify`` exits 1 and 2 for them.
 
 The stored directory is never written: the re-run happens in a copy (a temporary directory,
 or ``keep``).
@@ -81,8 +86,17 @@ class Verification:
     @property
     def agrees(self) -> bool:
         """No job disagrees and no claim's verdict changed."""
-        same_verdicts = all(a.supported == b.supported for _, a, b in self.claims)
-        return same_verdicts and all(check.agrees for check in self.checks)
+        return self.outcome == "agrees"
+
+    @property
+    def outcome(self) -> Literal["agrees", "differs", "verdict moved"]:
+        """``"differs"`` if a job disagrees; else ``"verdict moved"`` if a claim's verdict
+        changed; else ``"agrees"``."""
+        if not all(check.agrees for check in self.checks):
+            return "differs"
+        if any(a.supported != b.supported for _, a, b in self.claims):
+            return "verdict moved"
+        return "agrees"
 
     def table(self) -> str:
         """A short report: one row per job, one per claim, and the verdict."""
@@ -119,9 +133,17 @@ class Verification:
             mark = "" if before.supported == after.supported else "   <- CHANGED"
             label = f"{where}: {before.key}" if where else before.key
             lines.append(f"  {label:<40}{verdict(before):>16} -> {verdict(after)}{mark}")
+        said = {
+            "agrees": "agrees",
+            "differs": "DISAGREES: this machine's trials differ from the stored ones",
+            "verdict moved": (
+                "DISAGREES: every job agrees with the stored ones, but a fragile verdict near "
+                "its threshold moved (the study report's stability column)"
+            ),
+        }[self.outcome]
         lines += [
             "",
-            f"{'agrees' if self.agrees else 'DISAGREES'} ({self.seconds / 60:.1f} min; "
+            f"{said} ({self.seconds / 60:.1f} min; "
             f"statistical tests at {self.alpha} / {2 * len(self.checks)} each)",
         ]
         return "\n".join(lines)
