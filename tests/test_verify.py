@@ -139,14 +139,14 @@ def _flipped(claim):
 def test_a_verdict_that_moves_while_every_job_agrees_is_told_from_a_job_that_differs(
     stored, monkeypatch, capsys
 ):
-    """Two failures, two exit codes: 2 where only a (fragile) verdict moved, 1 where this
+    """Two failures, two exit codes: 2 where only a verdict moved, 1 where this
     machine's trials differ (whatever the verdicts do)."""
     found = verify(stored, jobs=1, progress=False)
     assert found.outcome == "agrees"
     where, before, after = found.claims[0]
     moved = dataclasses.replace(found, claims=[(where, before, _flipped(after))])
     assert moved.outcome == "verdict moved" and not moved.agrees
-    assert "a fragile verdict near its threshold moved" in moved.table()
+    assert "a verdict near its threshold moved with the re-run trials" in moved.table()
     check = dataclasses.replace(found.checks[0], agrees=False)
     differs = dataclasses.replace(moved, checks=[check])
     assert differs.outcome == "differs"

@@ -12,9 +12,10 @@ table's jobs here, and say whether this machine agrees with it.
 
 The outcome (:attr:`Verification.outcome`) tells two failures apart: ``"differs"``, a job
 disagrees (this machine's trials differ from the stored ones), and ``"verdict moved"``, every
-job agrees but a verdict near its threshold crossed it (a *fragile* verdict: trials that agree
-as a distribution can still move a p of 0.03 past 0.05; the study report's stability column
-says which verdicts one job can flip). ``retain verify`` exits 1 and 2 for them.
+job agrees but a verdict near its threshold crossed it (trials that agree as a distribution can
+still move a p of 0.03 past 0.05; the study report's stability column says which verdicts
+leaving one job out flips, and a swapped job can move others). ``retain verify`` exits 1 and 2
+for them.
 
 The stored directory is never written: the re-run happens in a copy (a temporary directory,
 or ``keep``).
@@ -137,8 +138,8 @@ class Verification:
             "agrees": "agrees",
             "differs": "DISAGREES: this machine's trials differ from the stored ones",
             "verdict moved": (
-                "DISAGREES: every job agrees with the stored ones, but a fragile verdict near "
-                "its threshold moved (the study report's stability column)"
+                "DISAGREES: every job agrees with the stored ones, but a verdict near its "
+                "threshold moved with the re-run trials in place of the stored ones"
             ),
         }[self.outcome]
         lines += [
