@@ -26,7 +26,8 @@ def test_every_committed_config_loads_and_round_trips():
     agents, needs_an_extra = set(), 0
     for path in paths:
         data = json.loads(path.read_text())
-        assert "version" not in data  # written before version 2: each is converted
+        # written before version 2 (converted) or under this version (the trials added later)
+        assert data.get("version", 1) in (1, CONFIG_VERSION), path
         try:
             config = TrainConfig.from_dict(data)
         except (ImportError, ValueError) as error:

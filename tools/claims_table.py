@@ -12,9 +12,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from retain.experiments.report import CLAIM_KEYS
+from retain.experiments.study import STUDY_SCALES
 from retain.experiments.study_report import Verdict, verdict_family
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The trials of a cell at the confirm scale; a verdict on more (an extended cell) says so.
+SCALE_TRIALS = STUDY_SCALES["confirm"].trials
 #: (column heading, study directory) in the README's order.
 COLUMNS = (
     ("paper text", "docs/studies/confirm-paper-default"),
@@ -37,11 +40,12 @@ def _p(p: float) -> str:
 
 
 def cell(verdict: Verdict) -> str:
-    """E.g. '**yes** (p = 0.028); Holm: no (p = 0.34); *fragile*'."""
+    """E.g. '**yes** (p = 0.028); Holm: no (p = 0.34); *fragile*; 60 trials'."""
     claim = verdict.claim
     text = f"{'**yes**' if claim.supported else 'no'} ({_p(claim.p_value)})"
     text += f"; Holm: {'**yes**' if verdict.holds_after_holm else 'no'} ({_p(verdict.holm_p)})"
-    return text + ("; *fragile*" if verdict.stability.fragile else "")
+    text += "; *fragile*" if verdict.stability.fragile else ""
+    return text + (f"; {verdict.trials} trials" if verdict.trials > SCALE_TRIALS else "")
 
 
 def table() -> list[str]:

@@ -86,6 +86,9 @@ class Verdict:
     holm_p: float
     """Its p after a Holm correction over the whole family."""
     stability: Stability
+    trials: int = 0
+    """The most trials any run it reads holds (more than the scale's where a cell was
+    extended, :func:`retain.experiments.study.extend`)."""
 
     @property
     def holds_after_holm(self) -> bool:
@@ -104,14 +107,21 @@ def verdict_family(directories: list[str | os.PathLike]) -> list[Verdict]:
         stable = stabilities(results, study, scale, seed)
         same = tests_read(study, scale, seed, found)
         held += [
-            (Path(directory), v, c, stable[(v, c.key)], (Path(directory), same[(v, c.key)]))
+            (
+                Path(directory),
+                v,
+                c,
+                stable[(v, c.key)],
+                (Path(directory), same[(v, c.key)]),
+                max((results[v][r].task.shape[0] for r in c.reads), default=0),
+            )
             for v, cs in found.items()
             for c in cs
         ]
     adjusted = holm_distinct([h[4] for h in held], [h[2].p_value for h in held])
     return [
-        Verdict(study, variant, claim, float(p), stability)
-        for (study, variant, claim, stability, _), p in zip(held, adjusted, strict=True)
+        Verdict(study, variant, claim, float(p), stability, trials)
+        for (study, variant, claim, stability, _, trials), p in zip(held, adjusted, strict=True)
     ]
 
 
