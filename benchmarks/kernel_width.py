@@ -25,17 +25,8 @@ import numpy as np
 
 from retain.engine import TrainConfig, training
 from retain.engine.driver import kernel_health_of
+from retain.experiments.benchmark import TASKS
 from retain.memory.diagnostics import coverage_gap
-
-TASKS = (
-    "magman",
-    "pendulum",
-    "gymnax/Pendulum-v1",
-    "gymnax/MountainCarContinuous-v0",
-    "brax/inverted_pendulum",
-    "brax/inverted_double_pendulum",
-    "brax/reacher",
-)
 
 
 def available(task: str) -> bool:

@@ -20,16 +20,8 @@ import jax
 
 from retain.engine import training
 from retain.engine.config import TrainConfig
+from retain.experiments.benchmark import TASKS
 
-TASKS = (
-    "magman",
-    "pendulum",
-    "gymnax/Pendulum-v1",
-    "gymnax/MountainCarContinuous-v0",
-    "brax/inverted_pendulum",
-    "brax/inverted_double_pendulum",
-    "brax/reacher",
-)
 BRAX_BACKENDS = ("generalized", "positional", "spring", "mjx")
 
 

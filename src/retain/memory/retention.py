@@ -243,9 +243,30 @@ def _require_constant(owner: str, C: Any) -> float | str:
     return float(C)
 
 
+class _KernelConstant:
+    """What KDE and RunningKDE say about their kernel constant ``C``: a number, or
+    :data:`AUTO` (chosen from the contents at each refresh, held in ``mem.aux.C``)."""
+
+    C: float | str
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether the kernel constant is chosen from the contents (``C="auto"``)."""
+        return self.C == AUTO
+
+    @property
+    def refresh_period(self) -> int | None:
+        """Offers between re-estimates of an ``"auto"`` kernel; None for a given C."""
+        return AUTO_REFRESH_OFFERS if self.adaptive else None
+
+    def kernel_constant(self, mem: MemoryState) -> Array:
+        """The C the densities are under now, float32 ()."""
+        return mem.aux.C if self.adaptive else jnp.asarray(self.C, KERNEL_DTYPE)
+
+
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class KDE(RetentionPolicy):
+class KDE(_KernelConstant, RetentionPolicy):
     """Distribution-based retention (paper eq. 7): overwrite the most densely surrounded one.
 
     i* = argmax_i (1/|D|) Σ_j exp(-Σ_d (x_id - x_jd)² / C_d), over the state-action vectors x,
@@ -300,20 +321,6 @@ class KDE(RetentionPolicy):
     def dim(self) -> int:
         """Dimension D of the state-action space."""
         return len(self.low)
-
-    @property
-    def adaptive(self) -> bool:
-        """Whether the kernel constant is chosen from the contents (``C="auto"``)."""
-        return self.C == AUTO
-
-    @property
-    def refresh_period(self) -> int | None:  # type: ignore[override]
-        """Offers between re-estimates of an ``"auto"`` kernel; None for a given C."""
-        return AUTO_REFRESH_OFFERS if self.adaptive else None
-
-    def kernel_constant(self, mem: MemoryState) -> Array:
-        """The C the densities are under now, float32 ()."""
-        return mem.aux.C if self.adaptive else jnp.asarray(self.C, KERNEL_DTYPE)
 
     def features(self, state: Array, action: Array) -> Array:
         """Normalized state-action vectors in [-1, 1]: shapes (..., S), (..., A) -> (..., D).
@@ -412,7 +419,7 @@ class AdaptiveRunningKDEAux(NamedTuple):
 
 @register_retention
 @dataclasses.dataclass(frozen=True)
-class RunningKDE(RetentionPolicy):
+class RunningKDE(_KernelConstant, RetentionPolicy):
     """Eq. 7 without bounds: each dimension is normalized by the range of the data seen so far.
 
     For spaces with no usable bounds (unbounded observations, e.g. velocities or MuJoCo-style
@@ -438,20 +445,6 @@ class RunningKDE(RetentionPolicy):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "C", _require_constant("RunningKDE", self.C))
-
-    @property
-    def adaptive(self) -> bool:
-        """Whether the kernel constant is chosen from the contents (``C="auto"``)."""
-        return self.C == AUTO
-
-    @property
-    def refresh_period(self) -> int | None:  # type: ignore[override]
-        """Offers between re-estimates of an ``"auto"`` kernel; None for a given C."""
-        return AUTO_REFRESH_OFFERS if self.adaptive else None
-
-    def kernel_constant(self, mem: MemoryState) -> Array:
-        """The C the densities are under now, float32 ()."""
-        return mem.aux.C if self.adaptive else jnp.asarray(self.C, KERNEL_DTYPE)
 
     def init_aux(
         self, capacity: int, state_dim: int, action_dim: int
