@@ -88,7 +88,10 @@ def test_registration_refuses_what_could_not_be_saved_or_jitted():
 
         def update_aux(self, mem, slot, write, item): ...
 
-    hooks = "'uses_td_errors', 'needs_exploration', 'refresh_period', 'refresh', 'densities', "
+    hooks = (
+        "'uses_td_errors', 'needs_exploration', 'refresh_period', 'refresh', 'densities', "
+        "'kernel_constant', "
+    )
     with pytest.raises(ValueError, match=rf"lacks \[{hooks}'insert_cost'\]: .*subclass"):
         register_retention(Structural)
     with pytest.raises(ValueError, match=r"RetentionPolicy instance \(it lacks \['uses_td_errors'"):
