@@ -138,7 +138,9 @@ def test_a_kernel_constant_that_is_neither_positive_nor_auto_is_refused(bad):
 
 
 def test_the_flashbax_buffer_re_estimates_an_auto_kernel_as_it_fills():
-    fbx = pytest.importorskip("retain.integrations.flashbax")
+    pytest.importorskip("flashbax")
+    from retain.integrations import flashbax as fbx
+
     low, high = (-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)
     auto = KDE(low, high, C="auto")
     buffer = fbx.make_retention_buffer(auto, 300, 8, 8, add_batches=True)
