@@ -99,6 +99,11 @@ class Study:
     """Cells ("variant/method") trained with more trials than the scale's, and how many: the
     added trials have new seeds, the scale's are kept (:func:`extend`)."""
 
+    @property
+    def cells(self) -> set[str]:
+        """Every cell's name, "variant/method"."""
+        return {f"{v.name}/{m.name}" for v in self.variants for m in self.methods}
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able description (what ``study.json`` records)."""
         arm = lambda a: {"name": a.name, "label": a.label, "overrides": a.as_dict()}  # noqa: E731
@@ -244,10 +249,11 @@ def extend(study: Study, trials: Mapping[str, int]) -> Study:
     is the i-th of the seed's split, whatever the count); the stored ones are kept, so a
     finished study grows by the added jobs only. ValueError on an unknown cell or a count
     that is not a positive integer."""
-    cells = {f"{v.name}/{m.name}" for v in study.variants for m in study.methods}
     for cell, count in trials.items():
-        if cell not in cells:
-            raise ValueError(f"unknown cell {cell!r}; study {study.name!r} has {sorted(cells)}")
+        if cell not in study.cells:
+            raise ValueError(
+                f"unknown cell {cell!r}; study {study.name!r} has {sorted(study.cells)}"
+            )
         if isinstance(count, bool) or not isinstance(count, int) or count < 1:
             raise ValueError(f"cell {cell!r}: trials must be a positive integer, got {count!r}")
     return dataclasses.replace(
@@ -419,8 +425,7 @@ def execute(
         kept = {  # cells extended earlier stay extended unless extended again
             cell: count
             for cell, count in held["study"].get("trials", {}).items()
-            if cell not in dict(study.trials)
-            and cell in {f"{v.name}/{m.name}" for v in study.variants for m in study.methods}
+            if cell not in dict(study.trials) and cell in study.cells
         }
         if kept:
             study = extend(study, kept)
