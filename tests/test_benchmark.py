@@ -91,16 +91,38 @@ def test_regimes_share_compiled_programs():
 def test_choose_refuses_unknown_names_and_keeps_the_baseline():
     chosen = bench.choose("smoke", memories=("dual-b0.5",), agents=("td3",))
     assert chosen.memories == ("fifo", "dual-b0.5") and chosen.agents == ("td3",)
-    for kind, value in [
-        ("tasks", ("cartpole",)),
-        ("agents", ("ppo",)),
-        ("memories", ("lifo",)),
-        ("regimes", ("forever",)),
+    for kind, value, said in [
+        ("tasks", ("cartpole",), "tasks"),
+        ("agents", ("ppo",), "agents"),
+        ("memories", ("lifo",), "memory"),
+        ("regimes", ("forever",), "regimes"),
     ]:
-        with pytest.raises(ValueError, match=f"unknown {kind}.*{value[0]}"):
+        with pytest.raises(ValueError, match=f"unknown {said}.*{value[0]}"):
             bench.choose("smoke", **{kind: value})
     with pytest.raises(ValueError, match="unknown benchmark scale"):
         bench.choose("huge")
+
+
+def test_a_kde_memory_takes_a_kernel_width_as_a_suffix():
+    chosen = bench.choose("smoke", memories=("dual-b0.25-c3", "dual-b0.25-cauto", "kde-c0.5"))
+    assert chosen.memories == ("fifo", "dual-b0.25-c3", "dual-b0.25-cauto", "kde-c0.5")
+    found = {c.memory: c.run for c in bench.cells(chosen) if c.group == "magman.ddpg.decay"}
+    assert found["dual-b0.25-c3"].config.kde_c == 3.0
+    assert found["dual-b0.25-cauto"].config.kde_c == "auto"
+    assert found["kde-c0.5"].config.kde_c == 0.5 and found["kde-c0.5"].config.memory == "kde"
+    plain = dataclasses.replace(found["dual-b0.25-c3"].config, kde_c=10.0)
+    assert plain == bench.cells(bench.choose("smoke", memories=("dual-b0.25",)))[1].run.config
+    assert bench.memory_label("dual-b0.25-c3") == "FIFO + KDE, β = 0.25, C = 3"
+    with pytest.raises(
+        ValueError, match=r"'dual-b0.25-c10' is 'dual-b0.25': C = 10 is the default"
+    ):
+        bench.choose("smoke", memories=("dual-b0.25-c10",))
+    with pytest.raises(ValueError, match=r"unknown memory 'lifo-c3'.*kernel width as a suffix"):
+        bench.choose("smoke", memories=("lifo-c3",))
+    with pytest.raises(ValueError, match="must be positive"):
+        bench.choose("smoke", memories=("kde-c0",))
+    with pytest.raises(ValueError, match=r"fifo-c3.*would ignore kde_c"):  # FIFO keeps no kernel
+        bench.cells(bench.choose("smoke", memories=("fifo-c3",)))
 
 
 @pytest.mark.skipif(
@@ -253,6 +275,10 @@ def test_smoke_files_report_and_scores(smoke):
     # both directions under decay, and again under persistent (each its own Holm family)
     assert text.count("Holm-corrected over the 2 cells") == 4
     assert "| persistent | task |" in text and "## Collapsed trials" in text
+    # FIFO + KDE's kernel, one row per regime and task; FIFO keeps none
+    kernels = text.split("## Kernels")[1].split("## ")[0]
+    rows = [line for line in kernels.splitlines() if line.startswith(("| magman", "| pendulum"))]
+    assert len(rows) == 4 and all("| memory-1-kde | 10 |" in row for row in rows), rows
     rows = (smoke / "job_times.csv").read_text().splitlines()
     assert rows[0] == "run,trials,seconds" and len(rows) == 1 + 8
     scored = report.scores(smoke)

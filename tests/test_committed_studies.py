@@ -77,8 +77,10 @@ def test_every_committed_study_re_renders_to_its_committed_report(name, tmp_path
     rendering's date and time: the results, their configs (format 1, converted) and the jobs'
     own numerics (not this machine's) all read back. A deliberate change of a report's layout
     re-renders the committed ones (`retain report docs/studies/NAME`) in the same commit."""
-    if name == "benchmark-quick":
-        pytest.importorskip("gymnax", reason="the committed benchmark has gymnax cells")
+    if (STUDIES / name / "benchmark.json").exists():
+        spec, _, _ = stored_benchmark(STUDIES / name)
+        for extra in sorted({t.split("/")[0] for t in spec.tasks if "/" in t}):
+            pytest.importorskip(extra, reason=f"the committed benchmark has {extra} cells")
     copy = tmp_path / name
     shutil.copytree(STUDIES / name, copy)
     main(["report", str(copy)])

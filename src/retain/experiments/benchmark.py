@@ -8,7 +8,8 @@ normalized scale and aggregates over tasks as rliable recommends.
 * **Memories** (:data:`MEMORIES`) have the same total capacity C, except FULL (every
   experience of the run): FIFO; FIFO + KDE (D_π and D_U of C/2 each) with β = 0.25, 0.5 and the
   β 0.25 → 0.75 ramp over the exploring episodes; KDE-only; Expl(0.5) (exploration-effect
-  stochastic rank, JMLR 2018); Reservoir; FULL.
+  stochastic rank, JMLR 2018); Reservoir; FULL. A memory that keeps eq. 7's kernel takes
+  another width as a suffix (:func:`memory_spec`): ``dual-b0.25-c3``, ``kde-cauto``.
 * **Regimes** (:data:`REGIMES`): ``decay``, exploration ε_k falling linearly from 1 to 0 at
   60% of training and 0 after (the paper's premise: the robot stops exploring);
   ``persistent``, ε_k = 1 throughout (the usual benchmark setting); ``small-memory``, the
@@ -59,6 +60,8 @@ __all__ = [
     "estimate_seconds",
     "execute_benchmark",
     "jobs_of",
+    "memory_label",
+    "memory_spec",
     "stored_benchmark",
 ]
 
@@ -105,6 +108,42 @@ MEMORIES: dict[str, tuple[str, Callable[[int, int, int], dict[str, Any]]]] = {
     "reservoir": ("Reservoir", lambda c, t, e: {"memory": "reservoir", "capacity": c}),
     "full": ("FULL (every experience)", lambda c, t, e: {"memory": "full", "capacity": t}),
 }
+
+#: The kernel constant of a KDE memory without a width suffix (TrainConfig's).
+DEFAULT_KDE_C = next(f.default for f in dataclasses.fields(TrainConfig) if f.name == "kde_c")
+#: A memory's name with a kernel width: a name of :data:`MEMORIES`, then ``-c`` and C (a number
+#: or "auto", the spacing rule).
+KERNEL_SUFFIX = re.compile(r"^(?P<memory>.+)-c(?P<C>auto|[0-9]+(?:\.[0-9]+)?)$")
+
+
+def memory_spec(name: str) -> tuple[str, Callable[[int, int, int], dict[str, Any]]]:
+    """(label, overrides from (C, T, E)) of the memory ``name``: one of :data:`MEMORIES`, or
+    one of those with a kernel width (``dual-b0.25-c3``: its overrides with ``kde_c=3``).
+    ValueError on an unknown name, or on a width equal to the default (that is the plain name);
+    a memory that keeps no kernel refuses a width when its cell's config is built."""
+    if name in MEMORIES:
+        return MEMORIES[name]
+    match = KERNEL_SUFFIX.match(name)
+    if match is None or match["memory"] not in MEMORIES:
+        raise ValueError(
+            f"unknown memory {name!r}; choose from {list(MEMORIES)}, or one of them with a "
+            "kernel width as a suffix (dual-b0.25-c3, kde-cauto)"
+        )
+    label, overrides = MEMORIES[match["memory"]]
+    C: float | str = "auto" if match["C"] == "auto" else float(match["C"])
+    if C == DEFAULT_KDE_C:
+        raise ValueError(
+            f"memory {name!r} is {match['memory']!r}: C = {DEFAULT_KDE_C:g} is the default width"
+        )
+    if C == 0.0:
+        raise ValueError(f"memory {name!r}: the kernel constant C must be positive")
+    return f"{label}, C = {match['C']}", lambda c, t, e: {**overrides(c, t, e), "kde_c": C}
+
+
+def memory_label(name: str) -> str:
+    """The label tables give memory ``name`` (:func:`memory_spec`)."""
+    return memory_spec(name)[0]
+
 
 #: Regimes by name: (label, capacity factor, whether exploration decays to zero).
 REGIMES: dict[str, tuple[str, float, bool]] = {
@@ -416,10 +455,12 @@ def choose(
         raise ValueError(f"unknown benchmark scale {scale!r}; choose from {list(named)}")
     spec = named[scale]
     changes: dict[str, Any] = {}
+    for name in memories or ():
+        memory_spec(name)  # an unknown name or width is refused, naming it
     for kind, chosen, known in (
         ("tasks", tasks, task_names()),
         ("agents", agents, agent_names()),
-        ("memories", memories, tuple(MEMORIES)),
+        ("memories", memories, memories),  # each known (above); at least one
         ("regimes", regimes, tuple(REGIMES)),
     ):
         if chosen is not None:
@@ -508,7 +549,7 @@ def _task_cells(spec: BenchmarkScale, task: str, seed: int) -> list[Cell]:
             capacity = spec.regime_capacity(task, regime)
             memories = spec.regime_memories(regime)
             for memory in memories:
-                label, overrides = MEMORIES[memory]
+                label, overrides = memory_spec(memory)
                 name = f"{slug(task)}.{agent}.{regime}/{memory}"
                 try:
                     config = dataclasses.replace(base, **overrides(capacity, every, exploring))

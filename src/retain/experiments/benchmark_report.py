@@ -42,17 +42,18 @@ from retain.experiments import robustness, stats
 from retain.experiments.benchmark import (
     BASELINE,
     LEARNERS,
-    MEMORIES,
     PAPER_METHOD,
     BenchmarkScale,
     Cell,
     cells,
     jobs_of,
+    memory_label,
     memory_shares,
     stored_benchmark,
 )
 from retain.experiments.optimal import cached_reference
 from retain.experiments.sweep import collect
+from retain.memory.diagnostics import KernelHealth
 from retain.persist import read_checked, write_atomic, write_json
 
 __all__ = [
@@ -195,6 +196,11 @@ class Scores:
     each once; "not recorded" for jobs whose manifests name none."""
     shares: dict[str, str] = dataclasses.field(default_factory=dict)
     """regime -> its memories' capacity C as a share of the run's experiences ("1/40")."""
+    kernels: dict[tuple[str, str, str, str], dict[str, KernelHealth]] = dataclasses.field(
+        default_factory=dict
+    )
+    """(task, agent, regime, memory) -> each KDE memory's kernel health after training (over
+    trials, :meth:`~retain.engine.results.RunResult.kernel_health`), by memory name."""
 
     def regime(self, regime: str) -> str:
         """``regime`` as the tables name it: with its memories' share of the run."""
@@ -251,6 +257,12 @@ def scores(out: str | os.PathLike, stored: tuple | None = None) -> Scores:
         one_source=source,
         seconds={cell.run.name: results[cell].seconds for cell in found},
         shares={regime: memory_shares(spec, regime) for regime in spec.regimes},
+        kernels={
+            (c.task, c.agent, c.regime, c.memory): {
+                name: results[c].kernel_health(name) for name in results[c].kernel
+            }
+            for c in found
+        },
         numerics=tuple(
             sorted(
                 {
@@ -390,7 +402,7 @@ def aggregate_table(scored: Scores, metric: str) -> list[str]:
     """Markdown rows: IQM [95% CI] per agent × regime (rows) and memory (columns)."""
     memories = list(dict.fromkeys(c.memory for c in scored.cells))
     lines = [
-        "| agent | regime | " + " | ".join(MEMORIES[m][0] for m in memories) + " |",
+        "| agent | regime | " + " | ".join(memory_label(m) for m in memories) + " |",
         "| --- | --- |" + " --- |" * len(memories),
     ]
     for agent, regime in _groups(scored):
@@ -411,7 +423,7 @@ def improvement_table(scored: Scores, metric: str) -> list[str]:
     interval excludes 0.5."""
     memories = [m for m in dict.fromkeys(c.memory for c in scored.cells) if m != BASELINE]
     lines = [
-        "| agent | regime | " + " | ".join(MEMORIES[m][0] for m in memories) + " |",
+        "| agent | regime | " + " | ".join(memory_label(m) for m in memories) + " |",
         "| --- | --- |" + " --- |" * len(memories),
     ]
     for agent, regime in _groups(scored):
@@ -462,7 +474,7 @@ def task_table(scored: Scores, task: str) -> list[str]:
     agent × regime (rows) and memory (columns), collapsed trials after a dot."""
     memories = list(dict.fromkeys(c.memory for c in scored.cells if c.task == task))
     lines = [
-        "| agent | regime | " + " | ".join(MEMORIES[m][0] for m in memories) + " |",
+        "| agent | regime | " + " | ".join(memory_label(m) for m in memories) + " |",
         "| --- | --- |" + " --- |" * len(memories),
     ]
     for agent, regime in _groups(scored):
@@ -486,7 +498,7 @@ def collapse_table(scored: Scores) -> list[str]:
     every task pooled."""
     memories = list(dict.fromkeys(c.memory for c in scored.cells))
     lines = [
-        "| agent | regime | " + " | ".join(MEMORIES[m][0] for m in memories) + " |",
+        "| agent | regime | " + " | ".join(memory_label(m) for m in memories) + " |",
         "| --- | --- |" + " --- |" * len(memories),
     ]
     for agent, regime in _groups(scored):
@@ -504,6 +516,33 @@ def collapse_table(scored: Scores) -> list[str]:
             row.append(f"{int(broke.sum())}/{len(broke)}")
         lines.append(f"| {agent} | {scored.regime(regime)} | " + " | ".join(row) + " |")
     return lines
+
+
+def kernel_table(scored: Scores) -> list[str]:
+    """Each cell's KDE memories after training: the C in use, the neighbours' kernel mass,
+    the isolated share (:func:`retain.memory.diagnostics.kernel_health`). No lines when no
+    cell recorded a kernel (no KDE memory, or results written before it was recorded)."""
+    rows = [
+        f"| {task} | {agent} | {scored.regime(regime)} | {memory_label(memory)} | {name} | "
+        f"{health.C:.3g} | {health.neighbours:.3g} | {health.isolated:.0%} |"
+        for (task, agent, regime, memory), found in scored.kernels.items()
+        for name, health in found.items()
+    ]
+    if not rows:
+        return []
+    return [
+        "## Kernels",
+        "",
+        "Each KDE memory's kernel at the end of training: the median over trials of the kernel "
+        "constant C in use and of the kernel mass an experience gets from its neighbours, and "
+        "the mean share of isolated experiences; below a mass of 0.1 the kernel has "
+        "degenerated and retention is an arbitrary choice (docs/memory.md).",
+        "",
+        "| task | agent | regime | memory | kept by | C | neighbours' mass | isolated |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        *rows,
+        "",
+    ]
 
 
 def direction_lines(decisions: list[Decision], what: str) -> list[str]:
@@ -621,6 +660,7 @@ def render_benchmark(out: str | os.PathLike) -> Path:
         "",
         *collapse_table(scored),
         "",
+        *kernel_table(scored),
         "## Performance profiles",
         "",
         *[f"![{path.stem}]({path.name})" for path in drawn if path.suffix == ".png"],
@@ -707,7 +747,7 @@ def figures(scored: Scores, out: Path) -> list[Path]:
         for metric in METRICS
         for regime in regimes
     }
-    labels = {m: MEMORIES[m][0] for m in memories}
+    labels = {m: memory_label(m) for m in memories}
     return [
         *plots.performance_profiles(
             curves, TAUS, labels, out / "benchmark-profiles",
