@@ -1,6 +1,6 @@
-"""A kernel width chosen from the data (KDE and RunningKDE with C="auto"): the spacing rule
-against its formula in numpy, the densities it keeps against eq. 7 under the chosen C, its
-re-estimates in every facade and in the engine, and a given C left as it was."""
+"""A kernel width chosen from the data (KDE and RunningKDE with C="auto"): the neighbours'-mass
+rule against the same rule in numpy, the densities it keeps against eq. 7 under the chosen C,
+its re-estimates in every facade and in the engine, and a given C left as it was."""
 
 from __future__ import annotations
 
@@ -17,20 +17,32 @@ from retain.engine.results import read_result, write_result
 from retain.memory import KDE, ReplayMemory, RunningKDE
 from retain.memory.diagnostics import kernel_health
 from retain.memory.retention import (
+    AUTO_C_RANGE,
+    AUTO_NEIGHBOURS_MASS,
+    AUTO_PROBE_ROWS,
     AUTO_REFRESH_OFFERS,
-    MIN_SPREAD,
+    neighbours_mass_constant,
     retention_from_dict,
     retention_to_dict,
-    spacing_constant,
 )
 
 
-def spacing_rule(points: np.ndarray) -> float:
-    """C = 1 / h², h = √12 (Π_d σ_d)^(1/D) n^(-1/D), σ_d ≥ MIN_SPREAD, in numpy (n, D)."""
-    n, dim = points.shape
-    spread = np.maximum(points.std(axis=0), MIN_SPREAD)
-    width = math.sqrt(12) * np.exp(np.log(spread).mean()) * n ** (-1 / dim)
-    return 1 / width**2
+def mass_rule(points: np.ndarray) -> float:
+    """C where the median over the probed rows (evenly spaced) of Σ_{j≠i} exp(-C/2 |x_i - x_j|²)
+    is AUTO_NEIGHBOURS_MASS, by bisection over log C to 1e-9, in numpy float64 (n, D)."""
+    n = len(points)
+    rows = (np.arange(AUTO_PROBE_ROWS) * n) // AUTO_PROBE_ROWS
+    squared = ((points[rows, None, :] - points[None, :, :]) ** 2).sum(-1)
+    squared[np.arange(len(rows)), rows] = np.inf  # no self-term
+
+    def mass(log_c: float) -> float:
+        return float(np.median(np.exp(-0.5 * math.exp(log_c) * squared).sum(axis=1)))
+
+    low, high = (math.log(c) for c in AUTO_C_RANGE)
+    while high - low > 1e-9:
+        middle = (low + high) / 2
+        low, high = (middle, high) if mass(middle) > AUTO_NEIGHBOURS_MASS else (low, middle)
+    return math.exp(low)
 
 
 def eq7_sums(points: np.ndarray, C: float) -> np.ndarray:
@@ -38,37 +50,46 @@ def eq7_sums(points: np.ndarray, C: float) -> np.ndarray:
     return np.exp(-0.5 * C * squared).sum(axis=1)
 
 
-def test_the_spacing_rule_is_its_formula_on_the_filled_slots_only():
+def chosen_c(points: np.ndarray, capacity: int | None = None) -> float:
+    """neighbours_mass_constant of (n, D) ``points`` in a memory of ``capacity`` slots whose
+    unfilled ones hold far-away junk (which must not count)."""
+    n, dim = points.shape
+    features = np.full((dim, capacity or n), 7.0, np.float32)
+    features[:, :n] = points.T
+    with jax.enable_x64(True):
+        return float(neighbours_mass_constant(jnp.asarray(features), jnp.asarray(n)))
+
+
+def test_the_mass_rule_is_its_definition_on_the_filled_slots_only():
     rng = np.random.default_rng(0)
     points = rng.normal(0, [0.3, 0.1, 0.5], (400, 3)).astype(np.float32)
-    features = np.zeros((3, 500), np.float32)
-    features[:, :400] = points.T
-    features[:, 400:] = 7.0  # not filled: must not count
-    with jax.enable_x64(True):
-        got = float(spacing_constant(jnp.asarray(features), jnp.asarray(400)))
-    assert got == pytest.approx(spacing_rule(points.astype(np.float64)), rel=1e-6)
-    # a constant dimension counts as MIN_SPREAD, not as zero (an infinitely narrow kernel)
-    flat = points.copy()
-    flat[:, 1] = 0.25
-    with jax.enable_x64(True):
-        chosen = float(spacing_constant(jnp.asarray(flat.T), jnp.asarray(400)))
-    assert math.isfinite(chosen)
-    assert chosen == pytest.approx(spacing_rule(flat.astype(np.float64)), 1e-6)
+    got = chosen_c(points, capacity=500)
+    assert got == pytest.approx(mass_rule(points.astype(np.float64)), rel=0.01)
+    # the rule's C gives the probed median its mass (a wider or narrower one would not)
+    rows = (np.arange(AUTO_PROBE_ROWS) * 400) // AUTO_PROBE_ROWS
+    probed = eq7_sums(points.astype(np.float64), got)[rows] - 1.0
+    assert np.median(probed) == pytest.approx(AUTO_NEIGHBOURS_MASS, rel=0.02)
+    # a memory of two far-apart experiences cannot reach the mass: the smallest C searched
+    assert chosen_c(np.array([[-1.0, -1.0], [1.0, 1.0]], np.float32)) == pytest.approx(
+        AUTO_C_RANGE[0], rel=0.01
+    )
 
 
 @pytest.mark.parametrize("dim", [2, 5, 13])
 def test_auto_keeps_a_uniform_memory_apart_where_c_10_degenerates_at_high_dimension(dim):
     """2,000 uniform points in [-1, 1]^d: at C = 10 d = 13 is degenerate (the issue's
-    0.0005); under the spacing rule's C every point has neighbours (6 at d = 2 to 102 at
-    d = 13), and none sees a tenth of the memory (which would blur every density alike)."""
-    points = np.random.default_rng(dim).uniform(-1, 1, (2000, dim))
-    C = spacing_rule(points)
-    health = kernel_health(eq7_sums(points, C) / len(points), C)
+    0.0005); under the rule's C the median experience over the whole memory has about the
+    target's mass (the probed rows are a sample of it), and almost none is isolated."""
+    points = np.random.default_rng(dim).uniform(-1, 1, (2000, dim)).astype(np.float32)
+    C = chosen_c(points)
+    health = kernel_health(eq7_sums(points.astype(np.float64), C) / len(points), C)
     assert not health.degenerate and health.isolated < 0.01, health
-    assert 1.0 < health.neighbours < 0.1 * len(points), health
+    assert 0.6 < health.neighbours / AUTO_NEIGHBOURS_MASS < 1.6, health
     if dim == 13:
         assert kernel_health(eq7_sums(points, 10.0) / len(points)).degenerate
-        assert C < 1.0  # a much wider kernel than C = 10's
+        assert C < 10.0  # a wider kernel than C = 10's
+    if dim == 2:
+        assert C > 100.0  # in few dimensions far narrower
 
 
 def _filled(policy, capacity=300, offers=700, seed=0):
@@ -96,7 +117,7 @@ def test_an_auto_kde_memory_keeps_eq7_under_the_c_its_rule_chose():
     np.testing.assert_allclose(memory.densities * len(memory), eq7_sums(points, health.C), 2e-6)
     memory._refresh()
     chosen = memory.kernel_health.C
-    assert chosen == pytest.approx(spacing_rule(points), rel=1e-5)
+    assert chosen == pytest.approx(mass_rule(points), rel=0.01)
     np.testing.assert_allclose(
         memory.densities * len(memory), eq7_sums(points, memory.kernel_health.C), 2e-6
     )
@@ -109,7 +130,7 @@ def test_an_auto_running_kde_chooses_under_its_running_range():
         low, high = (np.asarray(v) for v in (memory._mem.aux.low, memory._mem.aux.high))
     normalized = 2 * (stored - low) / (high - low) - 1
     chosen = memory.kernel_health.C
-    assert chosen == pytest.approx(spacing_rule(normalized), rel=1e-5)
+    assert chosen == pytest.approx(mass_rule(normalized), rel=0.01)
     np.testing.assert_allclose(memory.densities * len(memory), eq7_sums(normalized, chosen), 2e-6)
 
 

@@ -523,7 +523,8 @@ class BenchmarkCommand:
     memories: tuple[str, ...] | None = None
     """Memories instead of the scale's (fifo, dual-b0.25, dual-b0.5, dual-b0.25-0.75, kde,
     expl-0.5, reservoir, full); a KDE memory with another kernel width takes it as a suffix
-    (dual-b0.25-c3, kde-cauto: C = 3, the spacing rule); fifo, the baseline, is always kept."""
+    (dual-b0.25-c3, kde-cauto: C = 3, or chosen from the data); fifo, the baseline, is always
+    kept."""
     regimes: tuple[str, ...] | None = None
     """Exploration regimes instead of the scale's (decay, persistent, small-memory)."""
     trials: int | None = None

@@ -56,7 +56,7 @@ __all__ = [
 
 #: Bumped by every commit that changes a result's bits on the same machine (docs/protocol.md,
 #: "The numerics version"); the golden files are regenerated in that same commit.
-NUMERICS_VERSION = 3
+NUMERICS_VERSION = 4
 
 #: The distributions whose versions decide the bits: XLA and its Python front end, the array
 #: library the environments' float64 paths and the statistics use, and the optimizer's code.

@@ -144,7 +144,8 @@ class TrainConfig:
     visited one). Next state and reward come from the true model (JMLR 2018)."""
     kde_c: float | Literal["auto"] = dataclasses.field(default=10.0, metadata=PRESET)
     """KDE kernel constant C (C_d = 2 / C on normalized coordinates); auto: chosen from the
-    memory's contents after each episode by the spacing rule (docs/memory.md)."""
+    memory's contents after each episode, so that the median stored experience's neighbours
+    weigh as much as itself (docs/memory.md)."""
     rank_alpha: float = dataclasses.field(default=1.2, metadata=PRESET)
     """expl, tde-rank only: rank exponent α (rank i overwritten ∝ (1/i)^α; `steps` segments)."""
     sampling: str = dataclasses.field(default="uniform", metadata=PRESET)

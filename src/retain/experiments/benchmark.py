@@ -112,7 +112,7 @@ MEMORIES: dict[str, tuple[str, Callable[[int, int, int], dict[str, Any]]]] = {
 #: The kernel constant of a KDE memory without a width suffix (TrainConfig's).
 DEFAULT_KDE_C = next(f.default for f in dataclasses.fields(TrainConfig) if f.name == "kde_c")
 #: A memory's name with a kernel width: a name of :data:`MEMORIES`, then ``-c`` and C (a number
-#: or "auto", the spacing rule).
+#: or "auto", chosen from the data).
 KERNEL_SUFFIX = re.compile(r"^(?P<memory>.+)-c(?P<C>auto|[0-9]+(?:\.[0-9]+)?)$")
 
 

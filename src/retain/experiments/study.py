@@ -151,8 +151,8 @@ def builtin_methods(names: tuple[str, ...] | list[str]) -> tuple[Arm, ...]:
     return tuple(arms)
 
 
-#: The kernel widths of the built-in study ``kernel-width`` (C of eq. 7; "auto": the spacing
-#: rule, retain.memory.retention.spacing_constant).
+#: The kernel widths of the built-in study ``kernel-width`` (C of eq. 7; "auto": the
+#: neighbours'-mass rule, retain.memory.retention.neighbours_mass_constant).
 KERNEL_WIDTHS: tuple[float | str, ...] = (1.0, 3.0, 10.0, 30.0, "auto")
 #: Its methods: the runs whose results read C (KDE's passive coverage, FIFO + KDE), and FIFO,
 #: which does not, for the β claim.
@@ -165,7 +165,7 @@ def kernel_width(methods: tuple[str, ...] = KERNEL_WIDTH_METHODS) -> Study:
     variants = tuple(
         Arm(
             "auto" if C == "auto" else f"c{C:g}",
-            "C = auto (spacing rule)" if C == "auto" else f"C = {C:g}",
+            "C = auto (neighbours' mass rule)" if C == "auto" else f"C = {C:g}",
             (("kde_c", C),),
         )
         for C in KERNEL_WIDTHS

@@ -179,13 +179,24 @@ def exact_kernel_sums(features: Array, valid: Array, C: float) -> Array:
     return jnp.where(valid, jax.lax.map(one, jnp.arange(features.shape[1])), 0.0)
 
 
-#: The spelling of a kernel constant chosen from the memory's contents (:func:`spacing_constant`).
+#: The spelling of a kernel constant chosen from the memory's contents
+#: (:func:`neighbours_mass_constant`).
 AUTO = "auto"
 
-#: A dimension's spread (normalized units) below which :func:`spacing_constant` counts it as
-#: this: a constant dimension separates no points, and must not make the kernel infinitely
-#: narrow.
-MIN_SPREAD = 0.01
+#: The neighbours' kernel mass Σ_{j≠i} k(x_i, x_j) an ``"auto"`` kernel gives the median
+#: stored experience: its neighbours weigh as much as its own self-term (1). Narrower, and the
+#: densities approach a tie among self-terms (degenerate below
+#: :data:`~retain.memory.diagnostics.DEGENERATE_MASS`); wider, and eq. 7 smooths over the
+#: structure it should spread out (on Magman coverage fell as the kernel widened: docs/guide.md).
+AUTO_NEIGHBOURS_MASS = 1.0
+#: Stored experiences whose neighbours' mass the rule measures, evenly spaced over the filled
+#: slots (each against every stored one): the median of this many is enough to set C, at a
+#: fraction of the exact recomputation's N² kernel values.
+AUTO_PROBE_ROWS = 64
+#: The range of C the rule searches, and its bisection steps over log C: C to about 0.5%,
+#: finer than the median's own sampling error over the probed rows.
+AUTO_C_RANGE = (1e-3, 1e6)
+AUTO_BISECTION_STEPS = 12
 
 #: Offers between two re-estimates of an ``"auto"`` kernel in
 #: :class:`~retain.memory.replay.ReplayMemory` and the flashbax buffers: one episode of the
@@ -193,14 +204,23 @@ MIN_SPREAD = 0.01
 AUTO_REFRESH_OFFERS = 200
 
 
-def spacing_constant(features: Array, size: Array) -> Array:
-    """The kernel constant C of the spacing rule for the first ``size`` of ``features``.
+def probe_rows(size: Array, capacity: int) -> Array:
+    """The slots :func:`neighbours_mass_constant` measures: :data:`AUTO_PROBE_ROWS` evenly
+    spaced over the first ``size`` (repeated when fewer are filled), int32 (AUTO_PROBE_ROWS,)."""
+    filled = jnp.maximum(size, 1).astype(jnp.int32)
+    rows = (jnp.arange(AUTO_PROBE_ROWS, dtype=jnp.int32) * filled) // AUTO_PROBE_ROWS
+    return jnp.minimum(rows, capacity - 1)
 
-    The kernel's standard deviation h = 1/sqrt(C) is set to the spacing n points would have if
-    spread uniformly over a box with the contents' per-dimension standard deviations σ_d (a
-    uniform distribution of standard deviation σ spans √12 σ): h = √12 (Π_d σ_d)^(1/D) n^(-1/D),
-    each σ_d at least :data:`MIN_SPREAD`. So every stored experience has a few neighbours
-    within one kernel width in any dimension D; a fixed C does not (docs/memory.md).
+
+def neighbours_mass_constant(features: Array, size: Array) -> Array:
+    """The kernel constant C of the neighbours'-mass rule for the first ``size`` of ``features``.
+
+    C is where the median over the probed experiences (:func:`probe_rows`) of the neighbours'
+    kernel mass Σ_{j≠i, j < size} k(x_i, x_j) equals :data:`AUTO_NEIGHBOURS_MASS`, found by
+    bisection over log C in :data:`AUTO_C_RANGE` (the mass falls as C grows). So in any
+    dimension D the kernel is as narrow as it can be while the densities still rank
+    neighbourhoods rather than self-terms; a fixed C is not (docs/memory.md). A memory too
+    sparse to reach the mass at any C in the range (a few experiences) gets its smallest C.
 
     Args:
         features: normalized vectors, feature-major, shape (D, N).
@@ -209,15 +229,26 @@ def spacing_constant(features: Array, size: Array) -> Array:
         C, float32 ().
     """
     dtype = density_dtype()
-    dim = features.shape[0]
-    valid = (jnp.arange(features.shape[1]) < size).astype(dtype)
-    n = jnp.maximum(size, 1).astype(dtype)
-    values = features.astype(dtype)
-    mean = (values * valid).sum(axis=1) / n
-    variance = (((values - mean[:, None]) ** 2) * valid).sum(axis=1) / n
-    spread = jnp.sqrt(jnp.maximum(variance, MIN_SPREAD**2))
-    width = math.sqrt(12.0) * jnp.exp(jnp.mean(jnp.log(spread))) * n ** (-1.0 / dim)
-    return (1.0 / width**2).astype(KERNEL_DTYPE)
+    capacity = features.shape[1]
+    rows = probe_rows(size, capacity)
+    squared = jax.vmap(lambda x: squared_distances(features, x), in_axes=1)(features[:, rows])
+    slots = jnp.arange(capacity)
+    counted = (slots[None, :] < size) & (slots[None, :] != rows[:, None])  # (probes, N)
+
+    def median_mass(log_c: Array) -> Array:
+        C = jnp.exp(log_c).astype(features.dtype)
+        kernel = jnp.exp(-0.5 * C * squared).astype(dtype)
+        return jnp.median(jnp.sum(jnp.where(counted, kernel, 0.0), axis=1))
+
+    def halve(_: int, bounds: tuple[Array, Array]) -> tuple[Array, Array]:
+        low, high = bounds
+        middle = 0.5 * (low + high)
+        wide = median_mass(middle) > AUTO_NEIGHBOURS_MASS  # too much mass: narrow the kernel
+        return jnp.where(wide, middle, low), jnp.where(wide, high, middle)
+
+    start = tuple(jnp.asarray(math.log(c), dtype) for c in AUTO_C_RANGE)
+    low, high = jax.lax.fori_loop(0, AUTO_BISECTION_STEPS, halve, start)
+    return jnp.exp(0.5 * (low + high)).astype(KERNEL_DTYPE)
 
 
 class AdaptiveKDEAux(NamedTuple):
@@ -287,7 +318,8 @@ class KDE(_KernelConstant, RetentionPolicy):
         C: kernel constant; the kernel's standard deviation is 1/sqrt(C) in normalized units.
             Default 10 (σ ≈ 0.32, about a sixth of each range): near the nearest-neighbour
             spacing of a few thousand points in 5 dimensions. ``"auto"``: chosen from the
-            memory's contents by the spacing rule (:func:`spacing_constant`) at each refresh
+            memory's contents by the neighbours'-mass rule (:func:`neighbours_mass_constant`)
+            at each refresh
             (after each episode in the engine, every :data:`AUTO_REFRESH_OFFERS` offers in the
             facades), every density then recomputed under it, O(N²·D).
         low: lower bound of each dimension, state dimensions first, then action dimensions.
@@ -370,7 +402,7 @@ class KDE(_KernelConstant, RetentionPolicy):
         recomputed under it (O(N²·D)); a given C's state unchanged."""
         if not self.adaptive:
             return mem.aux
-        C = spacing_constant(mem.aux.features, mem.size)
+        C = neighbours_mass_constant(mem.aux.features, mem.size)
         valid = jnp.arange(mem.capacity) < mem.size
         return AdaptiveKDEAux(mem.aux.features, exact_kernel_sums(mem.aux.features, valid, C), C)
 
@@ -434,9 +466,9 @@ class RunningKDE(_KernelConstant, RetentionPolicy):
     in the vmapped engine.
 
     Args:
-        C: kernel constant, as in :class:`KDE`; ``"auto"``: chosen by the spacing rule under
-            the current range at each refresh (a widening range keeps the C in use until the
-            next one).
+        C: kernel constant, as in :class:`KDE`; ``"auto"``: chosen by the neighbours'-mass
+            rule under the current range at each refresh (a widening range keeps the C in use
+            until the next one).
     """
 
     C: float | Literal["auto"] = 10.0
@@ -504,7 +536,7 @@ class RunningKDE(_KernelConstant, RetentionPolicy):
         if not self.adaptive:
             return mem.aux
         features = self._normalize(mem.aux.raw, mem.aux.low, mem.aux.high)
-        C = spacing_constant(features, mem.size)
+        C = neighbours_mass_constant(features, mem.size)
         valid = jnp.arange(mem.capacity) < mem.size
         return mem.aux._replace(kernel_sums=exact_kernel_sums(features, valid, C), C=C)
 
