@@ -14,7 +14,7 @@ import pytest
 
 from retain.cli import main
 from retain.engine.config import CONFIG_VERSION, TrainConfig
-from retain.experiments.benchmark import cells, jobs_of, stored_benchmark
+from retain.experiments.benchmark import cells, jobs_of, read_benchmark_file, stored_benchmark
 from retain.experiments.jobs import is_done
 
 STUDIES = Path(__file__).resolve().parents[1] / "docs" / "studies"
@@ -77,9 +77,9 @@ def test_every_committed_study_re_renders_to_its_committed_report(name, tmp_path
     rendering's date and time: the results, their configs (format 1, converted) and the jobs'
     own numerics (not this machine's) all read back. A deliberate change of a report's layout
     re-renders the committed ones (`retain report docs/studies/NAME`) in the same commit."""
-    if (STUDIES / name / "benchmark.json").exists():
-        spec, _, _ = stored_benchmark(STUDIES / name)
-        for extra in sorted({t.split("/")[0] for t in spec.tasks if "/" in t}):
+    if (STUDIES / name / "benchmark.json").exists():  # the record only: cells need the extras
+        tasks = read_benchmark_file(STUDIES / name)["spec"]["tasks"]
+        for extra in sorted({t.split("/")[0] for t in tasks if "/" in t}):
             pytest.importorskip(extra, reason=f"the committed benchmark has {extra} cells")
     copy = tmp_path / name
     shutil.copytree(STUDIES / name, copy)
