@@ -52,8 +52,9 @@ from retain.experiments.benchmark import (
     stored_benchmark,
 )
 from retain.experiments.optimal import cached_reference
+from retain.experiments.report import kernel_cells
 from retain.experiments.sweep import collect
-from retain.memory.diagnostics import KernelHealth
+from retain.memory.diagnostics import DEGENERATE_MASS, KernelHealth
 from retain.persist import read_checked, write_atomic, write_json
 
 __all__ = [
@@ -524,7 +525,7 @@ def kernel_table(scored: Scores) -> list[str]:
     cell recorded a kernel (no KDE memory, or results written before it was recorded)."""
     rows = [
         f"| {task} | {agent} | {scored.regime(regime)} | {memory_label(memory)} | {name} | "
-        f"{health.C:.3g} | {health.neighbours:.3g} | {health.isolated:.0%} |"
+        f"{kernel_cells(health)} |"
         for (task, agent, regime, memory), found in scored.kernels.items()
         for name, health in found.items()
     ]
@@ -535,8 +536,8 @@ def kernel_table(scored: Scores) -> list[str]:
         "",
         "Each KDE memory's kernel at the end of training: the median over trials of the kernel "
         "constant C in use and of the kernel mass an experience gets from its neighbours, and "
-        "the mean share of isolated experiences; below a mass of 0.1 the kernel has "
-        "degenerated and retention is an arbitrary choice (docs/memory.md).",
+        f"the mean share of isolated experiences; below a mass of {DEGENERATE_MASS:g} the "
+        "kernel has degenerated and retention is an arbitrary choice (docs/memory.md).",
         "",
         "| task | agent | regime | memory | kept by | C | neighbours' mass | isolated |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",

@@ -19,6 +19,7 @@ from retain.experiments.figures import Run, runs
 from retain.experiments.optimal import cached_reference
 from retain.experiments.sweep import collect, read_sweep_file
 from retain.intervals import mean_ci
+from retain.memory.diagnostics import KernelHealth
 from retain.persist import write_atomic
 
 ALPHA = 0.05
@@ -175,6 +176,12 @@ FINAL_HEADER = (
     "| collapsed | saturated | wall time |",
     "| --- | --- | --- | --- | --- | --- | --- | --- |",
 )
+
+
+def kernel_cells(health: KernelHealth) -> str:
+    """A KDE memory's kernel as markdown table cells: "C | neighbours' mass | isolated share"
+    (the study's and the benchmark's kernel tables)."""
+    return f"{health.C:.3g} | {health.neighbours:.3g} | {health.isolated:.0%}"
 
 
 def final_row(label: str, result: RunResult, ref: ReferenceResult | None) -> str:

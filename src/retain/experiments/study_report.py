@@ -22,11 +22,13 @@ from retain.experiments.report import (
     Claim,
     claims,
     final_row,
+    kernel_cells,
     reference_lines,
 )
 from retain.experiments.robustness import Stability, holm_distinct, leave_one_job_out
 from retain.experiments.study import STUDY_SCALES, Study, plan, runs, stored_study
 from retain.experiments.sweep import collect
+from retain.memory.diagnostics import DEGENERATE_MASS
 from retain.persist import write_atomic
 
 
@@ -188,10 +190,7 @@ def kernel_lines(results: dict[str, dict[str, RunResult]], methods: dict[str, An
         for m, r in cells.items():
             for name in r.kernel:
                 health = r.kernel_health(name)
-                rows.append(
-                    f"| {v} | {methods[m].label} | {name} | {health.C:.3g} | "
-                    f"{health.neighbours:.3g} | {health.isolated:.0%} | – |"
-                )
+                rows.append(f"| {v} | {methods[m].label} | {name} | {kernel_cells(health)} | – |")
             box = r.config.params.state_box
             for name, states in r.passive.items():
                 rows.append(
@@ -206,9 +205,9 @@ def kernel_lines(results: dict[str, dict[str, RunResult]], methods: dict[str, An
         "",
         "Each KDE memory's kernel after training (median over trials of the C in use and of "
         "the neighbours' kernel mass, mean isolated share; degenerate when the mass is below "
-        "0.1, docs/memory.md), and each passive memory's coverage of the state space (share "
-        "of a 20×20 grid's cells holding a stored state, mean over trials). Cells trained "
-        "before kernel health was recorded have no kernel rows.",
+        f"{DEGENERATE_MASS:g}, docs/memory.md), and each passive memory's coverage of the state "
+        "space (share of a 20×20 grid's cells holding a stored state, mean over trials). Cells "
+        "trained before kernel health was recorded have no kernel rows.",
         "",
         "| variant | configuration | memory | C | neighbours' mass | isolated | coverage |",
         "| --- | --- | --- | --- | --- | --- | --- |",

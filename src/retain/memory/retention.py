@@ -319,9 +319,9 @@ class KDE(_KernelConstant, RetentionPolicy):
             Default 10 (σ ≈ 0.32, about a sixth of each range): near the nearest-neighbour
             spacing of a few thousand points in 5 dimensions. ``"auto"``: chosen from the
             memory's contents by the neighbours'-mass rule (:func:`neighbours_mass_constant`)
-            at each refresh
-            (after each episode in the engine, every :data:`AUTO_REFRESH_OFFERS` offers in the
-            facades), every density then recomputed under it, O(N²·D).
+            at each refresh (after each episode in the engine, every
+            :data:`AUTO_REFRESH_OFFERS` offers in the facades), every density then recomputed
+            under it, O(N²·D).
         low: lower bound of each dimension, state dimensions first, then action dimensions.
         high: upper bound of each dimension, same order.
     """
