@@ -1,4 +1,4 @@
-"""SB3 TD3 on Magman: steps/s with SB3's ReplayBuffer vs retain's Dual- and KDEReplayBuffer.
+"""SB3 TD3 on Magman: steps/s with SB3's ReplayBuffer vs retain's Dual- and RetentionReplayBuffer.
 
 All buffers run in the same process, interleaved over several rounds (so drift in machine load
 hits all of them alike); each round trains a fresh model for ``--steps`` steps after a warm-up
@@ -23,7 +23,7 @@ from stable_baselines3 import TD3
 from stable_baselines3.common.buffers import ReplayBuffer
 
 import retain
-from retain.integrations.sb3 import DualReplayBuffer, KDEReplayBuffer, magman_kde_bounds
+from retain.integrations.sb3 import DualReplayBuffer, RetentionReplayBuffer, magman_kde_bounds
 
 
 def prefill(model: TD3, count: int, seed: int) -> None:
@@ -78,18 +78,19 @@ def main() -> None:
     buffers = {
         "SB3 ReplayBuffer": (ReplayBuffer, {}),
         "DualReplayBuffer": (DualReplayBuffer, {"kde_size": args.kde_size, **bounds}),
-        "KDEReplayBuffer": (KDEReplayBuffer, bounds),  # buffer_size is its KDE capacity
+        "RetentionReplayBuffer": (RetentionReplayBuffer, bounds),  # buffer_size is its KDE capacity
     }
     print(
         f"TD3 on {retain.ENV_ID}: {args.steps} steps x {args.rounds} rounds, buffer "
-        f"{args.buffer_size}, KDE memories {args.kde_size} (KDEReplayBuffer's whole capacity), "
+        f"{args.buffer_size}, KDE memories {args.kde_size} (RetentionReplayBuffer's whole "
+        "capacity), "
         f"all pre-filled with {args.kde_size} transitions; "
         f"torch threads {torch.get_num_threads()}"
     )
     rates: dict[str, list[float]] = {name: [] for name in buffers}
     for round_ in range(args.rounds):
         for name, (cls, kwargs) in buffers.items():
-            size = args.kde_size if cls is KDEReplayBuffer else args.buffer_size
+            size = args.kde_size if cls is RetentionReplayBuffer else args.buffer_size
             rate = steps_per_second(cls, kwargs, args.steps, size, args.kde_size, round_)
             rates[name].append(rate)
     # This machine's speed drifts by +-20% over minutes, so each buffer is compared with the

@@ -9,7 +9,7 @@ Sec. IV), and the coverage of the (y, ẏ) grid by the KDE memory (D_U) and by t
 
 Unbounded Pendulum (SAC, the settings of ``examples/pendulum_kde.py``, on
 ``UnboundedObservation(Pendulum-v1)``, so that no bound is known): SB3's ``ReplayBuffer``
-against ``KDEReplayBuffer`` without bounds, both of ``--pendulum-buffer`` slots; mean greedy
+against ``RetentionReplayBuffer`` without bounds, both of ``--pendulum-buffer`` slots; mean greedy
 return over 5 episodes.
 
     python benchmarks/sb3_learning.py [--steps 20000] [--pendulum-steps 8000] [--seeds 0 1]
@@ -29,7 +29,7 @@ import retain
 from retain.envs import GENERALIZATION_STARTS, TASK_START, UnboundedObservation
 from retain.integrations.sb3 import (
     DualReplayBuffer,
-    KDEReplayBuffer,
+    RetentionReplayBuffer,
     greedy_return,
     greedy_reward_per_step,
     magman_kde_bounds,
@@ -83,7 +83,10 @@ def magman_run(name: str, steps: int, seed: int) -> dict[str, float | str]:
 
 def pendulum_run(name: str, steps: int, size: int, seed: int) -> dict[str, float | str]:
     """Train SAC on the unbounded-observation Pendulum with one buffer."""
-    buffer_class = {"SB3 ReplayBuffer": ReplayBuffer, "KDEReplayBuffer, no bounds": KDEReplayBuffer}
+    buffer_class = {
+        "SB3 ReplayBuffer": ReplayBuffer,
+        "RetentionReplayBuffer, no bounds": RetentionReplayBuffer,
+    }
     model = SAC(
         "MlpPolicy",
         UnboundedObservation(gym.make("Pendulum-v1")),
@@ -128,7 +131,7 @@ def main() -> None:
         )
         print("| buffer | seed | mean greedy return | wall s |\n|---|---|---|---|")
         for seed in args.seeds:
-            for name in ("SB3 ReplayBuffer", "KDEReplayBuffer, no bounds"):
+            for name in ("SB3 ReplayBuffer", "RetentionReplayBuffer, no bounds"):
                 r = pendulum_run(name, args.pendulum_steps, args.pendulum_buffer, seed)
                 print(f"| {name} | {seed} | {r['return']:.1f} | {r['seconds']:.0f} |", flush=True)
 

@@ -14,10 +14,10 @@ import gymnasium as gym
 from sbx import SAC, TD3
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from retain.integrations.sb3 import DualReplayBuffer, KDEReplayBuffer
+from retain.integrations.sb3 import DualReplayBuffer, RetentionReplayBuffer
 
 ALGORITHMS = {"td3": TD3, "sac": SAC}
-BUFFERS = {"kde": KDEReplayBuffer, "dual": DualReplayBuffer}
+BUFFERS = {"kde": RetentionReplayBuffer, "dual": DualReplayBuffer}
 
 
 def main() -> None:

@@ -1,4 +1,5 @@
-"""Gymnasium ``Pendulum-v1`` with SB3's SAC and a distribution-based memory (``KDEReplayBuffer``).
+"""Gymnasium ``Pendulum-v1`` with SB3's SAC and a distribution-based memory
+(``RetentionReplayBuffer``).
 
 The whole replay memory keeps its experiences spread over the state-action space: once full,
 a new experience overwrites the stored one with the highest kernel density (paper eq. 7).
@@ -18,7 +19,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from _progress import Progress  # examples/_progress.py
-from retain.integrations.sb3 import KDEReplayBuffer, greedy_return
+from retain.integrations.sb3 import RetentionReplayBuffer, greedy_return
 
 #: Greedy return of a policy that swings the pendulum up and holds it from any start (200
 #: steps): what well-tuned SAC reaches in the SB3 RL Zoo's benchmark.
@@ -35,7 +36,7 @@ def main(steps: int = 8000, buffer_size: int = 3000, buffer: str = "kde", seed: 
         buffer_size=buffer_size,
         learning_starts=min(500, steps // 2),
         policy_kwargs={"net_arch": [64, 64]},
-        replay_buffer_class=KDEReplayBuffer if buffer == "kde" else ReplayBuffer,
+        replay_buffer_class=RetentionReplayBuffer if buffer == "kde" else ReplayBuffer,
         seed=seed,
         device="cpu",
     )
@@ -63,7 +64,7 @@ if __name__ == "__main__":
         "--buffer",
         choices=("kde", "sb3"),
         default="kde",
-        help="kde: KDEReplayBuffer (eq. 7 retention); sb3: SB3's own FIFO ReplayBuffer",
+        help="kde: RetentionReplayBuffer (eq. 7 retention); sb3: SB3's own FIFO ReplayBuffer",
     )
     parser.add_argument("--seed", type=int, default=0, help="SB3's seed (model, env, buffer)")
     args = parser.parse_args()

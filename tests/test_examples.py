@@ -44,7 +44,9 @@ def test_sb3_td3_with_dual_buffer_on_magman():
 def test_pendulum_with_kde_buffer():
     pytest.importorskip("stable_baselines3")
     out = run("pendulum_kde.py", "--steps", "400", "--buffer-size", "200")
-    assert re.search(rf"SAC \+ KDEReplayBuffer \(200 slots\), 400 steps .* return {NUMBER}", out)
+    assert re.search(
+        rf"SAC \+ RetentionReplayBuffer \(200 slots\), 400 steps .* return {NUMBER}", out
+    )
     assert re.search(rf"\(untrained {NUMBER}; a solved swing-up scores about -150;", out), out
 
 

@@ -16,7 +16,15 @@ from retain.envs import magman
 from retain.memory import core
 from retain.memory.hypothetical import Hypothetical
 from retain.memory.retention import FIFO, KDE, TDE, Full, Reservoir, resync
-from retain.memory.sampling import Constant, Linear, Prioritized, Uniform, sample, sample_mixture
+from retain.memory.sampling import (
+    Constant,
+    Linear,
+    Prioritized,
+    Uniform,
+    mixture_sources,
+    sample,
+    sample_mixture,
+)
 from retain.memory.storage import Experience, first_index_of_max, first_index_of_min
 
 S, A = 2, 1
@@ -490,6 +498,44 @@ def test_mixture_skips_empty_memories():
         (filled(5, 5), empty), (Uniform(), Uniform()), jnp.array([0.5, 0.5]), jax.random.key(4), 500
     )
     assert np.all(np.asarray(batch.source) == 0)
+
+
+def test_a_mixture_draws_its_sources_with_mixture_sources_which_the_facades_share():
+    with jax.enable_x64(True):
+        empty = core.init(FIFO(), 5, S, A)
+    mems, p, key = (
+        (filled(5, 5), empty, filled(8, 8)),
+        jnp.array([0.2, 0.3, 0.5]),
+        jax.random.key(9),
+    )
+    batch = sample_mixture(mems, (Uniform(),) * 3, p, key, 400)
+    # the engine's and every facade's choice of memory: the first of K + 1 split keys
+    sources = mixture_sources(jnp.array([5, 0, 8]), p, jax.random.split(key, 4)[0], (400,))
+    np.testing.assert_array_equal(np.asarray(batch.source), np.asarray(sources))
+    assert set(np.unique(np.asarray(sources))) == {0, 2}  # the empty memory never drawn
+    assert abs(float(np.mean(np.asarray(sources) == 2)) - 0.5 / 0.7) < 0.06
+    with pytest.raises(ValueError, match="shape"):
+        mixture_sources(jnp.array([5, 8]), p, key, (4,))
+
+
+def test_draw_sources_is_the_core_mixture_keyed_by_seed_and_count_and_refuses_bad_input():
+    from retain.memory.mixture import draw_sources
+    from retain.memory.replay import SOURCE_DOMAIN, derived_key
+
+    drawn = draw_sources((10, 3), (0.75, 0.25), 7, 2, 300)
+    with jax.enable_x64(True):
+        key = derived_key(7, SOURCE_DOMAIN, 2)
+        expected = mixture_sources(jnp.array([10, 3]), jnp.array([0.75, 0.25]), key, (300,))
+    np.testing.assert_array_equal(drawn, np.asarray(expected))
+    assert drawn.dtype == np.int32 and drawn.shape == (300,)
+    assert not np.array_equal(drawn, draw_sources((10, 3), (0.75, 0.25), 7, 3, 300))
+    assert not draw_sources((10, 0), (0.5, 0.5), 7, 0, 50).any()
+    with pytest.raises(ValueError, match="sum to 1"):
+        draw_sources((10, 3), (0.5, 0.25), 7, 0, 8)
+    with pytest.raises(ValueError, match="empty"):
+        draw_sources((0, 0), (0.5, 0.5), 7, 0, 8)
+    with pytest.raises(ValueError, match="batch_size"):
+        draw_sources((1, 1), (0.5, 0.5), 7, 0, 0)
 
 
 def test_schedules():

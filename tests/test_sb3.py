@@ -21,6 +21,7 @@ from retain.integrations.sb3 import (
     DualReplayBuffer,
     KDEReplayBuffer,
     RecordExploration,
+    RetentionReplayBuffer,
     greedy_return,
     greedy_reward_per_step,
     kde_box,
@@ -47,7 +48,7 @@ def add(buffer, t: float, infos=None):
 # ------------------------------------------------------------------------ SB3 conventions
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_samples_follow_sb3_conventions(cls):
     buffer = cls(100, OBS, ACT, device="cpu", n_envs=2, seed=0)
     for t in np.linspace(-0.9, 0.9, 30):
@@ -66,7 +67,7 @@ def test_samples_follow_sb3_conventions(cls):
     np.testing.assert_allclose(samples.rewards.numpy()[:, 0], obs[:, 0], atol=1e-6)
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 @pytest.mark.parametrize("handle", [True, False])
 def test_time_limit_truncations_are_not_terminal_when_handled(cls, handle):
     buffer = cls(50, OBS, ACT, device="cpu", seed=0, handle_timeout_termination=handle)
@@ -79,7 +80,7 @@ def test_time_limit_truncations_are_not_terminal_when_handled(cls, handle):
 
 
 def test_kde_buffer_retains_exactly_what_the_retain_memory_retains():
-    buffer = KDEReplayBuffer(40, OBS, ACT, device="cpu", seed=3)
+    buffer = RetentionReplayBuffer(40, OBS, ACT, device="cpu", seed=3)
     reference = ReplayMemory(40, 2, 1, retention=KDE.from_box(kde_box(OBS, ACT)), seed=3)
     rng = np.random.default_rng(0)
     for _ in range(300):
@@ -114,6 +115,34 @@ def test_dual_buffer_mixes_with_probability_beta(beta):
     assert from_only_fifo == pytest.approx((1 - beta) * len(only_fifo) / len(fifo), abs=0.02)
 
 
+def test_dual_buffer_draws_each_elements_memory_with_retains_mixture():
+    from retain.memory.mixture import draw_sources
+
+    buffer = DualReplayBuffer(100, OBS, ACT, device="cpu", kde_size=50, beta=0.4, seed=5)
+    for t in np.round(np.random.default_rng(1).uniform(-0.9, 0.9, 1000), 6):
+        add(buffer, float(t))
+    kde = set(np.round(buffer.memory.states[:, 0], 6))
+    fifo = set(np.round(buffer.observations[:, 0, 0], 6))
+    for count in range(3):
+        source = draw_sources((100, 50), (0.6, 0.4), 5, count, 64)
+        drawn = np.round(buffer.sample(64).observations.numpy()[:, 0], 6)
+        # element b from D_U exactly where retain's mixture says so, in the order drawn
+        assert all(d in (kde if s else fifo) for d, s in zip(drawn, source, strict=True))
+        assert {d for d, s in zip(drawn, source, strict=True) if s} - fifo
+        assert {d for d, s in zip(drawn, source, strict=True) if not s} - kde
+
+
+def test_kde_replay_buffer_is_a_deprecated_name_of_the_retention_buffer():
+    with pytest.warns(DeprecationWarning, match="RetentionReplayBuffer"):
+        old = KDEReplayBuffer(40, OBS, ACT, device="cpu", seed=3)
+    new = RetentionReplayBuffer(40, OBS, ACT, device="cpu", seed=3)
+    assert isinstance(old, RetentionReplayBuffer)
+    for t in np.linspace(-0.9, 0.9, 120):
+        add(old, float(t))
+        add(new, float(t))
+    np.testing.assert_array_equal(old.memory.states, new.memory.states)
+
+
 def test_dual_buffer_beta_schedule_follows_environment_steps():
     buffer = DualReplayBuffer(
         100, OBS, ACT, device="cpu", beta=Linear(start=0.0, end=1.0, steps=10), seed=0
@@ -129,7 +158,7 @@ def test_dual_buffer_beta_schedule_follows_environment_steps():
 # ------------------------------------------------------------------------ randomness
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_same_seed_same_samples_and_default_seed_follows_sb3(cls):
     def draws(seed=None, space_seed=None):
         act = spaces.Box(-1.0, 1.0, (1,), np.float32)
@@ -158,7 +187,7 @@ def test_default_seed_leaves_the_action_space_stream_untouched():
 # ------------------------------------------------------------------------ bad input
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 @pytest.mark.parametrize(
     ("change", "message"),
     [
@@ -193,35 +222,37 @@ def test_bad_options_get_clear_errors():
         kde_box(unbounded, ACT)
     # without bounds, the buffer normalizes by the running range of what it has seen
     assert isinstance(
-        KDEReplayBuffer(10, unbounded, ACT, device="cpu").memory.retention, RunningKDE
+        RetentionReplayBuffer(10, unbounded, ACT, device="cpu").memory.retention, RunningKDE
     )
-    fixed = KDEReplayBuffer(10, unbounded, ACT, device="cpu", low=[-5, -5, -1], high=[5, 5, 1])
+    fixed = RetentionReplayBuffer(
+        10, unbounded, ACT, device="cpu", low=[-5, -5, -1], high=[5, 5, 1]
+    )
     assert isinstance(fixed.memory.retention, KDE)
     with pytest.raises(ValueError, match="KDE low must have 3 values"):
-        KDEReplayBuffer(10, OBS, ACT, device="cpu", low=[0, 0], high=[1, 1, 1])
+        RetentionReplayBuffer(10, OBS, ACT, device="cpu", low=[0, 0], high=[1, 1, 1])
     with pytest.raises(ValueError, match="Box observation space"):
-        KDEReplayBuffer(10, spaces.Discrete(3), ACT, device="cpu")
+        RetentionReplayBuffer(10, spaces.Discrete(3), ACT, device="cpu")
     with pytest.raises(ValueError, match="optimize_memory_usage"):
         DualReplayBuffer(10, OBS, ACT, device="cpu", optimize_memory_usage=True)
     with pytest.raises(ValueError, match="beta"):
         DualReplayBuffer(10, OBS, ACT, device="cpu", beta=1.5)
     with pytest.raises(ValueError, match="kde_size"):
         DualReplayBuffer(10, OBS, ACT, device="cpu", kde_size=0)
-    for cls in (KDEReplayBuffer, DualReplayBuffer):
+    for cls in (RetentionReplayBuffer, DualReplayBuffer):
         with pytest.raises(ValueError, match="seed"):
             cls(10, OBS, ACT, device="cpu", seed=-1)
     with pytest.raises(ValueError, match="TD errors"):
-        KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.TDE())
+        RetentionReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.TDE())
     with pytest.raises(ValueError, match="TD errors"):
-        KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.memory.StochasticTDE())
-    expl = KDEReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.memory.Expl())
+        RetentionReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.memory.StochasticTDE())
+    expl = RetentionReplayBuffer(10, OBS, ACT, device="cpu", retention=retain.memory.Expl())
     with pytest.raises(ValueError, match="callback=RecordExploration"):
         add(expl, 0.1)  # Expl needs each step's exploration effect
     assert expl.size() == 0
     with pytest.raises(ValueError, match="empty"):
         DualReplayBuffer(10, OBS, ACT, device="cpu").sample(4)
     with pytest.raises(ValueError, match="n_steps"):
-        KDEReplayBuffer(10, OBS, ACT, device="cpu", n_steps=0)
+        RetentionReplayBuffer(10, OBS, ACT, device="cpu", n_steps=0)
     with pytest.raises(ValueError, match="gamma"):
         DualReplayBuffer(10, OBS, ACT, device="cpu", n_steps=3, gamma=1.5)
 
@@ -318,7 +349,7 @@ def test_td3_with_dual_buffer_trains_on_magman_for_5000_steps():
     assert kde_coverage > fifo_coverage
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_reset_empties_the_buffer(cls):
     buffer = cls(20, OBS, ACT, device="cpu", seed=0)
     for t in np.linspace(-0.5, 0.5, 30):
@@ -375,7 +406,7 @@ def sb3_n_step_buffer(rows: int, n_envs: int, handle: bool = True):
 def test_n_step_kde_buffer_stores_exactly_sb3s_n_step_transitions(n_envs, handle):
     steps = 120
     sb3 = sb3_n_step_buffer(steps, n_envs, handle)
-    ours = KDEReplayBuffer(
+    ours = RetentionReplayBuffer(
         steps * n_envs, OBS, ACT, "cpu", n_envs, handle_timeout_termination=handle,
         retention=retain.FIFO(), n_steps=3, gamma=0.9, seed=0,
     )  # fmt: skip
@@ -427,7 +458,7 @@ def test_n_step_dual_buffer_fifo_part_gives_sb3s_targets(n_envs):
     assert set(np.round(batch.discounts.numpy().ravel().tolist(), 5)) == {0.9, 0.81, 0.729}
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_n_step_buffers_train_td3_without_bounds_and_save_mid_window(cls, tmp_path):
     model = TD3(
         "MlpPolicy",
@@ -445,7 +476,7 @@ def test_n_step_buffers_train_td3_without_bounds_and_save_mid_window(cls, tmp_pa
     buffer = model.replay_buffer
     assert isinstance(buffer.memory.retention, RunningKDE)  # Magman's velocity is unbounded
     assert any(
-        buffer.part.windows.pending if cls is KDEReplayBuffer else buffer.kde.windows.pending
+        buffer.part.windows.pending if cls is RetentionReplayBuffer else buffer.kde.windows.pending
     )
     model.save_replay_buffer(tmp_path / "buffer.pkl")
     expected = buffer.sample(64)
@@ -459,7 +490,7 @@ def test_n_step_buffers_train_td3_without_bounds_and_save_mid_window(cls, tmp_pa
 
 
 def test_one_step_buffers_give_no_discounts():
-    for cls in (KDEReplayBuffer, DualReplayBuffer):
+    for cls in (RetentionReplayBuffer, DualReplayBuffer):
         buffer = cls(20, OBS, ACT, device="cpu", seed=0)
         for t in np.linspace(-0.5, 0.5, 5):
             add(buffer, float(t))
@@ -531,7 +562,7 @@ def test_expl_retention_with_sb3_keeps_the_exploratory_actions():
         learning_starts=50,
         batch_size=32,
         policy_kwargs=small(),
-        replay_buffer_class=KDEReplayBuffer,
+        replay_buffer_class=RetentionReplayBuffer,
         replay_buffer_kwargs={"retention": retain.memory.Expl(1.2, 50)},
         action_noise=None,
         seed=0,
@@ -553,7 +584,7 @@ def test_expl_retention_with_sb3_keeps_the_exploratory_actions():
     # ones, FIFO would keep none after 300 more writes, uniform overwrites 50 · 0.99^300 ≈ 2.5
     assert np.all(stream[60:] < 1e-6) and stream[:50].mean() > 0.1
     assert np.sum(kept > 0.01) >= 20
-    with pytest.raises(ValueError, match="needs retain's KDEReplayBuffer"):
+    with pytest.raises(ValueError, match="needs retain's RetentionReplayBuffer"):
         TD3("MlpPolicy", magman(max_steps=50), learning_starts=10, seed=0, device="cpu").learn(
             20, callback=RecordExploration()
         )

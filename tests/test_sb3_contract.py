@@ -21,7 +21,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 import retain
-from retain.integrations.sb3 import DualReplayBuffer, KDEReplayBuffer
+from retain.integrations.sb3 import DualReplayBuffer, RetentionReplayBuffer
 from retain.integrations.sb3.buffers import _Memory
 
 OBS_DTYPES = [
@@ -68,11 +68,11 @@ def filled(cls, obs_space, action_space, n_envs=2, steps=40, size=30, device="cp
 
 @pytest.mark.parametrize("action", sorted(ACTIONS))
 @pytest.mark.parametrize("obs_dtype", OBS_DTYPES, ids=lambda d: np.dtype(d).name)
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_arrays_and_samples_have_sb3s_shapes_and_dtypes(cls, obs_dtype, action):
     obs_space = spaces.Box(0, 100, (3,), obs_dtype)
     ours, sb3 = filled(cls, obs_space, ACTIONS[action])  # D_U: kde_size 30 too
-    arrays = [ours] if cls is KDEReplayBuffer else [ours, ours.kde]
+    arrays = [ours] if cls is RetentionReplayBuffer else [ours, ours.kde]
     for holder in arrays:
         for name in ARRAYS:
             mine, theirs = getattr(holder, name), getattr(sb3, name)
@@ -81,7 +81,7 @@ def test_arrays_and_samples_have_sb3s_shapes_and_dtypes(cls, obs_dtype, action):
     assert ours.observations.dtype == obs_dtype
     assert ours.actions.dtype == np.float32  # SB3 casts float64 actions (its GH#1145)
     # Full; KDE's pos restarts at row 0 (retention picks the slots), D_π's is SB3's.
-    pos = 0 if cls is KDEReplayBuffer else sb3.pos
+    pos = 0 if cls is RetentionReplayBuffer else sb3.pos
     assert (ours.buffer_size, ours.full, ours.pos) == (sb3.buffer_size, True, pos)
     samples, theirs = ours.sample(64), sb3.sample(64)
     for field in ("observations", "actions", "next_observations", "dones", "rewards"):
@@ -96,7 +96,7 @@ def test_arrays_hold_each_slots_experience_as_given(n_steps):
     (uint8 images here), also when one batch writes a slot twice or drops experiences."""
     obs_space = spaces.Box(0, 255, (2, 3), np.uint8)
     action_space = ACTIONS["float32"]
-    buffer = KDEReplayBuffer(
+    buffer = RetentionReplayBuffer(
         8, obs_space, action_space, "cpu", 4, seed=0, n_steps=n_steps, gamma=0.9
     )
     offered, repeated = [], 0
@@ -133,7 +133,7 @@ def test_arrays_hold_each_slots_experience_as_given(n_steps):
 
 def test_pos_and_full_describe_the_filled_rows_as_sb3s_do():
     obs_space, action_space = spaces.Box(-1, 1, (2,), np.float32), ACTIONS["float32"]
-    buffer = KDEReplayBuffer(10, obs_space, action_space, "cpu", 3, seed=0)
+    buffer = RetentionReplayBuffer(10, obs_space, action_space, "cpu", 3, seed=0)
     assert buffer.buffer_size == 3 and buffer.memory.capacity == 9  # SB3's 10 // 3 rows
     for count, step in enumerate(stream(obs_space, action_space, 3, 5, seed=0), 1):
         buffer.add(*step)
@@ -152,7 +152,7 @@ def test_dual_buffers_fifo_arrays_are_sb3s_own():
     assert (ours.pos, ours.full) == (sb3.pos, sb3.full)
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_observations_an_integer_space_cannot_hold_are_refused_and_change_nothing(cls):
     obs_space = spaces.Box(0, 100, (3,), np.uint8)
     buffer = cls(20, obs_space, ACTIONS["float32"], "cpu", 1, seed=0)
@@ -171,7 +171,7 @@ def test_observations_an_integer_space_cannot_hold_are_refused_and_change_nothin
     buffer.add(obs.astype(np.float64), next_obs, action, reward, done, infos)  # whole numbers
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_discrete_actions_are_refused(cls):
     with pytest.raises(ValueError, match="need a Box action space, got Discrete"):
         cls(10, spaces.Box(-1, 1, (2,), np.float32), spaces.Discrete(4), "cpu")
@@ -180,7 +180,7 @@ def test_discrete_actions_are_refused(cls):
 # ------------------------------------------------------------------------ normalization, device
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_samples_are_normalized_through_vec_normalize(cls):
     """SB3 stores raw observations and rewards and normalizes at sampling time with the
     VecNormalize statistics of that moment."""
@@ -211,7 +211,7 @@ def test_samples_are_normalized_through_vec_normalize(cls):
 
 
 @pytest.mark.parametrize("device", ["cpu", "auto", "cuda"])
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_samples_are_tensors_on_the_buffers_device(cls, device):
     if device == "cuda" and not torch.cuda.is_available():
         pytest.skip("no CUDA device")
@@ -225,7 +225,7 @@ def test_samples_are_tensors_on_the_buffers_device(cls, device):
 # ------------------------------------------------------------------------ persistence, training
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_arrays_and_dtypes_survive_pickling(cls):
     obs_space = spaces.Box(0, 255, (2, 2), np.uint8)
     buffer, _ = filled(cls, obs_space, ACTIONS["float32"], n_steps=3)
@@ -243,7 +243,7 @@ def test_arrays_and_dtypes_survive_pickling(cls):
 
 def test_a_memory_pickled_before_the_arrays_gets_them_from_its_features():
     obs_space = spaces.Box(-1, 1, (2,), np.float32)
-    buffer, _ = filled(KDEReplayBuffer, obs_space, ACTIONS["float32"], n_steps=3)
+    buffer, _ = filled(RetentionReplayBuffer, obs_space, ACTIONS["float32"], n_steps=3)
     state = buffer.part.__getstate__()
     old = {k: v for k, v in state.items() if k not in (*ARRAYS, "rows", "_unwritten")}
     old["_unplaced"] = []
@@ -268,7 +268,7 @@ class UInt8Pendulum(gym.ObservationWrapper):
         return np.clip(np.round(scaled), 0, 255).astype(np.uint8)
 
 
-@pytest.mark.parametrize("cls", [KDEReplayBuffer, DualReplayBuffer])
+@pytest.mark.parametrize("cls", [RetentionReplayBuffer, DualReplayBuffer])
 def test_td3_trains_on_uint8_observations(cls):
     model = TD3(
         "MlpPolicy",

@@ -1,7 +1,7 @@
 """retain's SB3 buffers under SBX (SB3's algorithms in JAX, ``retain[sbx]``): SBX takes them
 as ``replay_buffer_class``, trains TD3 and SAC from them, and reads the n-step discounts they
 return. SBX runs about 12 ms a step on this 2-core machine whatever the buffer (SB3's own:
-12.3 ms, KDEReplayBuffer 12.9, DualReplayBuffer 12.8, 1,000 SAC steps each), so a learning
+12.3 ms, RetentionReplayBuffer 12.9, DualReplayBuffer 12.8, 1,000 SAC steps each), so a learning
 curve is measured outside the suite (docs/integrations.md, SBX)."""
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ pytest.importorskip("sbx", reason="the sbx extra is not installed")
 
 from sbx import SAC, TD3
 
-from retain.integrations.sb3 import DualReplayBuffer, KDEReplayBuffer
+from retain.integrations.sb3 import DualReplayBuffer, RetentionReplayBuffer
 
 
 @pytest.mark.parametrize(
     "algorithm, buffer, n_steps",
-    [(TD3, KDEReplayBuffer, 1), (SAC, DualReplayBuffer, 3)],
+    [(TD3, RetentionReplayBuffer, 1), (SAC, DualReplayBuffer, 3)],
     ids=["td3-kde", "sac-dual-3-step"],
 )
 def test_sbx_trains_from_retains_buffers(algorithm, buffer, n_steps):

@@ -144,3 +144,10 @@ def test_the_dual_buffer_mixes_each_batch_by_beta():
     for i in range(6):
         first.extend(items(16, 16 * i))
     assert torch.equal(first.sample(32)["step"], again.sample(32)["step"])  # the seed decides
+    # each element's buffer is retain's mixture, drawn in order: the same sources as the core's
+    from retain.memory.mixture import draw_sources
+
+    assert torch.equal(
+        first.sample(48)["source"],
+        torch.as_tensor(draw_sources((40, 40), (0.75, 0.25), 3, 1, 48), dtype=torch.long),
+    )

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from retain._checks import require_int, require_number
+from retain.memory.mixture import draw_sources
 from retain.memory.policy import RetentionPolicy
 from retain.memory.replay import ReplayMemory
 
@@ -195,12 +196,12 @@ class RetentionWriter(Writer):
 class DualReplayBuffer:
     """Two TorchRL buffers fed the same data: ``recent`` (round robin) and ``retained`` (a
     :class:`RetentionWriter`); each sampled element comes from ``retained`` with probability
-    ``beta`` (per element, a Binomial split of each batch)."""
+    ``beta`` (retain's mixture, :func:`~retain.memory.mixture.draw_sources`)."""
 
     def __init__(self, recent: ReplayBuffer, retained: ReplayBuffer, beta: float, seed: int):
         self.recent, self.retained = recent, retained
         self.beta = require_number("beta", beta, 0.0, 1.0)
-        self._rng = np.random.default_rng([require_int("seed", seed, 0), 2])
+        self._seed, self._draws = require_int("seed", seed, 0), 0
 
     def extend(self, data: Any) -> None:
         """Offer ``data`` (B,) to both buffers."""
@@ -211,12 +212,21 @@ class DualReplayBuffer:
         return len(self.recent)
 
     def sample(self, batch_size: int) -> Any:
-        """``batch_size`` items: Binomial(B, β) from the retained buffer, the rest from the
-        recent one; the entry ``"source"`` says which (1 = retained)."""
+        """``batch_size`` items, each from the retained buffer with probability β (while it
+        holds any), else from the recent one, in the order drawn; the entry ``"source"`` says
+        which (1 = retained)."""
         require_int("batch_size", batch_size, 1)
         if len(self.recent) == 0:
             raise ValueError("cannot sample from an empty buffer; extend it first")
-        k = int(self._rng.binomial(batch_size, self.beta)) if len(self.retained) else 0
+        source = draw_sources(
+            (len(self.recent), len(self.retained)),
+            (1.0 - self.beta, self.beta),
+            self._seed,
+            self._draws,
+            batch_size,
+        )
+        self._draws += 1
+        k = int(source.sum())
         parts = []
         if batch_size - k:
             part = self.recent.sample(batch_size - k)
@@ -226,7 +236,10 @@ class DualReplayBuffer:
             part = self.retained.sample(k)
             part["source"] = torch.ones(k, dtype=torch.long)
             parts.append(part)
-        return torch.cat(parts) if len(parts) > 1 else parts[0]
+        joined = torch.cat(parts) if len(parts) > 1 else parts[0]
+        # the parts hold the recent elements, then the retained: each back to its place
+        place = np.argsort(np.argsort(source, kind="stable"), kind="stable")
+        return joined[torch.as_tensor(place)]
 
 
 def dual_buffer(

@@ -25,7 +25,7 @@ import numpy as np
 from retain._checks import require_int
 from retain._resources import require_fits, tree_bytes
 from retain.memory.policy import RetentionPolicy, is_built_in
-from retain.memory.sampling import Batch, sample, sample_mixture
+from retain.memory.sampling import Batch, mixture_sources, sample, sample_mixture
 from retain.memory.storage import (
     INDEX_DTYPE,
     STORAGE_DTYPE,
@@ -62,6 +62,7 @@ __all__ = [
     "empty_state",
     "estimate_bytes",
     "init",
+    "mixture_sources",
     "refresh",
     "route_td_errors",
     "sample",

@@ -27,6 +27,7 @@ from retain.memory import core
 from retain.memory.policy import counts_replays
 from retain.memory.replay import (
     SAMPLE_DOMAIN,
+    SOURCE_DOMAIN,
     ReplayMemory,
     derived_key,
     int_at_least,
@@ -34,10 +35,10 @@ from retain.memory.replay import (
     one_experience,
     training_progress,
 )
-from retain.memory.sampling import Batch, Constant, Linear, sample_mixture
+from retain.memory.sampling import Batch, Constant, Linear, mixture_sources, sample_mixture
 from retain.memory.storage import MemoryState
 
-__all__ = ["MixtureMemory"]
+__all__ = ["MixtureMemory", "draw_sources"]
 
 
 @functools.partial(jax.jit, donate_argnums=0)
@@ -52,6 +53,36 @@ def _sample_mixture(mems, samplers, probabilities, seed, counter, batch_size, pr
     if any(counts_replays(s) for s in samplers):
         mems = core.count_replays(mems, batch.source, batch.indices)
     return batch, mems
+
+
+@functools.partial(jax.jit, static_argnums=4)
+def _sources(sizes, probabilities, seed, counter, batch_size) -> jax.Array:
+    key = derived_key(seed, SOURCE_DOMAIN, counter)
+    return mixture_sources(sizes, probabilities, key, (batch_size,))
+
+
+def draw_sources(
+    sizes: Sequence[int],
+    probabilities: Sequence[float],
+    seed: int,
+    counter: int,
+    batch_size: int,
+) -> np.ndarray:
+    """Which of K memories each element of a batch comes from, for a facade whose memories
+    are not all retain memories (SB3's and TorchRL's recent buffers): the core's
+    :func:`~retain.memory.sampling.mixture_sources` (memory k with probability
+    ``probabilities[k]``, the empty ones, ``sizes[k] == 0``, excluded), keyed by the
+    facade's ``seed`` and its ``counter``-th draw. int32 (batch_size,)."""
+    sizes = np.asarray(sizes, np.int64)
+    p = require_real_array(probabilities, "probabilities", sizes.shape)
+    if np.any(p < 0) or abs(float(p.sum()) - 1.0) > 1e-6:
+        raise ValueError(f"probabilities must be >= 0 and sum to 1, got {p.tolist()}")
+    if not np.any(sizes > 0):
+        raise ValueError("cannot draw from empty memories; add experiences first")
+    with jax.enable_x64(True):  # seeds and counters beyond int32, as every facade keys them
+        batch_size = int_at_least(batch_size, "batch_size")
+        source = _sources(sizes, jnp.asarray(p, jnp.float32), seed, counter, batch_size)
+    return np.array(source)  # a writable copy (torch refuses read-only arrays)
 
 
 class MixtureMemory:

@@ -54,6 +54,7 @@ from retain.persist import write_atomic
 __all__ = [
     "ADD_DOMAIN",
     "SAMPLE_DOMAIN",
+    "SOURCE_DOMAIN",
     "ReplayMemory",
     "derived_key",
     "int_at_least",
@@ -64,6 +65,9 @@ __all__ = [
 
 #: Domains of the per-call keys derived from the seed: fold_in(fold_in(seed_key, domain), n).
 ADD_DOMAIN, SAMPLE_DOMAIN = 0, 1
+#: The key domain of a facade's mixture draws over storage of its own
+#: (:func:`retain.memory.mixture.draw_sources`).
+SOURCE_DOMAIN = 2
 
 
 # ----------------------------------------------------------------------------- validation
@@ -110,7 +114,7 @@ def training_progress(value: Any) -> np.float32:
 
 def derived_key(seed: int | jax.Array, domain: int, counter: int | jax.Array) -> jax.Array:
     """The key of a facade's ``counter``-th call of one kind (``domain``: :data:`ADD_DOMAIN`,
-    :data:`SAMPLE_DOMAIN`): fold_in(fold_in(key(seed), domain), counter)."""
+    :data:`SAMPLE_DOMAIN`, :data:`SOURCE_DOMAIN`): fold_in(fold_in(key(seed), domain), counter)."""
     return jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), domain), counter)
 
 

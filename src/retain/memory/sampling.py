@@ -11,6 +11,8 @@
   that keeps some experiences longer than FIFO would (from per-slot replay counts).
 * :func:`sample_mixture`: each element of a batch comes from memory k with probability p_k (the
   paper's β for the two-memory method); :class:`Linear` and :class:`Constant` schedule it.
+  :func:`mixture_sources` is its choice of memory alone, for facades whose storage is not a
+  retain memory (SB3's and TorchRL's recent buffers).
 
 Sampling from an empty memory inside ``jit`` cannot raise; it returns slot 0 (zeros). The
 imperative :class:`~retain.memory.replay.ReplayMemory` checks and raises instead.
@@ -346,10 +348,24 @@ def _mixture_sources(
     mems: Sequence[MemoryState], probabilities: Array, key: Array, shape: tuple[int, ...]
 ) -> Array:
     """Which memory each draw comes from: categorical over the non-empty memories. int32."""
+    return mixture_sources(jnp.stack([mem.size for mem in mems]), probabilities, key, shape)
+
+
+def mixture_sources(
+    sizes: Array, probabilities: Array, key: Array, shape: tuple[int, ...]
+) -> Array:
+    """Which of K memories each of ``shape`` draws comes from: memory k with probability
+    ``probabilities[k]`` (K,), the empty ones (``sizes[k] == 0``, sizes (K,)) excluded and the
+    rest renormalized. int32 ``shape``. Every mixture draws its sources here: the engine's,
+    :class:`~retain.memory.mixture.MixtureMemory`, and the flashbax, SB3 and TorchRL facades."""
     probabilities = jnp.asarray(probabilities, jnp.float32)
-    if probabilities.shape != (len(mems),):
-        raise ValueError(f"probabilities must have shape ({len(mems)},), got {probabilities.shape}")
-    nonempty = jnp.stack([mem.size > 0 for mem in mems])
+    sizes = jnp.asarray(sizes)
+    if probabilities.ndim != 1 or probabilities.shape != sizes.shape:
+        raise ValueError(
+            f"probabilities must have shape ({sizes.shape[0] if sizes.ndim else 0},), got "
+            f"{probabilities.shape}"
+        )
+    nonempty = sizes > 0
     weights = jnp.where(nonempty, probabilities, 0.0)
     weights = weights / jnp.maximum(jnp.sum(weights), jnp.finfo(jnp.float32).tiny)
     return jax.random.categorical(key, jnp.log(weights), shape=shape).astype(INDEX_DTYPE)

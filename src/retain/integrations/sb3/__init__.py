@@ -8,8 +8,10 @@ Drop-in ``replay_buffer_class=`` for SB3's DDPG, TD3 and SAC:
     model = TD3("MlpPolicy", env, replay_buffer_class=DualReplayBuffer,
                 replay_buffer_kwargs=dict(kde_size=2000, beta=0.25))
 
-* :class:`KDEReplayBuffer`: one memory with distribution-based retention (paper eq. 7): once
-  full, a new experience overwrites the most densely surrounded one.
+* :class:`RetentionReplayBuffer`: one memory with distribution-based retention (paper eq. 7) by
+  default: once full, a new experience overwrites the most densely surrounded one; any other
+  retain retention policy with ``retention=`` (``KDEReplayBuffer``, its old name, is a
+  deprecated alias).
 * :class:`DualReplayBuffer`: the paper's two memories, SB3's own FIFO buffer (D_π) plus a KDE
   memory (D_U) fed the same stream; each element of a batch comes from D_U with probability β.
 
@@ -56,7 +58,12 @@ of a model; Magman's paper evaluation and bounds).
 
 from __future__ import annotations
 
-from retain.integrations.sb3.buffers import DualReplayBuffer, KDEReplayBuffer, RecordExploration
+from retain.integrations.sb3.buffers import (
+    DualReplayBuffer,
+    KDEReplayBuffer,
+    RecordExploration,
+    RetentionReplayBuffer,
+)
 from retain.integrations.sb3.evaluation import (
     greedy_return,
     greedy_reward_per_step,
@@ -68,6 +75,7 @@ __all__ = [
     "DualReplayBuffer",
     "KDEReplayBuffer",
     "RecordExploration",
+    "RetentionReplayBuffer",
     "greedy_return",
     "greedy_reward_per_step",
     "kde_box",

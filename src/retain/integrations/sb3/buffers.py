@@ -4,6 +4,7 @@ action's exploration effect (see :mod:`retain.integrations.sb3` for their conven
 from __future__ import annotations
 
 import copy
+import warnings
 from typing import Any, Literal
 
 import numpy as np
@@ -23,11 +24,12 @@ except ImportError as error:  # pragma: no cover - depends on the installed extr
 from retain._checks import require_flags, require_int, require_number, require_real_array
 from retain.integrations.sb3.nstep import NStepWindows
 from retain.integrations.sb3.spaces import flat_dims, kde_retention
+from retain.memory.mixture import draw_sources
 from retain.memory.policy import RetentionPolicy, uses_td_errors
 from retain.memory.replay import ReplayMemory
 from retain.memory.sampling import Constant, Linear
 
-__all__ = ["DualReplayBuffer", "KDEReplayBuffer", "RecordExploration"]
+__all__ = ["DualReplayBuffer", "RecordExploration", "RetentionReplayBuffer"]
 
 
 def _default_seed(action_space: spaces.Space) -> int:
@@ -321,9 +323,10 @@ class RecordExploration(BaseCallback):
 
     def _on_step(self) -> bool:
         buffer = self.model.replay_buffer
-        if not isinstance(buffer, KDEReplayBuffer):
+        if not isinstance(buffer, RetentionReplayBuffer):
             raise ValueError(
-                f"RecordExploration needs retain's KDEReplayBuffer, got {type(buffer).__name__}"
+                "RecordExploration needs retain's RetentionReplayBuffer, got "
+                f"{type(buffer).__name__}"
             )
         taken = np.asarray(self.locals["buffer_actions"], np.float32)
         greedy, _ = self.model.policy.predict(self.model._last_obs, deterministic=True)
@@ -334,7 +337,7 @@ class RecordExploration(BaseCallback):
 
 
 def _sb3_array(name: str, layout: str) -> property:
-    def read(self: KDEReplayBuffer) -> np.ndarray:
+    def read(self: RetentionReplayBuffer) -> np.ndarray:
         self.part.write_arrays()
         return getattr(self.part, name)
 
@@ -345,8 +348,9 @@ def _sb3_array(name: str, layout: str) -> property:
     )
 
 
-class KDEReplayBuffer(ReplayBuffer):
-    """An SB3 replay buffer whose retention is distribution-based (or any retain policy).
+class RetentionReplayBuffer(ReplayBuffer):
+    """An SB3 replay buffer whose retention is any retain policy: distribution-based (KDE,
+    the default), or FIFO, Reservoir, Full, Expl, TDE, your own.
 
     Args (after SB3's own, which SB3 passes itself):
         low, high: KDE bounds per flattened observation then action dimension (see module).
@@ -454,6 +458,20 @@ class KDEReplayBuffer(ReplayBuffer):
         return _as_samples(self, self.part.sample(batch_size), env)
 
 
+class KDEReplayBuffer(RetentionReplayBuffer):
+    """Deprecated: the old name of :class:`RetentionReplayBuffer` (it takes any retention
+    policy, KDE by default); the same buffer, with a DeprecationWarning when built."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        warnings.warn(
+            "KDEReplayBuffer is now RetentionReplayBuffer (it takes any retention policy, KDE "
+            "by default); the old name will be removed in a later release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        super().__init__(*args, **kwargs)
+
+
 class DualReplayBuffer(ReplayBuffer):
     """The paper's two memories: SB3's FIFO buffer (D_π) and a KDE memory (D_U), mixed by β.
 
@@ -468,7 +486,7 @@ class DualReplayBuffer(ReplayBuffer):
             computes them (see module).
 
     The buffer's own SB3 arrays are D_π's, exactly SB3's ``ReplayBuffer``'s; D_U's are
-    ``buffer.kde.observations`` etc., laid out as :class:`KDEReplayBuffer`'s (``kde_size //
+    ``buffer.kde.observations`` etc., laid out as :class:`RetentionReplayBuffer`'s (``kde_size //
     n_envs`` rows). Samples keep the arrays' dtypes.
     """
 
@@ -513,7 +531,9 @@ class DualReplayBuffer(ReplayBuffer):
         self.kde = _Memory(
             kde_size, observation_space, action_space, n_envs, retention, seed, n_steps, gamma
         )
-        # The mixture's and the FIFO's draws; the KDE memory has its own stream from `seed`.
+        # The mixture's draws are retain's (keyed by `seed` and a count of them); SB3's uniform
+        # draw of D_π's rows has its own generator; the KDE memory its own stream from `seed`.
+        self._seed, self._draws = seed, 0
         self._rng = np.random.default_rng([seed, 1])
 
     @property
@@ -542,18 +562,25 @@ class DualReplayBuffer(ReplayBuffer):
         return float(np.clip(self.beta(self.memory.offered), 0.0, 1.0))
 
     def reset(self) -> None:
-        """Empty both memories."""
+        """Empty both memories (the mixture's draws start over, as the KDE memory's do)."""
         super().reset()
         self.kde.clear()
+        self._draws = 0
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
-        """A mixed mini-batch: Binomial(B, β) elements from D_U, the rest from D_π."""
+        """A mixed mini-batch: each element from D_U with probability β (retain's mixture,
+        :func:`~retain.memory.mixture.draw_sources`; D_U left out while it is empty), else
+        from D_π; the elements in the order drawn."""
         batch_size = require_int("batch_size", batch_size, 1)
         if self.size() == 0:
             raise ValueError("cannot sample from an empty buffer; add experiences first")
-        from_kde = int(self._rng.binomial(batch_size, self.current_beta()))
-        if len(self.memory) == 0:  # n-step: D_U's first window is not complete yet
-            from_kde = 0
+        beta = self.current_beta()
+        # D_U is empty until its first (n-step) window completes
+        source = draw_sources(
+            (self.size(), len(self.memory)), (1.0 - beta, beta), self._seed, self._draws, batch_size
+        )
+        self._draws += 1
+        from_kde = int(source.sum())
         parts = []
         if from_kde < batch_size:
             parts.append(self._fifo_arrays(batch_size - from_kde))
@@ -561,8 +588,10 @@ class DualReplayBuffer(ReplayBuffer):
             # Always draw a full batch from D_U and keep the first `from_kde` (i.i.d. draws, so
             # still uniform): one compiled shape instead of one per possible count.
             parts.append(tuple(_head(a, from_kde) for a in self.kde.sample(batch_size)))
+        # the parts hold D_π's elements, then D_U's: each element back to its place in `source`
+        place = np.argsort(np.argsort(source, kind="stable"), kind="stable")
         arrays = tuple(
-            None if column[0] is None else np.concatenate(column)
+            None if column[0] is None else np.concatenate(column)[place]
             for column in zip(*parts, strict=True)
         )
         return _as_samples(self, arrays, env)
