@@ -124,6 +124,9 @@ def measure() -> CostModel:
         compile_seconds=compiles,
         kde_factor=dual / fifo,
         path=user_cost_model_path(),
+        # the scheduler's figures are not measured here: the default's
+        stage_compile_seconds=default.stage_compile_seconds,
+        seconds_per_cost=default.seconds_per_cost,
     )
 
 

@@ -142,32 +142,32 @@ def assert_same_snapshot(a: dict, b: dict) -> None:
 #: first. `make test` runs modules in this order (pytest-xdist --no-loadscope-reorder; xdist's
 #: own order is by number of tests), so that the long ones start early instead of leaving one
 #: process running the last of them alone.
-LONGEST_MODULES = (  # measured test time, cold compile cache, 2-core AMD EPYC (Dec 2026)
-    "test_engine.py",  # 427 s
-    "test_reproduce.py",  # 322 s
-    "test_agents.py",  # 243 s
-    "test_brax.py",  # 227 s
-    "test_examples.py",  # 201 s
-    "test_sb3.py",  # 175 s
-    "test_study.py",  # 148 s
-    "test_benchmark.py",  # new: smoke fixture, SIGKILL resume, references (estimated)
-    "test_learning.py",  # 139 s
-    "test_memory_core.py",  # 134 s
-    "test_docs.py",  # 116 s
-    "test_selection.py",  # 105 s
-    "test_fuzz.py",  # 87 s
-    "test_selection_sampling.py",  # 76 s
-    "test_goldens_avx2.py",  # skipped on AVX2 CPUs; long where it runs
-    "test_goldens.py",  # 55 s
-    "test_compile_cache.py",  # 54 s
-    "test_open_choices.py",  # 50 s
-    "test_flashbax.py",  # 48 s
-    "test_items.py",  # 46 s
-    "test_gymnax.py",  # 42 s
-    "test_tasks.py",  # 41 s
-    "test_user_policies.py",  # 33 s
-    "test_rank.py",  # 33 s
-    "test_sb3_contract.py",  # 25 s
+LONGEST_MODULES = (  # their measured times: docs/performance.md, "The test suite"
+    "test_engine.py",
+    "test_reproduce.py",
+    "test_agents.py",
+    "test_brax.py",
+    "test_examples.py",
+    "test_sb3.py",
+    "test_study.py",
+    "test_benchmark.py",
+    "test_learning.py",
+    "test_memory_core.py",
+    "test_docs.py",
+    "test_selection.py",
+    "test_fuzz.py",
+    "test_selection_sampling.py",
+    "test_goldens_avx2.py",
+    "test_goldens.py",
+    "test_compile_cache.py",
+    "test_open_choices.py",
+    "test_flashbax.py",
+    "test_items.py",
+    "test_gymnax.py",
+    "test_tasks.py",
+    "test_user_policies.py",
+    "test_rank.py",
+    "test_sb3_contract.py",
 )
 
 

@@ -523,6 +523,14 @@ def test_the_cost_model_is_data_and_this_machines_own_wins(tmp_path, monkeypatch
     assert held.describe().startswith("the cost model measured on my laptop, today")
     slower = bench.estimate_seconds(bench.choose("smoke"), model=held)[0]
     assert slower > 10 * bench.estimate_seconds(bench.choose("smoke"), model=default)[0]
+    # the scheduler's figures are data too; a machine's file without them takes the default's
+    assert held.stage_compile_seconds == default.stage_compile_seconds
+    assert set(default.stage_compile_seconds) >= {"init", "act", "update", "evaluate", "side"}
+    assert default.seconds_per_cost > 0
+    path.write_text(mine.to_toml().split("[scheduler]")[0])
+    assert cost.read_cost_model(path).stage_compile_seconds == default.stage_compile_seconds
+    path.write_text(dataclasses.replace(mine, seconds_per_cost=1.0).to_toml())
+    assert cost.read_cost_model(path).seconds_per_cost == 1.0
     path.write_text("machine = 'x'\n[seconds_per_step]\nbrax = 1.0\n")
     with pytest.raises(ValueError, match=r"cost_model.toml is not a retain cost model"):
         cost.read_cost_model(path)

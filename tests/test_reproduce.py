@@ -329,11 +329,13 @@ def test_longest_jobs_are_scheduled_first():
 
 def test_compile_aware_queue_keeps_two_workers_off_one_program():
     from retain.engine.programs import program_keys
-    from retain.experiments.workers import COMPILE_SECONDS, CompileAwareQueue
+    from retain.experiments.cost import cost_model
+    from retain.experiments.workers import CompileAwareQueue
 
     fifo, *alphas = plan("fig3", "smoke")  # α = 0.5 and 1: the same program for every stage
     assert program_keys(alphas[0].run.config) == program_keys(alphas[1].run.config)
-    compiling = sum(COMPILE_SECONDS[k] for k in program_keys(fifo.run.config))
+    stages = cost_model().stage_compile_seconds
+    compiling = sum(stages[k] for k in program_keys(fifo.run.config))
     side = (lambda: None, lambda: None)
     queue = CompileAwareQueue(alphas, side)
     assert queue.next(now=0.0) is alphas[0]

@@ -36,6 +36,12 @@ class CostModel:
     compile_seconds: dict[str, float]
     kde_factor: float
     path: Path
+    stage_compile_seconds: dict[str, float] = dataclasses.field(default_factory=dict)
+    """The scheduler's: seconds to compile each kind of stage program (``program_keys``'
+    kinds, and "side" for a report's reference); a file without them: the default's."""
+    seconds_per_cost: float = 0.0
+    """The scheduler's: seconds per trial and unit of ``relative_cost``; a file without it:
+    the default's."""
 
     @property
     def is_default(self) -> bool:
@@ -59,8 +65,11 @@ class CostModel:
         for table in _TABLES:
             lines += ["", f"[{table}]"]
             lines += [f"{key} = {float(value)!r}" for key, value in getattr(self, table).items()]
-        lines += ["", "[factors]", f"kde = {float(self.kde_factor)!r}", ""]
-        return "\n".join(lines)
+        lines += ["", "[factors]", f"kde = {float(self.kde_factor)!r}"]
+        lines += ["", "[scheduler]", f"seconds_per_cost = {float(self.seconds_per_cost)!r}"]
+        lines += ["", "[scheduler.stage_compile_seconds]"]
+        lines += [f"{k} = {float(v)!r}" for k, v in self.stage_compile_seconds.items()]
+        return "\n".join([*lines, ""])
 
 
 def read_cost_model(path: str | os.PathLike) -> CostModel:
@@ -79,12 +88,23 @@ def read_cost_model(path: str | os.PathLike) -> CostModel:
             or "ddpg" not in tables["seconds_per_row_weight"]
         ):
             raise KeyError("ddpg (the fallback agent)")
+        scheduler = data.get("scheduler")
+        if scheduler is None:  # a machine's file written before the scheduler's figures
+            if path == DEFAULT_COST_MODEL:
+                raise KeyError("scheduler")
+            default = read_cost_model(DEFAULT_COST_MODEL)
+            stages, per_cost = default.stage_compile_seconds, default.seconds_per_cost
+        else:
+            per_cost = float(scheduler["seconds_per_cost"])
+            stages = {str(k): float(v) for k, v in scheduler["stage_compile_seconds"].items()}
         model = CostModel(
             machine=str(data["machine"]),
             measured=str(data["measured"]),
             source=str(data.get("source", "")),
             kde_factor=float(data["factors"]["kde"]),
             path=path,
+            stage_compile_seconds=stages,
+            seconds_per_cost=per_cost,
             **tables,
         )
     except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as error:

@@ -29,11 +29,10 @@ from retain.compile_cache import active_compile_cache, enable_compile_cache
 from retain.engine.config import TrainConfig
 from retain.engine.driver import estimate_bytes, program_keys, relative_cost, run
 from retain.engine.results import RunResult, write_result
+from retain.experiments.cost import cost_model
 from retain.experiments.jobs import Job, longest_first
 
 __all__ = [
-    "COMPILE_SECONDS",
-    "SECONDS_PER_COST",
     "CompileAwareQueue",
     "affordable_workers",
     "die_with_parent",
@@ -170,25 +169,6 @@ def pin_worker(cores: multiprocessing.Queue, parent: int) -> None:
         os.sched_setaffinity(0, group)
 
 
-#: Seconds a worker's core takes to compile each kind of program (Magman at smoke scale;
-#: "side": a report's reference), and to train one trial for one unit of
-#: :func:`relative_cost` (paper scale); how they were measured: docs/performance.md.
-#: Only the scheduler reads them, to guess how long a task will take and how long a started job
-#: keeps a program in flight, during which another worker starting it would compile it again.
-COMPILE_SECONDS = {
-    "init": 2.2,
-    "assemble": 0.2,
-    "act": 1.2,
-    "remember": 1.5,
-    "update": 2.6,
-    "evaluate": 0.6,
-    "side": 3.1,
-}
-
-
-SECONDS_PER_COST = 3e-6
-
-
 class CompileAwareQueue:
     """Hands out the jobs and side tasks one at a time, as workers come free: first those that
     compile no program another worker is compiling now, then the longest (estimated: training
@@ -205,13 +185,15 @@ class CompileAwareQueue:
     def __init__(self, jobs: list[Job], side: tuple[Callable[[], Any], ...] = ()) -> None:
         # (task, {program: compile seconds}, training seconds)
         self._waiting: list[tuple[Job | Callable[[], Any], dict[Any, float], float]] = []
+        model = cost_model()  # the scheduler's figures: how long each program takes to compile
+        compiling, per_cost = model.stage_compile_seconds, model.seconds_per_cost
         for job in jobs:
             keys = program_keys(job.run.config)
-            programs = {(k, v): COMPILE_SECONDS[k] for k, v in keys.items()}
-            training = (job.last - job.first) * relative_cost(job.run.config) * SECONDS_PER_COST
+            programs = {(k, v): compiling[k] for k, v in keys.items()}
+            training = (job.last - job.first) * relative_cost(job.run.config) * per_cost
             self._waiting.append((job, programs, training))
         for i, task in enumerate(side):
-            self._waiting.append((task, {("side", i): COMPILE_SECONDS["side"]}, 0.0))
+            self._waiting.append((task, {("side", i): compiling["side"]}, 0.0))
         self._ready_at: dict[Any, float] = {}  # program -> when it is (expected to be) compiled
         self._started: dict[int, dict[Any, float]] = {}  # id(task) -> its programs
 
