@@ -433,7 +433,7 @@ def test_the_cost_model_counts_each_agents_weights():
 
 def test_a_record_written_before_the_learner_axis_is_a_paper_scale(tmp_path):
     record = json.loads(
-        (Path(__file__).parents[1] / "docs/studies/benchmark-quick/benchmark.json").read_text()
+        (Path(__file__).parents[1] / "studies/benchmark-quick/benchmark.json").read_text()
     )
     assert "learner" not in record["spec"]
     spec = bench.BenchmarkScale.from_dict(record["spec"])

@@ -1,4 +1,4 @@
-"""The committed studies (docs/studies) still read: every results directory's config.json
+"""The committed studies (studies) still read: every results directory's config.json
 loads under this version of the config format (version-1 dicts converted), the paper-settings
 benchmark finds every one of its jobs done, so a rerun resumes with 0 jobs, and `retain report`
 re-renders every study to the report committed with it."""
@@ -17,7 +17,7 @@ from retain.engine.config import CONFIG_VERSION, TrainConfig
 from retain.experiments.benchmark import cells, jobs_of, read_benchmark_file, stored_benchmark
 from retain.experiments.jobs import is_done
 
-STUDIES = Path(__file__).resolve().parents[1] / "docs" / "studies"
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
 
 
 def test_every_committed_config_loads_and_round_trips():
@@ -76,7 +76,7 @@ def test_every_committed_study_re_renders_to_its_committed_report(name, tmp_path
     """`retain report` on a copy writes the committed report again, line for line but for the
     rendering's date and time: the results, their configs (format 1, converted) and the jobs'
     own numerics (not this machine's) all read back. A deliberate change of a report's layout
-    re-renders the committed ones (`retain report docs/studies/NAME`) in the same commit."""
+    re-renders the committed ones (`retain report studies/NAME`) in the same commit."""
     if (STUDIES / name / "benchmark.json").exists():  # the record only: cells need the extras
         tasks = read_benchmark_file(STUDIES / name)["spec"]["tasks"]
         for extra in sorted({t.split("/")[0] for t in tasks if "/" in t}):

@@ -102,11 +102,13 @@ def test_cli_page_uses_only_real_subcommands_and_options(capsys, monkeypatch):
             assert option in helps[sub], f"retain {sub} has no option {option}"
 
 
-#: Every Markdown page of the project: the README, docs/ (the committed studies' reports too),
-#: examples/ and benchmarks/.
+#: Every Markdown page of the project: the README, docs/, the committed studies' reports
+#: (studies/), examples/ and benchmarks/.
 MARKDOWN = sorted(
     path
-    for pattern in ("*.md", "docs/**/*.md", "examples/**/*.md", "benchmarks/**/*.md")
+    for pattern in (
+        "*.md", "docs/**/*.md", "studies/**/*.md", "examples/**/*.md", "benchmarks/**/*.md"
+    )
     for path in ROOT.glob(pattern)
 )
 

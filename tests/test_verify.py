@@ -94,7 +94,7 @@ def test_another_cpu_with_a_shifted_configuration_disagrees(stored, tmp_path):
 
 
 def test_a_directory_that_records_its_fingerprint_is_read_for_old_manifests(stored, tmp_path):
-    """Results written before manifests held a fingerprint (docs/studies) name it in
+    """Results written before manifests held a fingerprint (studies) name it in
     numerics.json; without either, no bits are promised."""
     copy = tmp_path / "copy"
     shutil.copytree(stored, copy)

@@ -20,9 +20,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SCALE_TRIALS = STUDY_SCALES["confirm"].trials
 #: (column heading, study directory) in the README's order.
 COLUMNS = (
-    ("paper text", "docs/studies/confirm-paper-default"),
-    ("authors' noise", "docs/studies/confirm-paper-noise"),
-    ("400 updates", "docs/studies/confirm-paper-updates-400"),
+    ("paper text", "studies/confirm-paper-default"),
+    ("authors' noise", "studies/confirm-paper-noise"),
+    ("400 updates", "studies/confirm-paper-updates-400"),
 )
 #: How each claim reads in the README.
 STATEMENTS = {

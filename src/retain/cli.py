@@ -803,7 +803,7 @@ class VerifyCommand:
     fragile verdict moved."""
 
     dir: tyro.conf.Positional[Path]
-    """A directory `retain reproduce` or `retain study` wrote (e.g. docs/studies/...)."""
+    """A directory `retain reproduce` or `retain study` wrote (e.g. studies/...)."""
     jobs: int = 3
     """How many jobs to re-run (one per configuration, chosen with --sample-seed)."""
     sample_seed: int = 0

@@ -47,7 +47,7 @@ from retain.persist import read_checked, require_room
 __all__ = ["JobCheck", "Verification", "load_directory", "sample_jobs", "verify"]
 
 #: A directory's own record of the fingerprint that produced it, for results written before
-#: manifests carried one (docs/studies).
+#: manifests carried one (studies).
 NUMERICS_FILE = "numerics.json"
 MEASURES = ("task", "generalization")
 
