@@ -23,6 +23,7 @@ SECTIONS = [
     ("retain", "Top level: the names most code needs."),
     ("retain.envs", "The tasks: Gymnasium envs, vector envs, functional interface, wrappers."),
     ("retain.envs.magman", "Magman: pure, dtype-polymorphic JAX dynamics (jit/vmap/grad)."),
+    ("retain.envs.open_loop", "Open-loop controllers on Magman: what ignoring the state scores."),
     ("retain.envs.pendulum", "The pendulum swing-up: pure JAX dynamics, Gymnasium env."),
     ("retain.envs.task", "ControlTask and EpisodicTask: what the engine needs of a task."),
     ("retain.envs.registry", "Tasks by name: the built-in ones and register_task."),
