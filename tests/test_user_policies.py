@@ -273,6 +273,9 @@ def test_a_result_holding_ones_own_policy_is_read_after_an_import_never_called_d
     assert (tmp_path / "run" / "metrics.csv").read_text().count("\n") > 12
     bad = _retain(["export", str(tmp_path / "run"), "--import", "no_such_module"], plain, tmp_path)
     assert bad.returncode == 2 and "--import no_such_module: No module named" in bad.stderr
+    # retain verify imports them too, before it reads the jobs
+    bad = _retain(["verify", str(tmp_path / "run"), "--import", "no_such_module"], plain, tmp_path)
+    assert bad.returncode == 2 and "--import no_such_module: No module named" in bad.stderr
 
 
 # ------------------------------- optional members: declared by the protocols, no edit to retain

@@ -8,6 +8,8 @@ from typing import Literal
 
 import tyro
 
+from retain.cli._common import Imports, import_policies
+
 
 @dataclasses.dataclass(frozen=True)
 class VerifyCommand:
@@ -29,6 +31,8 @@ class VerifyCommand:
     """Keep the re-run copy of the directory here (default: a temporary directory, removed)."""
     progress: bool = True
     """Show progress bars."""
+    imports: Imports = ()
+    """Modules that register your own policies or agents, imported before the jobs are read."""
 
 
 def verify(command: VerifyCommand) -> None:
@@ -36,6 +40,7 @@ def verify(command: VerifyCommand) -> None:
     verdict moved."""
     from retain.experiments.verify import verify as verify_directory
 
+    import_policies(command.imports)
     found = verify_directory(
         command.dir,
         jobs=command.jobs,
