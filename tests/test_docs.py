@@ -107,7 +107,11 @@ def test_cli_page_uses_only_real_subcommands_and_options(capsys, monkeypatch):
 MARKDOWN = sorted(
     path
     for pattern in (
-        "*.md", "docs/**/*.md", "studies/**/*.md", "examples/**/*.md", "benchmarks/**/*.md"
+        "*.md",
+        "docs/**/*.md",
+        "studies/**/*.md",
+        "examples/**/*.md",
+        "benchmarks/**/*.md",
     )
     for path in ROOT.glob(pattern)
 )
