@@ -14,6 +14,7 @@ import pytest
 from retain import cli
 from retain.experiments import benchmark as bench
 from retain.experiments import benchmark_report as report
+from retain.experiments import stats
 from retain.experiments.sweep import collect
 from sigkill import kill_repeatedly
 
@@ -162,37 +163,37 @@ def test_holm_rejects_in_step_down_order():
 
 def test_iqm_interval_is_the_trimmed_mean_and_resamples_within_tasks():
     a, b = np.arange(8.0), np.full(4, 100.0)
-    point, low, high = report.iqm_interval([a, b])
+    point, low, high = stats.iqm_interval([a, b])
     pooled = np.sort(np.concatenate([a, b]))
     assert point == pytest.approx(pooled[3:9].mean())
     assert low <= point <= high
     # a task with one value: every resample keeps it; constant tasks give a zero-width interval
-    assert report.iqm_interval([np.full(5, 2.0), np.full(3, 2.0)]) == (2.0, 2.0, 2.0)
+    assert stats.iqm_interval([np.full(5, 2.0), np.full(3, 2.0)]) == (2.0, 2.0, 2.0)
     rng = np.random.default_rng(3)
     c, d = rng.normal(size=7), rng.normal(size=9)
-    assert report.iqm_interval([c, d], seed=1) != report.iqm_interval([c, d], seed=2)
-    assert report.iqm_interval([c, d], seed=1) == report.iqm_interval([c, d], seed=1)
+    assert stats.iqm_interval([c, d], seed=1) != stats.iqm_interval([c, d], seed=2)
+    assert stats.iqm_interval([c, d], seed=1) == stats.iqm_interval([c, d], seed=1)
 
 
 def test_probability_of_improvement_counts_pairs_and_ties():
     x, y = [np.array([2.0, 3.0])], [np.array([1.0, 1.5])]
-    assert report.probability_of_improvement(x, y) == (1.0, 1.0, 1.0)
-    assert report.probability_of_improvement(y, x)[0] == 0.0
+    assert stats.probability_of_improvement(x, y) == (1.0, 1.0, 1.0)
+    assert stats.probability_of_improvement(y, x)[0] == 0.0
     same = [np.array([1.0, 2.0, 3.0])]
-    assert report.probability_of_improvement(same, same)[0] == pytest.approx(0.5)
+    assert stats.probability_of_improvement(same, same)[0] == pytest.approx(0.5)
     # averaged over tasks, each task weighted equally whatever its trials
-    two = report.probability_of_improvement(
+    two = stats.probability_of_improvement(
         [np.array([2.0]), np.array([0.0, 0.0, 0.0])], [np.array([1.0]), np.array([1.0, 1.0])]
     )
     assert two[0] == pytest.approx(0.5)
-    assert report._p_greater(np.array([1.0, 2.0]), np.array([1.0])) == pytest.approx(0.75)
+    assert stats._p_greater(np.array([1.0, 2.0]), np.array([1.0])) == pytest.approx(0.75)
 
 
 def test_profile_is_the_share_above_each_threshold():
     values = [np.array([0.0, 0.5, 1.0, 1.0])]
-    curve = report.profile(values, np.array([-1.0, 0.25, 0.75, 1.0]))
+    curve = stats.profile(values, np.array([-1.0, 0.25, 0.75, 1.0]))
     np.testing.assert_allclose(curve, [1.0, 0.75, 0.5, 0.0])
-    assert np.all(np.diff(report.profile(values)) <= 0)
+    assert np.all(np.diff(stats.profile(values)) <= 0)
 
 
 def _fake_scores(values: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]) -> report.Scores:

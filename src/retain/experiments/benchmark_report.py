@@ -62,8 +62,6 @@ __all__ = [
     "Scores",
     "decide_direction",
     "holm",
-    "iqm_interval",
-    "probability_of_improvement",
     "random_policy_scores",
     "render_benchmark",
     "scores",
@@ -71,12 +69,8 @@ __all__ = [
 
 #: A trial collapses when its final normalized task score is below its best window by more.
 COLLAPSE_MARGIN = 0.25
-#: Family-wise level of every decision, and the bootstrap intervals' level.
+#: Family-wise level of every decision.
 ALPHA = 0.05
-LEVEL = 0.95
-RESAMPLES = 2000
-#: Thresholds τ of the performance profiles (normalized score).
-TAUS = np.linspace(-0.25, 1.25, 61)
 METRICS = ("task", "generalization")
 RANDOM_FORMAT = "retain.random-policy"
 RANDOM_VERSION = 1
@@ -280,55 +274,6 @@ def scores(out: str | os.PathLike, stored: tuple | None = None) -> Scores:
 # ------------------------------------------------------------------------------ aggregates
 
 
-def _resample(per_task: list[np.ndarray], rng: np.random.Generator) -> list[np.ndarray]:
-    """Index arrays (RESAMPLES, n_t): trials drawn with replacement within each task."""
-    return [rng.integers(0, len(v), size=(RESAMPLES, len(v))) for v in per_task]
-
-
-def iqm_interval(per_task: list[np.ndarray], seed: int = 0) -> tuple[float, float, float]:
-    """(IQM, low, high): the interquartile mean of every trial's score over all tasks and its
-    stratified-bootstrap :data:`LEVEL` interval. ``per_task``: one (trials,) array per task."""
-    rng = np.random.default_rng(seed)
-    pooled = np.concatenate(per_task)
-    picks = _resample(per_task, rng)
-    boot = np.concatenate([v[p] for v, p in zip(per_task, picks, strict=True)], axis=1)
-    values = stats.iqm(boot, axis=1)
-    tail = (1 - LEVEL) / 2
-    return (
-        float(stats.iqm(pooled)),
-        float(np.quantile(values, tail)),
-        float(np.quantile(values, 1 - tail)),
-    )
-
-
-def _p_greater(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """P(X > Y) + P(X = Y) / 2 over all pairs, along the last axis (batched)."""
-    diff = x[..., :, None] - y[..., None, :]
-    return np.mean((diff > 0) + 0.5 * (diff == 0), axis=(-2, -1))
-
-
-def probability_of_improvement(
-    x: list[np.ndarray], y: list[np.ndarray], seed: int = 0
-) -> tuple[float, float, float]:
-    """(P, low, high): P(X > Y) averaged over tasks (X, Y: one (trials,) array per task, the
-    same tasks in the same order) and its stratified-bootstrap :data:`LEVEL` interval."""
-    rng = np.random.default_rng(seed)
-    point = float(np.mean([_p_greater(a, b) for a, b in zip(x, y, strict=True)]))
-    picks_x, picks_y = _resample(x, rng), _resample(y, rng)
-    boot = np.mean(
-        [_p_greater(a[pa], b[pb]) for a, b, pa, pb in zip(x, y, picks_x, picks_y, strict=True)],
-        axis=0,
-    )
-    tail = (1 - LEVEL) / 2
-    return point, float(np.quantile(boot, tail)), float(np.quantile(boot, 1 - tail))
-
-
-def profile(per_task: list[np.ndarray], taus: np.ndarray = TAUS) -> np.ndarray:
-    """Performance profile: the share of runs (trials of every task, each task weighted
-    equally) whose score exceeds each τ. Returns (len(taus),)."""
-    return np.mean([np.mean(v[:, None] > taus[None, :], axis=0) for v in per_task], axis=0)
-
-
 def holm(p_values: list[float], alpha: float = ALPHA) -> list[bool]:
     """Holm-Bonferroni: which of the hypotheses are rejected at family-wise level ``alpha``
     (their adjusted p, :func:`retain.experiments.robustness.holm`, below it)."""
@@ -413,7 +358,7 @@ def aggregate_table(scored: Scores, metric: str) -> list[str]:
             if memory not in held:
                 row.append("")
                 continue
-            point, low, high = iqm_interval(_per_task(scored, agent, regime, memory, metric))
+            point, low, high = stats.iqm_interval(_per_task(scored, agent, regime, memory, metric))
             row.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
         lines.append(f"| {agent} | {scored.regime(regime)} | " + " | ".join(row) + " |")
     return lines
@@ -435,7 +380,7 @@ def improvement_table(scored: Scores, metric: str) -> list[str]:
             if memory not in held:
                 row.append("")
                 continue
-            p, low, high = probability_of_improvement(
+            p, low, high = stats.probability_of_improvement(
                 _per_task(scored, agent, regime, memory, metric), fifo
             )
             text = f"{p:.2f} [{low:.2f}, {high:.2f}]"
@@ -623,8 +568,8 @@ def render_benchmark(out: str | os.PathLike) -> Path:
         "",
         "How to read it: docs/guide.md. Normalized score 0 = a uniformly random policy, 1 = the "
         "reference (below); final = the mean of a trial's last 10% of evaluations. Intervals "
-        f"are stratified-bootstrap {LEVEL:.0%} intervals over trials within tasks "
-        f"({RESAMPLES} resamples).",
+        f"are stratified-bootstrap {stats.BOOTSTRAP_LEVEL:.0%} intervals over trials within tasks "
+        f"({stats.RESAMPLES} resamples).",
         "",
         "## The paper's two directions, per task and agent",
         "",
@@ -731,7 +676,7 @@ def figures(scored: Scores, out: Path) -> list[Path]:
     memories = list(dict.fromkeys(c.memory for c in scored.cells))
     curves = {
         (metric, regime): {
-            memory: profile(strata)
+            memory: stats.profile(strata)
             for memory in memories
             if (strata := pooled(scored, regime, memory, metric))
         }
@@ -740,7 +685,7 @@ def figures(scored: Scores, out: Path) -> list[Path]:
     }
     intervals = {
         (metric, regime): {
-            (agent, memory): iqm_interval(_per_task(scored, agent, regime, memory, metric))
+            (agent, memory): stats.iqm_interval(_per_task(scored, agent, regime, memory, metric))
             for agent, r in _groups(scored)
             if r == regime
             for memory in _memories(scored, agent, regime)
@@ -751,11 +696,12 @@ def figures(scored: Scores, out: Path) -> list[Path]:
     labels = {m: memory_label(m) for m in memories}
     return [
         *plots.performance_profiles(
-            curves, TAUS, labels, out / "benchmark-profiles",
+            curves, stats.TAUS, labels, out / "benchmark-profiles",
             "Performance profiles (all agents and tasks pooled): share of runs above τ",
         ),
         *plots.interval_grid(
             intervals, labels, out / "benchmark-iqm",
-            f"IQM of normalized final scores, {LEVEL:.0%} stratified-bootstrap intervals",
+            f"IQM of normalized final scores, {stats.BOOTSTRAP_LEVEL:.0%} stratified-bootstrap "
+            "intervals",
         ),
     ]  # fmt: skip

@@ -1,4 +1,6 @@
-"""Statistics of learning curves over trials: confidence bands, final performance, tests."""
+"""Statistics of learning curves over trials: confidence bands, final performance, tests, and
+rliable's aggregates over tasks (Agarwal et al. 2021: the IQM, the probability of improvement,
+performance profiles, each with stratified-bootstrap intervals)."""
 
 from __future__ import annotations
 
@@ -150,3 +152,62 @@ def collapsed(
 def normalized_score(score: np.ndarray | float, zero: float, reference: float) -> np.ndarray:
     """(score - zero) / (reference - zero): 1 = the near-optimal reference, 0 = no current."""
     return (np.asarray(score, dtype=np.float64) - zero) / (reference - zero)
+
+
+# ------------------------------------------------------------- aggregates over tasks (rliable)
+
+#: The stratified-bootstrap intervals' level, and their resamples.
+BOOTSTRAP_LEVEL = 0.95
+RESAMPLES = 2000
+#: Thresholds τ of the performance profiles (normalized score).
+TAUS = np.linspace(-0.25, 1.25, 61)
+
+
+def _resample(per_task: list[np.ndarray], rng: np.random.Generator) -> list[np.ndarray]:
+    """Index arrays (RESAMPLES, n_t): trials drawn with replacement within each task."""
+    return [rng.integers(0, len(v), size=(RESAMPLES, len(v))) for v in per_task]
+
+
+def iqm_interval(per_task: list[np.ndarray], seed: int = 0) -> tuple[float, float, float]:
+    """(IQM, low, high): the interquartile mean of every trial's score over all tasks and its
+    stratified-bootstrap :data:`BOOTSTRAP_LEVEL` interval. ``per_task``: one (trials,) array
+    per task."""
+    rng = np.random.default_rng(seed)
+    pooled = np.concatenate(per_task)
+    picks = _resample(per_task, rng)
+    boot = np.concatenate([v[p] for v, p in zip(per_task, picks, strict=True)], axis=1)
+    values = iqm(boot, axis=1)
+    tail = (1 - BOOTSTRAP_LEVEL) / 2
+    return (
+        float(iqm(pooled)),
+        float(np.quantile(values, tail)),
+        float(np.quantile(values, 1 - tail)),
+    )
+
+
+def _p_greater(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P(X > Y) + P(X = Y) / 2 over all pairs, along the last axis (batched)."""
+    diff = x[..., :, None] - y[..., None, :]
+    return np.mean((diff > 0) + 0.5 * (diff == 0), axis=(-2, -1))
+
+
+def probability_of_improvement(
+    x: list[np.ndarray], y: list[np.ndarray], seed: int = 0
+) -> tuple[float, float, float]:
+    """(P, low, high): P(X > Y) averaged over tasks (X, Y: one (trials,) array per task, the
+    same tasks in the same order) and its stratified-bootstrap :data:`BOOTSTRAP_LEVEL` interval."""
+    rng = np.random.default_rng(seed)
+    point = float(np.mean([_p_greater(a, b) for a, b in zip(x, y, strict=True)]))
+    picks_x, picks_y = _resample(x, rng), _resample(y, rng)
+    boot = np.mean(
+        [_p_greater(a[pa], b[pb]) for a, b, pa, pb in zip(x, y, picks_x, picks_y, strict=True)],
+        axis=0,
+    )
+    tail = (1 - BOOTSTRAP_LEVEL) / 2
+    return point, float(np.quantile(boot, tail)), float(np.quantile(boot, 1 - tail))
+
+
+def profile(per_task: list[np.ndarray], taus: np.ndarray = TAUS) -> np.ndarray:
+    """Performance profile: the share of runs (trials of every task, each task weighted
+    equally) whose score exceeds each τ. Returns (len(taus),)."""
+    return np.mean([np.mean(v[:, None] > taus[None, :], axis=0) for v in per_task], axis=0)
