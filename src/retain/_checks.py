@@ -141,12 +141,18 @@ def reset_unread(
     reads (``read_when``, as for :func:`refuse_ignored`) back at its default, except those in
     ``keep`` (set explicitly: those are refused, not reset). For a base config that another
     choice is laid over: a quick scale's ε decay does not apply to a linear schedule."""
-    import types
-
-    view = types.SimpleNamespace(**values)
     return {
         name: defaults[name]
-        if name in read_when and name not in keep and not read_when[name][1](view)
+        if name in read_when and name not in keep and not reads(read_when, name, values)
         else value
         for name, value in values.items()
     }
+
+
+def reads(read_when: Mapping[str, tuple[str, Any]], name: str, values: Mapping[str, Any]) -> bool:
+    """Whether a config with these field ``values`` reads field ``name`` (its test in
+    ``read_when``, as for :func:`refuse_ignored`), asked of the values themselves: a config
+    built from them would refuse what it ignores before it could be asked."""
+    import types
+
+    return bool(read_when[name][1](types.SimpleNamespace(**values)))

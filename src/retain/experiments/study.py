@@ -21,11 +21,11 @@ import json
 import os
 import re
 import tomllib
-import types
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
+from retain._checks import reads
 from retain.engine.config import READ_WHEN, TrainConfig
 from retain.engine.profiles import FACTORS, PROFILES, apply_overrides, flatten, profile_config
 from retain.experiments.figures import SCALE_SPECS, Run, ScaleSpec
@@ -295,11 +295,8 @@ def _cell_config(base: TrainConfig, variant: Arm, method: Arm) -> TrainConfig:
     gated = {k: v for k, v in variant.overrides if k in READ_WHEN and k not in method.as_dict()}
     plain = {k: v for k, v in variant.overrides if k not in gated}
     probe = apply_overrides(base, {**plain, **method.as_dict()}, where)
-    # the tests read plain fields; a namespace, because the config itself refuses what it ignores
-    seen = types.SimpleNamespace(
-        **{**{f.name: getattr(probe, f.name) for f in dataclasses.fields(probe)}, **gated}
-    )
-    read = {k: v for k, v in gated.items() if READ_WHEN[k][1](seen)}
+    seen = {**{f.name: getattr(probe, f.name) for f in dataclasses.fields(probe)}, **gated}
+    read = {k: v for k, v in gated.items() if reads(READ_WHEN, k, seen)}
     return apply_overrides(base, {**plain, **read, **method.as_dict()}, where)
 
 
