@@ -282,6 +282,19 @@ def test_smoke_files_report_and_scores(smoke):
     assert len(rows) == 4 and all("| memory-1-kde | 10 |" in row for row in rows), rows
     rows = (smoke / "job_times.csv").read_text().splitlines()
     assert rows[0] == "run,trials,seconds" and len(rows) == 1 + 8
+    # the learners' check: FIFO under persistent exploration per task and agent, the pendulum's
+    # bar of 0.7 stated with its verdict; Magman has no bar
+    check = text.split("## The learners' check")[1].split("## ")[0]
+    rows = [line for line in check.splitlines() if line.startswith(("| magman", "| pendulum"))]
+    assert len(rows) == 2 and rows[0].endswith("|  |  |"), rows
+    assert "| 0.7 | reached |" in rows[1] or "| 0.7 | **below** |" in rows[1], rows
+    # measured job seconds beside the default cost model's estimate, per group and in all
+    times = text.split("## Job times")[1]
+    assert "| task · agent | seconds | estimated | measured / estimated |" in times
+    assert (
+        sum(line.startswith(("| magman", "| pendulum", "| all")) for line in times.splitlines())
+        == 3
+    )
     scored = report.scores(smoke)
     for task in ("magman", "pendulum"):
         assert scored.one_source[task] == "planner"

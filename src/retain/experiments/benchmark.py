@@ -56,12 +56,15 @@ __all__ = [
     "TUNED_SCALES",
     "BenchmarkScale",
     "Cell",
+    "cell_seconds",
     "cells",
+    "compile_seconds",
     "estimate_seconds",
     "execute_benchmark",
     "jobs_of",
     "memory_label",
     "memory_spec",
+    "program_of",
     "stored_benchmark",
 ]
 
@@ -623,21 +626,36 @@ def estimate_seconds(
     compute = 0.0
     programs: set[tuple[str, str, str, int]] = set()
     for cell in cells(spec):
-        config = cell.run.config
-        family = "brax" if cell.task.startswith("brax/") else "other"
-        run_steps = config.episodes * config.steps
-        # the warm-up's steps act uniformly and train nothing
-        learning = max(0.0, 1.0 - config.learner_settings.learning_starts / run_steps)
-        updates = config.episodes * config.updates_per_episode * learning
-        stepping = run_steps * model.seconds_per_step[family]
-        factor = model.kde_factor if config.memory in ("dual", "kde") else 1.0
-        compute += config.trials * (stepping + updates * update_seconds(config, model)) * factor
-        programs.add((cell.task, cell.agent, config.memory, config.capacity))
-    compile_total = sum(
-        model.compile_seconds["brax" if task.startswith("brax/") else "other"]
-        for task, *_ in programs
-    )
+        compute += cell_seconds(cell, model)
+        programs.add(program_of(cell))
+    compile_total = sum(compile_seconds(program[0], model) for program in programs)
     return (compute + compile_total) / max(1, workers), len(programs)
+
+
+def cell_seconds(cell: Cell, model: CostModel) -> float:
+    """Seconds that ``cell``'s trials should train under ``model``, its compiling left out
+    (programs are shared between cells: :func:`program_of`)."""
+    config = cell.run.config
+    family = "brax" if cell.task.startswith("brax/") else "other"
+    run_steps = config.episodes * config.steps
+    # the warm-up's steps act uniformly and train nothing
+    learning = max(0.0, 1.0 - config.learner_settings.learning_starts / run_steps)
+    updates = config.episodes * config.updates_per_episode * learning
+    stepping = run_steps * model.seconds_per_step[family]
+    factor = model.kde_factor if config.memory in ("dual", "kde") else 1.0
+    return config.trials * (stepping + updates * update_seconds(config, model)) * factor
+
+
+def program_of(cell: Cell) -> tuple[str, str, str, int]:
+    """What decides which compiled programs a cell needs, as the cost model counts them:
+    (task, agent, memory kind, capacity)."""
+    config = cell.run.config
+    return cell.task, cell.agent, config.memory, config.capacity
+
+
+def compile_seconds(task: str, model: CostModel) -> float:
+    """Seconds ``model`` expects compiling one cell's programs on ``task`` to take."""
+    return model.compile_seconds["brax" if task.startswith("brax/") else "other"]
 
 
 # ----------------------------------------------------------------------------- running

@@ -45,15 +45,20 @@ from retain.experiments.benchmark import (
     PAPER_METHOD,
     BenchmarkScale,
     Cell,
+    cell_seconds,
     cells,
+    compile_seconds,
     jobs_of,
     memory_label,
     memory_shares,
+    program_of,
     stored_benchmark,
 )
+from retain.experiments.cost import DEFAULT_COST_MODEL, read_cost_model
 from retain.experiments.optimal import cached_reference
 from retain.experiments.report import kernel_cells
 from retain.experiments.sweep import collect
+from retain.intervals import mean_ci
 from retain.memory.diagnostics import DEGENERATE_MASS, KernelHealth
 from retain.persist import read_checked, write_atomic, write_json
 
@@ -71,6 +76,12 @@ __all__ = [
 COLLAPSE_MARGIN = 0.25
 #: Family-wise level of every decision.
 ALPHA = 0.05
+#: The learners' check: the normalized final task score FIFO must reach under persistent
+#: exploration, by task, before a memory conclusion is drawn from a cell (the bar the
+#: benchmark's issue set full-strength learners on the pendulum tasks).
+LEARNER_BAR: dict[str, float] = {"pendulum": 0.7, "gymnax/Pendulum-v1": 0.7}
+#: The regime and memory of the learners' check.
+CHECK_REGIME, CHECK_MEMORY = "persistent", BASELINE
 METRICS = ("task", "generalization")
 RANDOM_FORMAT = "retain.random-policy"
 RANDOM_VERSION = 1
@@ -539,6 +550,70 @@ def other_regimes(scored: Scores) -> list[str]:
     return [*lines, *details, ""]
 
 
+def learner_check(scored: Scores) -> list[str]:
+    """Markdown: each task × agent's FIFO under persistent exploration, its mean normalized
+    final task score with a 90% t-interval, and whether it reaches :data:`LEARNER_BAR` where
+    the task has one; no lines if the benchmark ran no such cell."""
+    keys = [k for k in scored.final if k[2] == CHECK_REGIME and k[3] == CHECK_MEMORY]
+    if not keys:
+        return []
+    lines = [
+        "## The learners' check",
+        "",
+        "Does each learner learn the task at all? FIFO under persistent exploration, the usual "
+        "benchmark setting: mean normalized final task score over trials (90% t-interval). "
+        "Where a task has a bar, a cell below it says more about the learner than about any "
+        "memory.",
+        "",
+        "| task | agent | FIFO, persistent | bar | |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for task, agent, _, _ in keys:
+        values = scored.final[(task, agent, CHECK_REGIME, CHECK_MEMORY)]["task"]
+        mean, half = mean_ci(values)
+        bar = LEARNER_BAR.get(task)
+        verdict = "" if bar is None else ("reached" if mean >= bar else "**below**")
+        spread = f" ± {half:.2f}" if np.isfinite(half) else ""
+        lines.append(
+            f"| {task} | {agent} | {mean:.2f}{spread} | {'' if bar is None else bar} | {verdict} |"
+        )
+    return [*lines, ""]
+
+
+def cost_lines(scored: Scores) -> list[str]:
+    """Markdown: each task × agent's measured job seconds beside what the packaged default
+    cost model (``cost_model.toml``) estimated for its cells and their programs."""
+    model = read_cost_model(DEFAULT_COST_MODEL)
+    measured: dict[str, float] = {}
+    estimated: dict[str, float] = {}
+    programs: set[tuple] = set()
+    for cell in scored.cells:
+        key = f"{cell.task} · {cell.agent}"
+        measured[key] = measured.get(key, 0.0) + scored.seconds[cell.run.name]
+        estimated[key] = estimated.get(key, 0.0) + cell_seconds(cell, model)
+        if program_of(cell) not in programs:
+            programs.add(program_of(cell))
+            estimated[key] += compile_seconds(cell.task, model)
+    total, guess = sum(measured.values()), sum(estimated.values())
+    return [
+        "## Job times",
+        "",
+        "Seconds of training per task × agent (every regime and memory; compile included), "
+        f"beside the estimate of the packaged default cost model (measured on {model.machine}, "
+        f"{model.measured}); every job's time: "
+        "[job_times.csv](job_times.csv).",
+        "",
+        "| task · agent | seconds | estimated | measured / estimated |",
+        "| --- | --- | --- | --- |",
+        *[
+            f"| {k} | {v:.0f} | {estimated[k]:.0f} | {v / estimated[k]:.2f} |"
+            for k, v in measured.items()
+        ],
+        f"| all | {total:.0f} | {guess:.0f} | {total / guess:.2f} |",
+        "",
+    ]
+
+
 #: The three verdicts of a decision.
 VERDICTS = ("better", "worse", "not distinguishable")
 
@@ -566,6 +641,7 @@ def render_benchmark(out: str | os.PathLike) -> Path:
         "",
         *budget_table(scored, spec),
         "",
+        *learner_check(scored),
         "How to read it: docs/guide.md. Normalized score 0 = a uniformly random policy, 1 = the "
         "reference (below); final = the mean of a trial's last 10% of evaluations. Intervals "
         f"are stratified-bootstrap {stats.BOOTSTRAP_LEVEL:.0%} intervals over trials within tasks "
@@ -637,20 +713,8 @@ def render_benchmark(out: str | os.PathLike) -> Path:
     for job in jobs_of(scored.cells, spec):
         rows.append(f"{job.run.name},{job.last - job.first},{scored.seconds[job.run.name]:.1f}")
     write_atomic(out / "job_times.csv", ("\n".join(rows) + "\n").encode())
-    per_group: dict[str, float] = {}
-    for cell in scored.cells:
-        key = f"{cell.task} · {cell.agent}"
-        per_group[key] = per_group.get(key, 0.0) + scored.seconds[cell.run.name]
     lines += [
-        "## Job times",
-        "",
-        "Seconds of training per task × agent (every regime and memory; compile included); "
-        "every job's time: [job_times.csv](job_times.csv).",
-        "",
-        "| task · agent | seconds |",
-        "| --- | --- |",
-        *[f"| {k} | {v:.0f} |" for k, v in per_group.items()],
-        "",
+        *cost_lines(scored),
         f"Report rendered in {time.perf_counter() - began:.0f} s.",
         "",
     ]
