@@ -6,7 +6,7 @@ from __future__ import annotations
 import itertools
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import tyro
 
@@ -67,3 +67,10 @@ def _imports_argument(args: list[str]) -> tuple[str, ...]:
         elif arg.startswith("--import="):
             modules.append(arg.partition("=")[2])
     return tuple(modules)
+
+
+def sweep_options(command: Any) -> dict[str, Any]:
+    """The options every sweep command (reproduce, study, benchmark) passes on to its run:
+    ``seed``, ``backend``, ``progress``, ``address`` and ``workers``, as keywords."""
+    names = ("seed", "backend", "progress", "address", "workers")
+    return {name: getattr(command, name) for name in names}

@@ -10,6 +10,7 @@ from retain.cli._common import (
     Imports,
     _print_done,
     import_policies,
+    sweep_options,
 )
 
 
@@ -100,11 +101,7 @@ def benchmark(command: BenchmarkCommand) -> None:
         spec,
         command.scale,
         command.out,
-        seed=command.seed,
-        backend=command.backend,
-        progress=command.progress,
-        address=command.address,
-        workers=command.workers,
+        **sweep_options(command),
     )
     _print_done(done)
     print(f"benchmark report: {render_benchmark(command.out)}")

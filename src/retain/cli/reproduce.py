@@ -12,6 +12,7 @@ import tyro
 from retain.cli._common import (
     _print_done,
     _print_report,
+    sweep_options,
 )
 from retain.engine.profiles import ProfileName
 
@@ -72,11 +73,7 @@ def reproduce(command: ReproduceCommand) -> None:
         command.figure,
         command.scale,
         command.out,
-        seed=command.seed,
-        backend=command.backend,
-        progress=command.progress,
-        address=command.address,
-        workers=command.workers,
+        **sweep_options(command),
         profile=command.profile,
     )
     _print_done(done)
@@ -97,13 +94,9 @@ def _reproduce_selection(command: ReproduceCommand) -> None:
     done = execute_selection(
         command.scale,
         command.out,
-        seed=command.seed,
         tasks=tasks,
         samplings=samplings,
-        backend=command.backend,
-        progress=command.progress,
-        address=command.address,
-        workers=command.workers,
+        **sweep_options(command),
     )
     _print_done(done)
     path = render_selection(command.out, command.scale, command.seed, tasks, samplings)

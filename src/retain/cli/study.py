@@ -10,6 +10,7 @@ import tyro
 
 from retain.cli._common import (
     _print_done,
+    sweep_options,
 )
 from retain.engine.profiles import ProfileName
 
@@ -68,11 +69,7 @@ def study(command: StudyCommand) -> None:
         chosen,
         command.scale,
         command.out,
-        seed=command.seed,
-        backend=command.backend,
-        progress=command.progress,
-        address=command.address,
-        workers=command.workers,
+        **sweep_options(command),
     )
     _print_done(done)
     print(f"study report: {render_study(command.out)}")
