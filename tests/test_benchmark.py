@@ -122,6 +122,13 @@ def test_a_kde_memory_takes_a_kernel_width_as_a_suffix():
         bench.choose("smoke", memories=("lifo-c3",))
     with pytest.raises(ValueError, match="must be positive"):
         bench.choose("smoke", memories=("kde-c0",))
+    for spelled, canonical in (
+        ("kde-c3.0", "kde-c3"),
+        ("kde-c03", "kde-c3"),
+        ("kde-c0.50", "kde-c0.5"),
+    ):
+        with pytest.raises(ValueError, match=f"write its width as {canonical} "):
+            bench.choose("smoke", memories=(spelled,))
     with pytest.raises(ValueError, match=r"fifo-c3.*would ignore kde_c"):  # FIFO keeps no kernel
         bench.cells(bench.choose("smoke", memories=("fifo-c3",)))
 

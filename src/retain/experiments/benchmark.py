@@ -32,6 +32,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from retain._checks import require_int
 from retain.agents.registry import agent_names
 from retain.engine.config import TrainConfig, paper_learner
@@ -140,6 +142,12 @@ def memory_spec(name: str) -> tuple[str, Callable[[int, int, int], dict[str, Any
         )
     if C == 0.0:
         raise ValueError(f"memory {name!r}: the kernel constant C must be positive")
+    canonical = "auto" if C == "auto" else np.format_float_positional(C, trim="-")
+    if match["C"] != canonical:  # one name per config: its jobs' directories are named so
+        raise ValueError(
+            f"memory {name!r}: write its width as {match['memory']}-c{canonical} (one name for "
+            "one kernel width)"
+        )
     return f"{label}, C = {match['C']}", lambda c, t, e: {**overrides(c, t, e), "kde_c": C}
 
 
