@@ -38,7 +38,8 @@ class Run:
 
 @dataclasses.dataclass(frozen=True)
 class ScaleSpec:
-    """How big every run of a scale is."""
+    """How big every run of a scale is: of the paper's figures, of a study, of the selection
+    table."""
 
     trials: int
     episodes: int
@@ -47,11 +48,14 @@ class ScaleSpec:
     """Trials per job: a job's results are written (and resumed) as one unit."""
     steps: int = 200
     updates_per_episode: int = 100
+    capacity: int = 2000
+    """Experiences in each memory (the paper's 2,000; the 2018 selection table's 10,000)."""
 
     def base(self, seed: int) -> TrainConfig:
         """The default config at this scale; exploration decays to 0.05 at 75% of training."""
         decay = 0.998 if self.episodes == 2000 else 0.05 ** (1.0 / (0.75 * self.episodes))
         return TrainConfig(
+            capacity=self.capacity,
             trials=self.trials,
             episodes=self.episodes,
             eval_every=self.eval_every,

@@ -28,7 +28,7 @@ from retain.agents.ddpg import DDPGConfig
 from retain.engine.config import TrainConfig
 from retain.engine.exploration import ExplorationConfig
 from retain.engine.results import RunResult
-from retain.experiments.figures import Run
+from retain.experiments.figures import Run, ScaleSpec
 from retain.experiments.jobs import is_done
 from retain.experiments.stats import greater
 from retain.experiments.sweep import Backend, Job, collect, execute_jobs, reference_tasks
@@ -63,27 +63,11 @@ ANOVA_LEVEL = 0.1
 SCORE_FACTOR = {"magman": 1.0, "pendulum": 10.0}
 
 
-@dataclasses.dataclass(frozen=True)
-class SelectionScale:
-    """How big every run of a selection scale is."""
-
-    trials: int
-    episodes: int
-    eval_every: int
-    trial_batch: int
-    capacity: int
-    steps: int = 200
-    updates_per_episode: int = 100
-
-
-SELECTION_SCALES: dict[str, SelectionScale] = {
-    "paper": SelectionScale(
-        trials=30, episodes=2000, eval_every=20, trial_batch=10, capacity=10_000
-    ),
-    "quick": SelectionScale(
-        trials=10, episodes=300, eval_every=20, trial_batch=10, capacity=10_000
-    ),
-    "smoke": SelectionScale(
+#: The selection table's scales (the 2018 study's memories of 10,000 experiences).
+SELECTION_SCALES: dict[str, ScaleSpec] = {
+    "paper": ScaleSpec(trials=30, episodes=2000, eval_every=20, trial_batch=10, capacity=10_000),
+    "quick": ScaleSpec(trials=10, episodes=300, eval_every=20, trial_batch=10, capacity=10_000),
+    "smoke": ScaleSpec(
         trials=2,
         episodes=4,
         eval_every=2,
