@@ -309,8 +309,8 @@ class KDE(_KernelConstant, RetentionPolicy):
     :class:`~retain.memory.replay.ReplayMemory` and the engine use): a pair's kernel value is
     the same float32 number when it is added and when it is removed, so the sums do not drift,
     and they stay within ~2e-7 relative of float64 eq. 7. The chosen slot is eq. 7's except on
-    near-ties (measured by :func:`retain.memory.precision.slot_agreement`: 6 of 20,000 inserts
-    at N = 1e5, each within a relative density gap of 1.6e-8; none in 198,000 at N = 2,000).
+    near-ties, within a relative density gap of 1e-6 (docs/protocol.md; the rate per N, as
+    :func:`retain.memory.precision.slot_agreement` measures it: docs/performance.md).
     In float32 code (no x64), call :func:`resync` now and then (e.g. once per episode) to
     recompute them.
 
