@@ -190,7 +190,3 @@ def main(argv: list[str] | None = None) -> None:
             file=sys.stderr,
         )
         raise SystemExit(130) from None
-
-
-if __name__ == "__main__":
-    main()
