@@ -10,7 +10,7 @@ from retain import cli
 
 
 def test_rollout_runs_and_reports(capsys):
-    results = cli.rollout(cli.RolloutConfig(episodes=1, controllers=("zero", "hold")))
+    results = cli.rollout.rollout(cli.RolloutConfig(episodes=1, controllers=("zero", "hold")))
     assert set(results) == {"zero", "hold"}
     task, _ = results["zero"]
     assert task == pytest.approx(-3.5)  # zero currents leave the ball at 0: -100 * 0.035

@@ -246,4 +246,4 @@ def test_the_reference_swings_up_and_is_reproducible():
     from retain import cli
 
     with pytest.raises(ValueError, match="belong to the Magman task"):
-        cli.optimal(cli.OptimalCommand(task="pendulum", n_coils=2))
+        cli.optimal.optimal(cli.OptimalCommand(task="pendulum", n_coils=2))

@@ -17,25 +17,38 @@ from typing import Any
 
 import tyro
 
+# each subcommand's module (its config class and the function that runs it); the functions are
+# reached through their modules, so that no name of this package hides a module of that name
+from retain.cli import (
+    benchmark,
+    export,
+    info,
+    optimal,
+    report,
+    reproduce,
+    rollout,
+    study,
+    train,
+    verify,
+)
 from retain.cli._common import Imports, import_policies
-from retain.cli.benchmark import BenchmarkCommand, benchmark
-from retain.cli.export import ExportCommand, export
-from retain.cli.info import InfoCommand, info
-from retain.cli.optimal import OptimalCommand, optimal
-from retain.cli.report import ReportCommand, report
-from retain.cli.reproduce import ReproduceCommand, reproduce
-from retain.cli.rollout import RolloutConfig, rollout
-from retain.cli.study import StudyCommand, study
+from retain.cli.benchmark import BenchmarkCommand
+from retain.cli.export import ExportCommand
+from retain.cli.info import InfoCommand
+from retain.cli.optimal import OptimalCommand
+from retain.cli.report import ReportCommand
+from retain.cli.reproduce import ReproduceCommand
+from retain.cli.rollout import RolloutConfig
+from retain.cli.study import StudyCommand
 from retain.cli.train import (
     TRAIN_GROUPS,
     TrainCommand,
     agent_options_of,
-    train,
     train_command,
     train_config,
     train_defaults,
 )
-from retain.cli.verify import VerifyCommand, verify
+from retain.cli.verify import VerifyCommand
 from retain.compile_cache import enable_compile_cache
 from retain.persist import OutputError
 
@@ -54,36 +67,26 @@ __all__ = [
     "TrainCommand",
     "VerifyCommand",
     "agent_options_of",
-    "benchmark",
-    "export",
     "import_policies",
-    "info",
     "main",
-    "optimal",
-    "report",
-    "reproduce",
-    "rollout",
-    "study",
-    "train",
     "train_command",
     "train_config",
     "train_defaults",
-    "verify",
 ]
 
 
 #: Subcommand name -> (config dataclass, function that runs it).
 COMMANDS: dict[str, tuple[type, Callable[[Any], object]]] = {
-    "train": (TrainCommand, train),
-    "reproduce": (ReproduceCommand, reproduce),
-    "report": (ReportCommand, report),
-    "study": (StudyCommand, study),
-    "benchmark": (BenchmarkCommand, benchmark),
-    "optimal": (OptimalCommand, optimal),
-    "export": (ExportCommand, export),
-    "rollout": (RolloutConfig, rollout),
-    "verify": (VerifyCommand, verify),
-    "info": (InfoCommand, info),
+    "train": (TrainCommand, train.train),
+    "reproduce": (ReproduceCommand, reproduce.reproduce),
+    "report": (ReportCommand, report.report),
+    "study": (StudyCommand, study.study),
+    "benchmark": (BenchmarkCommand, benchmark.benchmark),
+    "optimal": (OptimalCommand, optimal.optimal),
+    "export": (ExportCommand, export.export),
+    "rollout": (RolloutConfig, rollout.rollout),
+    "verify": (VerifyCommand, verify.verify),
+    "info": (InfoCommand, info.info),
 }
 
 
@@ -168,7 +171,7 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``retain`` command."""
     args = sys.argv[1:] if argv is None else argv
     if args in (["--version"], ["-V"]):
-        info()
+        info.info()
         return
     config = _parse(list(args))
     name, run = next(
