@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from retain._checks import require_int, require_number
-from retain.memory.mixture import draw_sources
+from retain.memory.mixture import draw_sources, source_order
 from retain.memory.policy import RetentionPolicy
 from retain.memory.replay import ReplayMemory
 
@@ -238,8 +238,7 @@ class DualReplayBuffer:
             parts.append(part)
         joined = torch.cat(parts) if len(parts) > 1 else parts[0]
         # the parts hold the recent elements, then the retained: each back to its place
-        place = np.argsort(np.argsort(source, kind="stable"), kind="stable")
-        return joined[torch.as_tensor(place)]
+        return joined[torch.as_tensor(source_order(source))]
 
 
 def dual_buffer(

@@ -38,7 +38,7 @@ from retain.memory.replay import (
 from retain.memory.sampling import Batch, Constant, Linear, mixture_sources, sample_mixture
 from retain.memory.storage import MemoryState
 
-__all__ = ["MixtureMemory", "draw_sources"]
+__all__ = ["MixtureMemory", "checked_probabilities", "draw_sources", "source_order"]
 
 
 @functools.partial(jax.jit, donate_argnums=0)
@@ -53,6 +53,23 @@ def _sample_mixture(mems, samplers, probabilities, seed, counter, batch_size, pr
     if any(counts_replays(s) for s in samplers):
         mems = core.count_replays(mems, batch.source, batch.indices)
     return batch, mems
+
+
+def checked_probabilities(probabilities: Any, count: int) -> np.ndarray:
+    """``probabilities`` of ``count`` memories as float64 (count,); ValueError unless they are
+    real, >= 0 and sum to 1."""
+    p = require_real_array(probabilities, "probabilities", (count,)).astype(np.float64)
+    if np.any(p < 0) or abs(float(p.sum()) - 1.0) > 1e-6:
+        raise ValueError(f"probabilities must be >= 0 and sum to 1, got {p.tolist()}")
+    return p
+
+
+def source_order(source: np.ndarray) -> np.ndarray:
+    """For a facade that draws each memory's share of a batch as one block: where element b of
+    the batch (``source`` (B,), its memory) stands among the blocks joined in memory order
+    (memory 0's elements, then memory 1's, ...). ``joined[source_order(source)]`` puts each
+    back in the order drawn. int (B,)."""
+    return np.argsort(np.argsort(source, kind="stable"), kind="stable")
 
 
 @functools.partial(jax.jit, static_argnums=4)
@@ -74,9 +91,7 @@ def draw_sources(
     ``probabilities[k]``, the empty ones, ``sizes[k] == 0``, excluded), keyed by the
     facade's ``seed`` and its ``counter``-th draw. int32 (batch_size,)."""
     sizes = np.asarray(sizes, np.int64)
-    p = require_real_array(probabilities, "probabilities", sizes.shape)
-    if np.any(p < 0) or abs(float(p.sum()) - 1.0) > 1e-6:
-        raise ValueError(f"probabilities must be >= 0 and sum to 1, got {p.tolist()}")
+    p = checked_probabilities(probabilities, len(sizes))
     if not np.any(sizes > 0):
         raise ValueError("cannot draw from empty memories; add experiences first")
     with jax.enable_x64(True):  # seeds and counters beyond int32, as every facade keys them
@@ -116,11 +131,7 @@ class MixtureMemory:
             self._schedule = probabilities
             self._probabilities = None
         else:
-            p = require_real_array(probabilities, "probabilities", (len(memories),)).astype(
-                np.float64
-            )
-            if np.any(p < 0) or abs(p.sum() - 1.0) > 1e-6:
-                raise ValueError(f"probabilities must be >= 0 and sum to 1, got {p.tolist()}")
+            p = checked_probabilities(probabilities, len(memories))
             self._schedule = None
             self._probabilities = p
         self._memories = memories

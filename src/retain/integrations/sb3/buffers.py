@@ -24,7 +24,7 @@ except ImportError as error:  # pragma: no cover - depends on the installed extr
 from retain._checks import require_flags, require_int, require_number, require_real_array
 from retain.integrations.sb3.nstep import NStepWindows
 from retain.integrations.sb3.spaces import flat_dims, kde_retention
-from retain.memory.mixture import draw_sources
+from retain.memory.mixture import draw_sources, source_order
 from retain.memory.policy import RetentionPolicy, uses_td_errors
 from retain.memory.replay import ReplayMemory
 from retain.memory.sampling import Constant, Linear
@@ -589,7 +589,7 @@ class DualReplayBuffer(ReplayBuffer):
             # still uniform): one compiled shape instead of one per possible count.
             parts.append(tuple(_head(a, from_kde) for a in self.kde.sample(batch_size)))
         # the parts hold D_π's elements, then D_U's: each element back to its place in `source`
-        place = np.argsort(np.argsort(source, kind="stable"), kind="stable")
+        place = source_order(source)
         arrays = tuple(
             None if column[0] is None else np.concatenate(column)[place]
             for column in zip(*parts, strict=True)
